@@ -1,0 +1,156 @@
+"""Every setting of the paper (and every decision we took where it is silent), in one place.
+
+Notebooks, tests and benchmarks import from here; nothing is copied elsewhere.
+Paper references are to ``shared/paper`` (labels as in the LaTeX source).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+DT: float = 1e-3
+"""Simulation and data time step [s] (App. datasets-models-pendulum)."""
+
+GRAVITY: float = 9.81
+
+
+@dataclass(frozen=True)
+class PendulumParams:
+    """Parameters of our augmented pendulum (DESIGN section 3; the benchmark's are not public).
+
+    3-link planar pendulum of uniform rods hanging from the origin, swinging in the x-z plane,
+    relative hinge angles (q_pend = 0 hangs straight down). Fully decoupled from it, a horizontal
+    planar mesh of 6 point masses on a 2 x 3 grid, each tied to a fixed anchor and to its grid
+    neighbours by linear (small-displacement) springs acting separately in x and y.
+    """
+
+    link_lengths: tuple[float, float, float] = (1.0, 0.8, 0.6)
+    link_masses: tuple[float, float, float] = (1.0, 0.8, 0.6)
+    pend_damping: float = 0.1
+    gravity: float = GRAVITY
+    mesh_mass: float = 0.2
+    mesh_anchor_stiffness: float = 20.0
+    mesh_coupling_stiffness: float = 10.0
+    mesh_damping: float = 0.01
+    mesh_spacing: float = 0.3
+    # observation map q = h(q_aug) (DESIGN section 3)
+    eps: float = 0.4
+    map_seed: int = 7
+    full_rotation: bool = False
+    """False: the random rotation R acts on the 12 mesh coordinates only, so that the first three
+    observed coordinates stay (perturbed) pendulum angles and the paper's per-coordinate PD gains
+    keep their meaning. True: R is a random rotation of all of R^15 (DESIGN's prototype)."""
+
+    def __post_init__(self) -> None:
+        for name in ("link_lengths", "link_masses"):
+            vals = getattr(self, name)
+            if len(vals) != 3 or any((not math.isfinite(v)) or v <= 0 for v in vals):
+                raise ValueError(f"PendulumParams.{name} must be 3 positive finite numbers, got {vals}")
+        for name in ("pend_damping", "mesh_damping"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"PendulumParams.{name} must be >= 0, got {v}")
+        for name in ("mesh_mass", "mesh_anchor_stiffness", "mesh_spacing", "gravity"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v <= 0:
+                raise ValueError(f"PendulumParams.{name} must be > 0, got {v}")
+        if not math.isfinite(self.mesh_coupling_stiffness) or self.mesh_coupling_stiffness < 0:
+            raise ValueError("PendulumParams.mesh_coupling_stiffness must be >= 0")
+        if not math.isfinite(self.eps) or not 0 <= self.eps <= 1:
+            raise ValueError(f"PendulumParams.eps must lie in [0, 1], got {self.eps}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# Mesh topology: masses on a 2 x 3 grid, index = row * 3 + col.
+MESH_GRID: tuple[int, int] = (2, 3)
+MESH_EDGES: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (3, 4), (4, 5), (0, 3), (1, 4), (2, 5))
+
+
+# ----------------------------------------------------------------------------- data sets
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class SamplingRanges:
+    """Sampling ranges of App. datasets-models-pendulum (DESIGN section 3; "degrees" read as radians)."""
+
+    q_pend0: float = math.pi / 2  # |q_pend(0)| <= pi/2 rad
+    qd_pend0: float = 23 * DEG  # |qdot_pend(0)| <= 23 deg/s
+    q_ms0: float = 1e-2  # m
+    qd_ms0: float = 2e-3  # m/s
+    sine_amp_pend: tuple[float, float] = (1 * DEG, 40 * DEG)
+    sine_freq_pend: tuple[float, float] = (0.1, 3.0)
+    sine_amp_ms: tuple[float, float] = (-1e-2, 1e-2)
+    sine_freq_ms: tuple[float, float] = (0.2, 3.0)
+
+
+@dataclass(frozen=True)
+class DataSettings:
+    """A data set of App. datasets-models-pendulum: unforced, regulation and sine-tracking runs."""
+
+    n_unforced: int = 10
+    n_regulation: int = 10
+    n_tracking: int = 10
+    duration: float = 5.0
+    dt: float = DT
+    seed: int = 0
+    ranges: SamplingRanges = field(default_factory=SamplingRanges)
+
+    def __post_init__(self) -> None:
+        for name in ("n_unforced", "n_regulation", "n_tracking"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ValueError(f"DataSettings.{name} must be a non-negative int, got {v!r}")
+        if self.n_unforced + self.n_regulation + self.n_tracking == 0:
+            raise ValueError("DataSettings asks for zero trajectories")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"DataSettings.duration must be > 0, got {self.duration}")
+        if not (math.isfinite(self.dt) and 0 < self.dt <= 0.01):
+            raise ValueError(f"DataSettings.dt must lie in (0, 0.01] s, got {self.dt}")
+        if self.duration < self.dt:
+            raise ValueError("DataSettings.duration is shorter than one time step")
+
+    @property
+    def n_trajectories(self) -> int:
+        return self.n_unforced + self.n_regulation + self.n_tracking
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+TRAIN_SET = DataSettings()
+"""The paper's training set: 10 unforced + 10 regulation + 10 sine-tracking runs of 5 s."""
+TEST_SET = DataSettings(n_unforced=4, n_regulation=3, n_tracking=3, seed=1)
+"""Our held-out test set (10 trajectories, another seed) for evaluation and the angle histogram."""
+QUICK_TRAIN_SET = DataSettings(n_unforced=2, n_regulation=2, n_tracking=2, duration=2.0)
+QUICK_TEST_SET = DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=2.0, seed=1)
+
+
+def train_set(quick: bool = False) -> DataSettings:
+    return QUICK_TRAIN_SET if quick else TRAIN_SET
+
+
+def test_set(quick: bool = False) -> DataSettings:
+    return QUICK_TEST_SET if quick else TEST_SET
+
+
+# ----------------------------------------------------------------------------- gains
+# Gains used with the exact model to generate the controlled training data (the paper does not
+# give them): the tracking PD gains of App. datasets-models-pendulum.
+DATA_KP: tuple[float, ...] = (150.0, 100.0, 50.0) + (1.5,) * 12
+DATA_KD: tuple[float, ...] = (6.0, 2.0, 2.0) + (0.1,) * 12
+
+# Model-free PD baseline, regulation (App. datasets-models-pendulum).
+REG_PD_KP: tuple[float, ...] = (25.0, 15.0, 10.0) + (1.5,) * 12
+REG_PD_KD: tuple[float, ...] = (2.0, 1.5, 1.0) + (0.15,) * 12
+# Model-free PD baseline and hybrid controller, tracking.
+TRACK_PD_KP: tuple[float, ...] = (150.0, 100.0, 50.0) + (1.5,) * 12
+TRACK_PD_KD: tuple[float, ...] = (6.0, 2.0, 2.0) + (0.1,) * 12
+# Latent RO-LNN gains (for the control issue).
+REG_LATENT_KP: tuple[float, ...] = (400.0, 1800.0, 600.0)
+REG_LATENT_KD: tuple[float, ...] = (60.0, 270.0, 90.0)
+TRACK_LATENT_KP: tuple[float, ...] = (300.0, 800.0, 1500.0)
+TRACK_LATENT_KD: tuple[float, ...] = (30.0, 80.0, 150.0)

@@ -1,0 +1,233 @@
+"""Training and test data of the augmented pendulum (App. datasets-models-pendulum).
+
+A data set is a set of unforced, regulation and sine-tracking runs from random initial states,
+with torques from the PD+ law (eq. pd_ff_controllaw) with the exact analytic model. It is fully
+determined by a :class:`rolnn.config.DataSettings` and the system parameters, and cached as a
+compressed ``.npz`` (plus a JSON of metadata) under ``data/generated/`` keyed by a hash of both.
+A cache file that fails to load or does not match its hash is regenerated, never used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+import warnings
+import zipfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from rolnn import __version__
+from rolnn.config import DATA_KD, DATA_KP, DataSettings, PendulumParams, SamplingRanges
+from rolnn.control import AugmentedPDPlus
+from rolnn.paths import cache_dir
+from rolnn.references import ConstantReference, Reference, SineReference
+from rolnn.systems.base import Trajectory
+from rolnn.systems.pendulum import AugmentedPendulum
+
+DATA_FORMAT_VERSION = 1
+KINDS = ("unforced", "regulation", "tracking")
+_ARRAYS = ("q", "qd", "qdd", "tau", "q_aug", "qd_aug")
+
+
+@dataclass(frozen=True)
+class TrajectorySpec:
+    """Everything that defines one run: kind, augmented initial state, reference parameters."""
+
+    kind: str
+    q0_aug: np.ndarray
+    qd0_aug: np.ndarray
+    q_d_aug: np.ndarray | None = None  # regulation set point
+    amplitude: np.ndarray | None = None  # sine tracking
+    frequency: np.ndarray | None = None
+
+
+@dataclass
+class Dataset:
+    """Runs sampled at ``t`` (K,): arrays ``q, qd, qdd, tau, q_aug, qd_aug`` of shape (N, K, 15)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    q_aug: np.ndarray
+    qd_aug: np.ndarray
+    kind: np.ndarray
+    settings: DataSettings
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_trajectories(self) -> int:
+        return int(self.q.shape[0])
+
+    def trajectory(self, i: int) -> Trajectory:
+        return Trajectory(t=self.t, q=self.q[i], qd=self.qd[i], qdd=self.qdd[i], tau=self.tau[i],
+                          q_aug=self.q_aug[i], qd_aug=self.qd_aug[i], meta={"kind": str(self.kind[i])})
+
+
+def sample_initial_state(rng: np.random.Generator, ranges: SamplingRanges) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform initial (q_aug, qd_aug) in the ranges of App. datasets-models-pendulum, each (15,)."""
+    q = np.concatenate([rng.uniform(-ranges.q_pend0, ranges.q_pend0, 3), rng.uniform(-ranges.q_ms0, ranges.q_ms0, 12)])
+    qd = np.concatenate([rng.uniform(-ranges.qd_pend0, ranges.qd_pend0, 3),
+                         rng.uniform(-ranges.qd_ms0, ranges.qd_ms0, 12)])
+    return q, qd
+
+
+def plan(settings: DataSettings) -> list[TrajectorySpec]:
+    """The runs of a data set, deterministic from ``settings.seed`` (one child seed per run)."""
+    r = settings.ranges
+    kinds = ["unforced"] * settings.n_unforced + ["regulation"] * settings.n_regulation
+    kinds += ["tracking"] * settings.n_tracking
+    specs = []
+    for kind, seq in zip(kinds, np.random.SeedSequence(settings.seed).spawn(len(kinds)), strict=True):
+        rng = np.random.default_rng(seq)
+        q0, qd0 = sample_initial_state(rng, r)
+        if kind == "unforced":
+            specs.append(TrajectorySpec(kind, q0, qd0))
+        elif kind == "regulation":
+            q_d, _ = sample_initial_state(rng, r)
+            specs.append(TrajectorySpec(kind, q0, qd0, q_d_aug=q_d))
+        else:
+            amp = np.concatenate([rng.uniform(*r.sine_amp_pend, 3), rng.uniform(*r.sine_amp_ms, 12)])
+            freq = np.concatenate([rng.uniform(*r.sine_freq_pend, 3), rng.uniform(*r.sine_freq_ms, 12)])
+            specs.append(TrajectorySpec(kind, q0, qd0, amplitude=amp, frequency=freq))
+    return specs
+
+
+def reference_for(spec: TrajectorySpec) -> Reference | None:
+    """The reference of a run in augmented coordinates (None for unforced runs)."""
+    if spec.kind == "unforced":
+        return None
+    if spec.kind == "regulation":
+        return ConstantReference(spec.q_d_aug)
+    return SineReference.through(spec.q0_aug, spec.amplitude, spec.frequency)
+
+
+def simulate_spec(system: AugmentedPendulum, spec: TrajectorySpec, duration: float, dt: float) -> Trajectory:
+    """Run one spec: PD+ with the exact model in augmented coordinates and the data gains
+    (config.DATA_KP/KD) for controlled runs."""
+    ref = reference_for(spec)
+    ctrl = None if ref is None else AugmentedPDPlus(system, DATA_KP, DATA_KD, ref)
+    q0, qd0 = system.from_aug(spec.q0_aug, spec.qd0_aug)
+    return system.simulate(q0, qd0, ctrl, duration=duration, dt=dt)
+
+
+_WORKER_SYSTEM: dict[str, AugmentedPendulum] = {}
+
+
+def _worker(args: tuple[dict, TrajectorySpec, float, float]) -> Trajectory:
+    params, spec, duration, dt = args
+    key = json.dumps(params, sort_keys=True)
+    if key not in _WORKER_SYSTEM:
+        _WORKER_SYSTEM[key] = AugmentedPendulum(PendulumParams(**params))
+    traj = simulate_spec(_WORKER_SYSTEM[key], spec, duration, dt)
+    traj.qdd_aug = None  # not needed downstream; keep the transfer small
+    return traj
+
+
+def settings_hash(settings: DataSettings, params: PendulumParams) -> str:
+    """sha256 (16 hex digits) of the canonical JSON of the settings, parameters and data format."""
+    blob = json.dumps({"settings": settings.to_dict(), "params": params.to_dict(), "format": DATA_FORMAT_VERSION},
+                      sort_keys=True, default=list)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def cache_path(settings: DataSettings, params: PendulumParams, directory: Path | None = None) -> Path:
+    return (directory or cache_dir()) / f"pendulum_{settings_hash(settings, params)}.npz"
+
+
+def _load_cached(path: Path, key: str, settings: DataSettings) -> Dataset | None:
+    """Load and verify a cache file; None (with a warning) if it is missing parts or corrupt."""
+    meta_path = path.with_suffix(".json")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in (*_ARRAYS, "t", "kind", "hash")}
+        meta = json.loads(meta_path.read_text())
+        n, k_len = settings.n_trajectories, int(round(settings.duration / settings.dt))
+        ok = str(arrays["hash"]) == key and meta.get("hash") == key
+        ok = ok and all(arrays[a].shape == (n, k_len, 15) and np.all(np.isfinite(arrays[a])) for a in _ARRAYS)
+        ok = ok and arrays["t"].shape == (k_len,)
+        if not ok:
+            raise ValueError("contents do not match the settings hash or expected shapes")
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        warnings.warn(f"cached data set {path.name} is unreadable or corrupt ({exc}); regenerating it",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    kinds = arrays.pop("kind").astype(str)
+    arrays.pop("hash")
+    return Dataset(kind=kinds, settings=settings, meta=meta, **arrays)
+
+
+def generate_dataset(
+    settings: DataSettings,
+    params: PendulumParams | None = None,
+    *,
+    cache: bool = True,
+    directory: Path | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> Dataset:
+    """Generate (or load from the cache) the data set of ``settings``.
+
+    ``workers`` processes (default: min(2, cpus)) simulate the runs; results do not depend on it.
+    """
+    if not isinstance(settings, DataSettings):
+        raise TypeError(f"settings must be a rolnn.config.DataSettings, got {type(settings).__name__}")
+    params = params if params is not None else PendulumParams()
+    key = settings_hash(settings, params)
+    path = cache_path(settings, params, directory)
+    if cache and path.is_file():
+        ds = _load_cached(path, key, settings)
+        if ds is not None:
+            return ds
+
+    specs = plan(settings)
+    workers = workers if workers is not None else min(2, os.cpu_count() or 1)
+    jobs = [(params.to_dict(), s, settings.duration, settings.dt) for s in specs]
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(jobs), desc=f"pendulum data ({len(jobs)} runs)", disable=not progress)
+    trajs: list[Trajectory] = []
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("fork")) as pool:
+            for traj in pool.map(_worker, jobs):
+                trajs.append(traj)
+                bar.update()
+    else:
+        for job in jobs:
+            trajs.append(_worker(job))
+            bar.update()
+    bar.close()
+    elapsed = time.perf_counter() - t0
+
+    arrays = {a: np.stack([getattr(tr, a) for tr in trajs]) for a in _ARRAYS}
+    kinds = np.array([s.kind for s in specs])
+    meta = {
+        "hash": key,
+        "settings": settings.to_dict(),
+        "params": params.to_dict(),
+        "data_gains": {"Kp": list(DATA_KP), "Kd": list(DATA_KD)},
+        "rolnn_version": __version__,
+        "format": DATA_FORMAT_VERSION,
+        "generation_seconds": round(elapsed, 3),
+        "workers": workers,
+    }
+    ds = Dataset(t=trajs[0].t, kind=kinds, settings=settings, meta=meta, **arrays)
+    if cache:
+        _save(path, ds, key)
+    return ds
+
+
+def _save(path: Path, ds: Dataset, key: str) -> None:
+    """Write atomically: a partial file never carries the final name."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez_compressed(tmp, t=ds.t, kind=ds.kind, hash=np.array(key), **{a: getattr(ds, a) for a in _ARRAYS})
+    path.with_suffix(".json").write_text(json.dumps(ds.meta, indent=2, default=list))
+    os.replace(tmp, path)

@@ -1,0 +1,36 @@
+"""Where things live: generated-data cache, results, figures. Overridable by environment variables."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+_PKG_ROOT = Path(__file__).resolve().parents[1]
+
+
+def project_root() -> Path:
+    """The repository root for an editable install (the folder holding pyproject.toml), else the cwd."""
+    if (_PKG_ROOT / "pyproject.toml").is_file():
+        return _PKG_ROOT
+    return Path.cwd()
+
+
+def cache_dir() -> Path:
+    """Generated data (git-ignored): ``$ROLNN_CACHE`` or ``<root>/data/generated``."""
+    path = Path(os.environ.get("ROLNN_CACHE", project_root() / "data" / "generated"))
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def results_dir() -> Path:
+    """Key numbers of the experiments (``results/*.json``): ``$ROLNN_RESULTS`` or ``<root>/results``."""
+    path = Path(os.environ.get("ROLNN_RESULTS", project_root() / "results"))
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def figures_dir() -> Path:
+    """Saved figures: ``$ROLNN_FIGURES`` or ``<root>/book/figures``."""
+    path = Path(os.environ.get("ROLNN_FIGURES", project_root() / "book" / "figures"))
+    path.mkdir(parents=True, exist_ok=True)
+    return path

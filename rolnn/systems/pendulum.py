@@ -1,0 +1,484 @@
+"""The 15-DoF augmented pendulum (paper Sec. experiments:pendulum, App. datasets-models-pendulum).
+
+Augmented coordinates ``q_aug = (q_pend (3), q_ms (12))``: a 3-link planar pendulum of uniform rods
+(relative hinge angles, gravity, joint damping) and, fully decoupled from it, a horizontal planar
+mass-spring-damper mesh of 6 point masses (x, y each). The robot observes ``q = h(q_aug)``, a smooth
+diffeomorphism with a closed-form inverse (DESIGN section 3):
+
+    y_pend = q_pend + (eps / 2) * sin(3 S q_pend)      (S: the 3 x 3 shift, (S p)_i = p_{i-1})
+    y_ms   = q_ms + eps * tanh(W q_pend)
+    q      = R (y_pend, y_ms)
+
+with ``W`` a fixed random 12 x 3 matrix (scaled by 1/sqrt(3)) and ``R`` a fixed random rotation (of
+the mesh block by default). ``dh`` is block-triangular with unit diagonal (``det dh = 1``), so ``h`` is
+a global diffeomorphism with the inverse p_1 = y_1, p_i = y_i - (eps/2) sin(3 p_{i-1}),
+q_ms = y_ms - eps tanh(W p).
+
+DESIGN section 3 proposed y_pend = q_pend + (eps/2) sin(3 y_ms[0:3]); we measured that with it a
+torque on an observed pendulum coordinate pushes the light, soft mesh by 1.5 eps cos(.) N per N m, and
+the controlled training runs swung the mesh by up to 3 m instead of ~1e-2 m. Here the observed pendulum
+coordinates depend on the pendulum only, which keeps the mesh a small "noise" as in the paper.
+
+Everything here is float64 numpy and broadcasts over leading batch dimensions: a state of shape
+``(..., 15)`` gives matrices of shape ``(..., 15, 15)``. The analytic ``M, C, g, D`` are written
+independently of MuJoCo; the tests check them against ``mj_fullM``, ``qfrc_bias`` and ``mj_inverse``.
+In q-coordinates they are the pushforwards of the augmented ones:
+
+    M = dh^-T M_aug dh^-1,   g = dh^-T g_aug,   D = dh^-T D_aug dh^-1,
+    C = dh^-T (C_aug - M_aug dh^-1 dh_dot) dh^-1,
+
+which is the Christoffel-symbol Coriolis matrix of ``M(q)`` (so ``Mdot - 2C`` is skew).
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+from tqdm.auto import tqdm
+
+from rolnn.config import DT, MESH_EDGES, MESH_GRID, PendulumParams
+from rolnn.systems.base import Controller, Trajectory, as_state
+
+_T = np.tril(np.ones((3, 3)))  # absolute link angles theta = T q_pend
+_S = np.eye(3, k=-1)  # shift: (S p)_i = p_{i-1}
+
+
+def _random_rotation(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A Haar-random element of SO(n)."""
+    a = rng.standard_normal((n, n))
+    qm, r = np.linalg.qr(a)
+    qm = qm * np.sign(np.diag(r))
+    if np.linalg.det(qm) < 0:
+        qm[:, 0] = -qm[:, 0]
+    return qm
+
+
+def _mT(a: np.ndarray) -> np.ndarray:
+    return np.swapaxes(a, -1, -2)
+
+
+def _mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Batched matrix-vector product (..., n, m) x (..., m) -> (..., n)."""
+    return (a @ v[..., None])[..., 0]
+
+
+class AugmentedPendulum:
+    """The augmented pendulum: analytic dynamics in both coordinates and a MuJoCo simulator.
+
+    ``params`` defaults to :class:`rolnn.config.PendulumParams`.
+    """
+
+    n: int = 15
+    n_pend: int = 3
+    n_mesh: int = 12
+
+    def __init__(self, params: PendulumParams | None = None) -> None:
+        self.params = params if params is not None else PendulumParams()
+        p = self.params
+        lengths = np.asarray(p.link_lengths, dtype=float)
+        masses = np.asarray(p.link_masses, dtype=float)
+        self.link_lengths = lengths
+        self.link_masses = masses
+        com = lengths / 2.0
+        inertia = masses * lengths**2 / 12.0  # uniform rods about their centre, axis normal to plane
+        self.link_inertia = inertia
+        # r[k, j]: lever of absolute angle j in the position of the centre of mass of link k
+        r = np.zeros((3, 3))
+        for k in range(3):
+            r[k, :k] = lengths[:k]
+            r[k, k] = com[k]
+        self._A = r.T @ np.diag(masses) @ r + np.diag(inertia)  # M_abs = A * cos(theta_i - theta_j)
+        self._b = r.T @ masses  # V_pend = -g sum_j b_j cos(theta_j)
+
+        # mesh: masses on a grid; coordinates ordered (x_0, y_0, x_1, y_1, ...)
+        n_masses = MESH_GRID[0] * MESH_GRID[1]
+        assert 2 * n_masses == self.n_mesh
+        k_mesh = p.mesh_anchor_stiffness * np.eye(n_masses)
+        for i, j in MESH_EDGES:
+            e = np.zeros(n_masses)
+            e[i], e[j] = 1.0, -1.0
+            k_mesh += p.mesh_coupling_stiffness * np.outer(e, e)
+        self.mesh_stiffness = np.kron(k_mesh, np.eye(2))  # (12, 12)
+        self.mesh_rest = np.array(
+            [[c * p.mesh_spacing, r_ * p.mesh_spacing] for r_ in range(MESH_GRID[0]) for c in range(MESH_GRID[1])]
+        )
+
+        self._M_mesh = p.mesh_mass * np.eye(self.n_mesh)
+        self._D = np.diag([p.pend_damping] * 3 + [p.mesh_damping] * self.n_mesh)
+
+        rng = np.random.default_rng(p.map_seed)
+        self.W = rng.standard_normal((self.n_mesh, 3)) / math.sqrt(3.0)
+        if p.full_rotation:
+            self.R = _random_rotation(rng, self.n)
+        else:
+            self.R = np.eye(self.n)
+            self.R[3:, 3:] = _random_rotation(rng, self.n_mesh)
+        self.eps = float(p.eps)
+
+        self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf(DT))
+        self._models: dict[float, mujoco.MjModel] = {DT: self.mj_model}
+
+    # ------------------------------------------------------------------ MuJoCo model
+    def mjcf(self, dt: float = DT) -> str:
+        """The MJCF of the augmented system (augmented coordinates, RK4, contacts off)."""
+        p = self.params
+        lengths, masses, inertia = self.link_lengths, self.link_masses, self.link_inertia
+        colors = ("0.12 0.47 0.71 1", "0.17 0.63 0.17 1", "0.84 0.15 0.16 1")
+
+        def link(k: int) -> str:
+            inner = link(k + 1) if k < 2 else f'<site name="ee" pos="0 0 {-lengths[k]:.12g}" size="0.03"/>'
+            pos = "0 0 0" if k == 0 else f"0 0 {-lengths[k - 1]:.12g}"
+            izz = 1e-3 * inertia[k]
+            return (
+                f'<body name="link{k + 1}" pos="{pos}">'
+                f'<joint name="pend{k + 1}" type="hinge" axis="0 -1 0" damping="{p.pend_damping:.12g}"/>'
+                f'<inertial pos="0 0 {-lengths[k] / 2:.12g}" mass="{masses[k]:.12g}" '
+                f'diaginertia="{inertia[k]:.12g} {inertia[k]:.12g} {izz:.12g}"/>'
+                f'<geom type="capsule" fromto="0 0 0 0 0 {-lengths[k]:.12g}" size="0.03" rgba="{colors[k]}"/>'
+                f"{inner}</body>"
+            )
+
+        bodies = []
+        for i, (x0, y0) in enumerate(self.mesh_rest):
+            bodies.append(
+                f'<body name="mass{i}" pos="{x0 - 0.3:.12g} {y0 + 1.5:.12g} 0">'
+                f'<joint name="ms{i}x" type="slide" axis="1 0 0" stiffness="{p.mesh_anchor_stiffness:.12g}" '
+                f'damping="{p.mesh_damping:.12g}"/>'
+                f'<joint name="ms{i}y" type="slide" axis="0 1 0" stiffness="{p.mesh_anchor_stiffness:.12g}" '
+                f'damping="{p.mesh_damping:.12g}"/>'
+                f'<inertial pos="0 0 0" mass="{p.mesh_mass:.12g}" diaginertia="1e-5 1e-5 1e-5"/>'
+                f'<geom type="sphere" size="0.04" rgba="0.5 0.5 0.5 1"/></body>'
+            )
+        tendons = []
+        if p.mesh_coupling_stiffness > 0:
+            for i, j in MESH_EDGES:
+                for ax in "xy":
+                    tendons.append(
+                        f'<fixed name="spring{i}{j}{ax}" stiffness="{p.mesh_coupling_stiffness:.12g}" springlength="0">'
+                        f'<joint joint="ms{i}{ax}" coef="1"/><joint joint="ms{j}{ax}" coef="-1"/></fixed>'
+                    )
+        return (
+            '<mujoco model="augmented_pendulum"><compiler angle="radian"/>'
+            f'<option timestep="{dt:.12g}" integrator="RK4" gravity="0 0 {-p.gravity:.12g}">'
+            '<flag contact="disable" energy="enable"/></option>'
+            "<default><geom contype=\"0\" conaffinity=\"0\"/></default>"
+            f"<worldbody>{link(0)}{''.join(bodies)}</worldbody>"
+            f"<tendon>{''.join(tendons)}</tendon></mujoco>"
+        )
+
+    def _model(self, dt: float) -> mujoco.MjModel:
+        if dt not in self._models:
+            self._models[dt] = mujoco.MjModel.from_xml_string(self.mjcf(dt))
+        return self._models[dt]
+
+    # ------------------------------------------------------------------ augmented dynamics
+    def _check_aug(self, q_aug: object, name: str = "q_aug") -> np.ndarray:
+        return as_state(q_aug, self.n, name)
+
+    def mass_matrix_aug(self, q_aug: np.ndarray) -> np.ndarray:
+        """M_aug(q_aug), (..., 15) -> (..., 15, 15)."""
+        a = self._check_aug(q_aug)
+        theta = a[..., :3] @ _T.T
+        out = np.zeros(a.shape[:-1] + (self.n, self.n))
+        m_abs = self._A * np.cos(theta[..., :, None] - theta[..., None, :])
+        out[..., :3, :3] = _T.T @ m_abs @ _T
+        out[..., 3:, 3:] = self._M_mesh
+        return out
+
+    def coriolis_aug(self, q_aug: np.ndarray, qd_aug: np.ndarray) -> np.ndarray:
+        """Christoffel Coriolis matrix C_aug(q_aug, qd_aug), (..., 15) x 2 -> (..., 15, 15).
+
+        For M_abs = A_ij cos(theta_i - theta_j) the Christoffel symbols give
+        C_abs,ij = A_ij sin(theta_i - theta_j) theta_dot_j; the mesh is linear (C = 0).
+        """
+        a = self._check_aug(q_aug)
+        ad = self._check_aug(qd_aug, "qd_aug")
+        theta = a[..., :3] @ _T.T
+        thetad = ad[..., :3] @ _T.T
+        s = self._A * np.sin(theta[..., :, None] - theta[..., None, :])
+        out = np.zeros(np.broadcast_shapes(a.shape, ad.shape)[:-1] + (self.n, self.n))
+        out[..., :3, :3] = _T.T @ (s * thetad[..., None, :]) @ _T
+        return out
+
+    def gravity_aug(self, q_aug: np.ndarray) -> np.ndarray:
+        """Potential forces g_aug = dV/dq_aug (gravity on the pendulum, springs on the mesh), (..., 15)."""
+        a = self._check_aug(q_aug)
+        theta = a[..., :3] @ _T.T
+        out = np.empty(a.shape)
+        out[..., :3] = (self.params.gravity * self._b * np.sin(theta)) @ _T
+        out[..., 3:] = a[..., 3:] @ self.mesh_stiffness
+        return out
+
+    def damping_aug(self, q_aug: np.ndarray) -> np.ndarray:
+        """Joint damping D_aug (constant diagonal), (..., 15) -> (..., 15, 15)."""
+        a = self._check_aug(q_aug)
+        return np.broadcast_to(self._D, a.shape[:-1] + (self.n, self.n)).copy()
+
+    def potential_aug(self, q_aug: np.ndarray) -> np.ndarray:
+        """V(q_aug): gravity (zero with the pendulum horizontal at the hinge) plus spring energy, (...,)."""
+        a = self._check_aug(q_aug)
+        theta = a[..., :3] @ _T.T
+        v_pend = -self.params.gravity * np.sum(self._b * np.cos(theta), axis=-1)
+        v_mesh = 0.5 * np.einsum("...i,ij,...j->...", a[..., 3:], self.mesh_stiffness, a[..., 3:])
+        return v_pend + v_mesh
+
+    def energy_aug(self, q_aug: np.ndarray, qd_aug: np.ndarray) -> np.ndarray:
+        """Total energy 1/2 qd^T M qd + V in augmented coordinates, (...,)."""
+        ad = self._check_aug(qd_aug, "qd_aug")
+        m = self.mass_matrix_aug(q_aug)
+        return 0.5 * np.einsum("...i,...ij,...j->...", ad, m, ad) + self.potential_aug(q_aug)
+
+    def forward_dynamics_aug(self, q_aug: np.ndarray, qd_aug: np.ndarray, tau_aug: np.ndarray) -> np.ndarray:
+        """qdd_aug = M^-1 (tau_aug - (C + D) qd - g) in augmented coordinates (eq. equationsofmotion)."""
+        ad = self._check_aug(qd_aug, "qd_aug")
+        tau = self._check_aug(tau_aug, "tau_aug")
+        m = self.mass_matrix_aug(q_aug)
+        rhs = tau - _mv(self.coriolis_aug(q_aug, ad) + self._D, ad) - self.gravity_aug(q_aug)
+        return np.linalg.solve(m, rhs[..., None])[..., 0]
+
+    # ------------------------------------------------------------------ observation map
+    def h(self, q_aug: np.ndarray) -> np.ndarray:
+        """Observation map q = h(q_aug), (..., 15) -> (..., 15)."""
+        a = self._check_aug(q_aug)
+        return self._h(a)
+
+    def _h(self, a: np.ndarray) -> np.ndarray:
+        p = a[..., :3]
+        y_p = p + 0.5 * self.eps * np.sin(3.0 * (p @ _S.T))
+        y_ms = a[..., 3:] + self.eps * np.tanh(p @ self.W.T)
+        return np.concatenate([y_p, y_ms], axis=-1) @ self.R.T
+
+    def h_inv(self, q: np.ndarray) -> np.ndarray:
+        """Closed-form inverse q_aug = h^-1(q), (..., 15) -> (..., 15)."""
+        y = as_state(q, self.n, "q") @ self.R
+        half = 0.5 * self.eps
+        p1 = y[..., 0]
+        p2 = y[..., 1] - half * np.sin(3.0 * p1)
+        p3 = y[..., 2] - half * np.sin(3.0 * p2)
+        p = np.stack([p1, p2, p3], axis=-1)
+        m = y[..., 3:] - self.eps * np.tanh(p @ self.W.T)
+        return np.concatenate([p, m], axis=-1)
+
+    def dh(self, q_aug: np.ndarray) -> np.ndarray:
+        """Jacobian dh/dq_aug, (..., 15) -> (..., 15, 15)."""
+        a = self._check_aug(q_aug)
+        return self._dh(a)
+
+    def _dh(self, a: np.ndarray) -> np.ndarray:
+        eps = self.eps
+        p = a[..., :3]
+        th = np.tanh(p @ self.W.T)
+        c3 = 1.5 * eps * np.cos(3.0 * (p @ _S.T))
+        jy = np.zeros(a.shape[:-1] + (self.n, self.n))
+        jy[..., :3, :3] = np.eye(3) + c3[..., :, None] * _S
+        jy[..., 3:, :3] = eps * (1.0 - th**2)[..., :, None] * self.W
+        jy[..., 3:, 3:] = np.eye(self.n_mesh)
+        return self.R @ jy
+
+    def d2h(self, q_aug: np.ndarray, v: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """Second derivative d2h[v, w] (default w = v), (..., 15) -> (..., 15); symmetric bilinear."""
+        a = self._check_aug(q_aug)
+        v = as_state(v, self.n, "v")
+        w = v if w is None else as_state(w, self.n, "w")
+        return self._d2h(a, v, w)
+
+    def _d2h(self, a: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
+        eps = self.eps
+        p = a[..., :3]
+        th = np.tanh(p @ self.W.T)
+        d2ym = eps * (-2.0 * th * (1.0 - th**2)) * (v[..., :3] @ self.W.T) * (w[..., :3] @ self.W.T)
+        d2yp = -4.5 * eps * np.sin(3.0 * (p @ _S.T)) * (v[..., :3] @ _S.T) * (w[..., :3] @ _S.T)
+        shape = np.broadcast_shapes(d2yp.shape[:-1], d2ym.shape[:-1])
+        y2 = np.concatenate([np.broadcast_to(d2yp, shape + (3,)), np.broadcast_to(d2ym, shape + (12,))], axis=-1)
+        return y2 @ self.R.T
+
+    def dh_dot(self, q_aug: np.ndarray, qd_aug: np.ndarray) -> np.ndarray:
+        """Time derivative of dh along qd_aug: dh_dot[:, j] = d2h[qd_aug, e_j], (..., 15, 15)."""
+        a = self._check_aug(q_aug)
+        ad = self._check_aug(qd_aug, "qd_aug")
+        return _mT(self._d2h(a[..., None, :], ad[..., None, :], np.eye(self.n)))
+
+    def to_aug(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q, qd) -> (q_aug, qd_aug) with qd_aug = dh^-1 qd."""
+        a = self.h_inv(q)
+        ad = np.linalg.solve(self._dh(a), as_state(qd, self.n, "qd")[..., None])[..., 0]
+        return a, ad
+
+    def from_aug(self, q_aug: np.ndarray, qd_aug: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q_aug, qd_aug) -> (q, qd) with qd = dh qd_aug."""
+        a = self._check_aug(q_aug)
+        ad = self._check_aug(qd_aug, "qd_aug")
+        return self._h(a), _mv(self._dh(a), ad)
+
+    # ------------------------------------------------------------------ observed dynamics
+    def dynamics_terms(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(M, C, g, D) in observed coordinates at (q, qd), sharing one evaluation of h^-1 and dh."""
+        q = as_state(q, self.n, "q")
+        qd = as_state(qd, self.n, "qd")
+        a = self.h_inv(q)
+        jinv = np.linalg.inv(self._dh(a))
+        ad = _mv(jinv, qd)
+        m_aug = self.mass_matrix_aug(a)
+        jinv_t = _mT(jinv)
+        mass = jinv_t @ m_aug @ jinv
+        jdot = _mT(self._d2h(a[..., None, :], ad[..., None, :], np.eye(self.n)))
+        cor = jinv_t @ (self.coriolis_aug(a, ad) - m_aug @ jinv @ jdot) @ jinv
+        grav = _mv(jinv_t, self.gravity_aug(a))
+        damp = jinv_t @ self._D @ jinv
+        return mass, cor, grav, damp
+
+    def feedforward(self, q: np.ndarray, qd: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray) -> np.ndarray:
+        """PD+ feedforward M(q) qdd_d + (C(q, qd) + D(q)) qd_d + g(q) (eq. pd_ff_controllaw), (..., 15).
+
+        Evaluated through the augmented model without forming the observed matrices:
+        with J = dh, v = J^-1 qd_d, it is J^-T [M_aug J^-1 (qdd_d - d2h[qd_aug, v]) + (C_aug + D_aug) v + g_aug].
+        """
+        q = as_state(q, self.n, "q")
+        qd = as_state(qd, self.n, "qd")
+        qd_d = as_state(qd_d, self.n, "qd_d")
+        qdd_d = as_state(qdd_d, self.n, "qdd_d")
+        a = self.h_inv(q)
+        jinv = np.linalg.inv(self._dh(a))
+        ad = _mv(jinv, qd)
+        v = _mv(jinv, qd_d)
+        acc = _mv(jinv, qdd_d - self._d2h(a, ad, v))
+        rhs = _mv(self.mass_matrix_aug(a), acc) + _mv(self.coriolis_aug(a, ad) + self._D, v) + self.gravity_aug(a)
+        return _mv(_mT(jinv), rhs)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q) = dh^-T M_aug dh^-1 in observed coordinates, (..., 15) -> (..., 15, 15)."""
+        a = self.h_inv(q)
+        jinv = np.linalg.inv(self._dh(a))
+        return _mT(jinv) @ self.mass_matrix_aug(a) @ jinv
+
+    def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Christoffel Coriolis matrix C(q, qd) in observed coordinates, (..., 15, 15)."""
+        return self.dynamics_terms(q, qd)[1]
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Potential forces g(q) = dV/dq = dh^-T g_aug in observed coordinates, (..., 15)."""
+        a = self.h_inv(q)
+        jinv = np.linalg.inv(self._dh(a))
+        return _mv(_mT(jinv), self.gravity_aug(a))
+
+    def damping(self, q: np.ndarray) -> np.ndarray:
+        """Damping D(q) = dh^-T D_aug dh^-1 in observed coordinates, (..., 15, 15)."""
+        a = self.h_inv(q)
+        jinv = np.linalg.inv(self._dh(a))
+        return _mT(jinv) @ self._D @ jinv
+
+    def potential(self, q: np.ndarray) -> np.ndarray:
+        """V(q) = V_aug(h^-1(q)), (...,)."""
+        return self.potential_aug(self.h_inv(q))
+
+    def energy(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Total energy E(q, qd) (coordinate invariant), (...,)."""
+        return self.energy_aug(*self.to_aug(q, qd))
+
+    def forward_dynamics(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """qdd in observed coordinates for a generalized force ``tau`` in q-coordinates, (..., 15).
+
+        qdd_aug solves eq. equationsofmotion with the force dh^T tau; qdd = dh qdd_aug + d2h[qd_aug, qd_aug].
+        """
+        tau = as_state(tau, self.n, "tau")
+        a, ad = self.to_aug(q, qd)
+        j = self._dh(a)
+        add = self.forward_dynamics_aug(a, ad, _mv(_mT(j), tau))
+        return _mv(j, add) + self._d2h(a, ad, ad)
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """tau = M qdd + (C + D) qd + g in observed coordinates, (..., 15)."""
+        qdd = as_state(qdd, self.n, "qdd")
+        mass, cor, grav, damp = self.dynamics_terms(q, qd)
+        return _mv(mass, qdd) + _mv(cor + damp, np.asarray(qd, dtype=float)) + grav
+
+    # ------------------------------------------------------------------ kinematics
+    def joint_positions(self, q_pend: np.ndarray) -> np.ndarray:
+        """Planar positions (x, z) of the hinge, the two elbows and the tip, (..., 3) -> (..., 4, 2)."""
+        qp = as_state(q_pend, 3, "q_pend")
+        theta = qp @ _T.T
+        steps = np.stack([np.sin(theta), -np.cos(theta)], axis=-1) * self.link_lengths[:, None]
+        zero = np.zeros(qp.shape[:-1] + (1, 2))
+        return np.concatenate([zero, np.cumsum(steps, axis=-2)], axis=-2)
+
+    def end_effector(self, q_pend: np.ndarray) -> np.ndarray:
+        """Tip position (x, z) of the pendulum, (..., 3) -> (..., 2)."""
+        return self.joint_positions(q_pend)[..., -1, :]
+
+    def end_effector_jacobian(self, q_pend: np.ndarray) -> np.ndarray:
+        """d(x, z)/d q_pend, (..., 3) -> (..., 2, 3)."""
+        qp = as_state(q_pend, 3, "q_pend")
+        theta = qp @ _T.T
+        j_abs = np.stack([self.link_lengths * np.cos(theta), self.link_lengths * np.sin(theta)], axis=-2)
+        return j_abs @ _T
+
+    # ------------------------------------------------------------------ simulation
+    def simulate(
+        self,
+        q0: np.ndarray,
+        qd0: np.ndarray,
+        controller: Controller | None = None,
+        duration: float = 5.0,
+        dt: float = DT,
+        progress: bool = False,
+    ) -> Trajectory:
+        """Simulate in MuJoCo (augmented coordinates, RK4) from observed (q0, qd0).
+
+        ``controller(t, q, qd) -> tau`` (q-coordinates, held over each step) is applied as dh^T tau;
+        ``None`` means unforced. Returns ``round(duration / dt)`` samples, in q-coordinates, with the
+        augmented run alongside.
+        """
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {duration}")
+        if not (math.isfinite(dt) and 0 < dt <= 0.01):
+            raise ValueError(f"dt must lie in (0, 0.01] s, got {dt}")
+        q0 = as_state(q0, self.n, "q0", batch=False)
+        qd0 = as_state(qd0, self.n, "qd0", batch=False)
+        n_steps = max(1, int(round(duration / dt)))
+        model = self._model(dt)
+        data = mujoco.MjData(model)
+        a0, ad0 = self.to_aug(q0, qd0)
+        data.qpos[:] = a0
+        data.qvel[:] = ad0
+        n = self.n
+        aa = np.empty((n_steps, n))
+        aad = np.empty((n_steps, n))
+        aadd = np.empty((n_steps, n))
+        taus = np.zeros((n_steps, n))
+        qs = np.empty((n_steps, n))
+        qds = np.empty((n_steps, n))
+        forward, rk4 = mujoco.mj_forward, mujoco.mj_RungeKutta
+        steps = tqdm(range(n_steps), desc="simulate", leave=False) if progress else range(n_steps)
+        for k in steps:
+            a = data.qpos.copy()
+            ad = data.qvel.copy()
+            if not (math.isfinite(a.sum()) and math.isfinite(ad.sum())):
+                raise FloatingPointError(
+                    f"simulation diverged at t = {k * dt:.4f} s (NaN/Inf state); lower the gains or dt"
+                )
+            aa[k], aad[k] = a, ad
+            if controller is not None:
+                j = self._dh(a)
+                q = self._h(a)
+                qd = j @ ad
+                qs[k], qds[k] = q, qd
+                tau = np.asarray(controller(k * dt, q, qd), dtype=np.float64)
+                if tau.shape != (n,) or not math.isfinite(tau.sum()):
+                    raise ValueError(
+                        f"controller returned tau of shape {tau.shape} with values {tau} at t = {k * dt:.4f} s; "
+                        f"it must return a finite array of shape ({n},)"
+                    )
+                taus[k] = tau
+                data.qfrc_applied[:] = tau @ j
+            forward(model, data)
+            aadd[k] = data.qacc
+            rk4(model, data, 4)
+        j_all = self._dh(aa)
+        if controller is None:
+            qs = self._h(aa)
+            qds = _mv(j_all, aad)
+        qdd = _mv(j_all, aadd) + self._d2h(aa, aad, aad)
+        t = np.arange(n_steps) * dt
+        return Trajectory(t=t, q=qs, qd=qds, qdd=qdd, tau=taus, q_aug=aa, qd_aug=aad, qdd_aug=aadd)

@@ -147,7 +147,7 @@ def _load_cached(path: Path, key: str, settings: DataSettings) -> Dataset | None
     """Load and verify a cache file; None (with a warning) if it is missing parts or corrupt."""
     meta_path = path.with_suffix(".json")
     try:
-        with np.load(path, allow_pickle=False) as f:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as f:
             arrays = {k: f[k] for k in (*_ARRAYS, "t", "kind", "hash")}
         meta = json.loads(meta_path.read_text())
         n, k_len = settings.n_trajectories, int(round(settings.duration / settings.dt))

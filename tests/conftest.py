@@ -1,0 +1,24 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rolnn.systems import AugmentedPendulum
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    """A fixed-seed generator: every test is deterministic."""
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def pendulum() -> AugmentedPendulum:
+    return AugmentedPendulum()
+
+
+def random_aug_state(rng: np.random.Generator, n: int = 15) -> tuple[np.ndarray, np.ndarray]:
+    """A state well inside the operating range: pendulum ~1 rad, mesh ~1 cm."""
+    a = np.concatenate([rng.uniform(-1.5, 1.5, 3), rng.uniform(-0.02, 0.02, n - 3)])
+    ad = np.concatenate([rng.uniform(-2.0, 2.0, 3), rng.uniform(-0.05, 0.05, n - 3)])
+    return a, ad

@@ -21,7 +21,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from rolnn import __version__
 from rolnn.config import DATA_KD, DATA_KP, DataSettings, PendulumParams, SamplingRanges

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import random_aug_state
+from rolnn.analysis import energy_balance
 from rolnn.config import PendulumParams
 from rolnn.control import PD, AugmentedPDPlus, PDPlus
 from rolnn.references import ConstantReference, ObservedReference, SineReference
@@ -112,24 +113,12 @@ def test_simulated_accelerations_match_analytic_model(pendulum, rng):
     np.testing.assert_allclose(traj.q, pendulum.h(traj.q_aug), atol=1e-14)
 
 
-def _energy_defect(pendulum, traj):
-    """E(t) - E(0) - (work of tau - dissipated energy), relative to the energy scale."""
-    energy = pendulum.energy(traj.q, traj.qd)
-    power_d = np.einsum("ti,tij,tj->t", traj.qd, pendulum.damping(traj.q), traj.qd)
-    dissipated = np.concatenate([[0.0], np.cumsum(0.5 * (power_d[1:] + power_d[:-1]) * traj.dt)])
-    # MuJoCo holds the augmented force dh(q_aug_k)^T tau_k over each step: its work is exact as below
-    force_aug = np.einsum("tij,ti->tj", pendulum.dh(traj.q_aug), traj.tau)
-    work = np.concatenate([[0.0], np.cumsum(np.einsum("ti,ti->t", force_aug[:-1], np.diff(traj.q_aug, axis=0)))])
-    scale = np.abs(energy - energy.min()).max()
-    return np.abs(energy - energy[0] - work + dissipated).max() / scale, dissipated[-1] / scale
-
-
 def test_energy_balance_unforced(pendulum, rng):
     a, ad = random_aug_state(rng)
     traj = pendulum.simulate(*pendulum.from_aug(a, ad), None, duration=2.0)
-    defect, lost = _energy_defect(pendulum, traj)
-    assert lost > 1e-2  # damping visibly removes energy ...
-    assert defect < 1e-5  # ... and exactly the dissipated amount
+    bal = energy_balance(pendulum, traj)
+    assert bal["dissipated"][-1] > 1e-2 * np.ptp(bal["energy"])  # damping visibly removes energy ...
+    assert bal["defect"] < 1e-5  # ... and exactly the dissipated amount
 
 
 def test_energy_balance_with_control(pendulum, rng):
@@ -137,8 +126,9 @@ def test_energy_balance_with_control(pendulum, rng):
     ref = ObservedReference(pendulum, SineReference(np.full(15, 0.01), np.ones(15), np.zeros(15)))
     ctrl = PD(np.full(15, 10.0), np.full(15, 1.0), ref)
     traj = pendulum.simulate(*pendulum.from_aug(a, ad), ctrl, duration=1.0)
-    defect, _ = _energy_defect(pendulum, traj)
-    assert defect < 1e-5
+    bal = energy_balance(pendulum, traj)
+    assert np.abs(bal["work"]).max() > 1e-2 * np.ptp(bal["energy"])
+    assert bal["defect"] < 1e-5
 
 
 def _sine(rng):

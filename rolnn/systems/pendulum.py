@@ -36,7 +36,7 @@ import math
 
 import mujoco
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from rolnn.config import DT, MESH_EDGES, MESH_GRID, PendulumParams
 from rolnn.systems.base import Controller, Trajectory, as_state
@@ -116,6 +116,7 @@ class AugmentedPendulum:
             self.R = np.eye(self.n)
             self.R[3:, 3:] = _random_rotation(rng, self.n_mesh)
         self.eps = float(p.eps)
+        self._eye_mesh = np.eye(self.n_mesh)
 
         self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf(DT))
         self._models: dict[float, mujoco.MjModel] = {DT: self.mj_model}
@@ -267,15 +268,20 @@ class AugmentedPendulum:
         return self._dh(a)
 
     def _dh(self, a: np.ndarray) -> np.ndarray:
+        return self._h_dh(a)[1]
+
+    def _h_dh(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """h(a) and dh(a) sharing their intermediate terms (the simulation hot path)."""
         eps = self.eps
         p = a[..., :3]
         th = np.tanh(p @ self.W.T)
-        c3 = 1.5 * eps * np.cos(3.0 * (p @ _S.T))
+        sp = 3.0 * (p @ _S.T)
+        y = np.concatenate([p + 0.5 * eps * np.sin(sp), a[..., 3:] + eps * th], axis=-1)
         jy = np.zeros(a.shape[:-1] + (self.n, self.n))
-        jy[..., :3, :3] = np.eye(3) + c3[..., :, None] * _S
+        jy[..., :3, :3] = np.eye(3) + (1.5 * eps * np.cos(sp))[..., :, None] * _S
         jy[..., 3:, :3] = eps * (1.0 - th**2)[..., :, None] * self.W
-        jy[..., 3:, 3:] = np.eye(self.n_mesh)
-        return self.R @ jy
+        jy[..., 3:, 3:] = self._eye_mesh
+        return y @ self.R.T, self.R @ jy
 
     def d2h(self, q_aug: np.ndarray, v: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
         """Second derivative d2h[v, w] (default w = v), (..., 15) -> (..., 15); symmetric bilinear."""
@@ -460,8 +466,7 @@ class AugmentedPendulum:
                 )
             aa[k], aad[k] = a, ad
             if controller is not None:
-                j = self._dh(a)
-                q = self._h(a)
+                q, j = self._h_dh(a)
                 qd = j @ ad
                 qs[k], qds[k] = q, qd
                 tau = np.asarray(controller(k * dt, q, qd), dtype=np.float64)

@@ -1,0 +1,48 @@
+# rolnn: run `make help` for the targets. Every target sets up .venv on first use.
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+FULL ?=
+NB_FLAGS := $(if $(FULL),--full,)
+
+.DEFAULT_GOAL := help
+
+help: ## show this help
+	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
+	@echo "  FULL=1 with notebooks/book: paper-scale parameters instead of quick ones"
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	# torch first, pinned: the CPU wheel of this version lies on the machine (a bare 'torch' pulls CUDA)
+	$(BIN)/python -m pip install -q "torch==2.13.0"
+	$(BIN)/python -m pip install -q -e ".[dev,lab]"
+	@touch $(STAMP)
+
+venv: $(STAMP) ## create .venv and install rolnn with its extras (idempotent)
+
+test: $(STAMP) ## run the test suite (physics, data, notebooks)
+	$(BIN)/python -m pytest
+
+notebooks: $(STAMP) ## execute every notebook with papermill into book/executed (FULL=1: paper scale)
+	$(BIN)/python tools/run_notebooks.py $(NB_FLAGS)
+
+book: notebooks ## execute the notebooks, then build the book (warnings are errors) into book/_build/html
+	$(BIN)/jupyter-book build book --config _config.yml --toc $(CURDIR)/book/_toc.yml --path-output book -W -n --keep-going
+	@echo "open book/_build/html/index.html"
+
+lab: $(STAMP) ## open the notebooks in JupyterLab with the package installed
+	$(BIN)/jupyter lab notebooks/
+
+bench: $(STAMP) ## benchmarks: data generation and simulate overhead (writes results/bench_pendulum.json)
+	$(BIN)/python benchmarks/bench_pendulum.py
+
+lint: $(STAMP) ## ruff
+	$(BIN)/ruff check rolnn tests benchmarks tools
+
+clean: ## remove the built book and executed notebooks (keeps .venv and the data cache)
+	rm -rf book/_build book/executed
+
+.PHONY: help venv test notebooks book lab bench lint clean

@@ -1,0 +1,52 @@
+# Jupyter Book 1.x (Sphinx): builds offline. Source folder: book/ (see the Makefile).
+title: "rolnn: reduced-order control with learned Lagrangian latent dynamics"
+author: rolnn developers
+copyright: "2026"
+only_build_toc_files: true
+exclude_patterns: [_build, "**.ipynb_checkpoints"]
+
+execute:
+  # The book renders the notebooks as executed by papermill (make notebooks); it never runs them.
+  execute_notebooks: "off"
+
+parse:
+  myst_enable_extensions: [amsmath, colon_fence, deflist, dollarmath]
+
+html:
+  use_repository_button: false
+  use_issues_button: false
+  home_page_in_navbar: true
+
+sphinx:
+  config:
+    html_show_copyright: false
+    # progress bars (tqdm) go to stderr: keep them out of the rendered pages
+    nb_output_stderr: remove
+    suppress_warnings: ["mystnb.unknown_mime_type"]
+    mathjax3_config:
+      tex:
+        macros:
+          bm: ["\\boldsymbol{#1}", 1]
+          dbmq: "\\dot{\\boldsymbol q}"
+          ddbmq: "\\ddot{\\boldsymbol q}"
+          checkbmq: "\\check{\\boldsymbol q}"
+          dcheckbmq: "\\dot{\\check{\\boldsymbol q}}"
+          ddcheckbmq: "\\ddot{\\check{\\boldsymbol q}}"
+          bmqdes: "\\boldsymbol q_{\\text{d}}"
+          bmtau: "\\boldsymbol\\tau"
+          mathcalq: "\\mathcal Q"
+          checkmathcalq: "\\check{\\mathcal Q}"
+          tangentbundleq: "T\\mathcal Q"
+          rhoq: "\\rho_{\\mathcal Q}"
+          varphiq: "\\varphi_{\\mathcal Q}"
+          massmatrix: "\\boldsymbol M(\\boldsymbol q)"
+          checkbmM: "\\check{\\boldsymbol M}"
+          checkbmC: "\\check{\\boldsymbol C}"
+          checkbmD: "\\check{\\boldsymbol D}"
+          checkbmg: "\\check{\\boldsymbol g}"
+          Kp: "\\boldsymbol K_{\\text p}"
+          Kd: "\\boldsymbol K_{\\text d}"
+          checkKp: "\\check{\\boldsymbol K}_{\\text p}"
+          checkKd: "\\check{\\boldsymbol K}_{\\text d}"
+          SPDn: "\\mathcal S_{++}^{n}"
+          SPDd: "\\mathcal S_{++}^{d}"

@@ -1,0 +1,22 @@
+# Pages in the paper's order (DESIGN section 1). executed/ holds the notebooks run by papermill.
+format: jb-book
+root: intro
+parts:
+  - caption: Theory
+    chapters:
+      - file: geometry
+      - file: identities
+  - caption: The augmented pendulum
+    chapters:
+      - file: executed/01_augmented_pendulum
+      - file: learning
+      - file: regulation
+      - file: tracking
+      - file: iss
+  - caption: The underactuated puppet
+    chapters:
+      - file: puppet
+  - caption: Engineering
+    chapters:
+      - file: performance
+      - file: reproducibility

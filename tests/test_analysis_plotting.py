@@ -1,0 +1,43 @@
+"""Known answers for the analysis helpers; every plotting function returns a Figure."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from rolnn import plotting
+from rolnn.analysis import energy_balance, mesh_floor_rmse, pca_reconstruction_rmse
+from rolnn.config import DataSettings
+from rolnn.data import generate_dataset
+
+
+def test_pca_rmse_known_answer(rng):
+    basis = np.linalg.qr(rng.standard_normal((6, 2)))[0]
+    x = rng.standard_normal((500, 2)) @ basis.T + 3.0  # an affine plane in R^6
+    assert pca_reconstruction_rmse(x, 2) < 1e-12
+    noise = 1e-2 * rng.standard_normal((500, 6))
+    assert pca_reconstruction_rmse(x + noise, 2) == pytest.approx(1e-2 * np.sqrt(4 / 6), rel=0.15)
+
+
+def test_mesh_floor_is_zero_without_mesh_motion(pendulum, rng):
+    a = np.zeros((20, 15))
+    a[:, :3] = rng.uniform(-1, 1, (20, 3))
+    assert mesh_floor_rmse(pendulum, a) == 0.0
+    a[:, 3:] = 0.01
+    assert mesh_floor_rmse(pendulum, a) == pytest.approx(0.01 * np.sqrt(12 / 15), rel=1e-12)
+
+
+def test_plots_return_figures(pendulum, tmp_path):
+    ds = generate_dataset(DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=0.05),
+                          directory=tmp_path, progress=False, workers=1)
+    figs = [
+        plotting.plot_pendulum_sketch(pendulum),
+        plotting.plot_trajectory(ds.trajectory(0)),
+        plotting.plot_energy_balance({"run": energy_balance(pendulum, ds.trajectory(1))}),
+        plotting.plot_amplitudes(ds.kind, ds.q_aug),
+        plotting.plot_dataset(pendulum, ds.kind, ds.q_aug),
+    ]
+    assert all(isinstance(f, Figure) for f in figs)
+    path = plotting.save_figure(figs[0], "sketch", directory=tmp_path)
+    assert path.is_file() and path.stat().st_size > 10_000

@@ -1,0 +1,59 @@
+"""Notebooks: committed clean (no outputs, one `parameters` cell) and runnable under papermill."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9]*.ipynb"))
+
+
+def check_augmented_pendulum(r: dict) -> None:
+    assert r["quick"] is True
+    counts = ("n_unforced", "n_regulation", "n_tracking")
+    assert r["n_train_trajectories"] == sum(r["train_settings"][k] for k in counts)
+    assert 0 <= r["energy_defect_max"] < 1e-4  # simulator, model and coordinates agree on energy
+    assert r["mesh_peak_m"]["median"] < 0.1 < r["pend_peak_rad"]["median"]  # the mesh is the small part
+    assert r["pca_rmse"]["3"] > r["pca_rmse"]["6"] > r["pca_rmse"]["12"] > 0
+    assert r["pca3_over_floor"] > 1.0  # a linear 3-D reduction is worse than the ideal nonlinear one
+
+
+# results/<name>.json written by each notebook, and the sanity checks of its numbers
+RESULT_CHECKS = {"01_augmented_pendulum.ipynb": ("augmented_pendulum.json", check_augmented_pendulum)}
+
+
+def test_there_are_notebooks():
+    assert NOTEBOOKS, "no notebooks found under notebooks/"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_is_committed_clean(path):
+    nb = json.loads(path.read_text())
+    code = [c for c in nb["cells"] if c["cell_type"] == "code"]
+    with_output = [i for i, c in enumerate(code) if c.get("outputs") or c.get("execution_count") is not None]
+    assert not with_output, f"{path.name}: code cells {with_output} carry outputs; strip them before committing"
+    tagged = [c for c in code if "parameters" in c.get("metadata", {}).get("tags", [])]
+    assert len(tagged) == 1, f"{path.name}: needs exactly one code cell tagged 'parameters', found {len(tagged)}"
+    assert "quick" in "".join(tagged[0]["source"]), f"{path.name}: the parameters cell must define `quick`"
+    sources = "".join("".join(c["source"]) for c in code)
+    assert "sys.path" not in sources, f"{path.name}: import the installed package, do not patch sys.path"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_runs_under_papermill(path, tmp_path, monkeypatch):
+    """Smoke run in quick mode; results go to a temporary folder, not the repository."""
+    pm = pytest.importorskip("papermill")
+    monkeypatch.setenv("ROLNN_RESULTS", str(tmp_path / "results"))
+    monkeypatch.setenv("ROLNN_FIGURES", str(tmp_path / "figures"))
+    out = tmp_path / path.name
+    pm.execute_notebook(str(path), str(out), parameters={"quick": True}, cwd=str(path.parent),
+                        progress_bar=False, kernel_name="python3")
+    nb = json.loads(out.read_text())
+    errors = [o for c in nb["cells"] for o in c.get("outputs", []) if o.get("output_type") == "error"]
+    assert not errors
+    name, check = RESULT_CHECKS[path.name]
+    check(json.loads((tmp_path / "results" / name).read_text()))

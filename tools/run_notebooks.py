@@ -1,0 +1,52 @@
+"""Execute every notebook with papermill into book/executed/ (quick by default, --full for paper scale).
+
+The executed copies are what the book renders; the injected-parameters cell is tagged
+``remove-cell`` so that the book hides it. Any failing cell fails the run (non-zero exit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+import papermill as pm
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def hide_injected_parameters(path: Path) -> None:
+    nb = nbformat.read(path, as_version=4)
+    for cell in nb.cells:
+        tags = cell.get("metadata", {}).get("tags", [])
+        if "injected-parameters" in tags and "remove-cell" not in tags:
+            tags.append("remove-cell")
+    nbformat.write(nb, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--full", action="store_true", help="paper-scale parameters (the notebooks' defaults)")
+    ap.add_argument("--out", type=Path, default=ROOT / "book" / "executed")
+    ap.add_argument("notebooks", nargs="*", type=Path, help="default: notebooks/*.ipynb")
+    args = ap.parse_args(argv)
+    notebooks = args.notebooks or sorted((ROOT / "notebooks").glob("[0-9]*.ipynb"))
+    args.out.mkdir(parents=True, exist_ok=True)
+    params = {} if args.full else {"quick": True}
+    total = time.perf_counter()
+    for nb in notebooks:
+        t0 = time.perf_counter()
+        out = args.out / nb.name
+        print(f"[papermill] {nb.name} ({'full' if args.full else 'quick'}) ...", flush=True)
+        pm.execute_notebook(str(nb), str(out), parameters=params, cwd=str(nb.parent), progress_bar=False,
+                            kernel_name="python3")
+        hide_injected_parameters(out)
+        print(f"[papermill] {nb.name}: {time.perf_counter() - t0:.1f} s", flush=True)
+    print(f"[papermill] {len(notebooks)} notebooks in {time.perf_counter() - total:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

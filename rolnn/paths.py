@@ -22,9 +22,15 @@ def cache_dir() -> Path:
     return path
 
 
-def results_dir() -> Path:
-    """Key numbers of the experiments (``results/*.json``): ``$ROLNN_RESULTS`` or ``<root>/results``."""
+def results_dir(quick: bool = False) -> Path:
+    """Key numbers of the experiments: ``$ROLNN_RESULTS`` or ``<root>/results``.
+
+    Paper-scale runs write ``results/*.json`` (committed); quick runs write ``results/quick/*.json``
+    (git-ignored), so a quick build never overwrites the paper-scale numbers.
+    """
     path = Path(os.environ.get("ROLNN_RESULTS", project_root() / "results"))
+    if quick:
+        path = path / "quick"
     path.mkdir(parents=True, exist_ok=True)
     return path
 

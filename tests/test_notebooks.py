@@ -56,4 +56,4 @@ def test_notebook_runs_under_papermill(path, tmp_path, monkeypatch):
     errors = [o for c in nb["cells"] for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors
     name, check = RESULT_CHECKS[path.name]
-    check(json.loads((tmp_path / "results" / name).read_text()))
+    check(json.loads((tmp_path / "results" / "quick" / name).read_text()))

@@ -138,17 +138,19 @@ def test_set(quick: bool = False) -> DataSettings:
 
 
 # ----------------------------------------------------------------------------- gains
-# Gains used with the exact model to generate the controlled training data (the paper does not
-# give them): the tracking PD gains of App. datasets-models-pendulum.
-DATA_KP: tuple[float, ...] = (150.0, 100.0, 50.0) + (1.5,) * 12
-DATA_KD: tuple[float, ...] = (6.0, 2.0, 2.0) + (0.1,) * 12
-
 # Model-free PD baseline, regulation (App. datasets-models-pendulum).
 REG_PD_KP: tuple[float, ...] = (25.0, 15.0, 10.0) + (1.5,) * 12
 REG_PD_KD: tuple[float, ...] = (2.0, 1.5, 1.0) + (0.15,) * 12
 # Model-free PD baseline and hybrid controller, tracking.
 TRACK_PD_KP: tuple[float, ...] = (150.0, 100.0, 50.0) + (1.5,) * 12
 TRACK_PD_KD: tuple[float, ...] = (6.0, 2.0, 2.0) + (0.1,) * 12
+# Gains of the PD+ law with the exact model that generates the controlled training runs: the paper does
+# not give them; we use its PD gains of the same scenario (regulation runs: regulation gains,
+# sine-tracking runs: tracking gains), applied on the physical (augmented) DoFs.
+DATA_GAINS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
+    "regulation": (REG_PD_KP, REG_PD_KD),
+    "tracking": (TRACK_PD_KP, TRACK_PD_KD),
+}
 # Latent RO-LNN gains (for the control issue).
 REG_LATENT_KP: tuple[float, ...] = (400.0, 1800.0, 600.0)
 REG_LATENT_KD: tuple[float, ...] = (60.0, 270.0, 90.0)

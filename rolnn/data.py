@@ -24,14 +24,14 @@ import numpy as np
 from tqdm import tqdm
 
 from rolnn import __version__
-from rolnn.config import DATA_KD, DATA_KP, DataSettings, PendulumParams, SamplingRanges
+from rolnn.config import DATA_GAINS, DataSettings, PendulumParams, SamplingRanges
 from rolnn.control import AugmentedPDPlus
 from rolnn.paths import cache_dir
 from rolnn.references import ConstantReference, Reference, SineReference
 from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum import AugmentedPendulum
 
-DATA_FORMAT_VERSION = 1
+DATA_FORMAT_VERSION = 2
 KINDS = ("unforced", "regulation", "tracking")
 _ARRAYS = ("q", "qd", "qdd", "tau", "q_aug", "qd_aug")
 
@@ -111,10 +111,10 @@ def reference_for(spec: TrajectorySpec) -> Reference | None:
 
 
 def simulate_spec(system: AugmentedPendulum, spec: TrajectorySpec, duration: float, dt: float) -> Trajectory:
-    """Run one spec: PD+ with the exact model in augmented coordinates and the data gains
-    (config.DATA_KP/KD) for controlled runs."""
+    """Run one spec: PD+ with the exact model in augmented coordinates and the scenario's gains
+    (config.DATA_GAINS) for controlled runs."""
     ref = reference_for(spec)
-    ctrl = None if ref is None else AugmentedPDPlus(system, DATA_KP, DATA_KD, ref)
+    ctrl = None if ref is None else AugmentedPDPlus(system, *DATA_GAINS[spec.kind], ref)
     q0, qd0 = system.from_aug(spec.q0_aug, spec.qd0_aug)
     return system.simulate(q0, qd0, ctrl, duration=duration, dt=dt)
 
@@ -212,7 +212,7 @@ def generate_dataset(
         "hash": key,
         "settings": settings.to_dict(),
         "params": params.to_dict(),
-        "data_gains": {"Kp": list(DATA_KP), "Kd": list(DATA_KD)},
+        "data_gains": {k: {"Kp": list(kp), "Kd": list(kd)} for k, (kp, kd) in DATA_GAINS.items()},
         "rolnn_version": __version__,
         "format": DATA_FORMAT_VERSION,
         "generation_seconds": round(elapsed, 3),

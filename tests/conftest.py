@@ -2,8 +2,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from rolnn.systems import AugmentedPendulum
+
+# tiny problems gain nothing from threads, and oversubscribed OpenMP threads slow everything else down
+torch.set_num_threads(1)
 
 
 @pytest.fixture

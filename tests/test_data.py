@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from rolnn.config import DATA_KP, TRAIN_SET, DataSettings, PendulumParams, SamplingRanges
+from rolnn.config import DATA_GAINS, TRAIN_SET, DataSettings, PendulumParams, SamplingRanges
 from rolnn.data import cache_path, generate_dataset, plan, settings_hash
 
 SMALL = DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=0.2, seed=3)
@@ -26,7 +26,7 @@ def test_generation_is_deterministic_and_cached(tmp_path):
     assert time.perf_counter() - t0 < 1.0
     np.testing.assert_array_equal(cached.q, ds.q)
     assert cached.meta["hash"] == settings_hash(SMALL, PendulumParams())
-    assert cached.meta["data_gains"]["Kp"] == list(DATA_KP)
+    assert cached.meta["data_gains"]["regulation"]["Kp"] == list(DATA_GAINS["regulation"][0])
 
 
 def test_corrupt_cache_is_regenerated(tmp_path):

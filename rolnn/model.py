@@ -1,0 +1,252 @@
+"""The RO-LNN: biorthogonal autoencoder + latent geometric LNN (paper Sec. background_learning_ro_lnn).
+
+Batched torch tensors throughout: q, qd, tau (B, n); z, zd (B, d).
+Checkpoints are a state_dict of plain tensors (``<name>.pt``, loaded with ``weights_only=True``) and
+a JSON of the config (``<name>.json``); ``data/checkpoints/MANIFEST.json`` records their sha256.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from rolnn.autoencoder import BiorthogonalAutoencoder
+from rolnn.lagrangian import LatentLNN
+from rolnn.paths import project_root
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture of an RO-LNN (App. datasets-models-pendulum defaults)."""
+
+    dims: tuple[int, ...] = (15, 12, 6, 3)
+    hidden: tuple[int, ...] = (32, 32)
+    activation_t: float = math.pi / 10
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ModelConfig:
+        return cls(dims=tuple(d["dims"]), hidden=tuple(d["hidden"]), activation_t=float(d["activation_t"]),
+                   seed=int(d["seed"]))
+
+
+@dataclass
+class LossTerms:
+    """The terms of eq. loss_RO_LNN (each a mean over windows and horizon steps)."""
+
+    ae: torch.Tensor
+    lnn_latent: torch.Tensor
+    lnn_full: torch.Tensor
+    weight_decay: torch.Tensor
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def total(self) -> torch.Tensor:
+        return self.ae + self.lnn_latent + self.lnn_full + self.weight_decay
+
+    def as_floats(self) -> dict[str, float]:
+        return {"total": float(self.total.detach()), "ae": float(self.ae.detach()),
+                "lnn_latent": float(self.lnn_latent.detach()),
+                "lnn_full": float(self.lnn_full.detach()), "weight_decay": float(self.weight_decay.detach())}
+
+
+class ROLNN(nn.Module):
+    """RO-LNN = (rho, phi) biorthogonal AE + latent LNN."""
+
+    def __init__(self, autoencoder: BiorthogonalAutoencoder, lnn: LatentLNN, config: ModelConfig | None = None) -> None:
+        super().__init__()
+        if autoencoder.d != lnn.d:
+            raise ValueError(f"autoencoder latent dimension {autoencoder.d} != LNN dimension {lnn.d}")
+        self.ae = autoencoder
+        self.lnn = lnn
+        self.n, self.d = autoencoder.n, autoencoder.d
+        self.config = config or ModelConfig(dims=autoencoder.dims, hidden=lnn.hidden)
+
+    @classmethod
+    def from_config(cls, config: ModelConfig, dtype: torch.dtype = torch.float32) -> ROLNN:
+        ae = BiorthogonalAutoencoder(config.dims, t=config.activation_t, seed=config.seed, dtype=dtype)
+        lnn = LatentLNN(config.dims[-1], config.hidden, seed=config.seed).to(dtype)
+        return cls(ae, lnn, config)
+
+    # ------------------------------------------------------------------ maps
+    def encode(self, q: torch.Tensor) -> torch.Tensor:
+        """rho(q), (B, n) -> (B, d)."""
+        return self.ae.encode(q)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """phi(z), (B, d) -> (B, n)."""
+        return self.ae.decode(z)
+
+    def encoder_jacobian(self, q: torch.Tensor) -> torch.Tensor:
+        """d rho(q), (B, n) -> (B, d, n)."""
+        return self.ae.encoder_jacobian(q)
+
+    def decoder_jacobian(self, z: torch.Tensor) -> torch.Tensor:
+        """d phi(z), (B, d) -> (B, n, d)."""
+        return self.ae.decoder_jacobian(z)
+
+    def reduce(self, q: torch.Tensor, qd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """rho(q, qd) = (rho(q), d rho qd)."""
+        z, _, zd, _ = self.ae.encode_jet(q, qd, jacobian=False)
+        return z, zd
+
+    def lift(self, z: torch.Tensor, zd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """phi(z, zd) = (phi(z), d phi zd)."""
+        q, _, qd, _ = self.ae.decode_jet(z, zd, jacobian=False)
+        return q, qd
+
+    def project(self, q: torch.Tensor, qd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The lifted AE projection Pi_AE(q, qd) = phi(rho(q, qd))."""
+        return self.lift(*self.reduce(q, qd))
+
+    def latent_force(self, z: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """tau_check = d phi(z)^T tau (eq. pullback_dynamic_parameters), (B, d)."""
+        jac = self.decoder_jacobian(z)
+        return (jac.transpose(-1, -2) @ tau[..., None])[..., 0]
+
+    def latent_acceleration(self, z: torch.Tensor, zd: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+        """Latent dynamics under a full-order force tau (B, n), pulled back by d phi^T."""
+        tau_l = None if tau is None else self.latent_force(z, tau)
+        return self.lnn.acceleration(z, zd, tau_l)
+
+    # ------------------------------------------------------------------ rollouts
+    def rollout(self, z0: torch.Tensor, zd0: torch.Tensor, tau: torch.Tensor | None, dt: float,
+                steps: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """RK4 latent rollout from (z0, zd0); tau (B, H, n) held constant over each step (or None with ``steps``).
+
+        Returns z, zd of shape (B, H + 1, d), the initial state first."""
+        if tau is not None:
+            if tau.ndim != 3 or tau.shape[-1] != self.n:
+                raise ValueError(f"tau must have shape (batch, H, {self.n}), got {tuple(tau.shape)}")
+            steps = tau.shape[1]
+        if steps is None:
+            raise ValueError("give tau (B, H, n) or the number of steps")
+        zs, zds = [z0], [zd0]
+        z, zd = z0, zd0
+        for k in range(steps):
+            f = None if tau is None else tau[:, k]
+
+            def acc(zz: torch.Tensor, vv: torch.Tensor, f: torch.Tensor | None = f) -> torch.Tensor:
+                return self.latent_acceleration(zz, vv, f)
+
+            k1v, k1a = zd, acc(z, zd)
+            k2v, k2a = zd + 0.5 * dt * k1a, acc(z + 0.5 * dt * k1v, zd + 0.5 * dt * k1a)
+            k3v, k3a = zd + 0.5 * dt * k2a, acc(z + 0.5 * dt * k2v, zd + 0.5 * dt * k2a)
+            k4v, k4a = zd + dt * k3a, acc(z + dt * k3v, zd + dt * k3a)
+            z = z + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+            zd = zd + dt / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
+            zs.append(z)
+            zds.append(zd)
+        return torch.stack(zs, dim=1), torch.stack(zds, dim=1)
+
+    # ------------------------------------------------------------------ loss
+    def loss(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, dt: float,
+             weight_decay: float = 0.0) -> LossTerms:
+        """Eq. loss_RO_LNN on windows q, qd (B, H + 1, n), tau (B, H, n) (tau[:, j] acts on [t_j, t_j+1)).
+
+        l_AE: |q~ - q|^2 + |q~dot - qdot|^2 with (q~, q~dot) = Pi_AE(q, qd), over the H + 1 samples;
+        l_LNN,d: |zd_p(t_j) - d rho qd(t_j)|^2 and l_LNN,n: |d phi(z_p) zd_p - qd(t_j)|^2 for j = 1..H
+        with (z_p, zd_p) the RK4 latent rollout from rho(q(t_0), qd(t_0)); plus w |theta_LNN|^2."""
+        b, h1, n = q.shape
+        if n != self.n or qd.shape != q.shape or tau.shape != (b, h1 - 1, n):
+            raise ValueError(f"expected q, qd (B, H+1, {self.n}) and tau (B, H, {self.n}); got "
+                             f"{tuple(q.shape)}, {tuple(qd.shape)}, {tuple(tau.shape)}")
+        qf, qdf = q.reshape(-1, n), qd.reshape(-1, n)
+        z, zd = self.reduce(qf, qdf)
+        q_rec, qd_rec = self.lift(z, zd)
+        l_ae = ((q_rec - qf) ** 2).sum(-1).mean() + ((qd_rec - qdf) ** 2).sum(-1).mean()
+        z, zd = z.reshape(b, h1, self.d), zd.reshape(b, h1, self.d)
+        zp, zdp = self.rollout(z[:, 0], zd[:, 0], tau, dt)
+        l_lat = ((zdp[:, 1:] - zd[:, 1:]) ** 2).sum(-1).mean()
+        _, qdp = self.lift(zp[:, 1:].reshape(-1, self.d), zdp[:, 1:].reshape(-1, self.d))
+        l_full = ((qdp - qd[:, 1:].reshape(-1, n)) ** 2).sum(-1).mean()
+        wd = sum((p**2).sum() for p in self.lnn.parameters()) * weight_decay
+        with torch.no_grad():
+            pos = ((zp[:, 1:] - z[:, 1:]) ** 2).sum(-1).mean()
+        return LossTerms(l_ae, l_lat, l_full, torch.as_tensor(wd, dtype=q.dtype), {"latent_position": float(pos)})
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | Path, manifest: str | Path | None = None) -> Path:
+        """Write ``<path>.pt`` (plain tensors) and ``<path>.json`` (config); record the sha256 in
+        ``manifest`` (default: MANIFEST.json beside the file). Returns the .pt path."""
+        path = Path(path).with_suffix(".pt")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        state = {k: v.detach().clone().contiguous() for k, v in self.state_dict().items()}
+        torch.save(state, path)
+        path.with_suffix(".json").write_text(json.dumps({"config": self.config.to_dict(),
+                                                         "dtype": str(next(self.parameters()).dtype)}, indent=2))
+        record_in_manifest(path, manifest)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, manifest: str | Path | None = None, verify: bool = True,
+             dtype: torch.dtype = torch.float64) -> ROLNN:
+        """Load a checkpoint written by :meth:`save` (``weights_only=True``), checking its sha256
+        against the manifest (default: MANIFEST.json beside it) unless ``verify=False``."""
+        path = Path(path).with_suffix(".pt")
+        if not path.is_file():
+            raise FileNotFoundError(f"checkpoint {path} does not exist; train a model (rolnn.training) or "
+                                    "restore data/checkpoints from git")
+        if verify:
+            verify_checkpoint(path, manifest)
+        meta_path = path.with_suffix(".json")
+        try:
+            meta = json.loads(meta_path.read_text())
+            config = ModelConfig.from_dict(meta["config"])
+        except (OSError, KeyError, ValueError) as exc:
+            raise ValueError(f"checkpoint config {meta_path} is missing or unreadable ({exc})") from exc
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        model = cls.from_config(config, dtype=dtype)
+        model.load_state_dict({k: v.to(dtype) for k, v in state.items()})
+        return model
+
+
+def sha256_file(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _manifest_path(path: Path, manifest: str | Path | None) -> Path:
+    return Path(manifest) if manifest is not None else path.parent / "MANIFEST.json"
+
+
+def record_in_manifest(path: Path, manifest: str | Path | None = None) -> None:
+    mpath = _manifest_path(path, manifest)
+    entries = json.loads(mpath.read_text()) if mpath.is_file() else {}
+    rel = str(path.resolve().relative_to(mpath.parent.resolve()))
+    entries[rel] = sha256_file(path)
+    mpath.write_text(json.dumps(dict(sorted(entries.items())), indent=2) + "\n")
+
+
+def verify_checkpoint(path: Path, manifest: str | Path | None = None) -> None:
+    """Raise ValueError unless the file's sha256 matches its manifest entry."""
+    mpath = _manifest_path(path, manifest)
+    if not mpath.is_file():
+        raise ValueError(f"no manifest {mpath} to verify {path.name} against; pass verify=False to trust it")
+    entries = json.loads(mpath.read_text())
+    rel = str(path.resolve().relative_to(mpath.parent.resolve()))
+    if rel not in entries:
+        raise ValueError(f"{rel} is not listed in {mpath}; pass verify=False to trust it")
+    actual = sha256_file(path)
+    if actual != entries[rel]:
+        raise ValueError(f"checkpoint {path} is corrupted or was modified: sha256 {actual[:12]}... does not match "
+                         f"{entries[rel][:12]}... in {mpath.name}; restore it with `git checkout -- {path.name}` "
+                         "or retrain")
+
+
+def checkpoint_dir() -> Path:
+    return project_root() / "data" / "checkpoints"
+
+
+def load_pretrained(name: str = "pendulum", snapshot: str = "final", dtype: torch.dtype = torch.float64) -> ROLNN:
+    """The committed trained model: ``data/checkpoints/<name>/<snapshot>.pt`` (e.g. "final", "epoch_0100")."""
+    path = checkpoint_dir() / name / f"{snapshot}.pt"
+    return ROLNN.load(path, manifest=checkpoint_dir() / "MANIFEST.json", dtype=dtype)

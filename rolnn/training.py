@@ -1,0 +1,259 @@
+"""Training of the RO-LNN (App. datasets-models-pendulum): windows of H steps, RK4, Riemannian Adam.
+
+A run writes into ``out_dir``: ``checkpoint.pt`` (model, optimizer, epoch; every ``checkpoint_every``
+epochs, atomically), ``log.json`` (per-epoch loss terms), and model snapshots ``epoch_XXXX.pt`` at the
+epochs of the angle histogram plus ``final.pt``. ``resume=True`` continues from ``checkpoint.pt``:
+an interrupted run loses at most ``checkpoint_every`` epochs. Non-finite losses stop the run with an
+error and leave the last good checkpoint in place.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import geoopt
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from rolnn.config import DT
+from rolnn.data import Dataset
+from rolnn.model import ROLNN, ModelConfig
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """Paper settings (App. datasets-models-pendulum) where it gives them; ours otherwise (marked)."""
+
+    n_windows: int = 4000
+    horizon: int = 10
+    epochs: int = 2000
+    lr_ae: float = 1.5e-2
+    lr_lnn: float = 7e-4
+    batch_size: int = 500  # ours: the paper does not give it
+    weight_decay: float = 1e-5  # ours: w of eq. loss_RO_LNN, on the LNN parameters
+    checkpoint_every: int = 10
+    snapshots: tuple[int, ...] = (0, 10, 100, 500, 1000, 2000)
+    stabilize: int = 10  # project the biorthogonal weights back onto the manifold every N steps
+    seed: int = 0
+    dt: float = DT
+
+    def __post_init__(self) -> None:
+        for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"TrainSettings.{name} must be a positive int, got {v!r}")
+        for name in ("lr_ae", "lr_lnn", "dt"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"TrainSettings.{name} must be > 0, got {v}")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ValueError("TrainSettings.weight_decay must be >= 0")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Windows:
+    """Training windows: q, qd (W, H + 1, n), tau (W, H, n), and where they come from."""
+
+    q: torch.Tensor
+    qd: torch.Tensor
+    tau: torch.Tensor
+    source: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=int))
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+
+def make_windows(ds: Dataset, n_windows: int, horizon: int, seed: int = 0,
+                 dtype: torch.dtype = torch.float32) -> Windows:
+    """Sample ``n_windows`` windows of ``horizon`` steps uniformly from the runs of a data set."""
+    n_traj, k_len, _ = ds.q.shape
+    if horizon >= k_len:
+        raise ValueError(f"horizon {horizon} is not shorter than the runs ({k_len} samples)")
+    rng = np.random.default_rng(seed)
+    traj = rng.integers(0, n_traj, n_windows)
+    start = rng.integers(0, k_len - horizon, n_windows)
+    idx = start[:, None] + np.arange(horizon + 1)
+    rows = traj[:, None]
+    return Windows(q=torch.tensor(ds.q[rows, idx], dtype=dtype), qd=torch.tensor(ds.qd[rows, idx], dtype=dtype),
+                   tau=torch.tensor(ds.tau[rows, idx[:, :horizon]], dtype=dtype),
+                   source=np.stack([traj, start], axis=1))
+
+
+def make_optimizer(model: ROLNN, s: TrainSettings) -> geoopt.optim.RiemannianAdam:
+    """Riemannian Adam with two groups: the AE (biorthogonal weights and biases, lr 1.5e-2) and the LNN (7e-4)."""
+    return geoopt.optim.RiemannianAdam(
+        [{"params": list(model.ae.parameters()), "lr": s.lr_ae},
+         {"params": list(model.lnn.parameters()), "lr": s.lr_lnn}],
+        stabilize=s.stabilize,
+    )
+
+
+def _atomic_save(obj: object, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _write_log(out_dir: Path, log: list[dict], meta: dict) -> None:
+    tmp = out_dir / "log.json.tmp"
+    tmp.write_text(json.dumps({"meta": meta, "epochs": log}, indent=1))
+    os.replace(tmp, out_dir / "log.json")
+
+
+def evaluate(model: ROLNN, w: Windows, s: TrainSettings, batch: int = 1000) -> dict[str, float]:
+    """Mean loss terms over all windows (no gradient)."""
+    sums: dict[str, float] = {}
+    with torch.no_grad():
+        for i in range(0, len(w), batch):
+            terms = model.loss(w.q[i:i + batch], w.qd[i:i + batch], w.tau[i:i + batch], s.dt, s.weight_decay)
+            frac = min(batch, len(w) - i) / len(w)
+            for k, v in {**terms.as_floats(), **terms.extra}.items():
+                sums[k] = sums.get(k, 0.0) + frac * float(v)
+    return sums
+
+
+def train(
+    windows: Windows,
+    out_dir: str | Path,
+    settings: TrainSettings | None = None,
+    model_config: ModelConfig | None = None,
+    *,
+    resume: bool = True,
+    max_seconds: float | None = None,
+    manifest: str | Path | None = None,
+    progress: bool = True,
+) -> tuple[ROLNN, list[dict]]:
+    """Train (or continue training) an RO-LNN on ``windows``; returns the model and the epoch log.
+
+    ``max_seconds`` stops cleanly (after a checkpoint) once exceeded, for runs done in parts.
+    """
+    s = settings or TrainSettings()
+    cfg = model_config or ModelConfig(seed=s.seed)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / "checkpoint.pt"
+    torch.manual_seed(s.seed)
+    model = ROLNN.from_config(cfg)
+    opt = make_optimizer(model, s)
+    log: list[dict] = []
+    start_epoch = 0
+    meta = {"train_settings": s.to_dict(), "model_config": cfg.to_dict(), "n_windows": len(windows)}
+
+    if resume and ckpt_path.is_file():
+        try:
+            ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+            model.load_state_dict(ck["model"])
+            opt.load_state_dict(ck["optimizer"])
+            start_epoch = int(ck["epoch"])
+            log = [e for e in json.loads((out_dir / "log.json").read_text())["epochs"] if e["epoch"] <= start_epoch]
+        except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
+            raise ValueError(f"cannot resume from {ckpt_path} ({exc}); delete it to start afresh "
+                             "or restore it from git") from exc
+        if ck.get("meta", {}).get("train_settings", {}).get("n_windows") not in (None, s.n_windows):
+            raise ValueError(f"{ckpt_path} was made with other settings; use another out_dir or resume=False")
+
+    def checkpoint(epoch: int) -> None:
+        _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "meta": meta},
+                     ckpt_path)
+        _write_log(out_dir, log, meta)
+
+    def snapshot(epoch: int) -> None:
+        model.save(out_dir / f"epoch_{epoch:04d}.pt", manifest=manifest)
+
+    if start_epoch == 0:
+        if 0 in s.snapshots:
+            snapshot(0)
+        log.append({"epoch": 0, "seconds": 0.0, **evaluate(model, windows, s),
+                    "biorthogonality": model.ae.biorthogonality_error()})
+    t_start = time.perf_counter()
+    bar = tqdm(range(start_epoch, s.epochs), desc="RO-LNN training", disable=not progress, initial=start_epoch,
+               total=s.epochs)
+    last_ckpt = start_epoch
+    for epoch in bar:
+        t0 = time.perf_counter()
+        perm = np.random.default_rng([s.seed, epoch]).permutation(len(windows))
+        sums: dict[str, float] = {}
+        for i in range(0, len(windows), s.batch_size):
+            idx = torch.as_tensor(perm[i:i + s.batch_size])
+            try:
+                terms = model.loss(windows.q[idx], windows.qd[idx], windows.tau[idx], s.dt, s.weight_decay)
+                loss = terms.total
+                bad = None if torch.isfinite(loss) else str(terms.as_floats())
+            except FloatingPointError as exc:  # raised inside the dynamics (e.g. expm of NaN)
+                bad = str(exc)
+            if bad is not None:
+                raise FloatingPointError(
+                    f"non-finite loss at epoch {epoch + 1} ({bad}); the last good checkpoint "
+                    f"(epoch {last_ckpt}) is kept in {ckpt_path}. Lower the learning rates or check the data.")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            frac = len(idx) / len(windows)
+            for k, v in {**terms.as_floats(), **terms.extra}.items():
+                sums[k] = sums.get(k, 0.0) + frac * float(v)
+        done = epoch + 1
+        log.append({"epoch": done, "seconds": time.perf_counter() - t0, **sums,
+                    "biorthogonality": model.ae.biorthogonality_error()})
+        bar.set_postfix(loss=f"{sums['total']:.3g}")
+        if done in s.snapshots:
+            snapshot(done)
+        out_of_time = max_seconds is not None and time.perf_counter() - t_start > max_seconds
+        if done % s.checkpoint_every == 0 or done == s.epochs or out_of_time:
+            checkpoint(done)
+            last_ckpt = done
+        if out_of_time:
+            break
+    bar.close()
+    if log and log[-1]["epoch"] == s.epochs:
+        model.save(out_dir / "final.pt", manifest=manifest)
+        _write_log(out_dir, log, meta)
+    return model, log
+
+
+PENDULUM_RUN = "pendulum"
+
+
+def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,
+                   quick_data: bool = False, resume: bool = True, max_seconds: float | None = None,
+                   progress: bool = True) -> tuple[ROLNN, list[dict]]:
+    """The paper-scale training of App. datasets-models-pendulum on the training set of the foundation
+    (default output: the committed ``data/checkpoints/pendulum/``, manifest ``data/checkpoints/MANIFEST.json``)."""
+    from rolnn.config import train_set
+    from rolnn.data import generate_dataset
+    from rolnn.model import checkpoint_dir
+
+    s = settings or TrainSettings()
+    out = Path(out_dir) if out_dir is not None else checkpoint_dir() / PENDULUM_RUN
+    ds = generate_dataset(train_set(quick_data), progress=progress)
+    windows = make_windows(ds, s.n_windows, s.horizon, s.seed)
+    manifest = out.parent / "MANIFEST.json"
+    return train(windows, out, s, resume=resume, max_seconds=max_seconds, manifest=manifest, progress=progress)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Train the pendulum RO-LNN at paper scale (resumes by default).")
+    ap.add_argument("--max-minutes", type=float, default=None, help="stop cleanly after this long")
+    ap.add_argument("--epochs", type=int, default=TrainSettings.epochs)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    args = ap.parse_args(argv)
+    s = TrainSettings(epochs=args.epochs)
+    _, log = train_pendulum(args.out, s, resume=not args.fresh,
+                            max_seconds=None if args.max_minutes is None else 60 * args.max_minutes)
+    print(f"stopped at epoch {log[-1]['epoch']} of {s.epochs}: loss {log[-1]['total']:.4g}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,201 @@
+"""The RO-LNN: autoencoder projection properties, closed-form derivatives, latent Lagrangian structure,
+loss, checkpoints and training (resume, NaN handling)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+from torch.func import jacrev, jvp
+
+from rolnn.autoencoder import BiorthogonalAutoencoder, SmoothLeakyActivation
+from rolnn.lagrangian import LatentLNN
+from rolnn.model import ROLNN, ModelConfig, verify_checkpoint
+from rolnn.training import TrainSettings, Windows, train
+
+F64 = torch.float64
+
+
+@pytest.fixture
+def model() -> ROLNN:
+    return ROLNN.from_config(ModelConfig(seed=3), dtype=F64)
+
+
+@pytest.fixture
+def gen() -> torch.Generator:
+    return torch.Generator().manual_seed(11)
+
+
+def test_activation_is_invertible_with_paper_slopes():
+    act = SmoothLeakyActivation()
+    x = torch.linspace(-20, 20, 2001, dtype=F64)
+    torch.testing.assert_close(act.minus(act.plus(x)[0])[0], x, atol=1e-12, rtol=0)
+    t = math.pi / 10
+    slopes = sorted([float(act.plus(torch.tensor([-1e4], dtype=F64))[1]), float(act.plus(torch.tensor([1e4],
+                     dtype=F64))[1])])
+    assert slopes == pytest.approx(sorted([math.tan(math.pi / 4 - t), 1 / math.tan(math.pi / 4 - t)]), rel=1e-3)
+    with pytest.raises(ValueError, match="t must lie"):
+        SmoothLeakyActivation(1.0)
+
+
+def test_projection_properties(model, gen):
+    """Eq. projectionproperty: rho(phi(z)) = z and d rho(phi(z)) d phi(z) = I, to 1e-10."""
+    z = 2 * torch.randn(64, 3, generator=gen, dtype=F64)
+    q = model.decode(z)
+    torch.testing.assert_close(model.encode(q), z, atol=1e-10, rtol=0)
+    eye = torch.eye(3, dtype=F64).expand(64, 3, 3)
+    torch.testing.assert_close(model.encoder_jacobian(q) @ model.decoder_jacobian(z), eye, atol=1e-10, rtol=0)
+
+
+def test_closed_form_jacobians_match_autograd(model, gen):
+    q = torch.randn(4, 15, generator=gen, dtype=F64)
+    qd = torch.randn(4, 15, generator=gen, dtype=F64)
+    z = torch.randn(4, 3, generator=gen, dtype=F64)
+    zd = torch.randn(4, 3, generator=gen, dtype=F64)
+    for i in range(4):
+        j_enc = jacrev(lambda x: model.encode(x[None])[0])(q[i])
+        torch.testing.assert_close(model.encoder_jacobian(q[i:i + 1])[0], j_enc, atol=1e-12, rtol=0)
+        j_dec = jacrev(lambda x: model.decode(x[None])[0])(z[i])
+        torch.testing.assert_close(model.decoder_jacobian(z[i:i + 1])[0], j_dec, atol=1e-12, rtol=0)
+
+    def second(f, x, v):  # d2f(x)[v, v] by nested forward mode
+        return jvp(lambda y: jvp(f, (y,), (v,))[1], (x,), (v,))[1]
+
+    _, _, zd_cf, d2rho = model.ae.encode_jet(q, qd)
+    torch.testing.assert_close(d2rho, second(model.encode, q, qd), atol=1e-11, rtol=0)
+    torch.testing.assert_close(zd_cf, jvp(model.encode, (q,), (qd,))[1], atol=1e-12, rtol=0)
+    _, _, qd_cf, d2phi = model.ae.decode_jet(z, zd)
+    torch.testing.assert_close(d2phi, second(model.decode, z, zd), atol=1e-11, rtol=0)
+    torch.testing.assert_close(qd_cf, jvp(model.decode, (z,), (zd,))[1], atol=1e-12, rtol=0)
+
+
+def test_gradcheck_of_closed_form_terms(gen):
+    lnn = LatentLNN(2, hidden=(5,), seed=1).to(F64)
+    z = torch.randn(3, 2, generator=gen, dtype=F64, requires_grad=True)
+    zd = torch.randn(3, 2, generator=gen, dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b: lnn.acceleration(a, b), (z, zd))
+    ae = BiorthogonalAutoencoder((5, 3, 2), dtype=F64, seed=2)
+    q = torch.randn(3, 5, generator=gen, dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: ae.encoder_jacobian(x), (q,))
+
+
+def test_latent_lagrangian_structure(model, gen):
+    lnn = model.lnn
+    z = torch.randn(16, 3, generator=gen, dtype=F64)
+    zd = torch.randn(16, 3, generator=gen, dtype=F64)
+    for mat in (lnn.mass(z), lnn.damping(z)):
+        torch.testing.assert_close(mat, mat.transpose(-1, -2), atol=1e-12, rtol=0)
+        assert float(torch.linalg.eigvalsh(mat).min()) > 0
+    m, dm = lnn.mass_derivatives(z)
+    dm_ad = torch.stack([jacrev(lambda x: lnn.mass(x[None])[0])(z[i]) for i in range(16)])
+    torch.testing.assert_close(dm, dm_ad, atol=1e-11, rtol=1e-11)
+    c = lnn.coriolis(z, zd)
+    mdot = torch.einsum("bijk,bk->bij", dm, zd)
+    n = mdot - 2 * c
+    torch.testing.assert_close(n, -n.transpose(-1, -2), atol=1e-11, rtol=0)  # Mdot - 2C skew
+    torch.testing.assert_close((c @ zd[..., None])[..., 0], lnn.terms(z, zd)["Czd"], atol=1e-11, rtol=0)
+    g_ad = torch.stack([jacrev(lambda x: lnn.potential(x[None])[0])(z[i]) for i in range(16)])
+    torch.testing.assert_close(lnn.gravity(z), g_ad, atol=1e-12, rtol=0)
+
+
+def test_undamped_latent_energy_conserved_to_rk4_order(model, gen, monkeypatch):
+    """Unforced, undamped latent dynamics conserve energy; RK4's drift falls ~16x when dt halves."""
+    monkeypatch.setattr(model.lnn, "damping", lambda z: torch.zeros(z.shape[0], 3, 3, dtype=F64))
+    z0 = 0.5 * torch.randn(4, 3, generator=gen, dtype=F64)
+    zd0 = torch.randn(4, 3, generator=gen, dtype=F64)
+    drifts = []
+    for dt, steps in ((0.02, 25), (0.01, 50)):
+        z, zd = model.rollout(z0, zd0, None, dt, steps=steps)
+        e = model.lnn.energy(z.reshape(-1, 3), zd.reshape(-1, 3)).reshape(4, steps + 1)
+        drifts.append(float((e - e[:, :1]).abs().max()))
+        assert drifts[-1] < 1e-3 * float(e.abs().max())
+    assert drifts[0] / drifts[1] > 10  # fourth order: 2^4 = 16
+
+
+def test_latent_force_is_pullback(model, gen):
+    z = torch.randn(5, 3, generator=gen, dtype=F64)
+    tau = torch.randn(5, 15, generator=gen, dtype=F64)
+    j = model.decoder_jacobian(z)
+    torch.testing.assert_close(model.latent_force(z, tau), (j.transpose(1, 2) @ tau[..., None])[..., 0])
+
+
+def test_wrong_shapes_raise(model):
+    with pytest.raises(ValueError, match=r"q must have shape \(batch, 15\)"):
+        model.encode(torch.zeros(15, dtype=F64))
+    with pytest.raises(ValueError, match=r"z must have shape \(batch, 3\)"):
+        model.decode(torch.zeros(2, 4, dtype=F64))
+    with pytest.raises(ValueError, match="zd must be a tensor"):
+        model.lnn.coriolis(torch.zeros(2, 3, dtype=F64), torch.zeros(2, 2, dtype=F64))
+    with pytest.raises(ValueError, match="expected q, qd"):
+        model.loss(torch.zeros(2, 3, 15, dtype=F64), torch.zeros(2, 3, 15, dtype=F64),
+                   torch.zeros(2, 3, 15, dtype=F64), 1e-3)
+    with pytest.raises(ValueError, match="dims must be non-increasing"):
+        BiorthogonalAutoencoder((3, 6))
+
+
+def test_save_load_roundtrip_and_tamper_detection(model, gen, tmp_path):
+    path = model.save(tmp_path / "m.pt")
+    loaded = ROLNN.load(path)
+    q = torch.randn(3, 15, generator=gen, dtype=F64)
+    torch.testing.assert_close(loaded.encode(q), model.encode(q), atol=0, rtol=0)
+    z = loaded.encode(q)
+    torch.testing.assert_close(loaded.lnn.mass(z), model.lnn.mass(z), atol=0, rtol=0)
+    raw = bytearray(path.read_bytes())
+    raw[-100] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="corrupted or was modified"):
+        ROLNN.load(path)
+    with pytest.raises(ValueError, match="not listed"):
+        verify_checkpoint(tmp_path / "other.pt", tmp_path / "MANIFEST.json")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        ROLNN.load(tmp_path / "missing.pt")
+
+
+def _tiny_windows(gen: torch.Generator, n: int = 64) -> Windows:
+    """Windows of a known linear latent system seen through a fixed random embedding."""
+    t = torch.arange(6, dtype=torch.float32) * 1e-3
+    amp = torch.randn(n, 1, 3, generator=gen)
+    ph = torch.rand(n, 1, 3, generator=gen) * 6.28
+    zt = amp * torch.sin(3 * t[None, :, None] + ph)
+    zdt = 3 * amp * torch.cos(3 * t[None, :, None] + ph)
+    emb = torch.randn(3, 15, generator=gen) / 3
+    return Windows(q=zt @ emb, qd=zdt @ emb, tau=torch.zeros(n, 5, 15))
+
+
+def test_loss_decreases_on_a_tiny_problem(gen, tmp_path):
+    w = _tiny_windows(gen)
+    s = TrainSettings(n_windows=64, horizon=5, epochs=40, batch_size=32, snapshots=(), checkpoint_every=20)
+    _, log = train(w, tmp_path, s, resume=False, progress=False, manifest=tmp_path / "MANIFEST.json")
+    assert log[-1]["total"] < 0.5 * log[0]["total"]
+    assert all(math.isfinite(e["total"]) for e in log)
+    assert log[-1]["biorthogonality"] < 1e-5
+
+
+def test_training_resumes_exactly(gen, tmp_path):
+    w = _tiny_windows(gen)
+    s = TrainSettings(n_windows=64, horizon=5, epochs=4, batch_size=32, snapshots=(0, 4), checkpoint_every=1)
+    kw = {"progress": False}
+    _, full = train(w, tmp_path / "a", s, resume=False, manifest=tmp_path / "a" / "MANIFEST.json", **kw)
+    _, part = train(w, tmp_path / "b", s, resume=False, max_seconds=0.0, manifest=tmp_path / "b" / "MANIFEST.json",
+                    **kw)
+    assert part[-1]["epoch"] == 1  # stopped after one epoch, checkpointed
+    _, rest = train(w, tmp_path / "b", s, resume=True, manifest=tmp_path / "b" / "MANIFEST.json", **kw)
+    assert [e["epoch"] for e in rest] == [0, 1, 2, 3, 4]
+    assert rest[-1]["total"] == pytest.approx(full[-1]["total"], rel=1e-6)
+    assert (tmp_path / "b" / "final.pt").is_file() and (tmp_path / "b" / "epoch_0004.pt").is_file()
+    manifest = json.loads((tmp_path / "b" / "MANIFEST.json").read_text())
+    assert {"epoch_0000.pt", "epoch_0004.pt", "final.pt"} <= set(manifest)
+
+
+def test_nan_stops_training_and_keeps_checkpoint(gen, tmp_path):
+    w = _tiny_windows(gen)
+    s = TrainSettings(n_windows=64, horizon=5, epochs=3, batch_size=64, snapshots=(), checkpoint_every=1)
+    train(w, tmp_path, TrainSettings(**{**s.to_dict(), "epochs": 1}), resume=False, progress=False,
+          manifest=tmp_path / "MANIFEST.json")
+    before = (tmp_path / "checkpoint.pt").read_bytes()
+    w.q[0, 0, 0] = float("nan")
+    with pytest.raises(FloatingPointError, match=r"non-finite loss at epoch 2.*last good checkpoint \(epoch 1\)"):
+        train(w, tmp_path, s, resume=True, progress=False, manifest=tmp_path / "MANIFEST.json")
+    assert (tmp_path / "checkpoint.pt").read_bytes() == before

@@ -36,8 +36,12 @@ book: notebooks ## execute the notebooks, then build the book (warnings are erro
 lab: $(STAMP) ## open the notebooks in JupyterLab with the package installed
 	$(BIN)/jupyter lab notebooks/
 
-bench: $(STAMP) ## benchmarks: data generation and simulate overhead (writes results/bench_pendulum.json)
+bench: $(STAMP) ## benchmarks: data, simulation, training and derivative speed (writes results/bench_*.json)
 	$(BIN)/python benchmarks/bench_pendulum.py
+	$(BIN)/python benchmarks/bench_rolnn.py
+
+train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/pendulum (resumes; MINUTES=n to stop after n min)
+	$(BIN)/python -m rolnn.training $(if $(MINUTES),--max-minutes $(MINUTES),)
 
 lint: $(STAMP) ## ruff
 	$(BIN)/ruff check rolnn tests benchmarks tools
@@ -45,4 +49,4 @@ lint: $(STAMP) ## ruff
 clean: ## remove the built book and executed notebooks (keeps .venv and the data cache)
 	rm -rf book/_build book/executed
 
-.PHONY: help venv test notebooks book lab bench lint clean
+.PHONY: help venv test notebooks book lab bench train lint clean

@@ -9,7 +9,7 @@ parts:
   - caption: The augmented pendulum
     chapters:
       - file: executed/01_augmented_pendulum
-      - file: learning
+      - file: executed/02_learning
       - file: regulation
       - file: tracking
       - file: iss

@@ -1,8 +1,9 @@
-"""Analysis of runs and data: energy balance, amplitudes, linear reducibility."""
+"""Analysis of runs, data and learned models: energy balance, reducibility, Riemannian angles, rollouts."""
 
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from rolnn.systems.base import Trajectory
 
@@ -43,3 +44,61 @@ def mesh_floor_rmse(system: object, q_aug: np.ndarray) -> float:
     a0 = a.copy()
     a0[:, 3:] = 0.0
     return float(np.sqrt(np.mean((system.h(a) - system.h(a0)) ** 2)))
+
+
+# ----------------------------------------------------------------------------- learned models
+def _t(x: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x, dtype=np.float64))
+
+
+def projection_matrices(model: object, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """d rho(q) (N, d, n), d phi(rho(q)) (N, n, d) and P = d phi d rho (N, n, n) of a float64 RO-LNN."""
+    with torch.no_grad():
+        qt = _t(q).reshape(-1, model.n)
+        z, drho, _, _ = model.ae.encode_jet(qt)
+        dphi = model.decoder_jacobian(z)
+    drho, dphi = drho.numpy(), dphi.numpy()
+    return drho, dphi, dphi @ drho
+
+
+def riemannian_angles(model: object, system: object, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """Eq. riemannian_angle_between_image_and_nullspace with the system's true M(q): alpha (N,) in [0, pi/2]."""
+    from rolnn.geometry import riemannian_angle
+
+    q = np.asarray(q, dtype=float).reshape(-1, model.n)
+    qd = np.asarray(qd, dtype=float).reshape(-1, model.n)
+    _, _, p = projection_matrices(model, q)
+    return riemannian_angle(p, qd, system.mass_matrix(q))
+
+
+def reconstruction_rmse(model: object, q: np.ndarray, qd: np.ndarray) -> tuple[float, float]:
+    """RMSE per coordinate of the lifted AE projection Pi_AE(q, qd) against (q, qd)."""
+    with torch.no_grad():
+        qt, qdt = _t(q).reshape(-1, model.n), _t(qd).reshape(-1, model.n)
+        qr, qdr = model.project(qt, qdt)
+    return float(torch.sqrt(((qr - qt) ** 2).mean())), float(torch.sqrt(((qdr - qdt) ** 2).mean()))
+
+
+def rollout_errors(model: object, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: float, horizon: int,
+                   n_starts: int = 20, seed: int = 0) -> dict[str, np.ndarray | float]:
+    """Decoded latent RK4 rollouts over ``horizon`` steps from ``n_starts`` random states of runs
+    q, qd, tau (N, K, n), driven by the recorded forces. Returns the per-step RMSE of q and qd (H + 1,),
+    the values at the horizon, and one example (true and predicted q of the first start)."""
+    rng = np.random.default_rng(seed)
+    n_traj, k_len, n = q.shape
+    tr = rng.integers(0, n_traj, n_starts)
+    st = rng.integers(0, k_len - horizon, n_starts)
+    idx = st[:, None] + np.arange(horizon + 1)
+    q_true, qd_true = q[tr[:, None], idx], qd[tr[:, None], idx]
+    taus = _t(tau[tr[:, None], idx[:, :horizon]])
+    with torch.no_grad():
+        z0, zd0 = model.reduce(_t(q_true[:, 0]), _t(qd_true[:, 0]))
+        zs, zds = model.rollout(z0, zd0, taus, dt)
+        qp, qdp = model.lift(zs.reshape(-1, model.d), zds.reshape(-1, model.d))
+    qp = qp.numpy().reshape(n_starts, horizon + 1, n)
+    qdp = qdp.numpy().reshape(n_starts, horizon + 1, n)
+    rmse_q = np.sqrt(np.mean((qp - q_true) ** 2, axis=(0, 2)))
+    rmse_qd = np.sqrt(np.mean((qdp - qd_true) ** 2, axis=(0, 2)))
+    return {"rmse_q": rmse_q, "rmse_qd": rmse_qd, "final_rmse_q": float(rmse_q[-1]),
+            "final_rmse_qd": float(rmse_qd[-1]), "example_true": q_true[0], "example_pred": qp[0],
+            "t": np.arange(horizon + 1) * dt}

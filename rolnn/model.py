@@ -246,7 +246,19 @@ def checkpoint_dir() -> Path:
     return project_root() / "data" / "checkpoints"
 
 
+def available_snapshots(name: str = "pendulum") -> list[str]:
+    """Committed model snapshots of a run, e.g. ["epoch_0000", "epoch_0010", ..., "latest", "final"]."""
+    folder = checkpoint_dir() / name
+    return sorted(p.stem for p in folder.glob("*.pt") if p.stem != "checkpoint")
+
+
 def load_pretrained(name: str = "pendulum", snapshot: str = "final", dtype: torch.dtype = torch.float64) -> ROLNN:
-    """The committed trained model: ``data/checkpoints/<name>/<snapshot>.pt`` (e.g. "final", "epoch_0100")."""
+    """The committed trained model ``data/checkpoints/<name>/<snapshot>.pt`` (e.g. "final", "epoch_0100").
+
+    ``snapshot="best-available"`` gives "final" when the paper-scale training has finished and "latest"
+    (the last committed state of an unfinished run) otherwise."""
+    if snapshot == "best-available":
+        have = available_snapshots(name)
+        snapshot = "final" if "final" in have else "latest"
     path = checkpoint_dir() / name / f"{snapshot}.pt"
     return ROLNN.load(path, manifest=checkpoint_dir() / "MANIFEST.json", dtype=dtype)

@@ -188,3 +188,69 @@ def plot_dataset(system: object, kind: np.ndarray, q_aug: np.ndarray) -> Figure:
     fig.suptitle("end-effector paths of the data set")
     fig.tight_layout()
     return fig
+
+
+LOSS_TERMS = {"ae": r"$\ell_{AE}$", "lnn_latent": r"$\ell_{LNN,d}$", "lnn_full": r"$\ell_{LNN,n}$",
+              "weight_decay": r"$w\|\theta\|^2$", "total": "total"}
+
+
+def plot_loss_curves(log: list[dict]) -> Figure:
+    """Each term of eq. loss_RO_LNN against the epoch (log scale)."""
+    fig = Figure(figsize=(6.5, 3.8))
+    ax = fig.subplots()
+    epochs = np.array([e["epoch"] for e in log])
+    for key, label in LOSS_TERMS.items():
+        vals = np.array([e[key] for e in log])
+        ax.plot(epochs, vals, label=label, lw=2 if key == "total" else 1.2, color="k" if key == "total" else None)
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("loss (mean over windows)")
+    ax.set_title("training loss of the RO-LNN, eq. loss_RO_LNN")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_angle_histograms(angles: dict[int, np.ndarray]) -> Figure:
+    """Paper Fig. bd_pend:projection_vs_ns_angle_histogram: residual angle 90 deg - alpha per epoch."""
+    fig = Figure(figsize=(7, 3.8))
+    ax = fig.subplots()
+    res = {e: 90.0 - np.degrees(a) for e, a in angles.items()}
+    hi = max(float(np.percentile(np.concatenate(list(res.values())), 99.5)), 1.0)
+    bins = np.linspace(0.0, hi, 50)
+    cmap = _cmap(len(res))
+    for i, (epoch, r) in enumerate(sorted(res.items())):
+        ax.hist(r, bins=bins, histtype="step", lw=1.6, color=cmap[i],
+                label=f"epoch {epoch} (median {np.median(r):.2f} deg)")
+    ax.set_xlabel(r"residual angle $90^\circ - \alpha$ [deg]")
+    ax.set_ylabel("count")
+    ax.set_title(r"Riemannian angle between image and kernel of $P = d\varphi\, d\rho$")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _cmap(n: int) -> list:
+    from matplotlib import colormaps
+
+    return [colormaps["viridis"](x) for x in np.linspace(0.0, 0.9, max(n, 1))]
+
+
+def plot_rollout(t: np.ndarray, q_true: np.ndarray, q_pred: np.ndarray, title: str = "") -> Figure:
+    """Decoded latent rollout against the ground truth: the three pendulum-block and three mesh-block coordinates."""
+    fig = Figure(figsize=(10, 3.2))
+    ax = fig.subplots(1, 2)
+    for k in range(3):
+        ax[0].plot(t, q_true[:, k], color=PEND_COLORS[k], lw=1.5)
+        ax[0].plot(t, q_pred[:, k], color=PEND_COLORS[k], lw=1.2, ls="--")
+    for k in range(3, 6):
+        ax[1].plot(t, q_true[:, k], color=f"C{k}", lw=1.5)
+        ax[1].plot(t, q_pred[:, k], color=f"C{k}", lw=1.2, ls="--")
+    ax[0].set_title("observed pendulum coordinates (solid: truth, dashed: RO-LNN)")
+    ax[1].set_title("three observed mesh coordinates")
+    for a in ax:
+        a.set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig

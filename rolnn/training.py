@@ -164,6 +164,7 @@ def train(
     def checkpoint(epoch: int) -> None:
         _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "meta": meta},
                      ckpt_path)
+        model.save(out_dir / "latest.pt", manifest=manifest)  # the model alone, as of this checkpoint
         _write_log(out_dir, log, meta)
 
     def snapshot(epoch: int) -> None:
@@ -220,6 +221,16 @@ def train(
 
 
 PENDULUM_RUN = "pendulum"
+
+
+def export_latest(out_dir: str | Path, manifest: str | Path | None = None) -> Path:
+    """Write ``latest.pt`` (the model alone) from a run's ``checkpoint.pt``, recording it in the manifest."""
+    out_dir = Path(out_dir)
+    ck = torch.load(out_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
+    cfg = ModelConfig.from_dict(ck["meta"]["model_config"])
+    model = ROLNN.from_config(cfg)
+    model.load_state_dict(ck["model"])
+    return model.save(out_dir / "latest.pt", manifest=manifest)
 
 
 def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,

@@ -21,8 +21,22 @@ def check_augmented_pendulum(r: dict) -> None:
     assert r["pca3_over_floor"] > 1.0  # a linear 3-D reduction is worse than the ideal nonlinear one
 
 
+def check_training(r: dict) -> None:
+    assert 0 < r["epochs_reached"] <= r["epochs_planned"]
+    assert all(v >= 0 for v in r["final_loss"].values())
+    assert r["final_loss"]["total"] == pytest.approx(sum(v for k, v in r["final_loss"].items() if k != "total"))
+    assert 0 < r["test_reconstruction_rmse"]["q"] < 1.0
+    assert r["rollout_rmse_h10"]["q"] <= r["rollout_rmse_1s"]["q"]  # errors grow with the horizon
+    for s in r["residual_angle_deg"].values():
+        assert 0 <= s["q25_deg"] <= s["median_deg"] <= s["q75_deg"] <= 90
+    assert "0" in r["residual_angle_deg"]
+
+
 # results/<name>.json written by each notebook, and the sanity checks of its numbers
-RESULT_CHECKS = {"01_augmented_pendulum.ipynb": ("augmented_pendulum.json", check_augmented_pendulum)}
+RESULT_CHECKS = {
+    "01_augmented_pendulum.ipynb": ("augmented_pendulum.json", check_augmented_pendulum),
+    "02_learning.ipynb": ("training.json", check_training),
+}
 
 
 def test_there_are_notebooks():

@@ -39,6 +39,7 @@ lab: $(STAMP) ## open the notebooks in JupyterLab with the package installed
 bench: $(STAMP) ## benchmarks: data, simulation, training and derivative speed (writes results/bench_*.json)
 	$(BIN)/python benchmarks/bench_pendulum.py
 	$(BIN)/python benchmarks/bench_rolnn.py
+	$(BIN)/python benchmarks/bench_control.py
 
 train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/pendulum (resumes; MINUTES=n to stop after n min)
 	$(BIN)/python -m rolnn.training $(if $(MINUTES),--max-minutes $(MINUTES),)

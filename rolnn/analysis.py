@@ -48,7 +48,7 @@ def mesh_floor_rmse(system: object, q_aug: np.ndarray) -> float:
 
 # ----------------------------------------------------------------------------- learned models
 def _t(x: np.ndarray) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(x, dtype=np.float64))
+    return torch.tensor(np.asarray(x, dtype=np.float64))
 
 
 def projection_matrices(model: object, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

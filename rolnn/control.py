@@ -105,3 +105,138 @@ class AugmentedPDPlus:
         tau_aug = (s.mass_matrix_aug(a) @ add_d + (s.coriolis_aug(a, ad) + s.damping_aug(a)) @ ad_d
                    + s.gravity_aug(a) - self.Kp @ (a - a_d) - self.Kd @ (ad - ad_d))
         return np.linalg.solve(j.T, tau_aug)
+
+
+# ----------------------------------------------------------------------------- latent controllers
+class _LatentReference:
+    """The latent reference of an observed one: z_d = rho(q_d), zd_d = d rho qd_d,
+    zdd_d = d rho qdd_d + d2rho[qd_d, qd_d]; tabulated references are encoded once, in batch."""
+
+    def __init__(self, model: object, reference: Reference) -> None:
+        from rolnn.latent import encode_reference
+        from rolnn.references import TabulatedReference
+
+        self.model, self.reference = model, reference
+        self._encode = encode_reference
+        self.table = None
+        if isinstance(reference, TabulatedReference):
+            self.table = TabulatedReference(reference.dt, *encode_reference(model, reference.q, reference.qd,
+                                                                              reference.qdd))
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.table is not None:
+            return self.table(t)
+        q, qd, qdd = self.reference(t)
+        z, zd, zdd = self._encode(self.model, q[None], qd[None], qdd[None])
+        return z[0], zd[0], zdd[0]
+
+
+def _latent_backend(model: object, backend: str):
+    from rolnn.latent import FastLatent, TorchLatent
+
+    if backend == "fast":
+        return FastLatent(model)
+    if backend == "torch":
+        return TorchLatent(model)
+    raise ValueError(f"backend must be 'fast' or 'torch', got {backend!r}")
+
+
+class LatentPDPlus:
+    """RO-LNN PD+ law (eq. reduced_pd_ff_controllaw) lifted by the encoder pullback (eq. torque_reconstruction):
+
+        tau_c = M(z) zdd_d + (C(z, zd) + D(z)) zd_d + g(z) - Kp (z - z_d) - Kd (zd - zd_d),   tau = d rho(q)^T tau_c
+
+    with the learned latent M, C, D, g. ``backend="fast"`` (closed-form numpy, default) or ``"torch"``
+    (the reference implementation). Gains are latent (d, d)."""
+
+    def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
+                 latent: object | None = None, latent_reference: object | None = None) -> None:
+        self.n, self.d = model.n, model.d
+        if reference.n != self.n:
+            raise ValueError(f"reference has n = {reference.n}, the model n = {self.n}")
+        self.Kp = validate_gain(Kp, self.d, "Kp")
+        self.Kd = validate_gain(Kd, self.d, "Kd")
+        # ``latent(q, qd) -> LatentTerms`` and ``latent_reference(t) -> (z_d, zd_d, zdd_d)`` may be injected,
+        # e.g. an exact reduced model in the tests; by default both come from the learned RO-LNN.
+        self.latent = latent if latent is not None else _latent_backend(model, backend)
+        self.reference = reference
+        self.latent_reference = latent_reference if latent_reference is not None else _LatentReference(model, reference)
+
+    def latent_torque(self, t: float, q: np.ndarray, qd: np.ndarray, feedback: bool = True):
+        _check_state(q, qd, self.n, t)
+        lt = self.latent(q, qd)
+        z_d, zd_d, zdd_d = self.latent_reference(t)
+        if not all(np.isfinite(x).all() for x in (lt.M, lt.C, lt.D, lt.g, lt.drho, lt.zd)):
+            raise FloatingPointError(f"the latent model gave NaN/Inf terms at t = {t:.4f} s (z = {lt.z}): the "
+                                     "closed loop diverged far from the training data; lower the gains")
+        tau = lt.M @ zdd_d + (lt.C + lt.D) @ zd_d + lt.g
+        if feedback:
+            tau = tau - self.Kp @ (lt.z - z_d) - self.Kd @ (lt.zd - zd_d)
+        return tau, lt
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        tau, lt = self.latent_torque(t, q, qd)
+        return lt.drho.T @ tau
+
+
+class HybridLatentPD(LatentPDPlus):
+    """Eq. fom_pd_lat_ff_controllaw: the RO-LNN feedforward lifted by d rho^T plus a full-order PD,
+    tau = d rho(q)^T tau_FF - Kp (q - q_d) - Kd (qd - qd_d). Gains are full-order (n, n)."""
+
+    def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast") -> None:
+        n, d = model.n, model.d
+        super().__init__(model, np.eye(d), np.eye(d), reference, backend)
+        self.Kp = validate_gain(Kp, n, "Kp")
+        self.Kd = validate_gain(Kd, n, "Kd")
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        tau_ff, lt = self.latent_torque(t, q, qd, feedback=False)
+        q_d, qd_d, _ = self.reference(t)
+        return lt.drho.T @ tau_ff - self.Kp @ (q - q_d) - self.Kd @ (qd - qd_d)
+
+
+class LinearIntrusive:
+    """The paper's linear-intrusive baseline: latent coordinates are the 3 pendulum DoFs of q_aug, i.e. the
+    linear embedding phi(z) = (I_3 0)^T z in augmented coordinates, with the analytic 3-link model:
+
+        tau_p = M_p zdd_d + (C_p + D_p) zd_d + g_p - Kp (z - z_d) - Kd (zd - zd_d),   tau = dh^-T (tau_p, 0).
+
+    It needs h^-1 and the pendulum's exact model, i.e. full knowledge of the system: it is not deployable."""
+
+    def __init__(self, system: object, Kp: object, Kd: object, reference: Reference) -> None:
+        from rolnn.references import TabulatedReference
+
+        self.n, self.system = system.n, system
+        if reference.n != self.n:
+            raise ValueError(f"reference has n = {reference.n}, the system n = {self.n}")
+        self.Kp = validate_gain(Kp, 3, "Kp")
+        self.Kd = validate_gain(Kd, 3, "Kd")
+        self.reference = reference
+        self.table = None
+        if isinstance(reference, TabulatedReference):
+            self.table = TabulatedReference(reference.dt, *self._aug_reference(reference.q, reference.qd,
+                                                                                reference.qdd))
+
+    def _aug_reference(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray):
+        s = self.system
+        a = s.h_inv(q)
+        j = s.dh(a)
+        ad = np.linalg.solve(j, qd[..., None])[..., 0]
+        add = np.linalg.solve(j, (qdd - s.d2h(a, ad))[..., None])[..., 0]
+        return a[..., :3], ad[..., :3], add[..., :3]
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        _check_state(q, qd, self.n, t)
+        s = self.system
+        z_d, zd_d, zdd_d = self.table(t) if self.table is not None else self._aug_reference(*self.reference(t))
+        a = s.h_inv(q)
+        j = s.dh(a)
+        ad = np.linalg.solve(j, qd)
+        z, zd = a[:3], ad[:3]
+        m = s.mass_matrix_aug(a)[:3, :3]
+        c = s.coriolis_aug(a, ad)[:3, :3]
+        d = s.damping_aug(a)[:3, :3]
+        tau_p = m @ zdd_d + (c + d) @ zd_d + s.gravity_aug(a)[:3] - self.Kp @ (z - z_d) - self.Kd @ (zd - zd_d)
+        tau_aug = np.zeros(self.n)
+        tau_aug[:3] = tau_p
+        return np.linalg.solve(j.T, tau_aug)

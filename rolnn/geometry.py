@@ -210,13 +210,12 @@ def expm_frechet(s: torch.Tensor, e: torch.Tensor) -> tuple[torch.Tensor, torch.
 
 
 def _divided_difference_exp(lam: np.ndarray) -> np.ndarray:
-    """F_ij = (e^li - e^lj) / (li - lj), = e^li on the diagonal; via expm1, accurate for li ~ lj."""
-    li, lj = lam[..., :, None], lam[..., None, :]
-    diff = li - lj
-    small = np.abs(diff) < 1e-12
-    safe = np.where(small, 1.0, diff)
-    f = np.exp(lj) * np.expm1(diff) / safe
-    return np.where(small, np.exp(0.5 * (li + lj)), f)
+    """F_ij = (e^li - e^lj) / (li - lj), = e^li on the diagonal, computed as e^lj expm1(x) / x with
+    x = li - lj (series 1 + x/2 + x^2/6 for |x| < 1e-5): accurate when eigenvalues nearly coincide."""
+    x = lam[..., :, None] - lam[..., None, :]
+    small = np.abs(x) < 1e-5
+    phi = np.where(small, 1.0 + x * (0.5 + x / 6.0), np.expm1(x) / np.where(small, 1.0, x))
+    return np.exp(lam)[..., None, :] * phi
 
 
 def expm_frechet_dk(s: np.ndarray, e: np.ndarray) -> np.ndarray:

@@ -74,3 +74,102 @@ class ObservedReference:
         a, ad, add = self.aug_reference(t)
         j = self.system.dh(a)
         return self.system.h(a), j @ ad, j @ add + self.system.d2h(a, ad)
+
+
+class TabulatedReference:
+    """A reference given on a time grid t_k = k dt: q, qd, qdd (T, n); t is rounded to the nearest sample
+    (controllers run at the same 1 kHz grid) and held at the last sample beyond the end."""
+
+    def __init__(self, dt: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        self.q = np.asarray(q, dtype=float)
+        self.qd = np.asarray(qd, dtype=float)
+        self.qdd = np.asarray(qdd, dtype=float)
+        if self.q.ndim != 2 or self.q.shape != self.qd.shape or self.q.shape != self.qdd.shape:
+            raise ValueError(f"q, qd, qdd must share a shape (T, n), got {self.q.shape}, {self.qd.shape}, "
+                             f"{self.qdd.shape}")
+        if not np.all(np.isfinite(self.q)) or not np.all(np.isfinite(self.qd)) or not np.all(np.isfinite(self.qdd)):
+            raise ValueError("tabulated reference contains NaN or Inf")
+        self.dt = float(dt)
+        self.n = self.q.shape[1]
+        self.t = np.arange(self.q.shape[0]) * self.dt
+
+    def index(self, t: float) -> int:
+        return min(max(int(round(t / self.dt)), 0), self.q.shape[0] - 1)
+
+    def __call__(self, t: float) -> RefSample:
+        k = self.index(t)
+        return self.q[k], self.qd[k], self.qdd[k]
+
+    @classmethod
+    def sample(cls, ref: Reference, dt: float, n_steps: int) -> TabulatedReference:
+        """Tabulate any reference on the grid."""
+        vals = [ref(k * dt) for k in range(n_steps)]
+        return cls(dt, *(np.stack([v[i] for v in vals]) for i in range(3)))
+
+
+def circle(t: np.ndarray, centre: np.ndarray, radius: float, frequency: float) -> tuple[np.ndarray, ...]:
+    """Task-space circle x(t) = c + r (cos wt, sin wt) with w = 2 pi f, and its derivatives, each (T, 2)."""
+    w = 2 * np.pi * frequency
+    c, s = np.cos(w * t), np.sin(w * t)
+    x = np.asarray(centre, dtype=float) + radius * np.stack([c, s], axis=-1)
+    xd = radius * w * np.stack([-s, c], axis=-1)
+    xdd = -(w**2) * radius * np.stack([c, s], axis=-1)
+    return x, xd, xdd
+
+
+def dls_ik(system: object, x_target: np.ndarray, q_init: np.ndarray, damping: float = 1e-3, tol: float = 1e-9,
+           max_iter: int = 200) -> np.ndarray:
+    """Damped least-squares IK of the pendulum tip: q <- q + J^T (J J^T + lambda^2 I)^-1 (x_d - x(q)), (3,)."""
+    q = np.array(q_init, dtype=float)
+    for _ in range(max_iter):
+        err = x_target - system.end_effector(q)
+        if np.linalg.norm(err) < tol:
+            break
+        j = system.end_effector_jacobian(q)
+        q = q + j.T @ np.linalg.solve(j @ j.T + damping**2 * np.eye(2), err)
+    return q
+
+
+def task_space_to_joints(system: object, x: np.ndarray, xd: np.ndarray, xdd: np.ndarray, q_init: np.ndarray,
+                         dt_grid: float | None = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint-space pendulum reference from a task-space one (App. datasets-models-pendulum): positions by
+    damped least-squares IK warm-started along the path, qd = J^+ xd, and qdd = d/dt (J^+ xd), which is the
+    paper's J^+ (xdd - Jdot qd) plus a null-space term: for our redundant 3-link arm the paper's formula alone
+    is not the derivative of qd (measured: 5 % of the peak acceleration). (T, 3) each."""
+    n_steps = x.shape[0]
+    q = np.empty((n_steps, 3))
+    qd = np.empty((n_steps, 3))
+    qdd = np.empty((n_steps, 3))
+    qk = np.asarray(q_init, dtype=float)
+    for k in range(n_steps):
+        if k > 0:  # warm start along the min-norm motion, so that the positions integrate qd = J^+ xd
+            dt = dt_grid if dt_grid is not None else 1.0
+            qk = q[k - 1] + dt * qd[k - 1] + 0.5 * dt**2 * qdd[k - 1]
+        qk = dls_ik(system, x[k], qk)
+        j = system.end_effector_jacobian(qk)
+        gram_inv = np.linalg.inv(j @ j.T)
+        jp = j.T @ gram_inv
+        q[k] = qk
+        qd[k] = jp @ xd[k]
+        jd = system.end_effector_jacobian_dot(qk, qd[k])
+        # d/dt J^+ = Jd^T G^-1 - J^+ (Jd J^T + J Jd^T) G^-1 with G = J J^T; then qdd = J^+ xdd + (d/dt J^+) xd
+        # equals the paper's J^+ (xdd - Jd qd) plus the null-space term that makes qdd = d/dt qd exactly
+        jp_dot = jd.T @ gram_inv - jp @ (jd @ j.T + j @ jd.T) @ gram_inv
+        qdd[k] = jp @ xdd[k] + jp_dot @ xd[k]
+    return q, qd, qdd
+
+
+def sine_block(t: np.ndarray, amplitude: np.ndarray, frequency: np.ndarray, phase: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-coordinate sines A sin(2 pi f t + phi) on a time grid and their derivatives, (T, m) each."""
+    w = 2 * np.pi * np.asarray(frequency)
+    arg = np.outer(t, w) + phase
+    return amplitude * np.sin(arg), amplitude * w * np.cos(arg), -amplitude * w**2 * np.sin(arg)
+
+
+def observed_from_aug(system: object, a: np.ndarray, ad: np.ndarray, add: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Map a tabulated augmented reference to observed coordinates: h, dh ad, dh add + d2h[ad, ad]."""
+    j = system.dh(a)
+    qd = (j @ ad[..., None])[..., 0]
+    return system.h(a), qd, (j @ add[..., None])[..., 0] + system.d2h(a, ad)

@@ -420,6 +420,15 @@ class AugmentedPendulum:
         j_abs = np.stack([self.link_lengths * np.cos(theta), self.link_lengths * np.sin(theta)], axis=-2)
         return j_abs @ _T
 
+    def end_effector_jacobian_dot(self, q_pend: np.ndarray, qd_pend: np.ndarray) -> np.ndarray:
+        """Time derivative of the tip Jacobian along qd_pend, (..., 3) x 2 -> (..., 2, 3)."""
+        qp = as_state(q_pend, 3, "q_pend")
+        qdp = as_state(qd_pend, 3, "qd_pend")
+        theta, thetad = qp @ _T.T, qdp @ _T.T
+        l_ = self.link_lengths
+        jd_abs = np.stack([-l_ * np.sin(theta) * thetad, l_ * np.cos(theta) * thetad], axis=-2)
+        return jd_abs @ _T
+
     # ------------------------------------------------------------------ simulation
     def simulate(
         self,

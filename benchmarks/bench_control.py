@@ -1,0 +1,83 @@
+"""Benchmark of the controllers (not a timed test): p50 / p99 latency of one control step of PD, PDPlus,
+LatentPDPlus (torch reference and closed-form fast path) and HybridLatentPD, next to one mj_step of the
+same model, as ratios; with ``--experiments`` also the wall time of the full regulation and tracking
+experiments. Writes ``results/bench_control.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import mujoco
+import numpy as np
+import torch
+
+from rolnn import config
+from rolnn.control import PD, HybridLatentPD, LatentPDPlus, LinearIntrusive, PDPlus
+from rolnn.model import load_pretrained
+from rolnn.paths import results_dir
+from rolnn.references import TabulatedReference
+from rolnn.systems import AugmentedPendulum
+
+
+def latency(fn, n: int = 3000) -> tuple[float, float]:
+    for _ in range(50):
+        fn()
+    ts = np.empty(n)
+    for i in range(n):
+        t0 = time.perf_counter()
+        fn()
+        ts[i] = time.perf_counter() - t0
+    return float(np.percentile(ts, 50) * 1e6), float(np.percentile(ts, 99) * 1e6)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--experiments", action="store_true", help="also time the full experiments")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    system = AugmentedPendulum()
+    model = load_pretrained("pendulum", "best-available")
+    rng = np.random.default_rng(0)
+    n = 100
+    q_ref = system.h(np.r_[rng.uniform(-1, 1, 3), rng.uniform(-0.01, 0.01, 12)])
+    ref = TabulatedReference(config.DT, np.tile(q_ref, (n, 1)), np.zeros((n, 15)), np.zeros((n, 15)))
+    q = system.h(np.r_[0.3, -0.2, 0.1, np.full(12, 0.004)])
+    qd = rng.standard_normal(15) * 0.1
+    g = config.TRACK_PD_KP, config.TRACK_PD_KD
+    ctrls = {
+        "PD": PD(*g, ref),
+        "PDPlus (exact model)": PDPlus(system, *g, ref),
+        "LinearIntrusive": LinearIntrusive(system, g[0][:3], g[1][:3], ref),
+        "LatentPDPlus (torch reference)": LatentPDPlus(model, config.TRACK_LATENT_KP, config.TRACK_LATENT_KD, ref,
+                                                       backend="torch"),
+        "LatentPDPlus (fast path)": LatentPDPlus(model, config.TRACK_LATENT_KP, config.TRACK_LATENT_KD, ref),
+        "HybridLatentPD (fast path)": HybridLatentPD(model, *g, ref),
+    }
+    d = mujoco.MjData(system.mj_model)
+    d.qpos[:] = system.h_inv(q)
+    p50_step, p99_step = latency(lambda: mujoco.mj_step(system.mj_model, d))
+    out = {"mj_step_us": {"p50": p50_step, "p99": p99_step}, "controllers": {}}
+    print(f"{'one mj_step (RK4, 15 DoF)':34s} p50 {p50_step:8.1f} us  p99 {p99_step:8.1f} us")
+    for name, c in ctrls.items():
+        n_rep = 300 if "torch" in name else 3000
+        p50, p99 = latency(lambda c=c: c(0.01, q, qd), n_rep)
+        out["controllers"][name] = {"p50_us": p50, "p99_us": p99, "p50_over_mj_step": p50 / p50_step}
+        print(f"{name:34s} p50 {p50:8.1f} us  p99 {p99:8.1f} us  ({p50 / p50_step:5.1f}x mj_step)")
+    if args.experiments:
+        from rolnn.experiments import run_regulation, run_tracking
+
+        t0 = time.perf_counter()
+        run_regulation(progress=False)
+        out["regulation_seconds"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        run_tracking(progress=False)
+        out["tracking_seconds"] = time.perf_counter() - t0
+        print(f"full regulation experiment {out['regulation_seconds']:.1f} s, tracking {out['tracking_seconds']:.1f} s")
+    (results_dir() / "bench_control.json").write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

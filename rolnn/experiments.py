@@ -1,0 +1,257 @@
+"""The pendulum experiments of paper Sec. experiments:pendulum: regulation and task-space tracking.
+
+Each run returns an :class:`ExperimentResult` with ``t`` (T,), ``errors[name]`` (n_trials, T) of
+||q - q_d||, ``latent_errors[name]`` of ||rho(q) - rho(q_d)||, ``manifold_errors[name]`` of
+||phi(rho(q)) - phi(rho(q_d))|| (the error on the learned submanifold), and the trajectories.
+A controller whose closed loop diverges is recorded with NaN errors and listed in ``diverged``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from rolnn import config
+from rolnn.control import PD, HybridLatentPD, LatentPDPlus, LinearIntrusive
+from rolnn.references import (
+    SineReference,
+    TabulatedReference,
+    circle,
+    observed_from_aug,
+    sine_block,
+    task_space_to_joints,
+)
+from rolnn.systems import AugmentedPendulum, Trajectory
+
+REGULATION_CONTROLLERS = ("rolnn", "linear_intrusive", "pd")
+TRACKING_CONTROLLERS = ("rolnn", "hybrid", "linear_intrusive", "pd")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Gains of one experiment (App. datasets-models-pendulum), all diagonals."""
+
+    latent_kp: tuple[float, ...]
+    latent_kd: tuple[float, ...]
+    pd_kp: tuple[float, ...]
+    pd_kd: tuple[float, ...]
+
+    @property
+    def intrusive_kp(self) -> tuple[float, ...]:
+        return self.pd_kp[:3]
+
+    @property
+    def intrusive_kd(self) -> tuple[float, ...]:
+        return self.pd_kd[:3]
+
+
+REGULATION_GAINS = Gains(config.REG_LATENT_KP, config.REG_LATENT_KD, config.REG_PD_KP, config.REG_PD_KD)
+TRACKING_GAINS = Gains(config.TRACK_LATENT_KP, config.TRACK_LATENT_KD, config.TRACK_PD_KP, config.TRACK_PD_KD)
+
+
+@dataclass
+class ExperimentResult:
+    t: np.ndarray
+    errors: dict[str, np.ndarray]
+    latent_errors: dict[str, np.ndarray]
+    manifold_errors: dict[str, np.ndarray]
+    trajectories: dict[str, list[Trajectory | None]]
+    references: list[TabulatedReference]
+    diverged: dict[str, list[int]] = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+
+
+def make_controller(name: str, reference: TabulatedReference, gains: Gains, model: object,
+                    system: AugmentedPendulum, backend: str = "fast"):
+    if name == "rolnn":
+        return LatentPDPlus(model, gains.latent_kp, gains.latent_kd, reference, backend=backend)
+    if name == "hybrid":
+        return HybridLatentPD(model, gains.pd_kp, gains.pd_kd, reference, backend=backend)
+    if name == "linear_intrusive":
+        return LinearIntrusive(system, gains.intrusive_kp, gains.intrusive_kd, reference)
+    if name == "pd":
+        return PD(gains.pd_kp, gains.pd_kd, reference)
+    raise ValueError(f"unknown controller {name!r}; choose from rolnn, hybrid, linear_intrusive, pd")
+
+
+def _latent_and_manifold(model: object, q: np.ndarray, q_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    with torch.no_grad():
+        zt = model.encode(torch.tensor(q, dtype=torch.float64))
+        zdt = model.encode(torch.tensor(q_d, dtype=torch.float64))
+        lat = torch.linalg.norm(zt - zdt, dim=-1)
+        man = torch.linalg.norm(model.decode(zt) - model.decode(zdt), dim=-1)
+    return lat.numpy(), man.numpy()
+
+
+def _run(problems: list[tuple[np.ndarray, np.ndarray, TabulatedReference]], controllers: tuple[str, ...],
+         gains: Gains, model: object, system: AugmentedPendulum, duration: float, progress: bool,
+         settings: dict) -> ExperimentResult:
+    unknown = [c for c in controllers if c not in TRACKING_CONTROLLERS]
+    if unknown:
+        raise ValueError(f"unknown controllers {unknown}; choose from {TRACKING_CONTROLLERS}")
+    n_steps = int(round(duration / config.DT))
+    t = np.arange(n_steps) * config.DT
+    res = ExperimentResult(t=t, errors={}, latent_errors={}, manifold_errors={}, trajectories={},
+                           references=[p[2] for p in problems], settings=settings)
+    for name in controllers:
+        errs, lats, mans, trajs, bad = [], [], [], [], []
+        t0 = time.perf_counter()
+        for i, (q0, qd0, ref) in enumerate(tqdm(problems, desc=name, disable=not progress, leave=False)):
+            ctrl = make_controller(name, ref, gains, model, system)
+            try:
+                traj = system.simulate(q0, qd0, ctrl, duration=duration)
+            except (FloatingPointError, ValueError) as exc:
+                if not any(key in str(exc) for key in ("NaN", "diverged", "must return a finite")):
+                    raise
+                bad.append(i)
+                nan = np.full(n_steps, np.nan)
+                errs.append(nan)
+                lats.append(nan)
+                mans.append(nan)
+                trajs.append(None)
+                continue
+            q_d = ref.q[:n_steps]
+            errs.append(np.linalg.norm(traj.q - q_d, axis=1))
+            lat, man = _latent_and_manifold(model, traj.q, q_d)
+            lats.append(lat)
+            mans.append(man)
+            trajs.append(traj)
+        res.errors[name] = np.stack(errs)
+        res.latent_errors[name] = np.stack(lats)
+        res.manifold_errors[name] = np.stack(mans)
+        res.trajectories[name] = trajs
+        res.diverged[name] = bad
+        res.seconds[name] = time.perf_counter() - t0
+    return res
+
+
+def regulation_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum
+                        ) -> list[tuple[np.ndarray, np.ndarray, TabulatedReference]]:
+    """Sec. experiments:pendulum: q0 ~ U(-pi/2, pi/2), q_d ~ U(-pi, pi) on the pendulum, q0 ~ U(-0.01, 0.01),
+    q_d ~ U(-0.015, 0.015) on the mesh (augmented coordinates), at rest."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n_trials):
+        a0 = np.concatenate([rng.uniform(-np.pi / 2, np.pi / 2, 3), rng.uniform(-0.01, 0.01, 12)])
+        a_d = np.concatenate([rng.uniform(-np.pi, np.pi, 3), rng.uniform(-0.015, 0.015, 12)])
+        q_d = np.broadcast_to(system.h(a_d), (n_steps, 15))
+        zero = np.zeros((n_steps, 15))
+        out.append((system.h(a0), np.zeros(15), TabulatedReference(config.DT, q_d, zero, zero)))
+    return out
+
+
+def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = None,
+                   controllers: tuple[str, ...] = REGULATION_CONTROLLERS, quick: bool = False,
+                   model: object | None = None, gains: Gains = REGULATION_GAINS,
+                   progress: bool = True) -> ExperimentResult:
+    """Regulation to random set points (paper Fig. bd_pend:regulation_errors_median_over_time)."""
+    from rolnn.model import load_pretrained
+
+    if n_trials < 1:
+        raise ValueError(f"n_trials must be >= 1, got {n_trials}")
+    duration = duration if duration is not None else (1.5 if quick else 5.0)
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be > 0, got {duration}")
+    system = AugmentedPendulum()
+    model = model if model is not None else load_pretrained("pendulum", "best-available")
+    problems = regulation_problems(n_trials, seed, int(round(duration / config.DT)), system)
+    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "gains": gains.__dict__}
+    return _run(problems, controllers, gains, model, system, duration, progress, settings)
+
+
+def sample_circle(rng: np.random.Generator, reach: float, margin: float = 0.97
+                  ) -> tuple[np.ndarray, float, float]:
+    """Circle centre x in [0.5, 1] m, z in [-1, 1] m, radius in [0.25, 0.8] m, 0.5-3 Hz, resampled until it
+    lies inside the workspace (|centre| + r <= margin * reach; the paper's ranges reach beyond our arm)."""
+    for _ in range(10_000):
+        centre = np.array([rng.uniform(0.5, 1.0), rng.uniform(-1.0, 1.0)])
+        radius = rng.uniform(0.25, 0.8)
+        freq = rng.uniform(0.5, 3.0)
+        if np.linalg.norm(centre) + radius <= margin * reach and np.linalg.norm(centre) - radius >= 0.2:
+            return centre, radius, freq
+    raise RuntimeError("could not sample a reachable circle")
+
+
+def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum
+                      ) -> tuple[list[tuple[np.ndarray, np.ndarray, TabulatedReference]], list[dict]]:
+    """Task-space circles for the pendulum tip (IK to joint space) and random sines on the mesh, in
+    augmented coordinates, mapped to observed ones; each run starts on its reference."""
+    rng = np.random.default_rng(seed)
+    r = config.SamplingRanges()
+    t = np.arange(n_steps) * config.DT
+    reach = float(np.sum(system.link_lengths))
+    out, circles = [], []
+    for _ in range(n_trials):
+        centre, radius, freq = sample_circle(rng, reach)
+        x, xd, xdd = circle(t, centre, radius, freq)
+        p, pd, pdd = task_space_to_joints(system, x, xd, xdd, q_init=np.array([1.0, 0.3, 0.3]))
+        amp = rng.uniform(*r.sine_amp_ms, 12)
+        f = rng.uniform(*r.sine_freq_ms, 12)
+        q0_ms = rng.uniform(-r.q_ms0, r.q_ms0, 12)
+        phase = SineReference.through(q0_ms, amp, f).phase
+        m, md, mdd = sine_block(t, amp, f, phase)
+        a, ad, add = np.hstack([p, m]), np.hstack([pd, md]), np.hstack([pdd, mdd])
+        q, qd, qdd = observed_from_aug(system, a, ad, add)
+        ref = TabulatedReference(config.DT, q, qd, qdd)
+        out.append((q[0].copy(), qd[0].copy(), ref))
+        circles.append({"centre": centre.tolist(), "radius": radius, "frequency": freq, "task_path": x})
+    return out, circles
+
+
+def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = None,
+                 controllers: tuple[str, ...] = TRACKING_CONTROLLERS, projected: bool = False, quick: bool = False,
+                 model: object | None = None, gains: Gains = TRACKING_GAINS, progress: bool = True) -> ExperimentResult:
+    """Tracking of task-space circles (paper Figs. bd_pend:tracking_errors_median_over_time and following).
+
+    ``projected=True`` tracks the reference projected onto the learned submanifold, phi(rho(q_d))."""
+    from rolnn.model import load_pretrained
+
+    if n_trials < 1:
+        raise ValueError(f"n_trials must be >= 1, got {n_trials}")
+    duration = duration if duration is not None else (1.5 if quick else 5.0)
+    system = AugmentedPendulum()
+    model = model if model is not None else load_pretrained("pendulum", "best-available")
+    n_steps = int(round(duration / config.DT))
+    problems, circles = tracking_problems(n_trials, seed, n_steps, system)
+    if projected:
+        problems = [(q0, qd0, project_reference(model, ref)) for q0, qd0, ref in problems]
+    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "projected": projected,
+                "gains": gains.__dict__}
+    res = _run(problems, controllers, gains, model, system, duration, progress, settings)
+    res.extra["circles"] = circles
+    return res
+
+
+def project_reference(model: object, ref: TabulatedReference) -> TabulatedReference:
+    """The reference projected onto the learned submanifold:
+    (phi(rho(q_d)), d phi zd_d, d phi zdd_d + d2phi[zd_d, zd_d])."""
+    from rolnn.latent import encode_reference
+
+    z, zd, zdd = encode_reference(model, ref.q, ref.qd, ref.qdd)
+    with torch.no_grad():
+        zt, zdt, zddt = (torch.as_tensor(x, dtype=torch.float64) for x in (z, zd, zdd))
+        q, dphi, qd, d2 = model.ae.decode_jet(zt, zdt)
+        qdd = (dphi @ zddt[..., None])[..., 0] + d2
+    return TabulatedReference(ref.dt, q.numpy(), qd.numpy(), qdd.numpy())
+
+
+def error_statistics(errors: np.ndarray, t: np.ndarray, final_window: float = 0.5) -> dict[str, float]:
+    """Median and quartiles over trials of the final error (mean over the last ``final_window`` s) and of
+    the time-averaged error; NaN rows (diverged runs) count as infinitely bad."""
+    final = np.nanmean(errors[:, t >= t[-1] - final_window + 1e-12], axis=1)
+    avg = np.nanmean(errors, axis=1)
+    bad = ~np.isfinite(errors).all(axis=1)
+    final[bad], avg[bad] = np.inf, np.inf
+
+    def q(x: np.ndarray) -> dict[str, float]:
+        pct = np.percentile(x, [25, 50, 75], method="nearest")  # no interpolation between inf (diverged) rows
+        return {"median": float(pct[1]), "q25": float(pct[0]), "q75": float(pct[2])}
+
+    return {"final": q(final), "time_average": q(avg), "n_diverged": int(bad.sum())}

@@ -1,0 +1,142 @@
+"""Latent quantities of a trained RO-LNN for control, in float64: a torch reference implementation and a
+closed-form numpy fast path for one state (the 1 kHz control step), which tests hold equal to 1e-10.
+
+Both return, at an observed state (q, qd): z = rho(q), d rho(q) (d, n), zd = d rho qd, and the learned
+latent M(z), C(z, zd) (Christoffel), D(z), g(z).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from rolnn.geometry import _divided_difference_exp, _sym_index
+
+
+@dataclass
+class LatentTerms:
+    z: np.ndarray
+    drho: np.ndarray
+    zd: np.ndarray
+    M: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    g: np.ndarray
+
+
+class TorchLatent:
+    """Reference implementation through the torch model (float64)."""
+
+    def __init__(self, model: object) -> None:
+        self.model = model.to(torch.float64)
+        self.n, self.d = model.n, model.d
+
+    def __call__(self, q: np.ndarray, qd: np.ndarray) -> LatentTerms:
+        with torch.no_grad():
+            qt = torch.as_tensor(q, dtype=torch.float64)[None]
+            qdt = torch.as_tensor(qd, dtype=torch.float64)[None]
+            z, drho, zd, _ = self.model.ae.encode_jet(qt, qdt)
+            lnn = self.model.lnn
+            m, dm = lnn.mass_derivatives(z)
+            cor = 0.5 * (torch.einsum("bijk,bk->bij", dm, zd) + torch.einsum("bikj,bk->bij", dm, zd)
+                         - torch.einsum("bjki,bk->bij", dm, zd))
+            out = LatentTerms(z[0].numpy(), drho[0].numpy(), zd[0].numpy(), m[0].numpy(), cor[0].numpy(),
+                              lnn.damping(z)[0].numpy(), lnn.gravity(z)[0].numpy())
+        return out
+
+
+def _softplus(a: np.ndarray) -> np.ndarray:
+    return np.logaddexp(0.0, a)
+
+
+def _block_diag(*mats: np.ndarray) -> np.ndarray:
+    rows, cols = sum(m.shape[0] for m in mats), sum(m.shape[1] for m in mats)
+    out = np.zeros((rows, cols))
+    r = c = 0
+    for m in mats:
+        out[r:r + m.shape[0], c:c + m.shape[1]] = m
+        r, c = r + m.shape[0], c + m.shape[1]
+    return out
+
+
+class FastLatent:
+    """Closed-form numpy evaluation for one state: layer-by-layer encoder Jacobian; the mass, damping and
+    potential networks stacked into one block-diagonal MLP whose Jacobian gives dS_M/dz and g = dV/dz at
+    once; the SPD exponential and its derivatives by eigen-decomposition and Daleckii-Krein."""
+
+    def __init__(self, model: object) -> None:
+        ae, lnn = model.ae, model.lnn
+        self.n, self.d = model.n, model.d
+        act = ae.act
+        self._act = (act.a, act.c, act.alpha, act.beta, act.shift)
+        with torch.no_grad():
+            self.layers = [(w[1].double().numpy().T.copy(), b.double().numpy().copy())
+                           for w, b in zip(ae.weights, ae.biases, strict=True)]
+            nets = [lnn.mass_net, lnn.damping_net, lnn.potential_net]
+            n_layers = len(nets[0].layers)
+            self.mlp = []
+            for i in range(n_layers):
+                ws = [net.layers[i].weight.double().numpy() for net in nets]
+                bs = [net.layers[i].bias.double().numpy() for net in nets]
+                w = np.concatenate(ws, axis=0) if i == 0 else _block_diag(*ws)
+                self.mlp.append((w, np.concatenate(bs)))
+        p = self.d * (self.d + 1) // 2
+        self._split = (p, 2 * p)
+        self.sym_idx = _sym_index(self.d).numpy()
+
+    def _encode(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, c, alpha, beta, shift = self._act
+        x, jac = q, None
+        for psi_t, b in self.layers:
+            u = psi_t @ (x - b)
+            w = alpha * u + beta
+            r = np.sqrt(w * w + 2 * a)
+            x = (c / a) * u + shift - r / a
+            dy = c / a - alpha * w / (a * r)
+            jac = dy[:, None] * (psi_t if jac is None else psi_t @ jac)
+        return x, jac
+
+    def _nets(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        h, jac = z, None
+        for w, b in self.mlp[:-1]:
+            a = w @ h + b
+            h = _softplus(a)
+            jac = (1.0 / (1.0 + np.exp(-a)))[:, None] * (w if jac is None else w @ jac)
+        w, b = self.mlp[-1]
+        return w @ h + b, w @ jac
+
+    def __call__(self, q: np.ndarray, qd: np.ndarray) -> LatentTerms:
+        with np.errstate(over="ignore", invalid="ignore"):  # far outside the data: non-finite terms, reported
+            return self._terms(q, qd)                         # by the controller that uses them
+
+    def _terms(self, q: np.ndarray, qd: np.ndarray) -> LatentTerms:
+        z, drho = self._encode(q)
+        zd = drho @ qd
+        out, jac = self._nets(z)
+        p1, p2 = self._split
+        idx = self.sym_idx
+        s, sd = out[:p1][idx], out[p1:p2][idx]
+        ds = np.moveaxis(jac[:p1][idx], -1, 0)  # (d, d, d): ds[k] = dS/dz_k
+        lam, u = np.linalg.eigh(s)
+        m = (u * np.exp(lam)) @ u.T
+        dm = u @ (_divided_difference_exp(lam) * (u.T @ ds @ u)) @ u.T  # dm[k] = dM/dz_k
+        t = dm @ zd  # t[k, i] = sum_j dM_ij/dz_k zd_j
+        cor = 0.5 * (np.tensordot(zd, dm, 1) + t.T - t)
+        lam_d, u_d = np.linalg.eigh(sd)
+        damp = (u_d * np.exp(lam_d)) @ u_d.T
+        return LatentTerms(z, drho, zd, m, cor, damp, jac[p2])
+
+
+def encode_reference(model: object, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Latent reference (Sec. method_part1_control): z_d = rho(q_d), zd_d = d rho qd_d,
+    zdd_d = d rho qdd_d + d2rho[qd_d, qd_d]; batched (T, n) -> (T, d) each."""
+    with torch.no_grad():
+        qt = torch.tensor(np.asarray(q), dtype=torch.float64).reshape(-1, model.n)
+        qdt = torch.tensor(np.asarray(qd), dtype=torch.float64).reshape(-1, model.n)
+        qddt = torch.tensor(np.asarray(qdd), dtype=torch.float64).reshape(-1, model.n)
+        z, drho, zd, d2 = model.to(torch.float64).ae.encode_jet(qt, qdt)
+        zdd = (drho @ qddt[..., None])[..., 0] + d2
+    return z.numpy(), zd.numpy(), zdd.numpy()

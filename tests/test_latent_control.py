@@ -1,0 +1,164 @@
+"""Latent control: the RO-LNN PD+ law and its lift, references, IK, the fast path, and experiments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rolnn.control import HybridLatentPD, LatentPDPlus, LinearIntrusive
+from rolnn.latent import FastLatent, LatentTerms, TorchLatent, encode_reference
+from rolnn.model import ROLNN, ModelConfig
+from rolnn.references import (
+    TabulatedReference,
+    circle,
+    dls_ik,
+    observed_from_aug,
+    sine_block,
+    task_space_to_joints,
+)
+
+
+@pytest.fixture(scope="module")
+def model() -> ROLNN:
+    return ROLNN.from_config(ModelConfig(seed=5), dtype=torch.float64)
+
+
+class ExactPendulumLatent:
+    """An exact reduced model: z = the pendulum DoFs of h^-1(q) (a linear reduction in augmented coordinates,
+    d rho = [I 0] dh^-1) with the analytic 3-link model as latent M, C, D, g."""
+
+    def __init__(self, system) -> None:
+        self.s = system
+
+    def __call__(self, q, qd) -> LatentTerms:
+        s = self.s
+        a = s.h_inv(q)
+        jinv = np.linalg.inv(s.dh(a))
+        ad = jinv @ qd
+        return LatentTerms(a[:3], jinv[:3], ad[:3], s.mass_matrix_aug(a)[:3, :3], s.coriolis_aug(a, ad)[:3, :3],
+                           s.damping_aug(a)[:3, :3], s.gravity_aug(a)[:3])
+
+
+def test_latent_pd_plus_with_exact_model_regulates(pendulum):
+    a_d = np.r_[0.8, -0.4, 0.3, np.zeros(12)]
+    n = 4000
+    ref = TabulatedReference(1e-3, np.broadcast_to(pendulum.h(a_d), (n, 15)), np.zeros((n, 15)), np.zeros((n, 15)))
+    exact = ExactPendulumLatent(pendulum)
+
+    def latent_ref(t):
+        return a_d[:3], np.zeros(3), np.zeros(3)
+
+    ctrl = LatentPDPlus(ROLNN.from_config(ModelConfig(), dtype=torch.float64), (100.0, 100.0, 100.0),
+                        (20.0, 20.0, 20.0), ref, latent=exact, latent_reference=latent_ref)
+    traj = pendulum.simulate(pendulum.h(np.zeros(15)), np.zeros(15), ctrl, duration=4.0)
+    latent_err = np.linalg.norm(traj.q_aug[:, :3] - a_d[:3], axis=1)
+    assert latent_err[0] > 0.5
+    assert latent_err[-1] < 1e-3
+    assert np.linalg.norm(traj.q[-1] - ref.q[-1]) < 1e-3  # the mesh, at rest, is not disturbed by the lift
+    # the same law as the linear-intrusive baseline
+    li = LinearIntrusive(pendulum, (100.0, 100.0, 100.0), (20.0, 20.0, 20.0), ref)
+    q, qd = traj.q[500], traj.qd[500]
+    np.testing.assert_allclose(ctrl(0.5, q, qd), li(0.5, q, qd), atol=1e-9)
+
+
+def test_reference_encoding_matches_finite_differences(model, pendulum, rng):
+    t = np.arange(400) * 1e-3
+    amp, freq = rng.uniform(0.2, 0.6, 15), rng.uniform(0.3, 1.0, 15)
+    a, ad, add = sine_block(t, amp * np.r_[np.ones(3), 0.02 * np.ones(12)], freq, rng.uniform(0, 6, 15))
+    q, qd, qdd = observed_from_aug(pendulum, a, ad, add)
+    z, zd, zdd = encode_reference(model, q, qd, qdd)
+    dt = 1e-3
+    np.testing.assert_allclose((z[2:] - z[:-2]) / (2 * dt), zd[1:-1], atol=1e-4 * np.abs(zd).max())
+    np.testing.assert_allclose((zd[2:] - zd[:-2]) / (2 * dt), zdd[1:-1], atol=1e-3 * np.abs(zdd).max())
+
+
+def test_lift_preserves_power_on_the_submanifold(model, rng):
+    """tau_lifted . qd = tau_latent . zd when qd = d phi zd (rho o phi = id makes d rho d phi = I)."""
+    with torch.no_grad():
+        z = torch.as_tensor(rng.standard_normal((5, 3)))
+        zd = rng.standard_normal((5, 3))
+        q = model.decode(z).numpy()
+        dphi = model.decoder_jacobian(z).numpy()
+    fast = FastLatent(model)
+    for i in range(5):
+        qd = dphi[i] @ zd[i]
+        lt = fast(q[i], qd)
+        np.testing.assert_allclose(lt.zd, zd[i], atol=1e-10)
+        tau_l = rng.standard_normal(3)
+        assert (lt.drho.T @ tau_l) @ qd == pytest.approx(tau_l @ zd[i], rel=1e-10)
+
+
+def test_fast_path_equals_reference(model, rng):
+    fast, ref = FastLatent(model), TorchLatent(model)
+    for _ in range(10):
+        q, qd = rng.standard_normal(15), 2 * rng.standard_normal(15)
+        a, b = fast(q, qd), ref(q, qd)
+        for name in ("z", "drho", "zd", "M", "C", "D", "g"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-10 * max(1.0, np.abs(getattr(b,
+                                       name)).max()), err_msg=name)
+    refq = TabulatedReference(1e-3, rng.standard_normal((5, 15)), rng.standard_normal((5, 15)),
+                              rng.standard_normal((5, 15)))
+    c_fast = LatentPDPlus(model, (4.0, 5.0, 6.0), (1.0, 1.0, 1.0), refq, backend="fast")
+    c_ref = LatentPDPlus(model, (4.0, 5.0, 6.0), (1.0, 1.0, 1.0), refq, backend="torch")
+    h_fast = HybridLatentPD(model, np.ones(15), np.ones(15), refq)
+    q, qd = rng.standard_normal(15), rng.standard_normal(15)
+    np.testing.assert_allclose(c_fast(0.002, q, qd), c_ref(0.002, q, qd), atol=1e-10)
+    tau_ff = c_fast.latent_torque(0.002, q, qd, feedback=False)[0]
+    lt = c_fast.latent(q, qd)
+    np.testing.assert_allclose(h_fast(0.002, q, qd), lt.drho.T @ tau_ff - (q - refq.q[2]) - (qd - refq.qd[2]),
+                               atol=1e-10)
+
+
+def test_ik_reaches_the_circle(pendulum):
+    t = np.arange(300) * 1e-3
+    x, xd, xdd = circle(t, np.array([0.8, -0.5]), 0.4, 1.0)
+    q, qd, qdd = task_space_to_joints(pendulum, x, xd, xdd, q_init=np.array([1.0, 0.3, 0.3]))
+    assert np.abs(pendulum.end_effector(q) - x).max() < 1e-6
+    jac = pendulum.end_effector_jacobian(q)
+    np.testing.assert_allclose((jac @ qd[..., None])[..., 0], xd, atol=1e-9)
+    # a consistent reference: positions, velocities and accelerations are derivatives of each other
+    np.testing.assert_allclose((q[2:] - q[:-2]) / 2e-3, qd[1:-1], atol=1e-5 * np.abs(qd).max())
+    np.testing.assert_allclose((qd[2:] - qd[:-2]) / 2e-3, qdd[1:-1], atol=1e-4 * np.abs(qdd).max())
+    # and the task-space acceleration is the paper's: J qdd = xdd - Jdot qd
+    jdot = pendulum.end_effector_jacobian_dot(q, qd)
+    np.testing.assert_allclose((jac @ qdd[..., None])[..., 0], xdd - (jdot @ qd[..., None])[..., 0], atol=1e-8)
+    # the Jacobian derivative
+    jd = pendulum.end_effector_jacobian_dot(q[100], qd[100])
+    np.testing.assert_allclose(jd, (jac[101] - jac[99]) / 2e-3, atol=1e-3)
+    q_far = dls_ik(pendulum, np.array([10.0, 0.0]), np.zeros(3))  # unreachable: best effort, no blow-up
+    assert np.all(np.isfinite(q_far))
+
+
+def test_latent_controller_input_checks(model):
+    ref = TabulatedReference(1e-3, np.zeros((3, 15)), np.zeros((3, 15)), np.zeros((3, 15)))
+    with pytest.raises(ValueError, match=r"gain Kp must have shape \(3,\)"):
+        LatentPDPlus(model, np.ones(15), np.ones(3), ref)
+    with pytest.raises(ValueError, match="positive definite"):
+        LatentPDPlus(model, np.ones(3), -np.ones(3), ref)
+    with pytest.raises(ValueError, match="backend"):
+        LatentPDPlus(model, np.ones(3), np.ones(3), ref, backend="gpu")
+    ctrl = LatentPDPlus(model, np.ones(3), np.ones(3), ref)
+    with pytest.raises(ValueError, match="NaN/Inf state"):
+        ctrl(0.0, np.full(15, np.nan), np.zeros(15))
+    with pytest.raises(ValueError, match="shape"):
+        ctrl(0.0, np.zeros(14), np.zeros(14))
+    with pytest.raises(ValueError, match="share a shape"):
+        TabulatedReference(1e-3, np.zeros((3, 15)), np.zeros((2, 15)), np.zeros((3, 15)))
+
+
+@pytest.mark.slow
+def test_quick_regulation_and_tracking_smoke(model):
+    from rolnn.experiments import error_statistics, run_regulation, run_tracking
+
+    reg = run_regulation(n_trials=2, duration=0.3, model=model, progress=False)
+    assert set(reg.errors) == {"rolnn", "linear_intrusive", "pd"}
+    assert reg.errors["pd"].shape == (2, 300) and reg.t.shape == (300,)
+    assert np.all(np.isfinite(reg.errors["pd"]))
+    trk = run_tracking(n_trials=1, duration=0.3, model=model, progress=False)
+    assert set(trk.errors) == {"rolnn", "hybrid", "linear_intrusive", "pd"}
+    assert trk.errors["linear_intrusive"][0, 0] == pytest.approx(0.0, abs=1e-9)  # starts on the reference
+    stats = error_statistics(trk.errors["pd"], trk.t)
+    assert stats["final"]["q25"] <= stats["final"]["median"] <= stats["final"]["q75"]
+    with pytest.raises(ValueError, match="unknown controllers"):
+        run_regulation(n_trials=1, duration=0.01, model=model, controllers=("mpc",), progress=False)

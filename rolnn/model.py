@@ -175,15 +175,15 @@ class ROLNN(nn.Module):
         return LossTerms(l_ae, l_lat, l_full, torch.as_tensor(wd, dtype=q.dtype), {"latent_position": float(pos)})
 
     # ------------------------------------------------------------------ persistence
-    def save(self, path: str | Path, manifest: str | Path | None = None) -> Path:
-        """Write ``<path>.pt`` (plain tensors) and ``<path>.json`` (config); record the sha256 in
-        ``manifest`` (default: MANIFEST.json beside the file). Returns the .pt path."""
+    def save(self, path: str | Path, manifest: str | Path | None = None, meta: dict | None = None) -> Path:
+        """Write ``<path>.pt`` (plain tensors) and ``<path>.json`` (config and ``meta``, e.g. the epoch);
+        record the sha256 in ``manifest`` (default: MANIFEST.json beside the file). Returns the .pt path."""
         path = Path(path).with_suffix(".pt")
         path.parent.mkdir(parents=True, exist_ok=True)
         state = {k: v.detach().clone().contiguous() for k, v in self.state_dict().items()}
         torch.save(state, path)
-        path.with_suffix(".json").write_text(json.dumps({"config": self.config.to_dict(),
-                                                         "dtype": str(next(self.parameters()).dtype)}, indent=2))
+        info = {"config": self.config.to_dict(), "dtype": str(next(self.parameters()).dtype), **(meta or {})}
+        path.with_suffix(".json").write_text(json.dumps(info, indent=2))
         record_in_manifest(path, manifest)
         return path
 
@@ -250,6 +250,16 @@ def available_snapshots(name: str = "pendulum") -> list[str]:
     """Committed model snapshots of a run, e.g. ["epoch_0000", "epoch_0010", ..., "latest", "final"]."""
     folder = checkpoint_dir() / name
     return sorted(p.stem for p in folder.glob("*.pt") if p.stem != "checkpoint")
+
+
+def snapshot_epoch(name: str, snapshot: str) -> int:
+    """The training epoch of a committed snapshot (from its JSON, or its file name epoch_XXXX)."""
+    info = json.loads((checkpoint_dir() / name / f"{snapshot}.json").read_text())
+    if "epoch" in info:
+        return int(info["epoch"])
+    if snapshot.startswith("epoch_"):
+        return int(snapshot.split("_")[1])
+    raise ValueError(f"snapshot {snapshot} of {name} records no epoch")
 
 
 def load_pretrained(name: str = "pendulum", snapshot: str = "final", dtype: torch.dtype = torch.float64) -> ROLNN:

@@ -164,11 +164,11 @@ def train(
     def checkpoint(epoch: int) -> None:
         _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "meta": meta},
                      ckpt_path)
-        model.save(out_dir / "latest.pt", manifest=manifest)  # the model alone, as of this checkpoint
+        model.save(out_dir / "latest.pt", manifest=manifest, meta={"epoch": epoch})  # the model alone, as of now
         _write_log(out_dir, log, meta)
 
     def snapshot(epoch: int) -> None:
-        model.save(out_dir / f"epoch_{epoch:04d}.pt", manifest=manifest)
+        model.save(out_dir / f"epoch_{epoch:04d}.pt", manifest=manifest, meta={"epoch": epoch})
 
     if start_epoch == 0:
         if 0 in s.snapshots:
@@ -215,7 +215,7 @@ def train(
             break
     bar.close()
     if log and log[-1]["epoch"] == s.epochs:
-        model.save(out_dir / "final.pt", manifest=manifest)
+        model.save(out_dir / "final.pt", manifest=manifest, meta={"epoch": s.epochs})
         _write_log(out_dir, log, meta)
     return model, log
 
@@ -230,7 +230,7 @@ def export_latest(out_dir: str | Path, manifest: str | Path | None = None) -> Pa
     cfg = ModelConfig.from_dict(ck["meta"]["model_config"])
     model = ROLNN.from_config(cfg)
     model.load_state_dict(ck["model"])
-    return model.save(out_dir / "latest.pt", manifest=manifest)
+    return model.save(out_dir / "latest.pt", manifest=manifest, meta={"epoch": int(ck["epoch"])})
 
 
 def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,

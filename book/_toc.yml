@@ -10,8 +10,8 @@ parts:
     chapters:
       - file: executed/01_augmented_pendulum
       - file: executed/02_learning
-      - file: regulation
-      - file: tracking
+      - file: executed/03_regulation
+      - file: executed/04_tracking
       - file: iss
   - caption: The underactuated puppet
     chapters:

@@ -102,3 +102,20 @@ def rollout_errors(model: object, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
     return {"rmse_q": rmse_q, "rmse_qd": rmse_qd, "final_rmse_q": float(rmse_q[-1]),
             "final_rmse_qd": float(rmse_qd[-1]), "example_true": q_true[0], "example_pred": qp[0],
             "t": np.arange(horizon + 1) * dt}
+
+
+def pullback_gain_eigenvalues(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarray:
+    """App. gains: eigenvalues (N, d) of the pullback d phi^T K d phi of a full-order gain K (n, n) at the
+    latent points rho(q) of the samples q (N, n)."""
+    with torch.no_grad():
+        z = model.encode(_t(q).reshape(-1, model.n))
+        dphi = model.decoder_jacobian(z).numpy()
+    return np.linalg.eigvalsh(np.swapaxes(dphi, -1, -2) @ np.asarray(k_full) @ dphi)
+
+
+def design_latent_gains(model: object, q: np.ndarray, kd_full: np.ndarray, kp_over_kd: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """App. gains: a constant diagonal latent Kd from the median eigenvalues (ascending) of the pullback of a
+    constant full-order Kd over the data, and Kp = kp_over_kd * Kd. Returns the two diagonals (d,)."""
+    kd = np.median(pullback_gain_eigenvalues(model, q, kd_full), axis=0)
+    return kp_over_kd * kd, kd

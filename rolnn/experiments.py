@@ -255,3 +255,48 @@ def error_statistics(errors: np.ndarray, t: np.ndarray, final_window: float = 0.
         return {"median": float(pct[1]), "q25": float(pct[0]), "q75": float(pct[2])}
 
     return {"final": q(final), "time_average": q(avg), "n_diverged": int(bad.sum())}
+
+
+def settling_time(errors: np.ndarray, t: np.ndarray, fraction: float = 0.1) -> np.ndarray:
+    """Per trial, the first time after which ||e|| stays below ``fraction`` of its initial value (inf if never)."""
+    out = np.full(errors.shape[0], np.inf)
+    for i, e in enumerate(errors):
+        if not np.all(np.isfinite(e)):
+            continue
+        above = np.flatnonzero(e > fraction * e[0])
+        if above.size == 0:
+            out[i] = 0.0
+        elif above[-1] < e.size - 1:
+            out[i] = t[above[-1] + 1]
+    return out
+
+
+def consecutive_regulation(model: object, controllers: tuple[str, ...] = REGULATION_CONTROLLERS, n_refs: int = 3,
+                           segment: float = 3.0, seed: int = 1, gains: Gains = REGULATION_GAINS
+                           ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Paper Fig. bd_pend:regulation_pend_dofs: one run through ``n_refs`` consecutive set points held for
+    ``segment`` s each. Returns t (T,), the pendulum reference (T, 3) and each controller's pendulum DoFs
+    (augmented, rad) up to its end (shorter if it diverged)."""
+    system = AugmentedPendulum()
+    rng = np.random.default_rng(seed)
+    n_seg = int(round(segment / config.DT))
+    a_refs = [np.concatenate([rng.uniform(-np.pi / 2, np.pi / 2, 3), rng.uniform(-0.015, 0.015, 12)])
+              for _ in range(n_refs)]
+    a_d = np.concatenate([np.broadcast_to(a, (n_seg, 15)) for a in a_refs])
+    zero = np.zeros_like(a_d)
+    ref = TabulatedReference(config.DT, system.h(a_d), zero, zero)
+    runs = {}
+    for name in controllers:
+        ctrl = make_controller(name, ref, gains, model, system)
+        try:
+            traj = system.simulate(system.h(np.zeros(15)), np.zeros(15), ctrl, duration=n_refs * segment)
+            runs[name] = traj.q_aug[:, :3]
+        except (FloatingPointError, ValueError) as exc:
+            if not any(key in str(exc) for key in ("NaN", "diverged", "must return a finite")):
+                raise
+            runs[name] = np.empty((0, 3))
+    return np.arange(a_d.shape[0]) * config.DT, a_d[:, :3], runs
+
+
+def verdict(ok: bool) -> str:
+    return "reproduced" if ok else "not reproduced"

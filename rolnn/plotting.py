@@ -254,3 +254,87 @@ def plot_rollout(t: np.ndarray, q_true: np.ndarray, q_pred: np.ndarray, title: s
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+CONTROLLER_STYLE = {
+    "rolnn": ("RO-LNN", "#1f77b4"),
+    "linear_intrusive": ("linear-intrusive", "#ff7f0e"),
+    "pd": ("model-free PD", "#2ca02c"),
+    "hybrid": ("hybrid RO-LNN", "#e377c2"),
+    "rolnn_designed": ("RO-LNN, designed gains", "#17becf"),
+}
+
+
+def plot_error_bands(t: np.ndarray, errors: dict[str, np.ndarray], title: str, ylabel: str = r"$\|q - q_d\|$",
+                     log: bool = True) -> Figure:
+    """Median (line) and quartiles (band) over trials of an error (n_trials, T) per controller; diverged
+    trials (NaN) are left out of the statistics and counted in the legend."""
+    fig = Figure(figsize=(7, 3.8))
+    ax = fig.subplots()
+    for name, e in errors.items():
+        label, color = CONTROLLER_STYLE.get(name, (name, None))
+        ok = np.isfinite(e).all(axis=1)
+        if not ok.any():
+            ax.plot([], [], color=color, label=f"{label} (all {len(ok)} diverged)")
+            continue
+        q25, q50, q75 = np.percentile(e[ok], [25, 50, 75], axis=0)
+        extra = f" ({int((~ok).sum())} of {len(ok)} diverged)" if (~ok).any() else ""
+        ax.plot(t, q50, color=color, lw=1.8, label=label + extra)
+        ax.fill_between(t, q25, q75, color=color, alpha=0.25, lw=0)
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_pendulum_dofs(t: np.ndarray, reference: np.ndarray, runs: dict[str, np.ndarray], title: str = "") -> Figure:
+    """Paper Fig. bd_pend:regulation_pend_dofs: the three pendulum DoFs (augmented, rad) of each controller
+    against the reference (dashed)."""
+    fig = Figure(figsize=(10, 3.3))
+    ax = fig.subplots(1, 3, sharex=True)
+    for k in range(3):
+        ax[k].plot(t, reference[:, k], "k--", lw=1.2, label="reference")
+        for name, q in runs.items():
+            label, color = CONTROLLER_STYLE.get(name, (name, None))
+            ax[k].plot(t[: len(q)], q[:, k], color=color, lw=1.3, label=label)
+        ax[k].set_title(f"$q_{{pend,{k + 1}}}$")
+        ax[k].set_xlabel("t [s]")
+    ax[0].set_ylabel("[rad]")
+    ax[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_task_space_tracking(reference: np.ndarray, projected: np.ndarray | None, paths: dict[str, np.ndarray],
+                             t: np.ndarray, mesh: dict[str, np.ndarray]) -> Figure:
+    """Paper Fig. bd_pend:ns_dof_tracking. Left: task-space reference (dashed black), projected reference
+    (dashed purple) and the controllers' end-effector paths. Right: a mesh DoF over time."""
+    fig = Figure(figsize=(10, 4))
+    ax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.3]})
+    ax[0].plot(reference[:, 0], reference[:, 1], "k--", lw=1.5, label="reference")
+    if projected is not None:
+        ax[0].plot(projected[:, 0], projected[:, 1], ls="--", color="#7b2d8b", lw=1.2, label="projected reference")
+    for name, p in paths.items():
+        label, color = CONTROLLER_STYLE.get(name, (name, None))
+        ax[0].plot(p[:, 0], p[:, 1], color=color, lw=1.1, label=label)
+    ax[0].set_aspect("equal")
+    ax[0].set_xlabel("x [m]")
+    ax[0].set_ylabel("z [m]")
+    ax[0].legend(fontsize=7)
+    styles = {"reference": ("k", "--"), "projected reference": ("0.5", "--"),
+              "RO-LNN on the submanifold": ("#9ecae1", "-")}
+    for name, v in mesh.items():
+        label, color = CONTROLLER_STYLE.get(name, (name, None))
+        color, ls = styles.get(name, (color, "-"))
+        ax[1].plot(t[: len(v)], 1e3 * v, color=color, ls=ls, lw=1.2, label=label if name in CONTROLLER_STYLE else name)
+    ax[1].set_xlabel("t [s]")
+    ax[1].set_ylabel("mesh DoF $q_{ms,1}$ [mm]")
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    return fig

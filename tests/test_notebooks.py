@@ -32,10 +32,37 @@ def check_training(r: dict) -> None:
     assert "0" in r["residual_angle_deg"]
 
 
+def _check_stats(stats: dict) -> None:
+    for s in stats.values():
+        for key in ("final", "time_average"):
+            q = s[key]
+            assert q["q25"] <= q["median"] <= q["q75"]
+            assert q["q25"] >= 0
+
+
+def check_regulation(r: dict) -> None:
+    assert set(r["statistics"]) == {"rolnn", "linear_intrusive", "pd", "rolnn_designed"}
+    _check_stats(r["statistics"])
+    assert len(r["designed_gains"]["Kp"]) == 3 and min(r["designed_gains"]["Kd"]) > 0
+    assert all(isinstance(c["reproduced"], bool) and c["numbers"] for c in r["claims"])
+    assert r["statistics"]["pd"]["n_diverged"] == 0  # the model-free PD never diverges here
+
+
+def check_tracking(r: dict) -> None:
+    assert set(r["statistics"]) == {"rolnn", "hybrid", "linear_intrusive", "pd"}
+    _check_stats(r["statistics"])
+    assert len(r["circles"]) == r["n_trials"]
+    for c in r["circles"]:
+        assert 0.25 <= c["radius"] <= 0.8 and 0.5 <= c["frequency"] <= 3.0
+    assert all(isinstance(c["reproduced"], bool) for c in r["claims"])
+
+
 # results/<name>.json written by each notebook, and the sanity checks of its numbers
 RESULT_CHECKS = {
     "01_augmented_pendulum.ipynb": ("augmented_pendulum.json", check_augmented_pendulum),
     "02_learning.ipynb": ("training.json", check_training),
+    "03_regulation.ipynb": ("regulation.json", check_regulation),
+    "04_tracking.ipynb": ("tracking.json", check_tracking),
 }
 
 

@@ -22,6 +22,8 @@ sphinx:
     html_show_copyright: false
     # progress bars (tqdm) go to stderr: keep them out of the rendered pages
     nb_output_stderr: remove
+    # tables displayed by the notebooks (IPython Markdown outputs) need MyST, not plain CommonMark
+    nb_render_markdown_format: myst
     suppress_warnings: ["mystnb.unknown_mime_type"]
     mathjax3_config:
       tex:

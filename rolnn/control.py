@@ -37,7 +37,7 @@ def validate_gain(gain: object, n: int, name: str) -> np.ndarray:
 def _check_state(q: np.ndarray, qd: np.ndarray, n: int, t: float) -> None:
     if q.shape != (n,) or qd.shape != (n,):
         raise ValueError(f"controller expects q, qd of shape ({n},), got {q.shape} and {qd.shape}")
-    if not (math.isfinite(q.sum()) and math.isfinite(qd.sum())):
+    if not math.isfinite(q.sum() + qd.sum()):
         raise ValueError(f"controller got a NaN/Inf state at t = {t:.4f} s: q = {q}, qd = {qd}")
 
 
@@ -164,11 +164,11 @@ class LatentPDPlus:
 
     def latent_torque(self, t: float, q: np.ndarray, qd: np.ndarray, feedback: bool = True):
         _check_state(q, qd, self.n, t)
-        lt = self.latent(q, qd)
+        try:
+            lt = self.latent(q, qd)  # the fast path raises FloatingPointError on non-finite terms
+        except FloatingPointError as exc:
+            raise FloatingPointError(f"at t = {t:.4f} s: {exc}; the closed loop diverged, lower the gains") from exc
         z_d, zd_d, zdd_d = self.latent_reference(t)
-        if not all(np.isfinite(x).all() for x in (lt.M, lt.C, lt.D, lt.g, lt.drho, lt.zd)):
-            raise FloatingPointError(f"the latent model gave NaN/Inf terms at t = {t:.4f} s (z = {lt.z}): the "
-                                     "closed loop diverged far from the training data; lower the gains")
         tau = lt.M @ zdd_d + (lt.C + lt.D) @ zd_d + lt.g
         if feedback:
             tau = tau - self.Kp @ (lt.z - z_d) - self.Kd @ (lt.zd - zd_d)

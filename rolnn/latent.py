@@ -7,6 +7,7 @@ latent M(z), C(z, zd) (Christoffel), D(z), g(z).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,8 @@ class TorchLatent:
                          - torch.einsum("bjki,bk->bij", dm, zd))
             out = LatentTerms(z[0].numpy(), drho[0].numpy(), zd[0].numpy(), m[0].numpy(), cor[0].numpy(),
                               lnn.damping(z)[0].numpy(), lnn.gravity(z)[0].numpy())
+        if not all(np.isfinite(x).all() for x in (out.M, out.C, out.D, out.g, out.drho)):
+            raise FloatingPointError(f"the latent model gave NaN/Inf terms at z = {out.z}")
         return out
 
 
@@ -74,6 +77,12 @@ class FastLatent:
         with torch.no_grad():
             self.layers = [(w[1].double().numpy().T.copy(), b.double().numpy().copy())
                            for w, b in zip(ae.weights, ae.biases, strict=True)]
+            # per layer: w = alpha Psi^T (x - b) + beta = A x + c0, and x_out = k1 w + k0 - r / a, so that
+            # one matrix-vector product and a few vector operations remain on the hot path
+            a_, c_, alpha, beta, shift = self._act
+            self._fast_layers = [(alpha * psi_t, beta - alpha * (psi_t @ b), psi_t) for psi_t, b in self.layers]
+            self._k1 = c_ / (a_ * alpha)
+            self._k0 = shift - c_ * beta / (a_ * alpha)
             nets = [lnn.mass_net, lnn.damping_net, lnn.potential_net]
             n_layers = len(nets[0].layers)
             self.mlp = []
@@ -87,14 +96,15 @@ class FastLatent:
         self.sym_idx = _sym_index(self.d).numpy()
 
     def _encode(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        a, c, alpha, beta, shift = self._act
+        a, c, alpha, _, _ = self._act
+        two_a, inv_a, c_a, alpha_a = 2 * a, 1 / a, c / a, alpha / a
+        k1, k0 = self._k1, self._k0
         x, jac = q, None
-        for psi_t, b in self.layers:
-            u = psi_t @ (x - b)
-            w = alpha * u + beta
-            r = np.sqrt(w * w + 2 * a)
-            x = (c / a) * u + shift - r / a
-            dy = c / a - alpha * w / (a * r)
+        for amat, c0, psi_t in self._fast_layers:
+            w = amat @ x + c0
+            r = np.sqrt(w * w + two_a)
+            x = k1 * w + k0 - inv_a * r
+            dy = c_a - alpha_a * w / r
             jac = dy[:, None] * (psi_t if jac is None else psi_t @ jac)
         return x, jac
 
@@ -117,8 +127,8 @@ class FastLatent:
         out, jac = self._nets(z)
         p1, p2 = self._split
         idx = self.sym_idx
-        s, sd = out[:p1][idx], out[p1:p2][idx]
-        ds = np.moveaxis(jac[:p1][idx], -1, 0)  # (d, d, d): ds[k] = dS/dz_k
+        s, sd = out[idx], out[idx + p1]
+        ds = np.moveaxis(jac[idx], -1, 0)  # (d, d, d): ds[k] = dS/dz_k
         lam, u = np.linalg.eigh(s)
         m = (u * np.exp(lam)) @ u.T
         dm = u @ (_divided_difference_exp(lam) * (u.T @ ds @ u)) @ u.T  # dm[k] = dM/dz_k
@@ -126,7 +136,11 @@ class FastLatent:
         cor = 0.5 * (np.tensordot(zd, dm, 1) + t.T - t)
         lam_d, u_d = np.linalg.eigh(sd)
         damp = (u_d * np.exp(lam_d)) @ u_d.T
-        return LatentTerms(z, drho, zd, m, cor, damp, jac[p2])
+        g = jac[p2]
+        if not math.isfinite(float(cor.sum() + damp.sum() + g.sum() + drho.sum())):  # cor carries M's inf/nan
+            raise FloatingPointError(f"the latent model gave NaN/Inf terms at z = {z}: the state is far outside "
+                                     "the training data (a diverging closed loop?)")
+        return LatentTerms(z, drho, zd, m, cor, damp, g)
 
 
 def encode_reference(model: object, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray

@@ -4,7 +4,7 @@ root: intro
 parts:
   - caption: Theory
     chapters:
-      - file: geometry
+      - file: executed/00_pullback_geometry
       - file: identities
   - caption: The augmented pendulum
     chapters:

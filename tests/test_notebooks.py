@@ -57,8 +57,17 @@ def check_tracking(r: dict) -> None:
     assert all(isinstance(c["reproduced"], bool) for c in r["claims"])
 
 
+def check_geometry(r: dict) -> None:
+    exact = {k: v for k, v in r["checks"].items() if "exactly_zero" in v}
+    assert len(exact) >= 12 and r["all_identities_exact"] is True
+    assert all(v["exactly_zero"] for v in exact.values())
+    for name in ("rho_a", "rho_b"):  # Delta_perp does not vanish for reductions that are not M-orthogonal
+        assert max(abs(x) for x in r["checks"][f"{name}: Delta_perp at a sample point"]["value"]) > 1e-3
+
+
 # results/<name>.json written by each notebook, and the sanity checks of its numbers
 RESULT_CHECKS = {
+    "00_pullback_geometry.ipynb": ("pullback_geometry.json", check_geometry),
     "01_augmented_pendulum.ipynb": ("augmented_pendulum.json", check_augmented_pendulum),
     "02_learning.ipynb": ("training.json", check_training),
     "03_regulation.ipynb": ("regulation.json", check_regulation),

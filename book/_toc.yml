@@ -5,7 +5,7 @@ parts:
   - caption: Theory
     chapters:
       - file: executed/00_pullback_geometry
-      - file: identities
+      - file: executed/00b_identities
   - caption: The augmented pendulum
     chapters:
       - file: executed/01_augmented_pendulum

@@ -119,3 +119,110 @@ def design_latent_gains(model: object, q: np.ndarray, kd_full: np.ndarray, kp_ov
     constant full-order Kd over the data, and Kp = kp_over_kd * Kd. Returns the two diagonals (d,)."""
     kd = np.median(pullback_gain_eigenvalues(model, q, kd_full), axis=0)
     return kp_over_kd * kd, kd
+
+
+# ------------------------------------------------------------ identities (App. latent_convergence_bounds)
+def _sym_sqrt(m: np.ndarray) -> np.ndarray:
+    lam, u = np.linalg.eigh(m)
+    return (u * np.sqrt(lam)[..., None, :]) @ np.swapaxes(u, -1, -2)
+
+
+def min_m_angle(dphi: np.ndarray, drho: np.ndarray, mass: np.ndarray) -> np.ndarray:
+    """Smallest M-principal angle between im(P) = im(d phi) and ker(P) = ker(d rho), (N,) in [0, pi/2]."""
+    out = np.empty(dphi.shape[0])
+    for i in range(dphi.shape[0]):
+        s = _sym_sqrt(mass[i])
+        a = np.linalg.qr(s @ dphi[i])[0]
+        ker = np.linalg.svd(drho[i])[2][drho.shape[1]:].T  # (n, n - d) basis of ker(d rho)
+        b = np.linalg.qr(s @ ker)[0]
+        cos = np.linalg.svd(a.T @ b, compute_uv=False)
+        out[i] = np.arccos(np.clip(cos.max(), 0.0, 1.0))
+    return out
+
+
+def projection_identities(model: object, system: object, z: np.ndarray, zd: np.ndarray) -> dict[str, np.ndarray]:
+    """Numerical checks (float64) of the geometry of App. latent_convergence_bounds at the embedded states
+    q = phi(z), qd = d phi zd of a learned RO-LNN, with the system's true M, C, D, g. Returns per-sample arrays:
+    residuals that must vanish, the three terms of Delta_perp with their bounds, and the angles."""
+    from rolnn.geometry import m_orthogonal_inverse
+
+    with torch.no_grad():
+        zt, zdt = _t(z), _t(zd)
+        q, dphi, qd, d2phi = model.ae.decode_jet(zt, zdt)
+        z_back, drho, _, d2rho = model.ae.encode_jet(q, qd)
+        lnn = model.lnn
+        terms = lnn.terms(zt, zdt)
+        tau_c = (terms["Czd"] + (terms["D"] @ zdt[..., None])[..., 0] + terms["g"]).numpy()  # learned feedforward
+    q, dphi, qd, d2phi = q.numpy(), dphi.numpy(), qd.numpy(), d2phi.numpy()
+    drho, d2rho, z_back = drho.numpy(), d2rho.numpy(), z_back.numpy()
+    n, d = dphi.shape[1], dphi.shape[2]
+    mass, cor, grav, damp = system.dynamics_terms(q, qd)
+    dphit = np.swapaxes(dphi, -1, -2)
+    m_c = dphit @ mass @ dphi
+    mv = lambda a, b: (a @ b[..., None])[..., 0]  # noqa: E731
+    c_zd = mv(dphit @ cor @ dphi, zd) + mv(dphit @ mass, d2phi)  # eq. pullback_coriolis
+    d_c, g_c = dphit @ damp @ dphi, mv(dphit, grav)
+    m_inv = np.linalg.inv(mass)
+    pinv = m_orthogonal_inverse(dphi, mass)
+    p, p_perp = dphi @ drho, dphi @ pinv
+    e_perp = drho - pinv
+    bias = mv(cor + damp, qd)
+
+    def delta_perp(dr: np.ndarray, d2r_qd: np.ndarray) -> np.ndarray:
+        proj = m_c @ dr @ m_inv
+        return (mv(proj @ np.swapaxes(dr, -1, -2), tau_c) - tau_c + mv(m_c, d2r_qd) + c_zd + mv(d_c, zd)
+                - mv(proj, bias) - mv(proj, grav) + g_c)
+
+    dp = delta_perp(drho, d2rho)
+    dp_orth = delta_perp(pinv, -mv(pinv, d2phi))
+    t1 = mv(m_c @ drho @ m_inv @ np.swapaxes(drho, -1, -2) - np.eye(d), tau_c)
+    t2 = mv(dphit @ mass @ (np.eye(n) - dphi @ drho), d2phi)
+    t3 = mv(dphit - m_c @ drho @ m_inv, bias + grav)
+
+    lam = np.linalg.eigvalsh(mass)
+    kappa = lam[:, -1] / lam[:, 0]
+    alpha = min_m_angle(dphi, drho, mass)
+    cot = 1.0 / np.tan(np.maximum(alpha, 1e-12))
+    nrm = lambda a: np.linalg.norm(a, axis=-1)  # noqa: E731
+    spec = lambda a: np.linalg.norm(a, ord=2, axis=(-2, -1))  # noqa: E731
+    b1 = cot**2 * kappa * spec(dphi) * spec(pinv) * nrm(tau_c)
+    b2 = cot * lam[:, -1] * spec(dphi) * nrm(d2phi)
+    b3 = cot * np.sqrt(kappa) * spec(dphi) * (nrm(grav) + spec(cor) * nrm(qd) + spec(damp) * nrm(qd))
+    scale = np.maximum(nrm(t1) + nrm(t2) + nrm(t3), 1e-300)
+    return {
+        "rho_phi_minus_z": np.abs(z_back - z).max(axis=-1),
+        "drho_dphi_minus_I": np.abs(drho @ dphi - np.eye(d)).max(axis=(-2, -1)),
+        "d2rho_identity": np.abs(d2rho + mv(drho, d2phi)).max(axis=-1),
+        "E_perp_dphi": np.abs(e_perp @ dphi).max(axis=(-2, -1)),
+        "dphi_E_perp_minus_P_diff": np.abs(dphi @ e_perp - (p - p_perp)).max(axis=(-2, -1)),
+        "delta_perp_orthogonal_rel": nrm(dp_orth) / scale,
+        "three_terms_minus_definition_rel": nrm(dp - (t1 + t2 + t3)) / scale,
+        "delta_perp_norm": nrm(dp),
+        "terms": np.stack([nrm(t1), nrm(t2), nrm(t3)], axis=-1),
+        "bounds": np.stack([b1, b2, b3], axis=-1),
+        "alpha_min": alpha,
+    }
+
+
+def latent_structure_residuals(model: object, z: np.ndarray, zd: np.ndarray, seed: int = 0) -> dict[str, np.ndarray]:
+    """The learned LNN's Lagrangian structure at (z, zd): |Mdot - 2C + (Mdot - 2C)^T| (skew-symmetry) relative to
+    |Mdot|, and the Lyapunov identity of Cor. latent_system_converges, Vdot + ed^T (D + Kd) ed = 0 for the nominal
+    closed loop with unit gains and random errors (relative)."""
+    rng = np.random.default_rng(seed)
+    with torch.no_grad():
+        zt, zdt = _t(z), _t(zd)
+        m, dm = model.lnn.mass_derivatives(zt)
+        c = model.lnn.coriolis(zt, zdt)
+        dmat = model.lnn.damping(zt)
+    m, dm, c, dmat = m.numpy(), dm.numpy(), c.numpy(), dmat.numpy()
+    mdot = np.einsum("bijk,bk->bij", dm, np.asarray(zd))
+    skew = mdot - 2 * c
+    skew_res = np.abs(skew + np.swapaxes(skew, -1, -2)).max(axis=(-2, -1)) / np.abs(mdot).max(axis=(-2, -1))
+    d = m.shape[-1]
+    e, ed = rng.standard_normal((m.shape[0], d)), rng.standard_normal((m.shape[0], d))
+    kp, kd = np.eye(d), np.eye(d)
+    edd = np.linalg.solve(m, -(c + dmat + kd) @ ed[..., None] - (kp @ e[..., None]))[..., 0]
+    vdot = (np.einsum("bi,bij,bj->b", ed, m, edd) + 0.5 * np.einsum("bi,bij,bj->b", ed, mdot, ed)
+            + np.einsum("bi,ij,bj->b", ed, kp, e))
+    claim = -np.einsum("bi,bij,bj->b", ed, dmat + kd, ed)
+    return {"skew_rel": skew_res, "lyapunov_rel": np.abs(vdot - claim) / np.abs(claim)}

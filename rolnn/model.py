@@ -207,6 +207,11 @@ class ROLNN(nn.Module):
         state = torch.load(path, map_location="cpu", weights_only=True)
         model = cls.from_config(config, dtype=dtype)
         model.load_state_dict({k: v.to(dtype) for k, v in state.items()})
+        # weights trained in float32 satisfy Psi^T Phi = I only to ~1e-7; re-project them at the loading
+        # precision so that rho o phi = id holds to round-off (a change of the order of 1e-7)
+        with torch.no_grad():
+            for w in model.ae.weights:
+                w.copy_(model.ae.manifold.projx(w))
         return model
 
 

@@ -41,3 +41,24 @@ def test_plots_return_figures(pendulum, tmp_path):
     assert all(isinstance(f, Figure) for f in figs)
     path = plotting.save_figure(figs[0], "sketch", directory=tmp_path)
     assert path.is_file() and path.stat().st_size > 10_000
+
+
+def test_projection_identities_hold_and_can_fail(pendulum, rng):
+    import torch
+
+    from rolnn.analysis import latent_structure_residuals, projection_identities
+    from rolnn.model import ROLNN, ModelConfig
+
+    model = ROLNN.from_config(ModelConfig(seed=2), dtype=torch.float64)
+    z, zd = 0.5 * rng.standard_normal((20, 3)), rng.standard_normal((20, 3))
+    ids = projection_identities(model, pendulum, z, zd)
+    for key in ("rho_phi_minus_z", "drho_dphi_minus_I", "d2rho_identity", "E_perp_dphi", "dphi_E_perp_minus_P_diff",
+                "delta_perp_orthogonal_rel", "three_terms_minus_definition_rel"):
+        assert ids[key].max() < 1e-10, key
+    assert np.all(ids["terms"] <= ids["bounds"])
+    assert np.all(latent_structure_residuals(model, z, zd)["skew_rel"] < 1e-12)
+    # a model whose weights left the biorthogonal manifold breaks the projection properties, and the checks see it
+    with torch.no_grad():
+        model.ae.weights[0][1].mul_(1.01)
+    broken = projection_identities(model, pendulum, z, zd)
+    assert broken["rho_phi_minus_z"].max() > 1e-4 and broken["drho_dphi_minus_I"].max() > 1e-3

@@ -65,9 +65,21 @@ def check_geometry(r: dict) -> None:
         assert max(abs(x) for x in r["checks"][f"{name}: Delta_perp at a sample point"]["value"]) > 1e-3
 
 
+def check_identities(r: dict) -> None:
+    res = r["max_residuals"]
+    assert len(res) >= 10
+    for key, value in res.items():
+        limit = 1e-5 if "finite differences" in key else 1e-10
+        assert 0 <= value < limit, (key, value)
+    for b in r["bounds"].values():
+        assert 0 <= b["holds_fraction"] <= 1 and b["median_ratio"] >= 0
+    assert 0 <= r["alpha_min_deg"]["min"] <= r["alpha_min_deg"]["median"] <= 90
+
+
 # results/<name>.json written by each notebook, and the sanity checks of its numbers
 RESULT_CHECKS = {
     "00_pullback_geometry.ipynb": ("pullback_geometry.json", check_geometry),
+    "00b_identities.ipynb": ("identities.json", check_identities),
     "01_augmented_pendulum.ipynb": ("augmented_pendulum.json", check_augmented_pendulum),
     "02_learning.ipynb": ("training.json", check_training),
     "03_regulation.ipynb": ("regulation.json", check_regulation),

@@ -338,3 +338,90 @@ def plot_task_space_tracking(reference: np.ndarray, projected: np.ndarray | None
     ax[1].legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def plot_closed_loop_diagram() -> Figure:
+    """Paper Fig. closedloop: the RO-LNN control loop. The autoencoder maps are blue, the latent LNN sits in a
+    brown box, and the latent torque is lifted through the encoder pullback d rho^T to the full system."""
+    from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
+
+    fig = Figure(figsize=(10, 4.2))
+    ax = fig.subplots()
+    ax.set_xlim(0, 10)
+    ax.set_ylim(0, 4.2)
+    ax.axis("off")
+    blue, brown = "#1f77b4", "#8c564b"
+
+    def box(x, y, w, h, text, color, fill=0.12, fontsize=9):
+        ax.add_patch(FancyBboxPatch((x, y), w, h, boxstyle="round,pad=0.05", ec=color, fc=color, alpha=fill, lw=0))
+        ax.add_patch(FancyBboxPatch((x, y), w, h, boxstyle="round,pad=0.05", ec=color, fc="none", lw=1.6))
+        ax.text(x + w / 2, y + h / 2, text, ha="center", va="center", fontsize=fontsize)
+
+    def arrow(p0, p1, text="", off=(0, 0.12)):
+        ax.add_patch(FancyArrowPatch(p0, p1, arrowstyle="-|>", mutation_scale=12, lw=1.2, color="0.2"))
+        if text:
+            ax.text((p0[0] + p1[0]) / 2 + off[0], (p0[1] + p1[1]) / 2 + off[1], text, ha="center", fontsize=8)
+
+    box(0.1, 2.9, 1.6, 0.8, "reference\n$q_d, \\dot q_d, \\ddot q_d$", "0.4")
+    box(2.3, 2.9, 1.7, 0.8, "encoder $\\rho$, $d\\rho$, $d^2\\rho$\n$z_d, \\dot z_d, \\ddot z_d$", blue)
+    ax.add_patch(FancyBboxPatch((4.5, 2.35), 2.6, 1.75, boxstyle="round,pad=0.05", ec=brown, fc=brown, alpha=0.08))
+    ax.add_patch(FancyBboxPatch((4.5, 2.35), 2.6, 1.75, boxstyle="round,pad=0.05", ec=brown, fc="none", lw=1.8))
+    ax.text(5.8, 3.92, "latent LNN", color=brown, ha="center", fontsize=9, weight="bold")
+    ax.text(5.8, 3.2, "$\\tau_z = M_\\theta\\ddot z_d + (C_\\theta + D_\\theta)\\dot z_d + g_\\theta$\n"
+            "$\\; - K_p (z - z_d) - K_d (\\dot z - \\dot z_d)$", ha="center", va="center", fontsize=9)
+    ax.text(5.8, 2.6, "$M_\\theta, D_\\theta$: SPD networks", ha="center", fontsize=7, color=brown)
+    box(7.6, 2.9, 2.2, 0.8, "lift through the encoder\n$\\tau = d\\rho(q)^T \\tau_z$", blue)
+    box(7.6, 0.5, 2.2, 0.9, "system (MuJoCo)\n$M\\ddot q + (C + D)\\dot q + g = \\tau$", "0.3")
+    box(4.5, 0.5, 2.6, 0.9, "encoder $\\rho$, $d\\rho$\n$z = \\rho(q)$, $\\dot z = d\\rho\\,\\dot q$", blue)
+    arrow((1.8, 3.3), (2.25, 3.3))
+    arrow((4.05, 3.3), (4.45, 3.3), "$z_d$")
+    arrow((7.15, 3.3), (7.55, 3.3), "$\\tau_z$")
+    arrow((8.7, 2.85), (8.7, 1.45), "$\\tau$", off=(0.2, 0))
+    arrow((7.55, 0.95), (7.15, 0.95), "$q, \\dot q$")
+    arrow((5.8, 1.45), (5.8, 2.3), "$z, \\dot z, d\\rho$", off=(0.55, 0))
+    ax.text(0.2, 0.9, "blue: autoencoder maps\nbrown: latent Lagrangian model\nz: the latent coordinates;\n"
+            "the torque is computed in latent space", fontsize=8, color="0.3", va="center")
+    ax.set_title("RO-LNN-based control loop (paper Fig. closedloop)")
+    return fig
+
+
+def plot_submersion_angles(alpha_deg: float = 60.0) -> Figure:
+    """Paper Fig. submersion_angles: a velocity split by the learned projection P (image H, kernel V, angle
+    alpha) and by the M-orthogonal P_perp (kernel orthogonal to H); the residual angle is 90 deg - alpha.
+    Drawn in M^(1/2)-coordinates, where the M-inner product is the Euclidean one."""
+    fig = Figure(figsize=(5.6, 4.4))
+    ax = fig.subplots()
+    a = np.radians(alpha_deg)
+    h = np.array([1.0, 0.0])  # im P = im P_perp
+    v_learned = np.array([np.cos(a), np.sin(a)])  # ker P
+    v_perp = np.array([0.0, 1.0])  # ker P_perp
+    qd = np.array([1.3, 1.1])
+    # oblique decomposition qd = c1 h + c2 v_learned
+    c = np.linalg.solve(np.stack([h, v_learned], axis=1), qd)
+    for vec, col, lab in ((2.0 * h, "#1f77b4", r"$\mathcal{H}_q = \mathrm{im}\,P$"),
+                          (1.6 * v_learned, "#ff7f0e", r"$\mathcal{V}_q = \ker P$ (learned)"),
+                          (1.6 * v_perp, "0.4", r"$\ker P_\perp = \mathcal{H}_q^{\perp_M}$")):
+        ax.plot([0, vec[0]], [0, vec[1]], color=col, lw=2 if col != "0.4" else 1.2, ls="-" if col != "0.4" else "--",
+                label=lab)
+    ax.annotate("", xy=qd, xytext=(0, 0), arrowprops={"arrowstyle": "-|>", "color": "k", "lw": 1.6})
+    ax.text(qd[0] + 0.04, qd[1] + 0.04, r"$\dot q$")
+    ax.plot([qd[0], c[0] * h[0]], [qd[1], c[0] * h[1]], ":", color="#ff7f0e")
+    ax.plot([qd[0], qd[0]], [qd[1], 0], ":", color="0.4")
+    ax.plot(c[0], 0, "o", color="#1f77b4", ms=5)
+    ax.text(c[0], -0.12, r"$P\dot q$", ha="center", color="#1f77b4")
+    ax.plot(qd[0], 0, "o", color="0.4", ms=5)
+    ax.text(qd[0] + 0.02, -0.12, r"$P_\perp\dot q$", color="0.4")
+    arc = np.linspace(a, np.pi / 2, 30)
+    ax.plot(0.5 * np.cos(arc), 0.5 * np.sin(arc), color="#d62728", lw=1.5)
+    ax.text(0.18, 0.6, r"$90^\circ - \alpha$", color="#d62728")
+    arc2 = np.linspace(0, a, 30)
+    ax.plot(0.3 * np.cos(arc2), 0.3 * np.sin(arc2), color="#ff7f0e", lw=1)
+    ax.text(0.33, 0.12, r"$\alpha$", color="#ff7f0e")
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.2, 2.1)
+    ax.set_ylim(-0.25, 1.8)
+    ax.axis("off")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title("learned vs M-orthogonal projection (paper Fig. submersion_angles)", fontsize=10)
+    fig.tight_layout()
+    return fig

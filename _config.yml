@@ -5,6 +5,9 @@ copyright: "2026"
 only_build_toc_files: true
 exclude_patterns: [_build, "**.ipynb_checkpoints"]
 
+bibtex_bibfiles:
+  - references.bib
+
 execute:
   # The book renders the notebooks as executed by papermill (make notebooks); it never runs them.
   execute_notebooks: "off"

@@ -20,3 +20,5 @@ parts:
     chapters:
       - file: performance
       - file: reproducibility
+      - file: figures
+      - file: bibliography

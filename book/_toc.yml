@@ -12,7 +12,7 @@ parts:
       - file: executed/02_learning
       - file: executed/03_regulation
       - file: executed/04_tracking
-      - file: iss
+      - file: executed/05_iss
   - caption: The underactuated puppet
     chapters:
       - file: puppet

@@ -425,3 +425,30 @@ def plot_submersion_angles(alpha_deg: float = 60.0) -> Figure:
     ax.set_title("learned vs M-orthogonal projection (paper Fig. submersion_angles)", fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def plot_iss(meas: dict, title: str = "") -> Figure:
+    """Thm. latentISS measured: |x(t)| of the latent error against the ISS tube (left), and the
+    disturbances |Delta_theta|, |Delta_perp|, |Delta| over time (right)."""
+    fig = Figure(figsize=(10, 3.6))
+    ax = fig.subplots(1, 2)
+    ax[0].plot(meas["t"], meas["x_norm"], color="#1f77b4", label=r"$\|\check x(t)\|$")
+    if "tube" in meas:
+        ax[0].plot(meas["t"], meas["tube"], color="k", ls="--",
+                   label=r"$c e^{-(1-\xi)\lambda t}\|\check x(0)\| + \gamma\|\check\Delta\|_\infty$")
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("t [s]")
+    ax[0].legend(fontsize=7)
+    ax[0].set_title("latent error and the ISS bound")
+    for key, label, color in (("delta_theta", r"$\|\check\Delta_\theta\|$", "#ff7f0e"),
+                              ("delta_perp", r"$\|\check\Delta_\perp\|$", "#2ca02c"),
+                              ("delta", r"$\|\check\Delta\|$", "k")):
+        ax[1].plot(meas["t"], meas[key], color=color, lw=1.2, label=label)
+    ax[1].set_yscale("log")
+    ax[1].set_xlabel("t [s]")
+    ax[1].legend(fontsize=7)
+    ax[1].set_title("disturbances along the run")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig

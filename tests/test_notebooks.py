@@ -76,6 +76,19 @@ def check_identities(r: dict) -> None:
     assert 0 <= r["alpha_min_deg"]["min"] <= r["alpha_min_deg"]["median"] <= 90
 
 
+def check_iss(r: dict) -> None:
+    assert r["n_runs"] == len(r["runs"]) >= 2
+    assert 0 <= r["n_held"] <= r["n_computable"] <= r["n_runs"] - r["n_diverged"]
+    for run in r["runs"]:
+        if run["diverged"]:
+            continue
+        assert run["delta_max"] >= 0 and run["delta_theta_max"] >= 0
+        c = run["constants"]
+        if c.get("computable"):
+            assert c["v1"] > 0 and c["v1_prime"] > 0 and c["lambda"] > 0 and c["gamma"] > 0
+            assert run["held"] == (run["max_ratio"] <= 1.0)
+
+
 # results/<name>.json written by each notebook, and the sanity checks of its numbers
 RESULT_CHECKS = {
     "00_pullback_geometry.ipynb": ("pullback_geometry.json", check_geometry),
@@ -84,6 +97,7 @@ RESULT_CHECKS = {
     "02_learning.ipynb": ("training.json", check_training),
     "03_regulation.ipynb": ("regulation.json", check_regulation),
     "04_tracking.ipynb": ("tracking.json", check_tracking),
+    "05_iss.ipynb": ("iss.json", check_iss),
 }
 
 

@@ -30,6 +30,7 @@ notebooks: $(STAMP) ## execute every notebook with papermill into book/executed 
 	$(BIN)/python tools/run_notebooks.py $(NB_FLAGS)
 
 book: notebooks ## execute the notebooks, then build the book (warnings are errors) into book/_build/html
+	$(BIN)/python tools/make_claims.py
 	$(BIN)/jupyter-book build book --config _config.yml --toc $(CURDIR)/book/_toc.yml --path-output book -W -n --keep-going
 	@echo "open book/_build/html/index.html"
 

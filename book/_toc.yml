@@ -19,6 +19,7 @@ parts:
   - caption: Engineering
     chapters:
       - file: performance
+      - file: claims
       - file: reproducibility
       - file: figures
       - file: bibliography

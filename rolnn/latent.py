@@ -31,7 +31,9 @@ class TorchLatent:
     """Reference implementation through the torch model (float64)."""
 
     def __init__(self, model: object) -> None:
-        self.model = model.to(torch.float64)
+        if next(model.parameters()).dtype != torch.float64:
+            raise ValueError("TorchLatent needs a float64 model: load it with ROLNN.load(..., dtype=torch.float64)")
+        self.model = model
         self.n, self.d = model.n, model.d
 
     def __call__(self, q: np.ndarray, qd: np.ndarray) -> LatentTerms:
@@ -147,10 +149,11 @@ def encode_reference(model: object, q: np.ndarray, qd: np.ndarray, qdd: np.ndarr
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Latent reference (Sec. method_part1_control): z_d = rho(q_d), zd_d = d rho qd_d,
     zdd_d = d rho qdd_d + d2rho[qd_d, qd_d]; batched (T, n) -> (T, d) each."""
+    dtype = next(model.parameters()).dtype
     with torch.no_grad():
-        qt = torch.tensor(np.asarray(q), dtype=torch.float64).reshape(-1, model.n)
-        qdt = torch.tensor(np.asarray(qd), dtype=torch.float64).reshape(-1, model.n)
-        qddt = torch.tensor(np.asarray(qdd), dtype=torch.float64).reshape(-1, model.n)
-        z, drho, zd, d2 = model.to(torch.float64).ae.encode_jet(qt, qdt)
+        qt = torch.tensor(np.asarray(q), dtype=dtype).reshape(-1, model.n)
+        qdt = torch.tensor(np.asarray(qd), dtype=dtype).reshape(-1, model.n)
+        qddt = torch.tensor(np.asarray(qdd), dtype=dtype).reshape(-1, model.n)
+        z, drho, zd, d2 = model.ae.encode_jet(qt, qdt)
         zdd = (drho @ qddt[..., None])[..., 0] + d2
-    return z.numpy(), zd.numpy(), zdd.numpy()
+    return z.double().numpy(), zd.double().numpy(), zdd.double().numpy()

@@ -15,7 +15,7 @@ parts:
       - file: executed/05_iss
   - caption: The underactuated puppet
     chapters:
-      - file: puppet
+      - file: executed/06_puppet
   - caption: Engineering
     chapters:
       - file: performance

@@ -452,3 +452,40 @@ def plot_iss(meas: dict, title: str = "") -> Figure:
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def plot_speed_profiles(t: np.ndarray, profiles: np.ndarray) -> Figure:
+    """Paper Fig. monkey:speed_profiles (our definitions): the six speed profiles s_j(t), (6, T)."""
+    fig = Figure(figsize=(10, 4))
+    axes = fig.subplots(2, 3, sharex=True, sharey=True).ravel()
+    for j, ax in enumerate(axes):
+        ax.plot(t, profiles[j], color="#8c564b")
+        ax.set_title(f"$s_{j + 1}(t)$", fontsize=9)
+        ax.axhline(0, color="0.7", lw=0.6)
+    for ax in axes[3:]:
+        ax.set_xlabel("t [s]")
+    axes[0].set_ylabel("[rad/s]")
+    axes[3].set_ylabel("[rad/s]")
+    fig.suptitle("speed profiles of the puppet commands u(t) = s_j(t) V_i")
+    fig.tight_layout()
+    return fig
+
+
+def plot_keypoints(frames: list[np.ndarray], labels: list[str]) -> Figure:
+    """The 117 tracked points (117, 3) of a few frames, front (x-z) and side (y-z) views."""
+    fig = Figure(figsize=(8, 4.2))
+    ax = fig.subplots(1, 2, sharey=True)
+    colors = _cmap(len(frames))
+    for pts, lab, col in zip(frames, labels, colors, strict=True):
+        ax[0].scatter(pts[:, 0], pts[:, 2], s=6, color=col, label=lab)
+        ax[1].scatter(pts[:, 1], pts[:, 2], s=6, color=col)
+    ax[0].set_xlabel("x [m]")
+    ax[1].set_xlabel("y [m]")
+    ax[0].set_ylabel("z [m]")
+    for a in ax:
+        a.set_aspect("equal")
+    ax[0].legend(fontsize=7)
+    ax[0].set_title("front view")
+    ax[1].set_title("side view")
+    fig.tight_layout()
+    return fig

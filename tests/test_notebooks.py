@@ -89,6 +89,13 @@ def check_iss(r: dict) -> None:
             assert run["held"] == (run["max_ratio"] <= 1.0)
 
 
+def check_puppet_scene(r: dict) -> None:
+    assert r["n_observed"] == 351 and r["nv"] == 33
+    assert r["n_runs"] >= 3 and r["simulation_seconds"] > 0
+    assert 5 < r["max_mean_keypoint_distance_mm"] < 500  # it moves, and stays bounded
+    assert 1 <= r["pca_components_99"] <= 351
+
+
 # results/<name>.json written by each notebook, and the sanity checks of its numbers
 RESULT_CHECKS = {
     "00_pullback_geometry.ipynb": ("pullback_geometry.json", check_geometry),
@@ -98,6 +105,7 @@ RESULT_CHECKS = {
     "03_regulation.ipynb": ("regulation.json", check_regulation),
     "04_tracking.ipynb": ("tracking.json", check_tracking),
     "05_iss.ipynb": ("iss.json", check_iss),
+    "06_puppet.ipynb": ("puppet_scene.json", check_puppet_scene),
 }
 
 

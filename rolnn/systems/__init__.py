@@ -4,5 +4,6 @@ from __future__ import annotations
 
 from rolnn.systems.base import Controller, Trajectory
 from rolnn.systems.pendulum import AugmentedPendulum
+from rolnn.systems.puppet import Puppet
 
-__all__ = ["AugmentedPendulum", "Controller", "Trajectory"]
+__all__ = ["AugmentedPendulum", "Controller", "Puppet", "Trajectory"]

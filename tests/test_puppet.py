@@ -1,0 +1,53 @@
+"""The simulated puppet scene (a start of the puppet issue): builds and steps without GL, keypoints follow
+the body, commands are validated."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from rolnn.systems.puppet import DIRECTIONS, Puppet, command, speed_profile
+
+
+@pytest.fixture(scope="module")
+def puppet() -> Puppet:
+    return Puppet()
+
+
+def test_scene_builds_and_settles(puppet):
+    m = puppet.mj_model
+    assert (m.nq, m.nv, m.nu) == (43, 33, 3)
+    assert puppet.n == 351
+    q0, v0 = puppet.initial_state()
+    d = mujoco.MjData(m)
+    d.qpos[:] = q0
+    mujoco.mj_forward(m, d)
+    kp = puppet.keypoints(d)
+    assert kp.shape == (117, 3)
+    assert 0.6 < kp[:, 2].min() < kp[:, 2].max() < puppet.params.bar_height  # hangs below the bar
+    # settled: a few more steps with the bar held barely move it
+    for _ in range(50):
+        mujoco.mj_step(m, d)
+    assert np.abs(puppet.keypoints(d) - kp).max() < 2e-3
+
+
+def test_keypoints_follow_the_body_and_velocities_match(puppet):
+    traj = puppet.simulate(command(0, 1), duration=1.0, record_every=1)
+    assert traj.q.shape == (500, 351) and traj.tau.shape == (500, 3)
+    moved = np.linalg.norm((traj.q[-1] - traj.q[0]).reshape(117, 3), axis=1)
+    assert moved.mean() > 5e-3  # the command moves the puppet
+    fd = (traj.q[2:] - traj.q[:-2]) / (2 * puppet.params.timestep)
+    np.testing.assert_allclose(fd, traj.qd[1:-1], atol=0.05 * np.abs(traj.qd).max() + 1e-6)
+    np.testing.assert_allclose(traj.tau[250], speed_profile(1, np.array([traj.t[250]]))[0] * DIRECTIONS[0])
+
+
+def test_bad_commands_raise(puppet):
+    with pytest.raises(ValueError, match="shape \\(3,\\)"):
+        puppet.simulate(lambda t, q, qd: np.zeros(2), duration=0.01)
+    with pytest.raises(ValueError, match="finite"):
+        puppet.simulate(lambda t, q, qd: np.full(3, np.nan), duration=0.01)
+    with pytest.raises(ValueError, match="duration"):
+        puppet.simulate(lambda t, q, qd: np.zeros(3), duration=-1.0)
+    with pytest.raises(ValueError, match="0..5"):
+        speed_profile(6, np.zeros(2))

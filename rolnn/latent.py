@@ -120,11 +120,13 @@ class FastLatent:
         return w @ h + b, w @ jac
 
     def __call__(self, q: np.ndarray, qd: np.ndarray) -> LatentTerms:
-        with np.errstate(over="ignore", invalid="ignore"):  # far outside the data: non-finite terms, reported
-            return self._terms(q, qd)                         # by the controller that uses them
-
-    def _terms(self, q: np.ndarray, qd: np.ndarray) -> LatentTerms:
+        # states far outside the data (a diverging loop) are refused before they overflow: |q| is metres and
+        # radians, |z| of the trained models is O(1)-O(10)
+        if not np.abs(q).max() < 1e3:
+            raise FloatingPointError(f"the state is far outside the training data (max |q| = {np.abs(q).max():.3g})")
         z, drho = self._encode(q)
+        if not np.abs(z).max() < 1e2:
+            raise FloatingPointError(f"the latent state is far outside the training data (z = {z})")
         zd = drho @ qd
         out, jac = self._nets(z)
         p1, p2 = self._split
@@ -135,7 +137,8 @@ class FastLatent:
         m = (u * np.exp(lam)) @ u.T
         dm = u @ (_divided_difference_exp(lam) * (u.T @ ds @ u)) @ u.T  # dm[k] = dM/dz_k
         t = dm @ zd  # t[k, i] = sum_j dM_ij/dz_k zd_j
-        cor = 0.5 * (np.tensordot(zd, dm, 1) + t.T - t)
+        d = self.d
+        cor = 0.5 * ((zd @ dm.reshape(d, d * d)).reshape(d, d) + t.T - t)  # Christoffel, sum over k first
         lam_d, u_d = np.linalg.eigh(sd)
         damp = (u_d * np.exp(lam_d)) @ u_d.T
         g = jac[p2]

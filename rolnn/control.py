@@ -240,3 +240,33 @@ class LinearIntrusive:
         tau_aug = np.zeros(self.n)
         tau_aug[:3] = tau_p
         return np.linalg.solve(j.T, tau_aug)
+
+
+class UnderactuatedLatentPDPlus(LatentPDPlus):
+    """Eq. underactuated_torque_reconstruction: u = B_theta(q)^+ d rho(q)^T tau_c with the latent PD+ torque
+    tau_c of eq. reduced_pd_ff_controllaw and B^+ the identity-weighted (Moore-Penrose) pseudo-inverse of the
+    learned actuation B_theta(q) (n x m). Returns the m inputs."""
+
+    def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
+                 actuation: object | None = None) -> None:
+        super().__init__(model, Kp, Kd, reference, backend)
+        if actuation is None:
+            if getattr(model, "actuation", None) is None:
+                raise ValueError("the model has no learned actuation B_theta; pass actuation=callable(q) -> (n, m)")
+            import torch
+
+            net = model.actuation
+
+            def actuation(q: np.ndarray) -> np.ndarray:
+                with torch.no_grad():
+                    dtype = next(net.parameters()).dtype
+                    return net(torch.tensor(q, dtype=dtype)[None])[0].double().numpy()
+
+        self.actuation = actuation
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        tau, lt = self.latent_torque(t, q, qd)
+        b = np.asarray(self.actuation(q), dtype=float)
+        if b.ndim != 2 or b.shape[0] != self.n:
+            raise ValueError(f"actuation B(q) must have shape ({self.n}, m), got {b.shape}")
+        return np.linalg.pinv(b) @ (lt.drho.T @ tau)

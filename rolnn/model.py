@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from rolnn.autoencoder import BiorthogonalAutoencoder
-from rolnn.lagrangian import LatentLNN
+from rolnn.lagrangian import ActuationNet, LatentLNN
 from rolnn.paths import project_root
 
 
@@ -29,6 +29,8 @@ class ModelConfig:
     hidden: tuple[int, ...] = (32, 32)
     activation_t: float = math.pi / 10
     seed: int = 0
+    n_inputs: int | None = None  # m: with it, a learned actuation B_theta(q) (n x m) (Sec. method_part2)
+    actuation_hidden: tuple[int, ...] = (64, 64)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -36,7 +38,8 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
         return cls(dims=tuple(d["dims"]), hidden=tuple(d["hidden"]), activation_t=float(d["activation_t"]),
-                   seed=int(d["seed"]))
+                   seed=int(d["seed"]), n_inputs=d.get("n_inputs"),
+                   actuation_hidden=tuple(d.get("actuation_hidden", (64, 64))))
 
 
 @dataclass
@@ -62,20 +65,26 @@ class LossTerms:
 class ROLNN(nn.Module):
     """RO-LNN = (rho, phi) biorthogonal AE + latent LNN."""
 
-    def __init__(self, autoencoder: BiorthogonalAutoencoder, lnn: LatentLNN, config: ModelConfig | None = None) -> None:
+    def __init__(self, autoencoder: BiorthogonalAutoencoder, lnn: LatentLNN, config: ModelConfig | None = None,
+                 actuation: ActuationNet | None = None) -> None:
         super().__init__()
         if autoencoder.d != lnn.d:
             raise ValueError(f"autoencoder latent dimension {autoencoder.d} != LNN dimension {lnn.d}")
         self.ae = autoencoder
         self.lnn = lnn
+        self.actuation = actuation
         self.n, self.d = autoencoder.n, autoencoder.d
-        self.config = config or ModelConfig(dims=autoencoder.dims, hidden=lnn.hidden)
+        self.m = actuation.m if actuation is not None else None
+        self.config = config or ModelConfig(dims=autoencoder.dims, hidden=lnn.hidden, n_inputs=self.m)
 
     @classmethod
     def from_config(cls, config: ModelConfig, dtype: torch.dtype = torch.float32) -> ROLNN:
         ae = BiorthogonalAutoencoder(config.dims, t=config.activation_t, seed=config.seed, dtype=dtype)
         lnn = LatentLNN(config.dims[-1], config.hidden, seed=config.seed).to(dtype)
-        return cls(ae, lnn, config)
+        act = None
+        if config.n_inputs is not None:
+            act = ActuationNet(config.dims[0], config.n_inputs, config.actuation_hidden).to(dtype)
+        return cls(ae, lnn, config, act)
 
     # ------------------------------------------------------------------ maps
     def encode(self, q: torch.Tensor) -> torch.Tensor:
@@ -113,20 +122,36 @@ class ROLNN(nn.Module):
         jac = self.decoder_jacobian(z)
         return (jac.transpose(-1, -2) @ tau[..., None])[..., 0]
 
+    def input_force(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """tau_check = d phi(z)^T B_theta(phi(z)) u for inputs u (B, m) (Sec. method_part2), (B, d)."""
+        if self.actuation is None:
+            raise ValueError("this RO-LNN has no actuation model (ModelConfig.n_inputs is None)")
+        q, jac, _, _ = self.ae.decode_jet(z)
+        tau = (self.actuation(q) @ u[..., None])[..., 0]
+        return (jac.transpose(-1, -2) @ tau[..., None])[..., 0]
+
     def latent_acceleration(self, z: torch.Tensor, zd: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
-        """Latent dynamics under a full-order force tau (B, n), pulled back by d phi^T."""
-        tau_l = None if tau is None else self.latent_force(z, tau)
+        """Latent dynamics under a full-order force tau (B, n) pulled back by d phi^T or, for a model with
+        learned actuation, under inputs u (B, m) through B_theta."""
+        if tau is None:
+            tau_l = None
+        elif self.actuation is not None:
+            tau_l = self.input_force(z, tau)
+        else:
+            tau_l = self.latent_force(z, tau)
         return self.lnn.acceleration(z, zd, tau_l)
 
     # ------------------------------------------------------------------ rollouts
     def rollout(self, z0: torch.Tensor, zd0: torch.Tensor, tau: torch.Tensor | None, dt: float,
                 steps: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """RK4 latent rollout from (z0, zd0); tau (B, H, n) held constant over each step (or None with ``steps``).
+        """RK4 latent rollout from (z0, zd0); tau (B, H, n), or inputs (B, H, m) for a model with learned
+        actuation, held constant over each step (or None with ``steps``).
 
         Returns z, zd of shape (B, H + 1, d), the initial state first."""
         if tau is not None:
-            if tau.ndim != 3 or tau.shape[-1] != self.n:
-                raise ValueError(f"tau must have shape (batch, H, {self.n}), got {tuple(tau.shape)}")
+            width = self.m if self.actuation is not None else self.n
+            if tau.ndim != 3 or tau.shape[-1] != width:
+                raise ValueError(f"tau must have shape (batch, H, {width}), got {tuple(tau.shape)}")
             steps = tau.shape[1]
         if steps is None:
             raise ValueError("give tau (B, H, n) or the number of steps")
@@ -157,8 +182,9 @@ class ROLNN(nn.Module):
         l_LNN,d: |zd_p(t_j) - d rho qd(t_j)|^2 and l_LNN,n: |d phi(z_p) zd_p - qd(t_j)|^2 for j = 1..H
         with (z_p, zd_p) the RK4 latent rollout from rho(q(t_0), qd(t_0)); plus w |theta_LNN|^2."""
         b, h1, n = q.shape
-        if n != self.n or qd.shape != q.shape or tau.shape != (b, h1 - 1, n):
-            raise ValueError(f"expected q, qd (B, H+1, {self.n}) and tau (B, H, {self.n}); got "
+        width = self.m if self.actuation is not None else self.n
+        if n != self.n or qd.shape != q.shape or tau.shape != (b, h1 - 1, width):
+            raise ValueError(f"expected q, qd (B, H+1, {self.n}) and tau (B, H, {width}); got "
                              f"{tuple(q.shape)}, {tuple(qd.shape)}, {tuple(tau.shape)}")
         qf, qdf = q.reshape(-1, n), qd.reshape(-1, n)
         z, zd = self.reduce(qf, qdf)
@@ -169,7 +195,8 @@ class ROLNN(nn.Module):
         l_lat = ((zdp[:, 1:] - zd[:, 1:]) ** 2).sum(-1).mean()
         _, qdp = self.lift(zp[:, 1:].reshape(-1, self.d), zdp[:, 1:].reshape(-1, self.d))
         l_full = ((qdp - qd[:, 1:].reshape(-1, n)) ** 2).sum(-1).mean()
-        wd = sum((p**2).sum() for p in self.lnn.parameters()) * weight_decay
+        decayed = list(self.lnn.parameters()) + (list(self.actuation.parameters()) if self.actuation is not None else [])
+        wd = sum((p**2).sum() for p in decayed) * weight_decay
         with torch.no_grad():
             pos = ((zp[:, 1:] - z[:, 1:]) ** 2).sum(-1).mean()
         return LossTerms(l_ae, l_lat, l_full, torch.as_tensor(wd, dtype=q.dtype), {"latent_position": float(pos)})

@@ -92,7 +92,8 @@ def make_optimizer(model: ROLNN, s: TrainSettings) -> geoopt.optim.RiemannianAda
     """Riemannian Adam with two groups: the AE (biorthogonal weights and biases, lr 1.5e-2) and the LNN (7e-4)."""
     return geoopt.optim.RiemannianAdam(
         [{"params": list(model.ae.parameters()), "lr": s.lr_ae},
-         {"params": list(model.lnn.parameters()), "lr": s.lr_lnn}],
+         {"params": list(model.lnn.parameters())
+          + (list(model.actuation.parameters()) if model.actuation is not None else []), "lr": s.lr_lnn}],
         stabilize=s.stabilize,
     )
 

@@ -162,3 +162,21 @@ def test_quick_regulation_and_tracking_smoke(model):
     assert stats["final"]["q25"] <= stats["final"]["median"] <= stats["final"]["q75"]
     with pytest.raises(ValueError, match="unknown controllers"):
         run_regulation(n_trials=1, duration=0.01, model=model, controllers=("mpc",), progress=False)
+
+
+def test_underactuated_lift_with_hand_made_actuation(model, rng):
+    from rolnn.control import UnderactuatedLatentPDPlus
+
+    ref = TabulatedReference(1e-3, rng.standard_normal((5, 15)), np.zeros((5, 15)), np.zeros((5, 15)))
+    b = np.zeros((15, 3))
+    b[[0, 4, 9], [0, 1, 2]] = [2.0, 1.0, 0.5]  # each input drives one coordinate
+    ctrl = UnderactuatedLatentPDPlus(model, np.ones(3), np.ones(3), ref, actuation=lambda q: b)
+    q, qd = rng.standard_normal(15), rng.standard_normal(15)
+    tau_l, lt = ctrl.latent_torque(0.0, q, qd)
+    tau = lt.drho.T @ tau_l
+    np.testing.assert_allclose(ctrl(0.0, q, qd), [tau[0] / 2.0, tau[4] / 1.0, tau[9] / 0.5], atol=1e-12)
+    with pytest.raises(ValueError, match="no learned actuation"):
+        UnderactuatedLatentPDPlus(model, np.ones(3), np.ones(3), ref)
+    bad = UnderactuatedLatentPDPlus(model, np.ones(3), np.ones(3), ref, actuation=lambda q: np.zeros((14, 3)))
+    with pytest.raises(ValueError, match=r"shape \(15, m\)"):
+        bad(0.0, q, qd)

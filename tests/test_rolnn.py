@@ -199,3 +199,24 @@ def test_nan_stops_training_and_keeps_checkpoint(gen, tmp_path):
     with pytest.raises(FloatingPointError, match=r"non-finite loss at epoch 2.*last good checkpoint \(epoch 1\)"):
         train(w, tmp_path, s, resume=True, progress=False, manifest=tmp_path / "MANIFEST.json")
     assert (tmp_path / "checkpoint.pt").read_bytes() == before
+
+
+def test_learned_actuation_shapes_force_and_roundtrip(gen, tmp_path):
+    cfg = ModelConfig(dims=(9, 6, 2), hidden=(8,), n_inputs=3, actuation_hidden=(16, 16), seed=1)
+    model = ROLNN.from_config(cfg, dtype=F64)
+    q = torch.randn(4, 9, generator=gen, dtype=F64)
+    b = model.actuation(q)
+    assert b.shape == (4, 9, 3)
+    z = torch.randn(4, 2, generator=gen, dtype=F64)
+    u = torch.randn(4, 3, generator=gen, dtype=F64)
+    expect = (model.decoder_jacobian(z).transpose(1, 2) @ (model.actuation(model.decode(z)) @ u[..., None]))[..., 0]
+    torch.testing.assert_close(model.input_force(z, u), expect)
+    zs, _ = model.rollout(z, torch.zeros_like(z), u[:, None, :].expand(4, 5, 3), 1e-3)
+    assert zs.shape == (4, 6, 2)
+    with pytest.raises(ValueError, match=r"tau must have shape \(batch, H, 3\)"):
+        model.rollout(z, z, torch.zeros(4, 5, 9, dtype=F64), 1e-3)
+    loaded = ROLNN.load(model.save(tmp_path / "act.pt"))
+    torch.testing.assert_close(loaded.actuation(q), model.actuation(q), atol=0, rtol=0)
+    loss = model.loss(q[:, None].expand(4, 3, 9).contiguous(), torch.zeros(4, 3, 9, dtype=F64),
+                      torch.zeros(4, 2, 3, dtype=F64), 1e-3)
+    assert torch.isfinite(loss.total)

@@ -195,7 +195,9 @@ class ROLNN(nn.Module):
         l_lat = ((zdp[:, 1:] - zd[:, 1:]) ** 2).sum(-1).mean()
         _, qdp = self.lift(zp[:, 1:].reshape(-1, self.d), zdp[:, 1:].reshape(-1, self.d))
         l_full = ((qdp - qd[:, 1:].reshape(-1, n)) ** 2).sum(-1).mean()
-        decayed = list(self.lnn.parameters()) + (list(self.actuation.parameters()) if self.actuation is not None else [])
+        decayed = list(self.lnn.parameters())
+        if self.actuation is not None:
+            decayed += list(self.actuation.parameters())
         wd = sum((p**2).sum() for p in decayed) * weight_decay
         with torch.no_grad():
             pos = ((zp[:, 1:] - z[:, 1:]) ** 2).sum(-1).mean()

@@ -51,3 +51,23 @@ def test_bad_commands_raise(puppet):
         puppet.simulate(lambda t, q, qd: np.zeros(3), duration=-1.0)
     with pytest.raises(ValueError, match="0..5"):
         speed_profile(6, np.zeros(2))
+
+
+def test_puppet_dataset_recording_and_interpolation(tmp_path):
+    from rolnn.data import generate_puppet_dataset
+
+    ds = generate_puppet_dataset(duration=2.0, combos=[(0, 1), (2, 3)], directory=tmp_path, progress=False)
+    assert ds.q_rec.shape == (2, 8, 351) and ds.u_rec.shape == (2, 8, 3)
+    assert ds.q_native.shape == (2, 200, 351) and ds.q_native.dtype == np.float32
+    np.testing.assert_allclose(ds.t_rec[1] - ds.t_rec[0], 0.25)  # the camera's 4 Hz
+    q, qd, u = ds.interpolate(ds.t_rec[:-1])
+    np.testing.assert_allclose(q, ds.q_rec[:, :-1], atol=1e-12)  # the interpolant passes through the frames
+    np.testing.assert_allclose(qd, ds.qd_rec[:, :-1], atol=1e-9)  # with the recorded velocities
+    tt = np.arange(0.0, ds.t_rec[-1], 1e-3)
+    qi, qdi, ui = ds.interpolate(tt)
+    np.testing.assert_allclose(np.gradient(qi, 1e-3, axis=1)[:, 5:-5], qdi[:, 5:-5], atol=2e-3)
+    assert ui.shape == (2, tt.size, 3)
+    again = generate_puppet_dataset(duration=2.0, combos=[(0, 1), (2, 3)], directory=tmp_path, progress=False)
+    np.testing.assert_array_equal(again.q_rec, ds.q_rec)
+    with pytest.raises(ValueError, match="times must lie"):
+        ds.interpolate(np.array([5.0]))

@@ -269,3 +269,29 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def make_puppet_windows(ds: object, n_windows: int = 2000, horizon: int = 10, dt: float = DT, seed: int = 0,
+                        dtype: torch.dtype = torch.float32) -> Windows:
+    """Windows of the puppet data on the training grid (the 4 Hz recording interpolated to ``dt``,
+    App. datasets-models): q, qd (W, H + 1, 351) and the inputs u (W, H, 3) in the ``tau`` slot."""
+    rng = np.random.default_rng(seed)
+    n_runs = ds.q_rec.shape[0]
+    t_max = ds.t_rec[-1] - (horizon + 1) * dt
+    runs = rng.integers(0, n_runs, n_windows)
+    starts = rng.uniform(0.0, t_max, n_windows)
+    q = np.empty((n_windows, horizon + 1, ds.q_rec.shape[-1]))
+    qd = np.empty_like(q)
+    u = np.empty((n_windows, horizon, 3))
+    offsets = np.arange(horizon + 1) * dt
+    for r in range(n_runs):
+        sel = np.flatnonzero(runs == r)
+        if sel.size == 0:
+            continue
+        times = (starts[sel, None] + offsets).ravel()
+        qi, qdi, ui = ds.interpolate(times, runs=np.array([r]))
+        q[sel] = qi[0].reshape(sel.size, horizon + 1, -1)
+        qd[sel] = qdi[0].reshape(sel.size, horizon + 1, -1)
+        u[sel] = ui[0].reshape(sel.size, horizon + 1, 3)[:, :horizon]
+    return Windows(q=torch.tensor(q, dtype=dtype), qd=torch.tensor(qd, dtype=dtype), tau=torch.tensor(u, dtype=dtype),
+                   source=np.stack([runs, np.round(starts / dt).astype(int)], axis=1))

@@ -71,3 +71,15 @@ def test_puppet_dataset_recording_and_interpolation(tmp_path):
     np.testing.assert_array_equal(again.q_rec, ds.q_rec)
     with pytest.raises(ValueError, match="times must lie"):
         ds.interpolate(np.array([5.0]))
+
+
+def test_puppet_training_windows(tmp_path):
+    from rolnn.data import generate_puppet_dataset
+    from rolnn.training import make_puppet_windows
+
+    ds = generate_puppet_dataset(duration=2.0, combos=[(0, 1), (1, 4)], directory=tmp_path, progress=False)
+    w = make_puppet_windows(ds, n_windows=20, horizon=5)
+    assert w.q.shape == (20, 6, 351) and w.qd.shape == (20, 6, 351) and w.tau.shape == (20, 5, 3)
+    run, start = w.source[0]
+    q, _, u = ds.interpolate(np.array([start * 1e-3]), runs=np.array([run]))
+    np.testing.assert_allclose(w.q[0, 0].numpy(), q[0, 0], atol=1e-3)  # float32 windows, ms-rounded start

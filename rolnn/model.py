@@ -143,11 +143,17 @@ class ROLNN(nn.Module):
 
     # ------------------------------------------------------------------ rollouts
     def rollout(self, z0: torch.Tensor, zd0: torch.Tensor, tau: torch.Tensor | None, dt: float,
-                steps: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                steps: int | None = None, hold: str = "force") -> tuple[torch.Tensor, torch.Tensor]:
         """RK4 latent rollout from (z0, zd0); tau (B, H, n), or inputs (B, H, m) for a model with learned
         actuation, held constant over each step (or None with ``steps``).
 
+        ``hold="force"`` (default) holds the full-order force (or input) and pulls it back at every RK4 stage;
+        ``hold="latent"`` pulls it back once per step, at the step's start, and holds the latent force: 4x fewer
+        decoder Jacobians (and actuation evaluations), an O(dt) change of the model of the input.
+
         Returns z, zd of shape (B, H + 1, d), the initial state first."""
+        if hold not in ("force", "latent"):
+            raise ValueError(f"hold must be 'force' or 'latent', got {hold!r}")
         if tau is not None:
             width = self.m if self.actuation is not None else self.n
             if tau.ndim != 3 or tau.shape[-1] != width:
@@ -159,9 +165,14 @@ class ROLNN(nn.Module):
         z, zd = z0, zd0
         for k in range(steps):
             f = None if tau is None else tau[:, k]
+            if f is not None and hold == "latent":
+                f_lat = self.input_force(z, f) if self.actuation is not None else self.latent_force(z, f)
 
-            def acc(zz: torch.Tensor, vv: torch.Tensor, f: torch.Tensor | None = f) -> torch.Tensor:
-                return self.latent_acceleration(zz, vv, f)
+                def acc(zz: torch.Tensor, vv: torch.Tensor, f_lat: torch.Tensor = f_lat) -> torch.Tensor:
+                    return self.lnn.acceleration(zz, vv, f_lat)
+            else:
+                def acc(zz: torch.Tensor, vv: torch.Tensor, f: torch.Tensor | None = f) -> torch.Tensor:
+                    return self.latent_acceleration(zz, vv, f)
 
             k1v, k1a = zd, acc(z, zd)
             k2v, k2a = zd + 0.5 * dt * k1a, acc(z + 0.5 * dt * k1v, zd + 0.5 * dt * k1a)
@@ -175,7 +186,7 @@ class ROLNN(nn.Module):
 
     # ------------------------------------------------------------------ loss
     def loss(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, dt: float,
-             weight_decay: float = 0.0) -> LossTerms:
+             weight_decay: float = 0.0, hold: str = "force") -> LossTerms:
         """Eq. loss_RO_LNN on windows q, qd (B, H + 1, n), tau (B, H, n) (tau[:, j] acts on [t_j, t_j+1)).
 
         l_AE: |q~ - q|^2 + |q~dot - qdot|^2 with (q~, q~dot) = Pi_AE(q, qd), over the H + 1 samples;
@@ -191,7 +202,7 @@ class ROLNN(nn.Module):
         q_rec, qd_rec = self.lift(z, zd)
         l_ae = ((q_rec - qf) ** 2).sum(-1).mean() + ((qd_rec - qdf) ** 2).sum(-1).mean()
         z, zd = z.reshape(b, h1, self.d), zd.reshape(b, h1, self.d)
-        zp, zdp = self.rollout(z[:, 0], zd[:, 0], tau, dt)
+        zp, zdp = self.rollout(z[:, 0], zd[:, 0], tau, dt, hold=hold)
         l_lat = ((zdp[:, 1:] - zd[:, 1:]) ** 2).sum(-1).mean()
         _, qdp = self.lift(zp[:, 1:].reshape(-1, self.d), zdp[:, 1:].reshape(-1, self.d))
         l_full = ((qdp - qd[:, 1:].reshape(-1, n)) ** 2).sum(-1).mean()

@@ -42,6 +42,7 @@ class TrainSettings:
     stabilize: int = 10  # project the biorthogonal weights back onto the manifold every N steps
     seed: int = 0
     dt: float = DT
+    hold: str = "force"  # how the RK4 rollout holds the input over a step (see ROLNN.rollout)
 
     def __post_init__(self) -> None:
         for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every"):
@@ -54,6 +55,8 @@ class TrainSettings:
                 raise ValueError(f"TrainSettings.{name} must be > 0, got {v}")
         if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
             raise ValueError("TrainSettings.weight_decay must be >= 0")
+        if self.hold not in ("force", "latent"):
+            raise ValueError(f"TrainSettings.hold must be 'force' or 'latent', got {self.hold!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -115,7 +118,8 @@ def evaluate(model: ROLNN, w: Windows, s: TrainSettings, batch: int = 1000) -> d
     sums: dict[str, float] = {}
     with torch.no_grad():
         for i in range(0, len(w), batch):
-            terms = model.loss(w.q[i:i + batch], w.qd[i:i + batch], w.tau[i:i + batch], s.dt, s.weight_decay)
+            terms = model.loss(w.q[i:i + batch], w.qd[i:i + batch], w.tau[i:i + batch], s.dt, s.weight_decay,
+                               hold=s.hold)
             frac = min(batch, len(w) - i) / len(w)
             for k, v in {**terms.as_floats(), **terms.extra}.items():
                 sums[k] = sums.get(k, 0.0) + frac * float(v)
@@ -187,7 +191,8 @@ def train(
         for i in range(0, len(windows), s.batch_size):
             idx = torch.as_tensor(perm[i:i + s.batch_size])
             try:
-                terms = model.loss(windows.q[idx], windows.qd[idx], windows.tau[idx], s.dt, s.weight_decay)
+                terms = model.loss(windows.q[idx], windows.qd[idx], windows.tau[idx], s.dt, s.weight_decay,
+                                   hold=s.hold)
                 loss = terms.total
                 bad = None if torch.isfinite(loss) else str(terms.as_floats())
             except FloatingPointError as exc:  # raised inside the dynamics (e.g. expm of NaN)

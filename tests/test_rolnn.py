@@ -220,3 +220,15 @@ def test_learned_actuation_shapes_force_and_roundtrip(gen, tmp_path):
     loss = model.loss(q[:, None].expand(4, 3, 9).contiguous(), torch.zeros(4, 3, 9, dtype=F64),
                       torch.zeros(4, 2, 3, dtype=F64), 1e-3)
     assert torch.isfinite(loss.total)
+
+
+def test_latent_hold_is_close_to_force_hold(model, gen):
+    z = 0.3 * torch.randn(3, 3, generator=gen, dtype=F64)
+    zd = torch.randn(3, 3, generator=gen, dtype=F64)
+    tau = torch.randn(3, 10, 15, generator=gen, dtype=F64)
+    zf, _ = model.rollout(z, zd, tau, 1e-3, hold="force")
+    zl, _ = model.rollout(z, zd, tau, 1e-3, hold="latent")
+    diff = float((zf - zl).abs().max())
+    assert 0 < diff < 1e-3 * float((zf - z[:, None]).abs().max())  # an O(dt) model change, not a bug
+    with pytest.raises(ValueError, match="hold must be"):
+        model.rollout(z, zd, tau, 1e-3, hold="stage")

@@ -264,11 +264,20 @@ def _manifest_path(path: Path, manifest: str | Path | None) -> Path:
 
 
 def record_in_manifest(path: Path, manifest: str | Path | None = None) -> None:
+    """Add or update the sha256 of ``path`` in the manifest (under a file lock: runs may share a manifest)."""
+    import fcntl
+    import os
+
     mpath = _manifest_path(path, manifest)
-    entries = json.loads(mpath.read_text()) if mpath.is_file() else {}
-    rel = str(path.resolve().relative_to(mpath.parent.resolve()))
-    entries[rel] = sha256_file(path)
-    mpath.write_text(json.dumps(dict(sorted(entries.items())), indent=2) + "\n")
+    mpath.parent.mkdir(parents=True, exist_ok=True)
+    with open(mpath.with_name(mpath.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        entries = json.loads(mpath.read_text()) if mpath.is_file() else {}
+        rel = str(path.resolve().relative_to(mpath.parent.resolve()))
+        entries[rel] = sha256_file(path)
+        tmp = mpath.with_name(mpath.name + ".tmp")
+        tmp.write_text(json.dumps(dict(sorted(entries.items())), indent=2) + "\n")
+        os.replace(tmp, mpath)
 
 
 def verify_checkpoint(path: Path, manifest: str | Path | None = None) -> None:

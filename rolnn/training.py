@@ -256,18 +256,44 @@ def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | 
     return train(windows, out, s, resume=resume, max_seconds=max_seconds, manifest=manifest, progress=progress)
 
 
+PUPPET_RUN = "puppet"
+PUPPET_SETTINGS = TrainSettings(n_windows=2000, epochs=4800, snapshots=(0, 10, 100, 500, 1000, 2000, 4800),
+                                hold="latent")
+"""App. datasets-models (puppet): 2000 windows, up to 4800 epochs; ours: the latent force held per step."""
+PUPPET_MODEL = ModelConfig(dims=(351, 128, 64, 32, 6), n_inputs=3)
+
+
+def train_puppet(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *, resume: bool = True,
+                 max_seconds: float | None = None, progress: bool = True) -> tuple[ROLNN, list[dict]]:
+    """The puppet RO-LNN with learned actuation (AE 351-128-64-32-6, latent LNN 2 x 32, B_theta 2 x 64) on
+    windows of the interpolated 4 Hz recording (default output: data/checkpoints/puppet/)."""
+    from rolnn.data import generate_puppet_dataset
+    from rolnn.model import checkpoint_dir
+
+    s = settings or PUPPET_SETTINGS
+    out = Path(out_dir) if out_dir is not None else checkpoint_dir() / PUPPET_RUN
+    windows = make_puppet_windows(generate_puppet_dataset(progress=progress), s.n_windows, s.horizon, s.dt, s.seed)
+    return train(windows, out, s, PUPPET_MODEL, resume=resume, max_seconds=max_seconds,
+                 manifest=out.parent / "MANIFEST.json", progress=progress)
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(description="Train the pendulum RO-LNN at paper scale (resumes by default).")
+    ap = argparse.ArgumentParser(description="Train an RO-LNN at paper scale (resumes by default).")
+    ap.add_argument("--system", choices=("pendulum", "puppet"), default="pendulum")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop cleanly after this long")
-    ap.add_argument("--epochs", type=int, default=TrainSettings.epochs)
+    ap.add_argument("--epochs", type=int, default=None, help="default: the paper's (2000 pendulum, 4800 puppet)")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     args = ap.parse_args(argv)
-    s = TrainSettings(epochs=args.epochs)
-    _, log = train_pendulum(args.out, s, resume=not args.fresh,
-                            max_seconds=None if args.max_minutes is None else 60 * args.max_minutes)
+    max_seconds = None if args.max_minutes is None else 60 * args.max_minutes
+    if args.system == "pendulum":
+        s = TrainSettings(epochs=args.epochs or TrainSettings.epochs)
+        _, log = train_pendulum(args.out, s, resume=not args.fresh, max_seconds=max_seconds)
+    else:
+        s = TrainSettings(**{**PUPPET_SETTINGS.to_dict(), "epochs": args.epochs or PUPPET_SETTINGS.epochs})
+        _, log = train_puppet(args.out, s, resume=not args.fresh, max_seconds=max_seconds)
     print(f"stopped at epoch {log[-1]['epoch']} of {s.epochs}: loss {log[-1]['total']:.4g}")
     return 0
 

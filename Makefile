@@ -42,8 +42,8 @@ bench: $(STAMP) ## benchmarks: data, simulation, training and derivative speed (
 	$(BIN)/python benchmarks/bench_rolnn.py
 	$(BIN)/python benchmarks/bench_control.py
 
-train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/pendulum (resumes; MINUTES=n to stop after n min)
-	$(BIN)/python -m rolnn.training $(if $(MINUTES),--max-minutes $(MINUTES),)
+train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/ (resumes; MINUTES=n stops after n min; SYSTEM=puppet)
+	$(BIN)/python -m rolnn.training --system $(or $(SYSTEM),pendulum) $(if $(MINUTES),--max-minutes $(MINUTES),)
 
 lint: $(STAMP) ## ruff
 	$(BIN)/ruff check rolnn tests benchmarks tools

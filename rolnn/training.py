@@ -298,9 +298,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
-
 
 def make_puppet_windows(ds: object, n_windows: int = 2000, horizon: int = 10, dt: float = DT, seed: int = 0,
                         dtype: torch.dtype = torch.float32) -> Windows:
@@ -326,3 +323,7 @@ def make_puppet_windows(ds: object, n_windows: int = 2000, horizon: int = 10, dt
         u[sel] = ui[0].reshape(sel.size, horizon + 1, 3)[:, :horizon]
     return Windows(q=torch.tensor(q, dtype=dtype), qd=torch.tensor(qd, dtype=dtype), tau=torch.tensor(u, dtype=dtype),
                    source=np.stack([runs, np.round(starts / dt).astype(int)], axis=1))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

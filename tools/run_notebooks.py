@@ -7,6 +7,7 @@ The executed copies are what the book renders; the injected-parameters cell is t
 from __future__ import annotations
 
 import argparse
+import ast
 import sys
 import time
 from pathlib import Path
@@ -30,11 +31,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--full", action="store_true", help="paper-scale parameters (the notebooks' defaults)")
     ap.add_argument("--out", type=Path, default=ROOT / "book" / "executed")
+    ap.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="extra papermill parameter (a Python literal), e.g. -p continue_training=False")
     ap.add_argument("notebooks", nargs="*", type=Path, help="default: notebooks/*.ipynb")
     args = ap.parse_args(argv)
     notebooks = args.notebooks or sorted((ROOT / "notebooks").glob("[0-9]*.ipynb"))
     args.out.mkdir(parents=True, exist_ok=True)
     params = {} if args.full else {"quick": True}
+    for item in args.param:
+        name, _, value = item.partition("=")
+        params[name] = ast.literal_eval(value)
     total = time.perf_counter()
     for nb in notebooks:
         t0 = time.perf_counter()

@@ -316,13 +316,18 @@ def snapshot_epoch(name: str, snapshot: str) -> int:
     raise ValueError(f"snapshot {snapshot} of {name} records no epoch")
 
 
+def best_snapshot(name: str = "pendulum") -> tuple[str, int]:
+    """("final", epochs) when the run has finished, else ("latest", the epoch it reached)."""
+    snap = "final" if "final" in available_snapshots(name) else "latest"
+    return snap, snapshot_epoch(name, snap)
+
+
 def load_pretrained(name: str = "pendulum", snapshot: str = "final", dtype: torch.dtype = torch.float64) -> ROLNN:
     """The committed trained model ``data/checkpoints/<name>/<snapshot>.pt`` (e.g. "final", "epoch_0100").
 
     ``snapshot="best-available"`` gives "final" when the paper-scale training has finished and "latest"
     (the last committed state of an unfinished run) otherwise."""
     if snapshot == "best-available":
-        have = available_snapshots(name)
-        snapshot = "final" if "final" in have else "latest"
+        snapshot = best_snapshot(name)[0]
     path = checkpoint_dir() / name / f"{snapshot}.pt"
     return ROLNN.load(path, manifest=checkpoint_dir() / "MANIFEST.json", dtype=dtype)

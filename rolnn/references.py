@@ -71,9 +71,7 @@ class ObservedReference:
         self.n = aug_reference.n
 
     def __call__(self, t: float) -> RefSample:
-        a, ad, add = self.aug_reference(t)
-        j = self.system.dh(a)
-        return self.system.h(a), j @ ad, j @ add + self.system.d2h(a, ad)
+        return observed_from_aug(self.system, *self.aug_reference(t))
 
 
 class TabulatedReference:

@@ -1,4 +1,5 @@
-"""Write book/claims.md, the status of every claim of the paper, from results/*.json (never hand-typed).
+"""Write book/claims.md (the status of every claim of the paper) and book/performance.md from results/*.json
+(never hand-typed).
 
 Paper-scale results (results/*.json, committed) are used where they exist; otherwise the quick ones
 (results/quick/*.json), and the page says so per line.
@@ -26,59 +27,184 @@ def main() -> int:
     pend, src = load("augmented_pendulum")
     if pend:
         ok = pend["mesh_peak_m"]["median"] < 0.05 and pend["pca3_over_floor"] > 1
-        rows.append(("the system is approximately reducible to 3 DoFs (mesh small; a nonlinear 3-D reduction "
-                     "beats a linear one)",
-                     "reproduced on our definition" if ok else "not reproduced",
-                     f"median peak mesh {1e3 * pend['mesh_peak_m']['median']:.1f} mm vs pendulum "
-                     f"{pend['pend_peak_rad']['median']:.2f} rad; 3-D PCA RMSE {pend['pca_rmse']['3']:.4f} = "
-                     f"{pend['pca3_over_floor']:.1f}x the nonlinear floor", src, "executed/01_augmented_pendulum"))
+        rows.append(
+            (
+                "the system is approximately reducible to 3 DoFs (mesh small; a nonlinear 3-D reduction "
+                "beats a linear one)",
+                "reproduced on our definition" if ok else "not reproduced",
+                f"median peak mesh {1e3 * pend['mesh_peak_m']['median']:.1f} mm vs pendulum "
+                f"{pend['pend_peak_rad']['median']:.2f} rad; 3-D PCA RMSE {pend['pca_rmse']['3']:.4f} = "
+                f"{pend['pca3_over_floor']:.1f}x the nonlinear floor",
+                src,
+                "executed/01_augmented_pendulum",
+            )
+        )
     tr, src = load("training")
     if tr:
         res = tr["residual_angle_deg"]
         first, last = res[min(res, key=int)], res[max(res, key=int)]
         done = tr["epochs_reached"] >= tr["epochs_planned"]
-        status = ("reproduced" if last["median_deg"] < 0.5 * first["median_deg"] else "not reproduced") + \
-            ("" if done else f" so far (training at epoch {tr['epochs_reached']} of {tr['epochs_planned']})")
-        rows.append(("alpha -> pi/2 after training (residual angle 90 deg - alpha shrinks)", status,
-                     f"median residual {first['median_deg']:.1f} deg at epoch {min(res, key=int)} -> "
-                     f"{last['median_deg']:.1f} deg at epoch {max(res, key=int)}", src, "executed/02_learning"))
+        status = ("reproduced" if last["median_deg"] < 0.5 * first["median_deg"] else "not reproduced") + (
+            "" if done else f" so far (training at epoch {tr['epochs_reached']} of {tr['epochs_planned']})"
+        )
+        rows.append(
+            (
+                "alpha -> pi/2 after training (residual angle 90 deg - alpha shrinks)",
+                status,
+                f"median residual {first['median_deg']:.1f} deg at epoch {min(res, key=int)} -> "
+                f"{last['median_deg']:.1f} deg at epoch {max(res, key=int)}",
+                src,
+                "executed/02_learning",
+            )
+        )
     for name, page in (("regulation", "executed/03_regulation"), ("tracking", "executed/04_tracking")):
         r, src = load(name)
         if r:
             note = "" if r.get("model_epoch", 0) >= 2000 else f" (model at epoch {r.get('model_epoch')})"
             for c in r["claims"]:
-                rows.append((c["claim"], ("reproduced" if c["reproduced"] else "not reproduced") + note, c["numbers"],
-                             src, page))
+                rows.append(
+                    (
+                        c["claim"],
+                        ("reproduced" if c["reproduced"] else "not reproduced") + note,
+                        c["numbers"],
+                        src,
+                        page,
+                    )
+                )
     ids, src = load("identities")
     if ids:
         worst = max(v for k, v in ids["max_residuals"].items() if "finite differences" not in k)
-        rows.append(("the AE is a projection and Delta_perp = 0 for an M-orthogonal reduction "
-                     "(App. latent_convergence_bounds)",
-                     "reproduced" if worst < 1e-10 else "not reproduced",
-                     f"largest residual {worst:.1e} over {ids['n_samples']} states", src, "executed/00b_identities"))
+        rows.append(
+            (
+                "the AE is a projection and Delta_perp = 0 for an M-orthogonal reduction "
+                "(App. latent_convergence_bounds)",
+                "reproduced" if worst < 1e-10 else "not reproduced",
+                f"largest residual {worst:.1e} over {ids['n_samples']} states",
+                src,
+                "executed/00b_identities",
+            )
+        )
     geo, src = load("pullback_geometry")
     if geo:
         n = sum("exactly_zero" in v for v in geo["checks"].values())
-        rows.append(("the pullback identities (eqs. pullback_coriolis, app_simplification_d2_rho, "
-                     "lyapunov_derivative_simple)",
-                     "reproduced (exact)" if geo["all_identities_exact"] else "not reproduced",
-                     f"{n} identities simplify to 0 in SymPy", src, "executed/00_pullback_geometry"))
+        rows.append(
+            (
+                "the pullback identities (eqs. pullback_coriolis, app_simplification_d2_rho, "
+                "lyapunov_derivative_simple)",
+                "reproduced (exact)" if geo["all_identities_exact"] else "not reproduced",
+                f"{n} identities simplify to 0 in SymPy",
+                src,
+                "executed/00_pullback_geometry",
+            )
+        )
     iss, src = load("iss")
     if iss:
-        rows.append(("Thm. latentISS: the latent error stays in the ISS tube (measured, beyond the paper)",
-                     f"held on {iss['n_held']} of {iss['n_computable']} runs with computable constants",
-                     f"{iss['n_diverged']} of {iss['n_runs']} runs diverged; median max ‖x‖ / bound "
-                     f"{iss['median_tightness']:.1e}" if iss["median_tightness"] is not None else "no computable run",
-                     src, "executed/05_iss"))
-    lines = ["# Claim status", "",
-             "Generated by `tools/make_claims.py` from `results/*.json` at every book build (paper-scale results",
-             "where they exist, otherwise the quick build's). Decisions behind the numbers: "
-             "[reproducibility notes](reproducibility.md).", "",
-             "| claim | status | numbers | source | chapter |", "|---|---|---|---|---|"]
+        rows.append(
+            (
+                "Thm. latentISS: the latent error stays in the ISS tube (measured, beyond the paper)",
+                f"held on {iss['n_held']} of {iss['n_computable']} runs with computable constants",
+                f"{iss['n_diverged']} of {iss['n_runs']} runs diverged; median max ‖x‖ / bound "
+                f"{iss['median_tightness']:.1e}"
+                if iss["median_tightness"] is not None
+                else "no computable run",
+                src,
+                "executed/05_iss",
+            )
+        )
+    lines = [
+        "# Claim status",
+        "",
+        "Generated by `tools/make_claims.py` from `results/*.json` at every book build (paper-scale results",
+        "where they exist, otherwise the quick build's). Decisions behind the numbers: "
+        "[reproducibility notes](reproducibility.md).",
+        "",
+        "| claim | status | numbers | source | chapter |",
+        "|---|---|---|---|---|",
+    ]
     lines += [f"| {c} | {s} | {n} | {src} | [{p.split('/')[-1]}]({p}) |" for c, s, n, src, p in rows]
     (ROOT / "book" / "claims.md").write_text("\n".join(lines) + "\n")
-    print(f"book/claims.md: {len(rows)} claims")
+    (ROOT / "book" / "performance.md").write_text(performance())
+    print(f"book/claims.md: {len(rows)} claims; book/performance.md from results/bench_*.json")
     return 0
+
+
+def performance() -> str:
+    """book/performance.md from results/bench_*.json (written by `make bench`)."""
+
+    def get(name: str) -> dict | None:
+        path = ROOT / "results" / f"{name}.json"
+        return json.loads(path.read_text()) if path.is_file() else None
+
+    out = [
+        "# Performance",
+        "",
+        "Generated from `results/bench_*.json`, written by `make bench` (`benchmarks/`); ratios are measured within",
+        "one run on one machine. Rerun `make bench` to refresh them.",
+        "",
+    ]
+    p = get("bench_pendulum")
+    if p:
+        out += [
+            "## Simulation and data",
+            "",
+            f"Machine: {p['machine']}.",
+            "",
+            "| what | measured | target |",
+            "|---|---|---|",
+            f"| raw `mj_step` of the 15-DoF model (RK4) | {p['raw_mj_step_us']:.1f} us/step | |",
+            f"| `AugmentedPendulum.simulate`, unforced | {p['simulate_unforced_us_per_step']:.1f} us/step "
+            f"({p['simulate_unforced_over_raw']:.1f}x raw) | |",
+            f"| `simulate` with a PD controller | {p['simulate_pd_us_per_step']:.1f} us/step "
+            f"({p['simulate_pd_over_raw']:.1f}x raw) | < 5x |",
+            f"| full training set, 30 runs x 5 s, PD+ with the exact model | {p['train_set_generation_s']:.1f} s on "
+            f"{p['train_set_workers']} worker processes | < 20 s |",
+            f"| the same, plus the compressed save | {p['train_set_generation_and_save_s']:.1f} s | |",
+            f"| reloading it from the cache | {p['train_set_cached_load_s']:.2f} s | |",
+            "",
+        ]
+    r = get("bench_rolnn")
+    if r:
+        out += [
+            "## Training and derivatives",
+            "",
+            "| what | measured | target |",
+            "|---|---|---|",
+            f"| one training epoch at paper settings (4000 windows, H = 10, RK4, batch 500, {r['threads']} "
+            f"thread(s)) | {r['seconds_per_epoch']:.1f} s | |",
+            f"| projected 2000 epochs | {r['projected_2000_epochs_min']:.0f} min | < 30 min |",
+            f"| d rho and d2rho[qd, qd], batch 1000: closed form vs `torch.func` | {r['encoder_jet_closed_ms']:.1f} ms "
+            f"vs {r['encoder_jet_torch_func_ms']:.1f} ms ({r['encoder_speedup']:.0f}x; agree to "
+            f"{r['encoder_max_abs_diff']:.0e}) | |",
+            f"| dM/dz, batch 1000: closed form vs `torch.func` jacfwd of `matrix_exp` | "
+            f"{r['mass_derivative_closed_ms']:.1f} ms vs {r['mass_derivative_torch_func_ms']:.1f} ms "
+            f"({r['mass_speedup']:.1f}x) | |",
+            "",
+        ]
+    c = get("bench_control")
+    if c:
+        out += [
+            "## Controllers",
+            "",
+            "Latency of one control step for one state (p50 / p99 over 3000 calls, one thread).",
+            "",
+            "| controller | p50 | p99 | p50 / one `mj_step` |",
+            "|---|---|---|---|",
+            f"| one `mj_step` (RK4, 15 DoF) | {c['mj_step_us']['p50']:.1f} us | {c['mj_step_us']['p99']:.1f} us | 1 |",
+        ]
+        out += [
+            f"| {name} | {v['p50_us']:.1f} us | {v['p99_us']:.1f} us | {v['p50_over_mj_step']:.1f} |"
+            for name, v in c["controllers"].items()
+        ]
+        out += [
+            "",
+            "The target for the RO-LNN fast path is p50 < 100 us (a 1 kHz loop with margin); it equals the torch "
+            "reference to 1e-10 (tested).",
+            "",
+        ]
+    notes = ROOT / "book" / "performance_notes.md"
+    if notes.is_file():
+        out += [notes.read_text()]
+    return "\n".join(out) + "\n"
 
 
 if __name__ == "__main__":

@@ -44,12 +44,17 @@ def main() -> int:
         res = tr["residual_angle_deg"]
         first, last = res[min(res, key=int)], res[max(res, key=int)]
         done = tr["epochs_reached"] >= tr["epochs_planned"]
-        status = ("reproduced" if last["median_deg"] < 0.5 * first["median_deg"] else "not reproduced") + (
-            "" if done else f" so far (training at epoch {tr['epochs_reached']} of {tr['epochs_planned']})"
-        )
+        if last["median_deg"] < 5.0:  # the paper: alpha -> pi/2
+            status = "reproduced"
+        elif last["median_deg"] < 0.5 * first["median_deg"]:
+            status = "not reproduced: the residual shrinks but stays far from 0"
+        else:
+            status = "not reproduced"
+        if not done:
+            status += f" (training at epoch {tr['epochs_reached']} of {tr['epochs_planned']})"
         rows.append(
             (
-                "alpha -> pi/2 after training (residual angle 90 deg - alpha shrinks)",
+                "alpha -> pi/2 after training (median residual angle 90 deg - alpha below 5 deg)",
                 status,
                 f"median residual {first['median_deg']:.1f} deg at epoch {min(res, key=int)} -> "
                 f"{last['median_deg']:.1f} deg at epoch {max(res, key=int)}",

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from timing import best_of
 
 from rolnn.config import REG_PD_KD, REG_PD_KP, TRAIN_SET
 from rolnn.control import PD
@@ -25,15 +26,6 @@ from rolnn.data import generate_dataset
 from rolnn.paths import results_dir
 from rolnn.references import ConstantReference
 from rolnn.systems import AugmentedPendulum
-
-
-def best_of(fn, repeats: int = 3) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main() -> None:

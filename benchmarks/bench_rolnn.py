@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import torch
+from timing import best_of
 from torch.func import jacfwd, jvp, vmap
 
 from rolnn.config import TRAIN_SET
@@ -23,16 +23,6 @@ from rolnn.geometry import vec_to_sym
 from rolnn.model import ROLNN, ModelConfig
 from rolnn.paths import results_dir
 from rolnn.training import TrainSettings, make_optimizer, make_windows
-
-
-def best_of(fn, repeats: int = 5) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main() -> None:
@@ -54,7 +44,7 @@ def main() -> None:
             loss.backward()
             opt.step()
 
-    t_epoch = best_of(epoch, repeats=2)
+    t_epoch = best_of(epoch, repeats=2, warmup=True)
 
     m64 = ROLNN.from_config(ModelConfig(), dtype=torch.float64)
     b = 1000
@@ -87,8 +77,8 @@ def main() -> None:
         jac_f, d2_f = func_enc()
         err_enc = max(float((jac_c - jac_f).abs().max()), float((d2_c - d2_f).abs().max()))
         err_mass = float((closed_mass()[1] - func_mass()).abs().max())
-        t_ce, t_fe = best_of(closed_enc), best_of(func_enc)
-        t_cm, t_fm = best_of(closed_mass), best_of(func_mass)
+        t_ce, t_fe = best_of(closed_enc, 5, True), best_of(func_enc, 5, True)
+        t_cm, t_fm = best_of(closed_mass, 5, True), best_of(func_mass, 5, True)
 
     out = {
         "threads": args.threads,

@@ -41,6 +41,16 @@ def _zigzag(p0: np.ndarray, p1: np.ndarray, n: int = 8, width: float = 0.03) -> 
     return np.vstack([p0, pts, p1])
 
 
+def _finish_time_axes(fig: Figure, axes, title: str = "") -> Figure:
+    """Label the time axes, add an optional title, lay out."""
+    for a in np.atleast_1d(axes):
+        a.set_xlabel("t [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
 def plot_pendulum_sketch(system: object, q_pend: np.ndarray | None = None) -> Figure:
     """Paper Fig. sketch_bd_pend, drawn from the model's geometry: the 3-link pendulum (x-z plane)
     and the decoupled 2 x 3 mass-spring-damper mesh (horizontal x-y plane, top view)."""
@@ -127,12 +137,7 @@ def plot_trajectory(traj: Trajectory, title: str = "") -> Figure:
     for k in range(3):
         ax[2].plot(traj.t, traj.q[:, k], color=PEND_COLORS[k], lw=1.2)
     ax[2].set_title("observed $q = h(q_{aug})$ (grey: mesh block)")
-    for a in ax:
-        a.set_xlabel("t [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    return fig
+    return _finish_time_axes(fig, ax, title)
 
 
 def plot_energy_balance(balances: dict[str, dict], ) -> Figure:
@@ -248,12 +253,7 @@ def plot_rollout(t: np.ndarray, q_true: np.ndarray, q_pred: np.ndarray, title: s
         ax[1].plot(t, q_pred[:, k], color=f"C{k}", lw=1.2, ls="--")
     ax[0].set_title("observed pendulum coordinates (solid: truth, dashed: RO-LNN)")
     ax[1].set_title("three observed mesh coordinates")
-    for a in ax:
-        a.set_xlabel("t [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    return fig
+    return _finish_time_axes(fig, ax, title)
 
 
 CONTROLLER_STYLE = {

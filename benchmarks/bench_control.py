@@ -1,7 +1,8 @@
 """Benchmark of the controllers (not a timed test): p50 / p99 latency of one control step of PD, PDPlus,
 LatentPDPlus (torch reference and closed-form fast path) and HybridLatentPD, next to one mj_step of the
-same model, as ratios; with ``--experiments`` also the wall time of the full regulation and tracking
-experiments. Writes ``results/bench_control.json``.
+same model, as ratios; the puppet's UnderactuatedLatentPDPlus (n = 351, target p50 < 1 ms) next to one puppet
+mj_step and one observation (117 keypoints and their velocities); with ``--experiments`` also the wall time
+of the full regulation and tracking experiments. Writes ``results/bench_control.json``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,34 @@ def latency(fn, n: int = 3000) -> tuple[float, float]:
         fn()
         ts[i] = time.perf_counter() - t0
     return float(np.percentile(ts, 50) * 1e6), float(np.percentile(ts, 99) * 1e6)
+
+
+def puppet_latency() -> dict:
+    from rolnn.control import UnderactuatedLatentPDPlus
+    from rolnn.puppet_experiments import Pulse
+    from rolnn.references import ConstantReference
+    from rolnn.systems import Puppet
+
+    puppet = Puppet()
+    model = load_pretrained("puppet", "best-available")
+    tr = puppet.simulate(Pulse(np.array([0.6, 0.0, 0.8]), 0.6, 1.5), 2.0, record_every=100, record_qpos=True)
+    ctrl = UnderactuatedLatentPDPlus(model, np.diag(config.PUPPET_PAPER_KP), np.diag(config.PUPPET_PAPER_KD),
+                                     ConstantReference(tr.q[-1]))
+    m = puppet.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = tr.meta["qpos"][-1], tr.meta["qvel"][-1]
+    mujoco.mj_forward(m, d)
+    q, qd = puppet.observe(d)
+    step = latency(lambda: mujoco.mj_step(m, d), 1000)
+    obs = latency(lambda: puppet.observe(d), 1000)
+    ctl = latency(lambda: ctrl(0.0, q, qd), 1000)
+    out = {"mj_step_us": {"p50": step[0], "p99": step[1]}, "observe_us": {"p50": obs[0], "p99": obs[1]},
+           "UnderactuatedLatentPDPlus_us": {"p50": ctl[0], "p99": ctl[1]}, "controller_over_mj_step": ctl[0] / step[0]}
+    print(f"{'puppet mj_step (nv 33)':34s} p50 {step[0]:8.1f} us  p99 {step[1]:8.1f} us")
+    print(f"{'puppet observe (117 keypoints)':34s} p50 {obs[0]:8.1f} us  p99 {obs[1]:8.1f} us")
+    print(f"{'UnderactuatedLatentPDPlus (n 351)':34s} p50 {ctl[0]:8.1f} us  p99 {ctl[1]:8.1f} us  "
+          f"({ctl[0] / step[0]:5.1f}x mj_step)")
+    return out
 
 
 def main() -> None:
@@ -66,6 +95,7 @@ def main() -> None:
         p50, p99 = latency(lambda c=c: c(0.01, q, qd), n_rep)
         out["controllers"][name] = {"p50_us": p50, "p99_us": p99, "p50_over_mj_step": p50 / p50_step}
         print(f"{name:34s} p50 {p50:8.1f} us  p99 {p99:8.1f} us  ({p50 / p50_step:5.1f}x mj_step)")
+    out["puppet"] = puppet_latency()
     if args.experiments:
         from rolnn.experiments import run_regulation, run_tracking
 

@@ -95,7 +95,36 @@ def main() -> None:
           f" ({out['encoder_speedup']:.1f}x; max diff {err_enc:.1e})")
     print(f"dM/dz, batch {b}: closed form {1e3 * t_cm:.2f} ms, torch.func {1e3 * t_fm:.2f} ms"
           f" ({out['mass_speedup']:.1f}x; max diff {err_mass:.1e})")
+    out["puppet"] = puppet_batches(s.batch_size)
     (results_dir() / "bench_rolnn.json").write_text(json.dumps(out, indent=2))
+
+
+def puppet_batches(batch_size: int) -> dict:
+    """One training step of the puppet RO-LNN (351-128-64-32-6 with B_theta) on a batch of windows, with the
+    input force held per RK4 stage ("force") or per step ("latent", our puppet setting), as a ratio."""
+    from rolnn.data import generate_puppet_dataset
+    from rolnn.training import PUPPET_MODEL, PUPPET_SETTINGS, make_puppet_windows
+
+    ps = PUPPET_SETTINGS
+    w = make_puppet_windows(generate_puppet_dataset(progress=False), batch_size, ps.horizon, ps.dt, ps.seed)
+    model = ROLNN.from_config(PUPPET_MODEL)
+    opt = make_optimizer(model, ps)
+    times = {}
+    for hold in ("force", "latent"):
+        def step(hold: str = hold) -> None:
+            loss = model.loss(w.q, w.qd, w.tau, ps.dt, ps.weight_decay, hold=hold).total
+            opt.zero_grad()
+            loss.backward()
+
+        times[hold] = best_of(step, repeats=3, warmup=True)
+    batches = -(-ps.n_windows // batch_size)
+    out = {"batch_seconds": times, "latent_hold_speedup": times["force"] / times["latent"],
+           "projected_seconds_per_epoch": batches * times["latent"],
+           "projected_4800_epochs_h": 4800 * batches * times["latent"] / 3600}
+    print(f"puppet training step, batch {batch_size}: force held per stage {times['force']:.3f} s, per step "
+          f"{times['latent']:.3f} s ({out['latent_hold_speedup']:.2f}x) -> ~{out['projected_seconds_per_epoch']:.1f} s "
+          f"per epoch, 4800 epochs ~ {out['projected_4800_epochs_h']:.1f} h")
+    return out
 
 
 if __name__ == "__main__":

@@ -156,3 +156,47 @@ REG_LATENT_KP: tuple[float, ...] = (400.0, 1800.0, 600.0)
 REG_LATENT_KD: tuple[float, ...] = (60.0, 270.0, 90.0)
 TRACK_LATENT_KP: tuple[float, ...] = (300.0, 800.0, 1500.0)
 TRACK_LATENT_KD: tuple[float, ...] = (30.0, 80.0, 150.0)
+
+
+# ----------------------------------------------------------------------------- puppet (Sec. experiments:monkey)
+PUPPET_PAPER_KP: tuple[float, ...] = (0.36, 0.036, 0.03, 0.24, 1.8, 0.024)
+PUPPET_PAPER_KD: tuple[float, ...] = (0.036, 0.0036, 0.003, 0.024, 0.18, 0.0024)
+# Our latent scaling differs from the authors', so the latent gains are designed as App. gains describes: the
+# median pullback d phi^T (k I) d phi of an isotropic keypoint-space damping k over the training data gives Kd
+# (its eigenvalues, ascending), and Kp = PUPPET_KP_OVER_KD * Kd, the ratio of the paper's puppet gains.
+PUPPET_KD_FULL: float = 1.0
+PUPPET_KD_FULL_GRID: tuple[float, ...] = (0.3, 1.0, 3.0)
+PUPPET_KP_OVER_KD: float = 10.0
+PUPPET_U_MAX: float = 1.5
+"""Velocity limit of the robot's wrist [rad/s]: twice the command amplitude of the training data."""
+
+
+@dataclass(frozen=True)
+class PuppetRegulationSettings:
+    """The regulation experiment: references are the rest states reached by new (unseen) commands, smooth
+    pulses u(t) = a sin^2(pi t / T) v for t < T (random unit v, a, T), then u = 0 until ``settle`` s; the
+    ``n_references`` farthest (mean keypoint distance) from the initial pose out of ``n_candidates`` are kept.
+    ``validation_seed`` draws the references on which the gain scale is chosen. Each regulation run lasts
+    ``duration`` s (equal to ``settle``, so that the exact open-loop replay ends at its reference)."""
+
+    n_references: int = 3
+    n_candidates: int = 12
+    seed: int = 3
+    validation_seed: int = 11
+    amplitude: tuple[float, float] = (0.4, 0.8)
+    pulse_seconds: tuple[float, float] = (1.0, 3.0)
+    settle: float = 12.0
+    duration: float = 12.0
+    record_every: int = 10
+    miscalibration: float = 0.9
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PUPPET_REGULATION = PuppetRegulationSettings()
+QUICK_PUPPET_REGULATION = PuppetRegulationSettings(n_references=1, n_candidates=2, duration=3.0, settle=6.0)
+
+
+def puppet_regulation(quick: bool = False) -> PuppetRegulationSettings:
+    return QUICK_PUPPET_REGULATION if quick else PUPPET_REGULATION

@@ -1,7 +1,8 @@
 """Controllers. All share ``controller(t, q, qd) -> tau`` (a generalized force in q-coordinates).
 
-This module holds the model-free PD and the full-order PD+ law (eq. pd_ff_controllaw); the latent
-controllers of paper Sec. method_part1 come with the control issue.
+The model-free PD and the full-order PD+ law (eq. pd_ff_controllaw), the RO-LNN latent PD+ law and its
+hybrid (Sec. method_part1), the linear-intrusive baseline, and the underactuated lift with a learned actuation
+(Sec. method_part2; it returns the m inputs instead of a generalized force).
 """
 
 from __future__ import annotations
@@ -114,16 +115,23 @@ class _LatentReference:
 
     def __init__(self, model: object, reference: Reference) -> None:
         from rolnn.latent import encode_reference
-        from rolnn.references import TabulatedReference
+        from rolnn.references import ConstantReference, TabulatedReference
 
         self.model, self.reference = model, reference
         self._encode = encode_reference
         self.table = None
-        if isinstance(reference, TabulatedReference):
+        self.constant = None
+        if isinstance(reference, ConstantReference):  # a set point: encode it once
+            q_d, qd_d, qdd_d = reference(0.0)
+            z, zd, zdd = encode_reference(model, q_d[None], qd_d[None], qdd_d[None])
+            self.constant = (z[0], zd[0], zdd[0])
+        elif isinstance(reference, TabulatedReference):
             self.table = TabulatedReference(reference.dt, *encode_reference(model, reference.q, reference.qd,
                                                                               reference.qdd))
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.constant is not None:
+            return self.constant
         if self.table is not None:
             return self.table(t)
         q, qd, qdd = self.reference(t)
@@ -242,31 +250,56 @@ class LinearIntrusive:
         return np.linalg.solve(j.T, tau_aug)
 
 
+def numpy_mlp(net: object) -> callable:
+    """A float64 numpy copy of a Softplus :class:`rolnn.lagrangian.MLP` for one input vector (the control
+    hot path; equal to the torch network to round-off)."""
+    layers = [(lin.weight.detach().double().numpy().copy(), lin.bias.detach().double().numpy().copy())
+              for lin in net.layers]
+
+    def f(x: np.ndarray) -> np.ndarray:
+        for w, b in layers[:-1]:
+            x = np.logaddexp(0.0, w @ x + b)
+        w, b = layers[-1]
+        return w @ x + b
+
+    return f
+
+
 class UnderactuatedLatentPDPlus(LatentPDPlus):
     """Eq. underactuated_torque_reconstruction: u = B_theta(q)^+ d rho(q)^T tau_c with the latent PD+ torque
     tau_c of eq. reduced_pd_ff_controllaw and B^+ the identity-weighted (Moore-Penrose) pseudo-inverse of the
-    learned actuation B_theta(q) (n x m). Returns the m inputs."""
+    learned actuation B_theta(q) (n x m). Returns the m inputs (for the puppet: the bar's angular velocity).
+
+    ``u_max`` (optional) scales u down to that Euclidean norm, as a robot's velocity limit would; the
+    number of saturated steps is counted in ``self.saturated``."""
 
     def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
-                 actuation: object | None = None) -> None:
+                 actuation: object | None = None, u_max: float | None = None) -> None:
         super().__init__(model, Kp, Kd, reference, backend)
         if actuation is None:
             if getattr(model, "actuation", None) is None:
                 raise ValueError("the model has no learned actuation B_theta; pass actuation=callable(q) -> (n, m)")
-            import torch
-
-            net = model.actuation
+            mlp = numpy_mlp(model.actuation.net)
+            n, m = model.actuation.n, model.actuation.m
 
             def actuation(q: np.ndarray) -> np.ndarray:
-                with torch.no_grad():
-                    dtype = next(net.parameters()).dtype
-                    return net(torch.tensor(q, dtype=dtype)[None])[0].double().numpy()
+                return mlp(np.asarray(q, dtype=float)).reshape(n, m)
 
+        if u_max is not None and not (math.isfinite(u_max) and u_max > 0):
+            raise ValueError(f"u_max must be a positive number or None, got {u_max}")
         self.actuation = actuation
+        self.u_max = u_max
+        self.saturated = 0
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         tau, lt = self.latent_torque(t, q, qd)
         b = np.asarray(self.actuation(q), dtype=float)
         if b.ndim != 2 or b.shape[0] != self.n:
             raise ValueError(f"actuation B(q) must have shape ({self.n}, m), got {b.shape}")
-        return np.linalg.pinv(b) @ (lt.drho.T @ tau)
+        u = np.linalg.pinv(b) @ (lt.drho.T @ tau)
+        if self.u_max is not None:
+            norm = float(np.linalg.norm(u))
+            if norm > self.u_max:
+                u = u * (self.u_max / norm)
+                self.saturated += 1
+        return u

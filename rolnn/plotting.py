@@ -507,3 +507,101 @@ def plot_pullback_gain_spread(eigenvalues: np.ndarray, paper_kd: tuple[float, ..
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def plot_puppet_frames(frames: np.ndarray, reference: np.ndarray, times: list[float], row_labels: list[str],
+                       ghost: float = 0.4) -> Figure:
+    """Paper Fig. monkey:frames_regulation from rendered frames: ``frames`` (R, K, H, W, 3) uint8 of R runs at
+    K times, each blended with the rendered reference ``reference`` (R, H, W, 3) drawn as a ghost (weight
+    ``ghost``); the last column shows the reference alone."""
+    frames, reference = np.asarray(frames), np.asarray(reference)
+    if frames.ndim != 5 or reference.shape != (frames.shape[0], *frames.shape[2:]):
+        raise ValueError(f"frames must be (R, K, H, W, 3) and reference (R, H, W, 3); got {frames.shape}, "
+                         f"{reference.shape}")
+    n_rows, n_cols = frames.shape[:2]
+    fig = Figure(figsize=(1.9 * (n_cols + 1), 2.2 * n_rows + 0.3))
+    axes = np.atleast_2d(fig.subplots(n_rows, n_cols + 1, squeeze=False))
+    for r in range(n_rows):
+        ref = reference[r].astype(float)
+        for k in range(n_cols):
+            img = (1 - ghost) * frames[r, k].astype(float) + ghost * ref
+            axes[r, k].imshow(img.astype(np.uint8))
+            if r == 0:
+                axes[r, k].set_title(f"t = {times[k]:.1f} s", fontsize=9)
+        axes[r, -1].imshow(reference[r])
+        if r == 0:
+            axes[r, -1].set_title("reference", fontsize=9)
+        axes[r, 0].set_ylabel(row_labels[r], fontsize=9)
+    for a in axes.ravel():
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.tight_layout()
+    return fig
+
+
+def plot_puppet_keypoint_frames(frames: np.ndarray, reference: np.ndarray, times: list[float],
+                                row_labels: list[str]) -> Figure:
+    """The fallback of :func:`plot_puppet_frames` without OpenGL: keypoints (R, K, 117, 3) in the front (x-z)
+    view at K times, with the reference keypoints (R, 117, 3) in grey."""
+    frames, reference = np.asarray(frames), np.asarray(reference)
+    n_rows, n_cols = frames.shape[:2]
+    fig = Figure(figsize=(1.9 * n_cols, 2.3 * n_rows + 0.3))
+    axes = np.atleast_2d(fig.subplots(n_rows, n_cols, squeeze=False, sharex=True, sharey=True))
+    for r in range(n_rows):
+        for k in range(n_cols):
+            a = axes[r, k]
+            a.scatter(reference[r, :, 0], reference[r, :, 2], s=4, color="0.7", label="reference")
+            a.scatter(frames[r, k, :, 0], frames[r, k, :, 2], s=4, color="#1f77b4", label="puppet")
+            a.set_aspect("equal")
+            if r == 0:
+                a.set_title(f"t = {times[k]:.1f} s", fontsize=9)
+        axes[r, 0].set_ylabel(row_labels[r], fontsize=9)
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    return fig
+
+
+def plot_puppet_controls(t: np.ndarray, controls: list[np.ndarray], labels: list[str]) -> Figure:
+    """Paper Fig. monkey:control_signal_trajs: the commanded bar angular velocity u(t) = (r_x, r_y, r_z)
+    (T, 3) of each regulation run, one panel per run."""
+    fig = Figure(figsize=(9, 2.6))
+    axes = fig.subplots(1, len(controls), sharey=True, squeeze=False)[0]
+    for a, u, lab in zip(axes, controls, labels, strict=True):
+        for i, (c, name) in enumerate(zip(PEND_COLORS, ("$r_x$", "$r_y$", "$r_z$"), strict=True)):
+            a.plot(t[: len(u)], u[:, i], color=c, lw=1.2, label=name)
+        a.axhline(0.0, color="0.5", lw=0.6)
+        a.set_title(lab, fontsize=9)
+    axes[0].set_ylabel("u [rad/s]")
+    axes[0].legend(fontsize=7)
+    return _finish_time_axes(fig, axes)
+
+
+def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]], labels: dict[str, str],
+                          ref_labels: list[str]) -> Figure:
+    """Mean keypoint distance to the reference [mm] over time, one panel per reference, one line per
+    controller (``distances[name]`` is a list of (T,) arrays, one per reference)."""
+    n = len(ref_labels)
+    fig = Figure(figsize=(9, 2.8))
+    axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
+    colors = dict(zip(distances, _cmap(len(distances)), strict=True))
+    for r, a in enumerate(axes):
+        for name, ds in distances.items():
+            a.plot(t[: len(ds[r])], ds[r], color=colors[name], lw=1.3, label=labels.get(name, name))
+        a.set_title(ref_labels[r], fontsize=9)
+        a.set_ylim(bottom=0)
+    axes[0].set_ylabel("mean keypoint distance [mm]")
+    axes[-1].legend(fontsize=6, loc="upper right")
+    return _finish_time_axes(fig, axes)
+
+
+def plot_images(images: list[np.ndarray], titles: list[str]) -> Figure:
+    """Rendered frames side by side (e.g. the puppet scene in place of paper Fig. monkey:setting)."""
+    fig = Figure(figsize=(2.6 * len(images), 3.0))
+    axes = fig.subplots(1, len(images), squeeze=False)[0]
+    for a, img, title in zip(axes, images, titles, strict=True):
+        a.imshow(img)
+        a.set_title(title, fontsize=9)
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.tight_layout()
+    return fig

@@ -89,11 +89,25 @@ def check_iss(r: dict) -> None:
             assert run["held"] == (run["max_ratio"] <= 1.0)
 
 
-def check_puppet_scene(r: dict) -> None:
-    assert r["n_observed"] == 351 and r["nv"] == 33
-    assert r["n_runs"] >= 3 and r["simulation_seconds"] > 0
-    assert 5 < r["max_mean_keypoint_distance_mm"] < 500  # it moves, and stays bounded
-    assert 1 <= r["pca_components_99"] <= 351
+def check_puppet(r: dict) -> None:
+    sc = r["scene"]
+    assert sc["n_observed"] == 351 and sc["nv"] == 33
+    assert sc["n_runs"] >= 3 and sc["simulation_seconds"] > 0
+    assert 5 < sc["max_mean_keypoint_distance_mm"] < 500  # it moves, and stays bounded
+    assert 1 <= sc["pca_components_99"] <= 351
+    assert 0 < r["model_epoch"] <= r["epochs_planned"] == 4800 and r["training_hours"] > 0
+    assert 0 <= r["reconstruction_mm"]["mean"] <= r["reconstruction_mm"]["p95"]
+    assert len(r["gains"]["designed"]["Kd"]) == 6 and min(r["gains"]["designed"]["Kd"]) > 0
+    assert len(r["references"]) == r["settings"]["n_references"]
+    for ref in r["references"]:
+        assert ref["distance_from_initial_mm"] > 5.0
+        assert set(ref["controllers"]) == {"rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibrated"}
+        for c in ref["controllers"].values():
+            if not c["diverged"]:
+                assert c["final_mm"] >= 0 and c["final_abs_u"] >= 0 and c["min_mm"] <= c["initial_mm"] + 1e-9
+        zero = ref["controllers"]["zero"]
+        assert abs(zero["final_mm"] - zero["initial_mm"]) < 0.1 * zero["initial_mm"]  # u = 0 stays put
+    assert all(isinstance(c["reproduced"], bool) and c["numbers"] for c in r["claims"])
 
 
 # results/<name>.json written by each notebook, and the sanity checks of its numbers
@@ -105,7 +119,7 @@ RESULT_CHECKS = {
     "03_regulation.ipynb": ("regulation.json", check_regulation),
     "04_tracking.ipynb": ("tracking.json", check_tracking),
     "05_iss.ipynb": ("iss.json", check_iss),
-    "06_puppet.ipynb": ("puppet_scene.json", check_puppet_scene),
+    "06_puppet.ipynb": ("puppet.json", check_puppet),
 }
 
 

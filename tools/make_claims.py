@@ -102,6 +102,13 @@ def main() -> int:
                 "executed/00_pullback_geometry",
             )
         )
+    pup, src = load("puppet")
+    if pup:
+        note = "" if pup["model_epoch"] >= pup["epochs_planned"] else (
+            f" (model at epoch {pup['model_epoch']} of {pup['epochs_planned']})")
+        for c in pup["claims"]:
+            rows.append((c["claim"], ("reproduced" if c["reproduced"] else "not reproduced") + note, c["numbers"],
+                         src, "executed/06_puppet"))
     iss, src = load("iss")
     if iss:
         rows.append(

@@ -197,25 +197,41 @@ class Puppet:
             qd[3 * i:3 * i + 3] = res[3:]
         return q, qd
 
+    def observe_state(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """q, qd (351,) of a MuJoCo state (qpos (nq,), qvel (nv,), default at rest)."""
+        d = mujoco.MjData(self.mj_model)
+        d.qpos[:] = qpos
+        d.qvel[:] = 0.0 if qvel is None else qvel
+        mujoco.mj_forward(self.mj_model, d)
+        return self.observe(d)
+
     def keypoints(self, data: mujoco.MjData) -> np.ndarray:
         """The 117 tracked points, (117, 3)."""
         return data.site_xpos[self._site_ids].copy()
 
     # ------------------------------------------------------------------ simulation
-    def simulate(self, controller, duration: float, record_every: int = 1) -> Trajectory:
-        """Run from the settled initial state; ``controller(t, q, qd) -> u`` (3,) bar angular velocity in the
-        bar frame [rad/s], held over each physics step. Samples every ``record_every`` steps; ``tau`` holds u."""
+    def simulate(self, controller, duration: float, record_every: int = 1,
+                 initial: tuple[np.ndarray, np.ndarray] | None = None, record_qpos: bool = False) -> Trajectory:
+        """Run from ``initial`` = (qpos, qvel) (default: the settled initial state); ``controller(t, q, qd) -> u``
+        (3,) bar angular velocity in the bar frame [rad/s], held over each physics step. Samples every
+        ``record_every`` steps; ``tau`` holds u. ``record_qpos`` adds the MuJoCo state to ``meta["qpos"]``,
+        ``meta["qvel"]`` (for rendering; the last entry is the state after the final step)."""
         if not (math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive number of seconds, got {duration}")
         if not (isinstance(record_every, int) and record_every >= 1):
             raise ValueError(f"record_every must be a positive int, got {record_every!r}")
         m = self.mj_model
         d = mujoco.MjData(m)
-        d.qpos[:], d.qvel[:] = self.initial_state()
+        qpos0, qvel0 = self.initial_state() if initial is None else initial
+        if np.shape(qpos0) != (m.nq,) or np.shape(qvel0) != (m.nv,):
+            raise ValueError(f"initial must be (qpos ({m.nq},), qvel ({m.nv},)); got shapes "
+                             f"{np.shape(qpos0)}, {np.shape(qvel0)}")
+        d.qpos[:], d.qvel[:] = qpos0, qvel0
         mujoco.mj_forward(m, d)
         dt = self.params.timestep
         n_steps = int(round(duration / dt))
         ts, qs, qds, us = [], [], [], []
+        qpos, qvel = [], []
         for k in range(n_steps):
             t = k * dt
             q, qd = self.observe(d)
@@ -228,6 +244,9 @@ class Puppet:
                 qs.append(q)
                 qds.append(qd)
                 us.append(u)
+                if record_qpos:
+                    qpos.append(d.qpos.copy())
+                    qvel.append(d.qvel.copy())
             d.ctrl[:] = u
             mujoco.mj_step(m, d)
             if not np.all(np.isfinite(d.qacc)):
@@ -235,8 +254,11 @@ class Puppet:
         t_arr = np.asarray(ts)
         qd_arr = np.asarray(qds)
         qdd = np.gradient(qd_arr, t_arr, axis=0) if len(ts) > 1 else np.zeros_like(qd_arr)
-        return Trajectory(t=t_arr, q=np.asarray(qs), qd=qd_arr, qdd=qdd, tau=np.asarray(us),
-                          meta={"system": "puppet", "record_every": record_every})
+        meta = {"system": "puppet", "record_every": record_every}
+        if record_qpos:
+            meta["qpos"] = np.asarray(qpos + [d.qpos.copy()])
+            meta["qvel"] = np.asarray(qvel + [d.qvel.copy()])
+        return Trajectory(t=t_arr, q=np.asarray(qs), qd=qd_arr, qdd=qdd, tau=np.asarray(us), meta=meta)
 
 
 # ----------------------------------------------------------------------------- commands (App. datasets-models)

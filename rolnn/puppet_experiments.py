@@ -1,0 +1,213 @@
+"""The puppet regulation experiment (paper Sec. experiments:monkey) on the simulated stand-in.
+
+References: the rest states reached by new command trajectories (not in the training set), the farthest
+from the initial pose (the paper's procedure, with "reachable" made concrete: reached by an admissible command
+and at rest, so that u = 0 holds there). Controllers: the RO-LNN underactuated PD+ lift
+(eq. underactuated_torque_reconstruction) with designed and with the paper's gains, and baselines: u = 0,
+the exact open-loop replay of the command that produced the reference (an oracle: the simulation is
+deterministic) and the same replay through a miscalibrated wrist (commands scaled by ``miscalibration``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from rolnn.config import (
+    PUPPET_KD_FULL,
+    PUPPET_KP_OVER_KD,
+    PUPPET_PAPER_KD,
+    PUPPET_PAPER_KP,
+    PUPPET_U_MAX,
+    PuppetRegulationSettings,
+)
+from rolnn.systems.base import Trajectory
+
+CONTROLLERS = ("rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibrated")
+LABELS = {"rolnn": "RO-LNN (designed gains)", "rolnn_paper_gains": "RO-LNN (paper gains)", "zero": "u = 0",
+          "replay": "open-loop replay (exact)", "replay_miscalibrated": "open-loop replay (wrist gain 0.9)"}
+
+
+@dataclass
+class Pulse:
+    """u(t) = a sin^2(pi t / T) v for t < T, else 0 (v a unit vector in the bar frame) [rad/s]."""
+
+    direction: np.ndarray
+    amplitude: float
+    seconds: float
+    scale: float = 1.0
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        if t >= self.seconds:
+            return np.zeros(3)
+        return self.scale * self.amplitude * np.sin(np.pi * t / self.seconds) ** 2 * self.direction
+
+    def to_dict(self) -> dict:
+        return {"direction": self.direction.tolist(), "amplitude": self.amplitude, "seconds": self.seconds}
+
+
+@dataclass
+class PuppetTarget:
+    """A regulation reference: the rest state (qpos (nq,), q (351,)) reached by ``command``."""
+
+    command: Pulse
+    qpos: np.ndarray
+    qvel: np.ndarray
+    q: np.ndarray
+    distance_mm: float
+    residual_speed_mm_s: float
+
+
+def mean_keypoint_distance(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Mean distance [mm] over the 117 keypoints between q (..., 351) and q_ref (..., 351) (broadcast)."""
+    q = np.asarray(q, dtype=float)
+    diff = (q - np.asarray(q_ref, dtype=float)).reshape(*q.shape[:-1], -1, 3)
+    return 1e3 * np.linalg.norm(diff, axis=-1).mean(axis=-1)
+
+
+def draw_pulses(n: int, seed: int, settings: PuppetRegulationSettings) -> list[Pulse]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        v = rng.normal(size=3)
+        out.append(Pulse(v / np.linalg.norm(v), float(rng.uniform(*settings.amplitude)),
+                         float(rng.uniform(*settings.pulse_seconds))))
+    return out
+
+
+def reachable_references(puppet: object, settings: PuppetRegulationSettings, seed: int | None = None,
+                         progress: bool = False) -> list[PuppetTarget]:
+    """Simulate ``n_candidates`` new pulse commands for ``settle`` s and keep the ``n_references`` rest states
+    farthest from the initial pose (farthest first)."""
+    seed = settings.seed if seed is None else seed
+    q0, _ = puppet.observe_state(*puppet.initial_state())
+    targets = []
+    for pulse in tqdm(draw_pulses(settings.n_candidates, seed, settings), desc="candidate references",
+                      disable=not progress):
+        tr = puppet.simulate(pulse, settings.settle, record_every=50, record_qpos=True)
+        qpos, qvel = tr.meta["qpos"][-1], tr.meta["qvel"][-1]
+        q, qd = puppet.observe_state(qpos, qvel)
+        speed = 1e3 * float(np.linalg.norm(qd.reshape(-1, 3), axis=1).mean())
+        targets.append(PuppetTarget(pulse, qpos, qvel, q, float(mean_keypoint_distance(q, q0)), speed))
+    targets.sort(key=lambda x: -x.distance_mm)
+    return targets[:settings.n_references]
+
+
+def latent_gains(model: object, q_data: np.ndarray, kd_full: float = PUPPET_KD_FULL,
+                 kp_over_kd: float = PUPPET_KP_OVER_KD) -> tuple[np.ndarray, np.ndarray]:
+    """App. gains for the puppet: diagonal latent Kp, Kd (d,) from the pullback of kd_full * I (351 x 351)."""
+    from rolnn.analysis import design_latent_gains
+
+    if not (np.isfinite(kd_full) and kd_full > 0 and np.isfinite(kp_over_kd) and kp_over_kd > 0):
+        raise ValueError(f"kd_full and kp_over_kd must be positive, got {kd_full}, {kp_over_kd}")
+    return design_latent_gains(model, q_data, kd_full * np.eye(model.n), kp_over_kd)
+
+
+def make_puppet_controller(name: str, model: object, target: PuppetTarget, gains: tuple[np.ndarray, np.ndarray],
+                           settings: PuppetRegulationSettings, u_max: float | None = PUPPET_U_MAX) -> object:
+    from rolnn.control import UnderactuatedLatentPDPlus
+    from rolnn.references import ConstantReference
+
+    if name == "rolnn":
+        return UnderactuatedLatentPDPlus(model, np.diag(gains[0]), np.diag(gains[1]), ConstantReference(target.q),
+                                         u_max=u_max)
+    if name == "rolnn_paper_gains":
+        return UnderactuatedLatentPDPlus(model, np.diag(PUPPET_PAPER_KP), np.diag(PUPPET_PAPER_KD),
+                                         ConstantReference(target.q), u_max=u_max)
+    if name == "zero":
+        return lambda t, q, qd: np.zeros(3)
+    if name == "replay":
+        return target.command
+    if name == "replay_miscalibrated":
+        c = target.command
+        return Pulse(c.direction, c.amplitude, c.seconds, scale=settings.miscalibration)
+    raise ValueError(f"unknown controller {name!r}; choose from {CONTROLLERS}")
+
+
+@dataclass
+class PuppetRun:
+    name: str
+    traj: Trajectory
+    distance_mm: np.ndarray  # (T,)
+    saturated_fraction: float | None = None
+    error: str | None = None
+
+
+@dataclass
+class PuppetRegulation:
+    targets: list[PuppetTarget]
+    runs: list[dict[str, PuppetRun]]  # per target, by controller
+    gains: tuple[np.ndarray, np.ndarray]
+    settings: PuppetRegulationSettings
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def run_puppet_regulation(puppet: object, model: object, targets: list[PuppetTarget],
+                          gains: tuple[np.ndarray, np.ndarray], settings: PuppetRegulationSettings,
+                          controllers: tuple[str, ...] = CONTROLLERS, u_max: float | None = PUPPET_U_MAX,
+                          progress: bool = True) -> PuppetRegulation:
+    """Regulate from the initial pose to each target for ``settings.duration`` s with each controller. A run
+    that diverges is kept with its error message and the distance up to the divergence (NaN after)."""
+    import time
+
+    runs = []
+    seconds: dict[str, float] = {}
+    jobs = [(k, name) for k in range(len(targets)) for name in controllers]
+    bar = tqdm(jobs, desc="puppet regulation", disable=not progress)
+    per_target: dict[int, dict[str, PuppetRun]] = {k: {} for k in range(len(targets))}
+    for k, name in bar:
+        target = targets[k]
+        ctrl = make_puppet_controller(name, model, target, gains, settings, u_max)
+        t0 = time.perf_counter()
+        error = None
+        try:
+            traj = puppet.simulate(ctrl, settings.duration, record_every=settings.record_every, record_qpos=True)
+        except (FloatingPointError, ValueError) as exc:
+            error = str(exc)
+            traj = None
+        seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t0
+        if traj is None:
+            n = int(round(settings.duration / puppet.params.timestep)) // settings.record_every
+            t = np.arange(n) * puppet.params.timestep * settings.record_every
+            nan = np.full((n, puppet.n), np.nan)
+            traj = Trajectory(t=t, q=nan, qd=nan, qdd=nan, tau=np.full((n, 3), np.nan), meta={})
+        steps = int(round(settings.duration / puppet.params.timestep))
+        sat = getattr(ctrl, "saturated", None)
+        per_target[k][name] = PuppetRun(name, traj, mean_keypoint_distance(traj.q, target.q),
+                                        None if sat is None else sat / steps, error)
+    runs = [per_target[k] for k in range(len(targets))]
+    return PuppetRegulation(targets, runs, gains, settings, seconds)
+
+
+def time_to_fraction(t: np.ndarray, distance: np.ndarray, fraction: float = 0.2) -> float | None:
+    """First time [s] the distance falls to ``fraction`` of its initial value (None if never)."""
+    hit = np.flatnonzero(distance <= fraction * distance[0])
+    return float(t[hit[0]]) if hit.size else None
+
+
+def regulation_summary(result: PuppetRegulation, final_window: float = 1.0) -> list[dict]:
+    """Per target: the reference (command, distance from the initial pose) and per controller the initial and
+    final mean keypoint distance [mm] (final: mean over the last ``final_window`` s), the time to 20 % of the
+    initial distance, the final |u| [rad/s], the fraction of saturated steps, and a divergence message."""
+    out = []
+    for target, runs in zip(result.targets, result.runs, strict=True):
+        entry = {"command": target.command.to_dict(), "distance_from_initial_mm": target.distance_mm,
+                 "residual_speed_mm_s": target.residual_speed_mm_s, "controllers": {}}
+        for name, run in runs.items():
+            t = run.traj.t
+            tail = t >= t[-1] - final_window
+            d = run.distance_mm
+            diverged = run.error is not None
+            entry["controllers"][name] = {
+                "initial_mm": float(d[0]) if not diverged else float(target.distance_mm),
+                "final_mm": None if diverged else float(np.mean(d[tail])),
+                "min_mm": None if diverged else float(np.min(d)),
+                "time_to_20pct_s": None if diverged else time_to_fraction(t, d),
+                "final_abs_u": None if diverged else float(np.linalg.norm(run.traj.tau[-1])),
+                "saturated_fraction": run.saturated_fraction,
+                "diverged": diverged, "error": run.error,
+            }
+        out.append(entry)
+    return out

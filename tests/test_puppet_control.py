@@ -1,0 +1,169 @@
+"""The puppet regulation experiment: references, the learned-actuation lift, baselines, rendering."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from rolnn import config
+from rolnn.control import UnderactuatedLatentPDPlus, numpy_mlp
+from rolnn.lagrangian import ActuationNet
+from rolnn.model import load_pretrained
+from rolnn.puppet_experiments import (
+    CONTROLLERS,
+    Pulse,
+    latent_gains,
+    make_puppet_controller,
+    mean_keypoint_distance,
+    reachable_references,
+    regulation_summary,
+    run_puppet_regulation,
+    time_to_fraction,
+)
+from rolnn.references import ConstantReference
+from rolnn.render import render_states
+from rolnn.systems.puppet import Puppet
+
+TINY = dataclasses.replace(config.QUICK_PUPPET_REGULATION, n_candidates=2, settle=3.0, duration=0.6)
+
+
+@pytest.fixture(scope="module")
+def puppet() -> Puppet:
+    return Puppet()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_pretrained("puppet", "best-available")
+
+
+@pytest.fixture(scope="module")
+def targets(puppet):
+    return reachable_references(puppet, TINY)
+
+
+def test_mean_keypoint_distance_known_answer():
+    q_ref = np.zeros(351)
+    q = np.tile([0.003, 0.004, 0.0], 117)  # every point moved by 5 mm
+    assert mean_keypoint_distance(q, q_ref) == pytest.approx(5.0)
+    assert mean_keypoint_distance(np.stack([q, 2 * q]), q_ref) == pytest.approx([5.0, 10.0])
+
+
+def test_time_to_fraction():
+    t = np.linspace(0, 1, 11)
+    assert time_to_fraction(t, 10 * (1 - t)) == pytest.approx(0.8)
+    assert time_to_fraction(t, np.full(11, 3.0)) is None
+
+
+def test_numpy_actuation_equals_torch(rng):
+    net = ActuationNet(12, 3, hidden=(8, 8)).double()
+    f = numpy_mlp(net.net)
+    q = rng.standard_normal(12)
+    with torch.no_grad():
+        expect = net(torch.tensor(q)[None])[0].numpy()
+    np.testing.assert_allclose(f(q).reshape(12, 3), expect, rtol=1e-12, atol=1e-12)
+
+
+def test_references_are_rest_states_sorted_far_first(puppet, targets):
+    assert len(targets) == TINY.n_references
+    q0, _ = puppet.observe_state(*puppet.initial_state())
+    for x in targets:
+        assert x.q.shape == (351,) and x.qpos.shape == (puppet.mj_model.nq,)
+        assert x.distance_mm == pytest.approx(float(mean_keypoint_distance(x.q, q0)))
+        assert x.distance_mm > 5.0  # the command moved the puppet
+    d = [x.distance_mm for x in targets]
+    assert d == sorted(d, reverse=True)
+    # the state observed from qpos is the one the simulation reports
+    tr = puppet.simulate(lambda t, q, qd: np.zeros(3), 0.004, record_qpos=True)
+    q_obs, _ = puppet.observe_state(tr.meta["qpos"][0], tr.meta["qvel"][0])
+    np.testing.assert_allclose(q_obs, tr.q[0], atol=1e-12)
+
+
+def test_exact_replay_reaches_the_reference_and_zero_input_stays(puppet, targets):
+    """The simulation is deterministic: the exact replay is an oracle, u = 0 does not move."""
+    x = targets[0]
+    tr = puppet.simulate(x.command, TINY.settle, record_every=50, record_qpos=True)
+    q_end, _ = puppet.observe_state(tr.meta["qpos"][-1], tr.meta["qvel"][-1])
+    np.testing.assert_allclose(q_end, x.q, rtol=0, atol=1e-12)
+    still = puppet.simulate(make_puppet_controller("zero", None, x, (None, None), TINY), 0.5, record_every=50)
+    assert mean_keypoint_distance(still.q[-1], still.q[0]) < 1.0
+
+
+def test_latent_gains_are_spd_and_ordered(model):
+    from rolnn.data import generate_puppet_dataset
+
+    q = generate_puppet_dataset(duration=2.0, combos=[(0, 1)], progress=False).q_rec.reshape(-1, 351)
+    kp, kd = latent_gains(model, q, 1.0)
+    assert kd.shape == (6,) and np.all(kd > 0) and np.all(np.diff(kd) >= 0)
+    np.testing.assert_allclose(kp, config.PUPPET_KP_OVER_KD * kd)
+    kp2, kd2 = latent_gains(model, q, 2.0)
+    np.testing.assert_allclose(kd2, 2 * kd, rtol=1e-12)  # linear in the full-order gain
+    with pytest.raises(ValueError, match="positive"):
+        latent_gains(model, q, -1.0)
+
+
+def test_regulation_smoke_run(puppet, model, targets):
+    gains = (np.full(6, 1.0), np.full(6, 0.1))
+    res = run_puppet_regulation(puppet, model, targets, gains, TINY, progress=False)
+    summary = regulation_summary(res, final_window=0.1)
+    assert len(summary) == len(targets)
+    for e in summary:
+        assert set(e["controllers"]) == set(CONTROLLERS)
+        for c in e["controllers"].values():
+            assert not c["diverged"]
+            assert c["final_mm"] >= 0 and c["final_abs_u"] >= 0
+        z = e["controllers"]["zero"]
+        assert z["initial_mm"] == pytest.approx(e["distance_from_initial_mm"], rel=1e-6)
+    run = res.runs[0]["rolnn"]
+    assert run.traj.tau.shape == (len(run.traj.t), 3) and np.isfinite(run.traj.tau).all()
+    assert run.traj.meta["qpos"].shape == (len(run.traj.t) + 1, puppet.mj_model.nq)
+    with pytest.raises(ValueError, match="unknown controller"):
+        make_puppet_controller("nope", model, targets[0], gains, TINY)
+
+
+def test_speed_limit_and_bad_settings(model, targets):
+    ref = ConstantReference(targets[0].q)
+    strong = UnderactuatedLatentPDPlus(model, np.full(6, 1e4), np.full(6, 1e3), ref, u_max=0.5)
+    q0 = np.asarray(targets[0].q) + 0.01
+    u = strong(0.0, q0, np.zeros(351))
+    assert np.linalg.norm(u) == pytest.approx(0.5) and strong.saturated == 1
+    free = UnderactuatedLatentPDPlus(model, np.full(6, 1e4), np.full(6, 1e3), ref)
+    np.testing.assert_allclose(u, 0.5 * free(0.0, q0, np.zeros(351)) / np.linalg.norm(free(0.0, q0, np.zeros(351))))
+    with pytest.raises(ValueError, match="u_max"):
+        UnderactuatedLatentPDPlus(model, np.ones(6), np.ones(6), ref, u_max=-1.0)
+    with pytest.raises(ValueError, match="n = 351"):
+        UnderactuatedLatentPDPlus(model, np.ones(6), np.ones(6), ConstantReference(np.zeros(15)))
+
+
+def test_controller_fast_path_matches_torch(model, targets, rng):
+    ref = ConstantReference(targets[0].q)
+    kp, kd = np.linspace(0.5, 2, 6), np.linspace(0.05, 0.2, 6)
+    fast = UnderactuatedLatentPDPlus(model, kp, kd, ref)
+    slow = UnderactuatedLatentPDPlus(model, kp, kd, ref, backend="torch")
+    q = targets[0].q + 0.005 * rng.standard_normal(351)
+    qd = 0.02 * rng.standard_normal(351)
+    np.testing.assert_allclose(fast(0.0, q, qd), slow(0.0, q, qd), rtol=1e-9, atol=1e-10)
+
+
+def test_initial_state_is_validated(puppet):
+    with pytest.raises(ValueError, match="initial must be"):
+        puppet.simulate(lambda t, q, qd: np.zeros(3), 0.01, initial=(np.zeros(3), np.zeros(3)))
+
+
+def test_rendering_gives_frames_or_a_reason(puppet):
+    qpos, _ = puppet.initial_state()
+    frames, why = render_states(np.stack([qpos, qpos]), width=64, height=48)
+    if frames is None:  # a machine without EGL and OSMesa: the reason names the backends tried
+        assert "egl" in why and "osmesa" in why
+    else:
+        assert frames.images.shape == (2, 48, 64, 3) and frames.images.dtype == np.uint8
+        assert frames.images.max() > 0  # something is drawn
+        np.testing.assert_array_equal(frames.images[0], frames.images[1])  # same state, same frame
+    none, why = render_states(qpos[None], backends=("not-a-backend",))
+    assert none is None and "not-a-backend" in why
+    with pytest.raises(ValueError, match="qpos"):
+        render_states(qpos)
+    assert isinstance(Pulse(np.array([1.0, 0, 0]), 0.5, 1.0)(0.5, None, None), np.ndarray)

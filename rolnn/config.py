@@ -164,7 +164,7 @@ PUPPET_PAPER_KD: tuple[float, ...] = (0.036, 0.0036, 0.003, 0.024, 0.18, 0.0024)
 # Our latent scaling differs from the authors', so the latent gains are designed as App. gains describes: the
 # median pullback d phi^T (k I) d phi of an isotropic keypoint-space damping k over the training data gives Kd
 # (its eigenvalues, ascending), and Kp = PUPPET_KP_OVER_KD * Kd, the ratio of the paper's puppet gains.
-PUPPET_KD_FULL: float = 1.0
+PUPPET_KD_FULL: float = 1.0  # the default; the puppet chapter picks k from the grid on validation references
 PUPPET_KD_FULL_GRID: tuple[float, ...] = (0.3, 1.0, 3.0)
 PUPPET_KP_OVER_KD: float = 10.0
 PUPPET_U_MAX: float = 1.5

@@ -167,3 +167,16 @@ def test_rendering_gives_frames_or_a_reason(puppet):
     with pytest.raises(ValueError, match="qpos"):
         render_states(qpos)
     assert isinstance(Pulse(np.array([1.0, 0, 0]), 0.5, 1.0)(0.5, None, None), np.ndarray)
+
+
+def test_physics_needs_no_gl():
+    """The scene builds, simulates and observes with OpenGL switched off (MUJOCO_GL=disable)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np\nfrom rolnn.systems.puppet import Puppet, command\n"
+            "tr = Puppet().simulate(command(0, 1), 0.05)\nassert np.isfinite(tr.q).all() and tr.q.shape[1] == 351\n")
+    env = {**os.environ, "MUJOCO_GL": "disable"}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr

@@ -327,3 +327,20 @@ def iss_measurement(model: object, system: object, traj: object, reference: obje
     out["held"] = bool(np.all(out["x_norm"] <= tube))
     out["max_ratio"] = float(np.max(out["x_norm"] / tube))
     return out
+
+
+def latent_coverage(model: object, q_train: np.ndarray, qd_train: np.ndarray, q: np.ndarray, qd: np.ndarray,
+                    lo: float = 0.5, hi: float = 99.5) -> dict[str, float]:
+    """Where a trajectory (q, qd (T, n)) lies relative to the training data, in the latent space: the fraction
+    of its samples whose z = rho(q) leaves the per-axis [lo, hi] percentile box of the training latents, and its
+    largest |zd| = |d rho qd| over the training data's ``hi`` percentile of |zd|. A learned model is only
+    trained inside that box; outside it M(z) and the other learned terms are extrapolations."""
+    with torch.no_grad():
+        z_tr, zd_tr = model.reduce(_t(q_train).reshape(-1, model.n), _t(qd_train).reshape(-1, model.n))
+        z, zd = model.reduce(_t(q).reshape(-1, model.n), _t(qd).reshape(-1, model.n))
+    z_tr, zd_tr, z, zd = (x.numpy() for x in (z_tr, zd_tr, z, zd))
+    box_lo, box_hi = np.percentile(z_tr, lo, axis=0), np.percentile(z_tr, hi, axis=0)
+    outside = np.any((z < box_lo) | (z > box_hi), axis=1)
+    speed_ref = float(np.percentile(np.linalg.norm(zd_tr, axis=1), hi))
+    return {"fraction_outside": float(outside.mean()),
+            "max_speed_over_train": float(np.linalg.norm(zd, axis=1).max() / speed_ref)}

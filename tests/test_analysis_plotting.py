@@ -62,3 +62,18 @@ def test_projection_identities_hold_and_can_fail(pendulum, rng):
         model.ae.weights[0][1].mul_(1.01)
     broken = projection_identities(model, pendulum, z, zd)
     assert broken["rho_phi_minus_z"].max() > 1e-4 and broken["drho_dphi_minus_I"].max() > 1e-3
+
+
+def test_latent_coverage_inside_and_outside_the_data(tmp_path):
+    from rolnn.analysis import latent_coverage
+    from rolnn.model import load_pretrained
+
+    model = load_pretrained("pendulum", "best-available")
+    ds = generate_dataset(DataSettings(n_unforced=2, n_regulation=1, n_tracking=1, duration=1.0), directory=tmp_path,
+                          progress=False, workers=1)
+    q, qd = ds.q.reshape(-1, 15)[::5], ds.qd.reshape(-1, 15)[::5]
+    inside = latent_coverage(model, q, qd, q, qd)
+    assert inside["fraction_outside"] <= 0.03 + 1e-12  # 3 axes x 1 % outside the 0.5-99.5 box at most
+    assert inside["max_speed_over_train"] >= 1.0  # the data's maximum is above its 99th percentile
+    far = latent_coverage(model, q, qd, q + 5.0, 30.0 * qd)
+    assert far["fraction_outside"] == 1.0 and far["max_speed_over_train"] > 5.0

@@ -344,3 +344,24 @@ def latent_coverage(model: object, q_train: np.ndarray, qd_train: np.ndarray, q:
     speed_ref = float(np.percentile(np.linalg.norm(zd_tr, axis=1), hi))
     return {"fraction_outside": float(outside.mean()),
             "max_speed_over_train": float(np.linalg.norm(zd, axis=1).max() / speed_ref)}
+
+
+def feedforward_error(model: object, system: object, reference: object, times: np.ndarray) -> dict[str, float]:
+    """How well the learned model knows the force a reference needs: at the reference states (q_d, qd_d, qdd_d)
+    at ``times``, the RO-LNN feedforward lifted by the encoder pullback, d rho^T [M zdd_d + (C + D) zd_d + g]
+    (eqs. reduced_pd_ff_controllaw and torque_reconstruction without feedback), against the exact full-order
+    feedforward M qdd_d + (C + D) qd_d + g of ``system``. Returns the median and 90th percentile of the relative
+    error |learned - exact| / |exact| and the median |exact| (generalized force in q-coordinates)."""
+    from rolnn.control import LatentPDPlus
+
+    ctrl = LatentPDPlus(model, np.eye(model.d), np.eye(model.d), reference)
+    rel, mag = [], []
+    for t in np.asarray(times, dtype=float):
+        q_d, qd_d, qdd_d = reference(float(t))
+        tau, lt = ctrl.latent_torque(float(t), q_d, qd_d, feedback=False)
+        exact = system.feedforward(q_d, qd_d, qd_d, qdd_d)
+        rel.append(np.linalg.norm(lt.drho.T @ tau - exact) / max(np.linalg.norm(exact), 1e-12))
+        mag.append(np.linalg.norm(exact))
+    rel = np.asarray(rel)
+    return {"median_relative": float(np.median(rel)), "p90_relative": float(np.percentile(rel, 90)),
+            "median_exact_norm": float(np.median(mag))}

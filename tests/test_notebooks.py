@@ -49,7 +49,9 @@ def check_regulation(r: dict) -> None:
 
 
 def check_tracking(r: dict) -> None:
-    assert set(r["statistics"]) == {"rolnn", "hybrid", "linear_intrusive", "pd"}
+    assert set(r["statistics"]) == {"rolnn", "rolnn_designed", "hybrid", "linear_intrusive", "pd"}
+    assert len(r["coverage"]) == r["n_trials"]
+    assert all(0 <= c["fraction_outside"] <= 1 and c["max_speed_over_train"] >= 0 for c in r["coverage"])
     _check_stats(r["statistics"])
     assert len(r["circles"]) == r["n_trials"]
     for c in r["circles"]:

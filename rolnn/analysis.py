@@ -350,18 +350,27 @@ def feedforward_error(model: object, system: object, reference: object, times: n
     """How well the learned model knows the force a reference needs: at the reference states (q_d, qd_d, qdd_d)
     at ``times``, the RO-LNN feedforward lifted by the encoder pullback, d rho^T [M zdd_d + (C + D) zd_d + g]
     (eqs. reduced_pd_ff_controllaw and torque_reconstruction without feedback), against the exact full-order
-    feedforward M qdd_d + (C + D) qd_d + g of ``system``. Returns the median and 90th percentile of the relative
-    error |learned - exact| / |exact| and the median |exact| (generalized force in q-coordinates)."""
+    feedforward M qdd_d + (C + D) qd_d + g of ``system``; and the same with the *nominal* latent terms (the true
+    system pulled back through the learned embedding, :func:`nominal_latent_terms`) in place of the learned LNN,
+    which separates the error of the latent model from the error of the embedding and its lift.
+
+    Returns the median and 90th percentile of the relative error |learned - exact| / |exact|, the median of
+    |nominal - exact| / |exact|, and the median |exact| (generalized force in q-coordinates)."""
     from rolnn.control import LatentPDPlus
 
     ctrl = LatentPDPlus(model, np.eye(model.d), np.eye(model.d), reference)
-    rel, mag = [], []
+    rel, rel_nom, mag = [], [], []
     for t in np.asarray(times, dtype=float):
         q_d, qd_d, qdd_d = reference(float(t))
         tau, lt = ctrl.latent_torque(float(t), q_d, qd_d, feedback=False)
+        z_d, zd_d, zdd_d = ctrl.latent_reference(float(t))
+        nom = nominal_latent_terms(model, system, lt.z[None], lt.zd[None])
+        tau_nom = nom["M"][0] @ zdd_d + (nom["C"][0] + nom["D"][0]) @ zd_d + nom["g"][0]
         exact = system.feedforward(q_d, qd_d, qd_d, qdd_d)
-        rel.append(np.linalg.norm(lt.drho.T @ tau - exact) / max(np.linalg.norm(exact), 1e-12))
+        scale = max(np.linalg.norm(exact), 1e-12)
+        rel.append(np.linalg.norm(lt.drho.T @ tau - exact) / scale)
+        rel_nom.append(np.linalg.norm(lt.drho.T @ tau_nom - exact) / scale)
         mag.append(np.linalg.norm(exact))
     rel = np.asarray(rel)
     return {"median_relative": float(np.median(rel)), "p90_relative": float(np.percentile(rel, 90)),
-            "median_exact_norm": float(np.median(mag))}
+            "nominal_median_relative": float(np.median(rel_nom)), "median_exact_norm": float(np.median(mag))}

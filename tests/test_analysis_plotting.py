@@ -77,3 +77,27 @@ def test_latent_coverage_inside_and_outside_the_data(tmp_path):
     assert inside["max_speed_over_train"] >= 1.0  # the data's maximum is above its 99th percentile
     far = latent_coverage(model, q, qd, q + 5.0, 30.0 * qd)
     assert far["fraction_outside"] == 1.0 and far["max_speed_over_train"] > 5.0
+
+
+def test_feedforward_error_at_a_set_point(pendulum):
+    """At rest the feedforward is the gravity alone: exact |g(q_d)|, and the nominal lift is
+    d rho^T d phi^T g(phi(rho(q_d))) computed here independently."""
+    import torch
+
+    from rolnn.analysis import feedforward_error
+    from rolnn.model import load_pretrained
+    from rolnn.references import ConstantReference
+
+    model = load_pretrained("pendulum", "best-available")
+    q_d = pendulum.h(np.r_[0.4, -0.3, 0.2, np.full(12, 0.003)])
+    out = feedforward_error(model, pendulum, ConstantReference(q_d), np.array([0.0]))
+    g = pendulum.dynamics_terms(q_d, np.zeros(15))[2]
+    assert out["median_exact_norm"] == pytest.approx(np.linalg.norm(g), rel=1e-10)
+    with torch.no_grad():
+        z = model.encode(torch.tensor(q_d)[None])
+        drho = model.encoder_jacobian(torch.tensor(q_d)[None])[0].numpy()
+        q_m, dphi, _, _ = model.ae.decode_jet(z)
+    g_m = pendulum.dynamics_terms(q_m[0].numpy(), np.zeros(15))[2]
+    nominal = drho.T @ (dphi[0].numpy().T @ g_m)
+    assert out["nominal_median_relative"] == pytest.approx(np.linalg.norm(nominal - g) / np.linalg.norm(g), rel=1e-6)
+    assert out["median_relative"] >= 0 and out["p90_relative"] >= out["median_relative"]

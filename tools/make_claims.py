@@ -76,6 +76,26 @@ def main() -> int:
                         page,
                     )
                 )
+    reg, src = load("regulation")
+    if reg and "holding_force_relative_error" in reg:
+        h = reg["holding_force_relative_error"]
+        rows.append((
+            "diagnosis (ours): the lifted RO-LNN holding force d rho^T g at the regulation set points",
+            "measured",
+            f"median error {100 * h['median']:.0f} % of ‖g‖ (learned), {100 * h['nominal_median']:.0f} % with the true "
+            "system pulled back through the learned embedding",
+            src, "executed/03_regulation"))
+    trk, src = load("tracking")
+    if trk and "coverage" in trk:
+        cov = trk["coverage"]
+        rows.append((
+            "diagnosis (ours): the tracking references against the training data",
+            "measured",
+            f"{sum(c['fraction_outside'] > 0.5 for c in cov)} of {len(cov)} circles lie mostly outside the training "
+            f"latent box; lifted feedforward error median over circles "
+            f"{100 * sorted(c['feedforward_error']['median_relative'] for c in cov)[len(cov) // 2]:.0f} % (learned), "
+            f"{100 * sorted(c['feedforward_error']['nominal_median_relative'] for c in cov)[len(cov) // 2]:.0f} % (nominal)",
+            src, "executed/04_tracking"))
     ids, src = load("identities")
     if ids:
         worst = max(v for k, v in ids["max_residuals"].items() if "finite differences" not in k)

@@ -153,7 +153,10 @@ def main() -> int:
         "| claim | status | numbers | source | chapter |",
         "|---|---|---|---|---|",
     ]
-    lines += [f"| {c} | {s} | {n} | {src} | [{p.split('/')[-1]}]({p}) |" for c, s, n, src, p in rows]
+    def cell(x: str) -> str:  # a "|" inside a cell would split the table
+        return str(x).replace("|", "\\|")
+
+    lines += [f"| {cell(c)} | {cell(s)} | {cell(n)} | {src} | [{p.split('/')[-1]}]({p}) |" for c, s, n, src, p in rows]
     (ROOT / "book" / "claims.md").write_text("\n".join(lines) + "\n")
     (ROOT / "book" / "performance.md").write_text(performance())
     print(f"book/claims.md: {len(rows)} claims; book/performance.md from results/bench_*.json")

@@ -583,7 +583,10 @@ def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]],
     n = len(ref_labels)
     fig = Figure(figsize=(9, 2.8))
     axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
-    colors = dict(zip(distances, _cmap(len(distances)), strict=True))
+    palette = {"rolnn": "#1f77b4", "rolnn_paper_gains": "#17becf", "zero": "#7f7f7f", "replay": "#2ca02c",
+               "replay_miscalibrated": "#ff7f0e"}
+    spare = iter(_cmap(len(distances)))
+    colors = {name: palette.get(name) or next(spare) for name in distances}
     for r, a in enumerate(axes):
         for name, ds in distances.items():
             a.plot(t[: len(ds[r])], ds[r], color=colors[name], lw=1.3, label=labels.get(name, name))

@@ -101,3 +101,22 @@ def test_feedforward_error_at_a_set_point(pendulum):
     nominal = drho.T @ (dphi[0].numpy().T @ g_m)
     assert out["nominal_median_relative"] == pytest.approx(np.linalg.norm(nominal - g) / np.linalg.norm(g), rel=1e-6)
     assert out["median_relative"] >= 0 and out["p90_relative"] >= out["median_relative"]
+
+
+def test_puppet_plots_return_figures(rng):
+    frames = rng.integers(0, 255, (2, 3, 24, 20, 3), dtype=np.uint8)
+    refs = rng.integers(0, 255, (2, 24, 20, 3), dtype=np.uint8)
+    t = np.linspace(0, 1, 11)
+    figs = [
+        plotting.plot_puppet_frames(frames, refs, [0.0, 0.5, 1.0], ["a", "b"]),
+        plotting.plot_puppet_keypoint_frames(rng.standard_normal((2, 3, 117, 3)), rng.standard_normal((2, 117, 3)),
+                                             [0.0, 0.5, 1.0], ["a", "b"]),
+        plotting.plot_puppet_controls(t, [rng.standard_normal((11, 3))] * 2, ["a", "b"]),
+        plotting.plot_puppet_distances(t, {"rolnn": [np.abs(rng.standard_normal(11))] * 2,
+                                           "other": [np.ones(11)] * 2}, {"rolnn": "RO-LNN"}, ["a", "b"]),
+        plotting.plot_images([refs[0], refs[1]], ["x", "y"]),
+    ]
+    assert all(isinstance(f, Figure) for f in figs)
+    assert len(figs[0].axes) == 2 * 4  # 3 times + the reference column, per row
+    with pytest.raises(ValueError, match="frames must be"):
+        plotting.plot_puppet_frames(frames[0], refs, [0.0], ["a"])

@@ -190,6 +190,24 @@ class PuppetRegulationSettings:
     record_every: int = 10
     miscalibration: float = 0.9
 
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_references, int) and 1 <= self.n_references <= self.n_candidates):
+            raise ValueError(f"need 1 <= n_references <= n_candidates, got {self.n_references}, {self.n_candidates}")
+        for name in ("settle", "duration"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"PuppetRegulationSettings.{name} must be > 0 s, got {v}")
+        for name in ("amplitude", "pulse_seconds"):
+            lo, hi = getattr(self, name)
+            if not (0 < lo <= hi):
+                raise ValueError(f"PuppetRegulationSettings.{name} must be a range 0 < lo <= hi, got {(lo, hi)}")
+        if self.pulse_seconds[1] > self.settle:
+            raise ValueError("the pulses must end before the settling time")
+        if not (isinstance(self.record_every, int) and self.record_every >= 1):
+            raise ValueError(f"record_every must be a positive int, got {self.record_every!r}")
+        if not (0 < self.miscalibration <= 2):
+            raise ValueError(f"miscalibration must lie in (0, 2], got {self.miscalibration}")
+
     def to_dict(self) -> dict:
         return asdict(self)
 

@@ -180,3 +180,12 @@ def test_physics_needs_no_gl():
     env = {**os.environ, "MUJOCO_GL": "disable"}
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_regulation_settings_are_validated():
+    with pytest.raises(ValueError, match="n_references"):
+        dataclasses.replace(TINY, n_references=5, n_candidates=2)
+    with pytest.raises(ValueError, match="duration"):
+        dataclasses.replace(TINY, duration=0.0)
+    with pytest.raises(ValueError, match="pulses must end"):
+        dataclasses.replace(TINY, pulse_seconds=(1.0, 9.0), settle=3.0)

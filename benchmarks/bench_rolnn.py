@@ -115,6 +115,7 @@ def puppet_batches(batch_size: int) -> dict:
             loss = model.loss(w.q, w.qd, w.tau, ps.dt, ps.weight_decay, hold=hold).total
             opt.zero_grad()
             loss.backward()
+            opt.step()
 
         times[hold] = best_of(step, repeats=3, warmup=True)
     batches = -(-ps.n_windows // batch_size)

@@ -354,12 +354,15 @@ def feedforward_error(model: object, system: object, reference: object, times: n
     system pulled back through the learned embedding, :func:`nominal_latent_terms`) in place of the learned LNN,
     which separates the error of the latent model from the error of the embedding and its lift.
 
-    Returns the median and 90th percentile of the relative error |learned - exact| / |exact|, the median of
-    |nominal - exact| / |exact|, and the median |exact| (generalized force in q-coordinates)."""
+    Any lift d rho^T tau_c spans only d directions of the n-dimensional force space, so no latent model can do
+    better than the least-squares floor min_tau |d rho^T tau - exact| / |exact|, also returned.
+
+    Returns the median and 90th percentile of the relative error |learned - exact| / |exact|, the medians of
+    |nominal - exact| / |exact| and of the floor, and the median |exact| (generalized force in q-coordinates)."""
     from rolnn.control import LatentPDPlus
 
     ctrl = LatentPDPlus(model, np.eye(model.d), np.eye(model.d), reference)
-    rel, rel_nom, mag = [], [], []
+    rel, rel_nom, floor, mag = [], [], [], []
     for t in np.asarray(times, dtype=float):
         q_d, qd_d, qdd_d = reference(float(t))
         tau, lt = ctrl.latent_torque(float(t), q_d, qd_d, feedback=False)
@@ -370,7 +373,10 @@ def feedforward_error(model: object, system: object, reference: object, times: n
         scale = max(np.linalg.norm(exact), 1e-12)
         rel.append(np.linalg.norm(lt.drho.T @ tau - exact) / scale)
         rel_nom.append(np.linalg.norm(lt.drho.T @ tau_nom - exact) / scale)
+        best = np.linalg.lstsq(lt.drho.T, exact, rcond=None)[0]
+        floor.append(np.linalg.norm(lt.drho.T @ best - exact) / scale)
         mag.append(np.linalg.norm(exact))
     rel = np.asarray(rel)
     return {"median_relative": float(np.median(rel)), "p90_relative": float(np.percentile(rel, 90)),
-            "nominal_median_relative": float(np.median(rel_nom)), "median_exact_norm": float(np.median(mag))}
+            "nominal_median_relative": float(np.median(rel_nom)), "floor_median_relative": float(np.median(floor)),
+            "median_exact_norm": float(np.median(mag))}

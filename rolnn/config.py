@@ -165,7 +165,7 @@ PUPPET_PAPER_KD: tuple[float, ...] = (0.036, 0.0036, 0.003, 0.024, 0.18, 0.0024)
 # median pullback d phi^T (k I) d phi of an isotropic keypoint-space damping k over the training data gives Kd
 # (its eigenvalues, ascending), and Kp = PUPPET_KP_OVER_KD * Kd, the ratio of the paper's puppet gains.
 PUPPET_KD_FULL: float = 1.0  # the default; the puppet chapter picks k from the grid on validation references
-PUPPET_KD_FULL_GRID: tuple[float, ...] = (0.3, 1.0, 3.0)
+PUPPET_KD_FULL_GRID: tuple[float, ...] = (0.03, 0.1, 0.3, 1.0, 3.0)
 PUPPET_KP_OVER_KD: float = 10.0
 PUPPET_U_MAX: float = 1.5
 """Velocity limit of the robot's wrist [rad/s]: twice the command amplitude of the training data."""
@@ -213,7 +213,8 @@ class PuppetRegulationSettings:
 
 
 PUPPET_REGULATION = PuppetRegulationSettings()
-QUICK_PUPPET_REGULATION = PuppetRegulationSettings(n_references=1, n_candidates=2, duration=3.0, settle=6.0)
+QUICK_PUPPET_REGULATION = PuppetRegulationSettings(n_references=1, n_candidates=2, pulse_seconds=(1.0, 2.0),
+                                                   duration=3.0, settle=3.0)
 
 
 def puppet_regulation(quick: bool = False) -> PuppetRegulationSettings:

@@ -27,7 +27,7 @@ from rolnn.systems.base import Trajectory
 
 CONTROLLERS = ("rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibrated")
 LABELS = {"rolnn": "RO-LNN (designed gains)", "rolnn_paper_gains": "RO-LNN (paper gains)", "zero": "u = 0",
-          "replay": "open-loop replay (exact)", "replay_miscalibrated": "open-loop replay (wrist gain 0.9)"}
+          "replay": "open-loop replay (exact)", "replay_miscalibrated": "open-loop replay (miscalibrated wrist)"}
 
 
 @dataclass
@@ -149,7 +149,7 @@ def run_puppet_regulation(puppet: object, model: object, targets: list[PuppetTar
                           controllers: tuple[str, ...] = CONTROLLERS, u_max: float | None = PUPPET_U_MAX,
                           progress: bool = True) -> PuppetRegulation:
     """Regulate from the initial pose to each target for ``settings.duration`` s with each controller. A run
-    that diverges is kept with its error message and the distance up to the divergence (NaN after)."""
+    that diverges is kept with its error message and an all-NaN trajectory."""
     import time
 
     runs = []

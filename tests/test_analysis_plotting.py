@@ -100,7 +100,12 @@ def test_feedforward_error_at_a_set_point(pendulum):
     g_m = pendulum.dynamics_terms(q_m[0].numpy(), np.zeros(15))[2]
     nominal = drho.T @ (dphi[0].numpy().T @ g_m)
     assert out["nominal_median_relative"] == pytest.approx(np.linalg.norm(nominal - g) / np.linalg.norm(g), rel=1e-6)
-    assert out["median_relative"] >= 0 and out["p90_relative"] >= out["median_relative"]
+    learned = drho.T @ model.lnn.gravity(z)[0].detach().numpy()  # at rest the learned feedforward is the lifted g
+    assert out["median_relative"] == pytest.approx(np.linalg.norm(learned - g) / np.linalg.norm(g), rel=1e-6)
+    # no lift d rho^T tau beats the least-squares floor
+    floor = np.linalg.norm(drho.T @ np.linalg.lstsq(drho.T, g, rcond=None)[0] - g) / np.linalg.norm(g)
+    assert out["floor_median_relative"] == pytest.approx(floor, rel=1e-9)
+    assert out["floor_median_relative"] <= min(out["median_relative"], out["nominal_median_relative"]) + 1e-12
 
 
 def test_puppet_plots_return_figures(rng):

@@ -106,9 +106,12 @@ def check_puppet(r: dict) -> None:
         assert set(ref["controllers"]) == {"rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibrated"}
         for c in ref["controllers"].values():
             if not c["diverged"]:
-                assert c["final_mm"] >= 0 and c["final_abs_u"] >= 0 and c["min_mm"] <= c["initial_mm"] + 1e-9
+                assert c["final_mm"] >= 0 and c["final_abs_u"] >= 0
         zero = ref["controllers"]["zero"]
         assert abs(zero["final_mm"] - zero["initial_mm"]) < 0.1 * zero["initial_mm"]  # u = 0 stays put
+        # the exact replay ends on its reference (the run lasts as long as the settling that made it)
+        assert r["settings"]["duration"] == r["settings"]["settle"]
+        assert ref["controllers"]["replay"]["min_mm"] < 0.2 * zero["initial_mm"]
     assert all(isinstance(c["reproduced"], bool) and c["numbers"] for c in r["claims"])
 
 

@@ -189,3 +189,9 @@ def test_regulation_settings_are_validated():
         dataclasses.replace(TINY, duration=0.0)
     with pytest.raises(ValueError, match="pulses must end"):
         dataclasses.replace(TINY, pulse_seconds=(1.0, 9.0), settle=3.0)
+
+
+def test_divergence_is_detected_not_reset(puppet):
+    """MuJoCo resets a diverging state by default; the simulation must raise instead of going on."""
+    with pytest.raises(FloatingPointError, match="diverged"):
+        puppet.simulate(lambda t, q, qd: np.array([1e5, -1e5, 1e5]), 0.1)

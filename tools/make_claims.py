@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from statistics import median
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,7 +84,8 @@ def main() -> int:
             "diagnosis (ours): the lifted RO-LNN holding force d rho^T g at the regulation set points",
             "measured",
             f"median error {100 * h['median']:.0f} % of ‖g‖ (learned), {100 * h['nominal_median']:.0f} % with the true "
-            "system pulled back through the learned embedding",
+            f"system pulled back through the learned embedding, {100 * h.get('floor_median', float('nan')):.0f} % "
+            "floor of any lift d rho^T tau",
             src, "executed/03_regulation"))
     trk, src = load("tracking")
     if trk and "coverage" in trk:
@@ -92,9 +94,11 @@ def main() -> int:
             "diagnosis (ours): the tracking references against the training data",
             "measured",
             f"{sum(c['fraction_outside'] > 0.5 for c in cov)} of {len(cov)} circles lie mostly outside the training "
-            f"latent box; lifted feedforward error median over circles "
-            f"{100 * sorted(c['feedforward_error']['median_relative'] for c in cov)[len(cov) // 2]:.0f} % (learned), "
-            f"{100 * sorted(c['feedforward_error']['nominal_median_relative'] for c in cov)[len(cov) // 2]:.0f} % (nominal)",
+            f"latent box; lifted feedforward error, median over circles: "
+            f"{100 * median(c['feedforward_error']['median_relative'] for c in cov):.0f} % (learned), "
+            f"{100 * median(c['feedforward_error']['nominal_median_relative'] for c in cov):.0f} % (nominal), "
+            f"{100 * median(c['feedforward_error'].get('floor_median_relative', float('nan')) for c in cov):.0f} % "
+            "(floor of any lift)",
             src, "executed/04_tracking"))
     ids, src = load("identities")
     if ids:

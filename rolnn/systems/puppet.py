@@ -228,6 +228,7 @@ class Puppet:
                              f"{np.shape(qpos0)}, {np.shape(qvel0)}")
         d.qpos[:], d.qvel[:] = qpos0, qvel0
         mujoco.mj_forward(m, d)
+        bad0 = _bad_state_warnings(d)
         dt = self.params.timestep
         n_steps = int(round(duration / dt))
         ts, qs, qds, us = [], [], [], []
@@ -249,8 +250,10 @@ class Puppet:
                     qvel.append(d.qvel.copy())
             d.ctrl[:] = u
             mujoco.mj_step(m, d)
-            if not np.all(np.isfinite(d.qacc)):
-                raise FloatingPointError(f"puppet simulation diverged at t = {t:.3f} s")
+            # MuJoCo resets the state (and warns) on a bad acceleration instead of returning NaN: check both
+            if _bad_state_warnings(d) != bad0 or not np.all(np.isfinite(d.qacc)):
+                raise FloatingPointError(f"puppet simulation diverged at t = {t:.3f} s (MuJoCo found a bad "
+                                         f"position, velocity or acceleration); last command u = {u}")
         t_arr = np.asarray(ts)
         qd_arr = np.asarray(qds)
         qdd = np.gradient(qd_arr, t_arr, axis=0) if len(ts) > 1 else np.zeros_like(qd_arr)
@@ -259,6 +262,13 @@ class Puppet:
             meta["qpos"] = np.asarray(qpos + [d.qpos.copy()])
             meta["qvel"] = np.asarray(qvel + [d.qvel.copy()])
         return Trajectory(t=t_arr, q=np.asarray(qs), qd=qd_arr, qdd=qdd, tau=np.asarray(us), meta=meta)
+
+
+_BAD_STATE = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+
+
+def _bad_state_warnings(d: mujoco.MjData) -> int:
+    return sum(int(d.warning[w].number) for w in _BAD_STATE)
 
 
 # ----------------------------------------------------------------------------- commands (App. datasets-models)

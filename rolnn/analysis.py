@@ -346,6 +346,13 @@ def latent_coverage(model: object, q_train: np.ndarray, qd_train: np.ndarray, q:
             "max_speed_over_train": float(np.linalg.norm(zd, axis=1).max() / speed_ref)}
 
 
+def lift_floor(drho: np.ndarray, force: np.ndarray) -> float:
+    """min over tau of |drho^T tau - f| / |f| for a chart Jacobian drho (d, n) and a force f (n,): the part of f
+    that no lifted latent force can produce (least squares)."""
+    best = np.linalg.lstsq(drho.T, force, rcond=None)[0]
+    return float(np.linalg.norm(drho.T @ best - force) / max(np.linalg.norm(force), 1e-12))
+
+
 def feedforward_error(model: object, system: object, reference: object, times: np.ndarray) -> dict[str, float]:
     """How well the learned model knows the force a reference needs: at the reference states (q_d, qd_d, qdd_d)
     at ``times``, the RO-LNN feedforward lifted by the encoder pullback, d rho^T [M zdd_d + (C + D) zd_d + g]
@@ -373,8 +380,7 @@ def feedforward_error(model: object, system: object, reference: object, times: n
         scale = max(np.linalg.norm(exact), 1e-12)
         rel.append(np.linalg.norm(lt.drho.T @ tau - exact) / scale)
         rel_nom.append(np.linalg.norm(lt.drho.T @ tau_nom - exact) / scale)
-        best = np.linalg.lstsq(lt.drho.T, exact, rcond=None)[0]
-        floor.append(np.linalg.norm(lt.drho.T @ best - exact) / scale)
+        floor.append(lift_floor(lt.drho, exact))
         mag.append(np.linalg.norm(exact))
     rel = np.asarray(rel)
     return {"median_relative": float(np.median(rel)), "p90_relative": float(np.percentile(rel, 90)),

@@ -85,7 +85,8 @@ def main() -> int:
             "measured",
             f"median error {100 * h['median']:.0f} % of ‖g‖ (learned), {100 * h['nominal_median']:.0f} % with the true "
             f"system pulled back through the learned embedding, {100 * h.get('floor_median', float('nan')):.0f} % "
-            "floor of any lift d rho^T tau",
+            f"floor of any lift d rho^T tau ({100 * h.get('ideal_chart_floor_median', float('nan')):.0f} % for the "
+            "ideal chart)",
             src, "executed/03_regulation"))
     trk, src = load("tracking")
     if trk and "coverage" in trk:

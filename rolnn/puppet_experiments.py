@@ -10,6 +10,7 @@ deterministic) and the same replay through a miscalibrated wrist (commands scale
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -150,14 +151,11 @@ def run_puppet_regulation(puppet: object, model: object, targets: list[PuppetTar
                           progress: bool = True) -> PuppetRegulation:
     """Regulate from the initial pose to each target for ``settings.duration`` s with each controller. A run
     that diverges is kept with its error message and an all-NaN trajectory."""
-    import time
-
-    runs = []
     seconds: dict[str, float] = {}
+    runs: list[dict[str, PuppetRun]] = [{} for _ in targets]
+    steps = int(round(settings.duration / puppet.params.timestep))
     jobs = [(k, name) for k in range(len(targets)) for name in controllers]
-    bar = tqdm(jobs, desc="puppet regulation", disable=not progress)
-    per_target: dict[int, dict[str, PuppetRun]] = {k: {} for k in range(len(targets))}
-    for k, name in bar:
+    for k, name in tqdm(jobs, desc="puppet regulation", disable=not progress):
         target = targets[k]
         ctrl = make_puppet_controller(name, model, target, gains, settings, u_max)
         t0 = time.perf_counter()
@@ -166,18 +164,14 @@ def run_puppet_regulation(puppet: object, model: object, targets: list[PuppetTar
             traj = puppet.simulate(ctrl, settings.duration, record_every=settings.record_every, record_qpos=True)
         except (FloatingPointError, ValueError) as exc:
             error = str(exc)
-            traj = None
-        seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t0
-        if traj is None:
-            n = int(round(settings.duration / puppet.params.timestep)) // settings.record_every
-            t = np.arange(n) * puppet.params.timestep * settings.record_every
+            n = steps // settings.record_every
             nan = np.full((n, puppet.n), np.nan)
-            traj = Trajectory(t=t, q=nan, qd=nan, qdd=nan, tau=np.full((n, 3), np.nan), meta={})
-        steps = int(round(settings.duration / puppet.params.timestep))
+            traj = Trajectory(t=np.arange(n) * puppet.params.timestep * settings.record_every, q=nan, qd=nan,
+                              qdd=nan, tau=np.full((n, 3), np.nan), meta={})
+        seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t0
         sat = getattr(ctrl, "saturated", None)
-        per_target[k][name] = PuppetRun(name, traj, mean_keypoint_distance(traj.q, target.q),
-                                        None if sat is None else sat / steps, error)
-    runs = [per_target[k] for k in range(len(targets))]
+        runs[k][name] = PuppetRun(name, traj, mean_keypoint_distance(traj.q, target.q),
+                                  None if sat is None else sat / steps, error)
     return PuppetRegulation(targets, runs, gains, settings, seconds)
 
 

@@ -63,8 +63,9 @@ def main() -> int:
                 "executed/02_learning",
             )
         )
+    control = {name: load(name) for name in ("regulation", "tracking")}
     for name, page in (("regulation", "executed/03_regulation"), ("tracking", "executed/04_tracking")):
-        r, src = load(name)
+        r, src = control[name]
         if r:
             note = "" if r.get("model_epoch", 0) >= 2000 else f" (model at epoch {r.get('model_epoch')})"
             for c in r["claims"]:
@@ -77,7 +78,7 @@ def main() -> int:
                         page,
                     )
                 )
-    reg, src = load("regulation")
+    reg, src = control["regulation"]
     if reg and "holding_force_relative_error" in reg:
         h = reg["holding_force_relative_error"]
         rows.append((
@@ -88,7 +89,7 @@ def main() -> int:
             f"floor of any lift d rho^T tau ({100 * h.get('ideal_chart_floor_median', float('nan')):.0f} % for the "
             "ideal chart)",
             src, "executed/03_regulation"))
-    trk, src = load("tracking")
+    trk, src = control["tracking"]
     if trk and "coverage" in trk:
         cov = trk["coverage"]
         rows.append((

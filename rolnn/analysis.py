@@ -386,3 +386,47 @@ def feedforward_error(model: object, system: object, reference: object, times: n
     return {"median_relative": float(np.median(rel)), "p90_relative": float(np.percentile(rel, 90)),
             "nominal_median_relative": float(np.median(rel_nom)), "floor_median_relative": float(np.median(floor)),
             "median_exact_norm": float(np.median(mag))}
+
+
+def open_loop_prediction(model: object, q: np.ndarray, qd: np.ndarray, u: np.ndarray, dt: float,
+                         hold: str = "latent") -> dict[str, np.ndarray]:
+    """Open-loop prediction of recorded runs by an RO-LNN: the latent RK4 rollout from the encoded first state
+    rho(q[:, 0], qd[:, 0]) under the recorded inputs (u[:, k] acts on [t_k, t_k + dt)), decoded by phi.
+
+    q, qd (R, K, n); u (R, K, w) or (R, K - 1, w), w = m for a model with learned actuation, else n (forces).
+    Returns z_pred, zd_pred (R, K, d), q_pred (R, K, n) and the encoded truth z_true (R, K, d)."""
+    q, qd, u = (np.asarray(x, dtype=float) for x in (q, qd, u))
+    if q.ndim != 3 or q.shape[-1] != model.n or qd.shape != q.shape:
+        raise ValueError(f"q, qd must have shape (runs, samples, {model.n}); got {q.shape}, {qd.shape}")
+    r, k, n = q.shape
+    if k < 2:
+        raise ValueError("need at least 2 samples per run")
+    width = model.m if getattr(model, "actuation", None) is not None else n
+    if u.ndim != 3 or u.shape[0] != r or u.shape[1] not in (k, k - 1) or u.shape[2] != width:
+        raise ValueError(f"u must have shape ({r}, {k} or {k - 1}, {width}); got {u.shape}")
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(u))):
+        raise ValueError("q, qd and u must be finite")
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be > 0, got {dt}")
+    with torch.no_grad():
+        z0, zd0 = model.reduce(_t(q[:, 0]), _t(qd[:, 0]))
+        zs, zds = model.rollout(z0, zd0, _t(u[:, : k - 1]), dt, hold=hold)
+        qp, _ = model.lift(zs.reshape(-1, model.d), zds.reshape(-1, model.d))
+        zt, _ = model.reduce(_t(q).reshape(-1, n), _t(qd).reshape(-1, n))
+    return {"z_pred": zs.numpy(), "zd_pred": zds.numpy(), "q_pred": qp.numpy().reshape(r, k, n),
+            "z_true": zt.numpy().reshape(r, k, model.d)}
+
+
+def response_agreement(z_true: np.ndarray, z_pred: np.ndarray, index: int = -1) -> dict[str, np.ndarray]:
+    """How well a prediction reproduces the response of the truth: with the displacements from the first sample
+    at sample ``index``, dz_true and dz_pred (runs (R, K, d)), the cosine of the angle between them (1: the right
+    direction, 0: unrelated, -1: opposite) and the ratio |dz_pred| / |dz_true| (R,) each."""
+    z_true, z_pred = np.asarray(z_true, dtype=float), np.asarray(z_pred, dtype=float)
+    if z_true.ndim != 3 or z_pred.shape != z_true.shape:
+        raise ValueError(f"z_true and z_pred must have the same shape (runs, samples, d); got {z_true.shape}, "
+                         f"{z_pred.shape}")
+    dt_, dp = z_true[:, index] - z_true[:, 0], z_pred[:, index] - z_pred[:, 0]
+    nt, npred = np.linalg.norm(dt_, axis=-1), np.linalg.norm(dp, axis=-1)
+    tiny = 1e-15
+    cos = np.sum(dt_ * dp, axis=-1) / np.maximum(nt * npred, tiny)
+    return {"cos": np.clip(cos, -1.0, 1.0), "ratio": npred / np.maximum(nt, tiny)}

@@ -169,6 +169,12 @@ PUPPET_KD_FULL_GRID: tuple[float, ...] = (0.03, 0.1, 0.3, 1.0, 3.0)
 PUPPET_KP_OVER_KD: float = 10.0
 PUPPET_U_MAX: float = 1.5
 """Velocity limit of the robot's wrist [rad/s]: twice the command amplitude of the training data."""
+# Checks of the learned input model (rolnn.puppet_experiments.actuation_check / prediction_check): constant
+# step commands +-a e_i held for PUPPET_STEP_SECONDS from rest, and open-loop predictions of the reference
+# pulses, scored at these horizons [s].
+PUPPET_STEP_AMPLITUDE: float = 0.5
+PUPPET_STEP_SECONDS: float = 0.25
+PUPPET_PREDICTION_HORIZONS: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0)
 
 
 @dataclass(frozen=True)

@@ -608,3 +608,49 @@ def plot_images(images: list[np.ndarray], titles: list[str]) -> Figure:
         a.set_yticks([])
     fig.tight_layout()
     return fig
+
+
+def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[str], command_labels: list[str],
+                         seconds: float) -> Figure:
+    """The learned input model against the simulation (rolnn.puppet_experiments.actuation_check): per start
+    (rows) and step command (columns) the cosine between the predicted and the true latent displacement after
+    ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true (log scale)."""
+    cos, ratio = np.asarray(cos, dtype=float), np.asarray(ratio, dtype=float)
+    if cos.shape != ratio.shape or cos.shape != (len(start_labels), len(command_labels)):
+        raise ValueError(f"cos and ratio must be (starts, commands) = ({len(start_labels)}, {len(command_labels)}); "
+                         f"got {cos.shape}, {ratio.shape}")
+    fig = Figure(figsize=(9, 0.6 * len(start_labels) + 1.6))
+    axes = fig.subplots(1, 2)
+    panels = [(cos, "RdBu", -1.0, 1.0, "cosine (predicted, true)", "{:.2f}"),
+              (np.log10(np.maximum(ratio, 1e-12)), "PuOr", -1.5, 1.5, "log10 |predicted| / |true|", "{:.1f}")]
+    for a, (val, cmap, lo, hi, title, fmt) in zip(axes, panels, strict=True):
+        im = a.imshow(val, cmap=cmap, vmin=lo, vmax=hi, aspect="auto")
+        for (i, j), v in np.ndenumerate(val):
+            a.text(j, i, fmt.format(v), ha="center", va="center", fontsize=7)
+        a.set_xticks(range(len(command_labels)), command_labels)
+        a.set_yticks(range(len(start_labels)), start_labels if a is axes[0] else [""] * len(start_labels))
+        a.set_title(title, fontsize=9)
+        a.set_xlabel(f"step command (held {seconds:g} s)")
+        fig.colorbar(im, ax=a, shrink=0.8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.ndarray, labels: list[str]) -> Figure:
+    """Open-loop prediction of new commands (rolnn.puppet_experiments.prediction_check): the model's error and
+    the puppet's own motion from its start [mm] over time ``t`` (T,), one panel per command (arrays (C, T))."""
+    t = np.asarray(t, dtype=float)
+    error_mm, motion_mm = np.asarray(error_mm, dtype=float), np.asarray(motion_mm, dtype=float)
+    n = len(labels)
+    if error_mm.shape != motion_mm.shape or error_mm.shape != (n, t.size):
+        raise ValueError(f"error_mm and motion_mm must be (commands, times) = ({n}, {t.size})")
+    fig = Figure(figsize=(9, 2.6))
+    axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
+    for a, e, mo, lab in zip(axes, error_mm, motion_mm, labels, strict=True):
+        a.plot(t, e, color="#1f77b4", lw=1.4, label="RO-LNN open-loop prediction error")
+        a.plot(t, mo, "--", color="#7f7f7f", lw=1.2, label="motion of the puppet from its start")
+        a.set_title(lab, fontsize=9)
+        a.set_ylim(bottom=0)
+    axes[0].set_ylabel("mean keypoint distance [mm]")
+    axes[-1].legend(fontsize=6, loc="upper left")
+    return _finish_time_axes(fig, axes)

@@ -21,6 +21,9 @@ from rolnn.config import (
     PUPPET_KP_OVER_KD,
     PUPPET_PAPER_KD,
     PUPPET_PAPER_KP,
+    PUPPET_PREDICTION_HORIZONS,
+    PUPPET_STEP_AMPLITUDE,
+    PUPPET_STEP_SECONDS,
     PUPPET_U_MAX,
     PuppetRegulationSettings,
 )
@@ -205,3 +208,70 @@ def regulation_summary(result: PuppetRegulation, final_window: float = 1.0) -> l
             }
         out.append(entry)
     return out
+
+
+# ----------------------------------------------------------------------------- checks of the learned input model
+STEP_LABELS = ("+x", "-x", "+y", "-y", "+z", "-z")
+
+
+def step_commands(amplitude: float = PUPPET_STEP_AMPLITUDE) -> np.ndarray:
+    """The 6 constant step commands +-a e_i (bar frame) [rad/s], (6, 3), in the order of STEP_LABELS."""
+    if not (np.isfinite(amplitude) and amplitude > 0):
+        raise ValueError(f"amplitude must be > 0 rad/s, got {amplitude}")
+    return np.stack([s * amplitude * e for e in np.eye(3) for s in (1.0, -1.0)])
+
+
+def actuation_check(puppet: object, model: object, starts: list[tuple[np.ndarray, np.ndarray]],
+                    amplitude: float = PUPPET_STEP_AMPLITUDE, seconds: float = PUPPET_STEP_SECONDS
+                    ) -> dict[str, np.ndarray]:
+    """Does the learned model know what the wrist does? From each start (qpos, qvel), e.g. rest states, apply
+    each of the 6 step commands (:func:`step_commands`) for ``seconds`` in the simulation and in the RO-LNN
+    (latent rollout from the encoded start, the learned B_theta carrying u); compare the latent displacements
+    rho(q(T)) - rho(q(0)) with :func:`rolnn.analysis.response_agreement`. The underactuated lift inverts this
+    input-to-latent map, so a cosine near 0 or below means its commands push the puppet in unrelated or opposite
+    directions. Returns cos and ratio (starts, 6), the true latent displacement norms (starts, 6), and the
+    commands (6, 3)."""
+    from rolnn.analysis import open_loop_prediction, response_agreement
+
+    if not starts:
+        raise ValueError("give at least one start state (qpos, qvel)")
+    cmds = step_commands(amplitude)
+    dt = puppet.params.timestep
+    qs, qds, us = [], [], []
+    for start in starts:
+        for c in cmds:
+            tr = puppet.simulate(lambda t, q, qd, c=c: c, seconds, record_every=1, initial=start)
+            qs.append(tr.q)
+            qds.append(tr.qd)
+            us.append(tr.tau)
+    pred = open_loop_prediction(model, np.stack(qs), np.stack(qds), np.stack(us), dt)
+    agree = response_agreement(pred["z_true"], pred["z_pred"])
+    shape = (len(starts), len(cmds))
+    moved = np.linalg.norm(pred["z_true"][:, -1] - pred["z_true"][:, 0], axis=-1)
+    return {"cos": agree["cos"].reshape(shape), "ratio": agree["ratio"].reshape(shape),
+            "true_latent_displacement": moved.reshape(shape), "commands": cmds}
+
+
+def prediction_check(puppet: object, model: object, commands: list[object], duration: float,
+                     horizons: tuple[float, ...] = PUPPET_PREDICTION_HORIZONS) -> dict[str, np.ndarray]:
+    """Open-loop prediction of new commands (e.g. the pulses that made the references) from the initial pose:
+    the mean keypoint distance [mm] between the decoded RO-LNN rollout and the simulation, and how far the
+    simulated puppet has moved from its start, at each horizon <= ``duration`` (commands (C,), arrays (C, H)),
+    and both as curves every 10 ms (``t`` (T,), ``*_curve_mm`` (C, T)). An error below the motion means the
+    model predicts part of the response."""
+    from rolnn.analysis import open_loop_prediction
+
+    dt = puppet.params.timestep
+    horizons = tuple(h for h in horizons if h <= duration + 1e-12)
+    if not commands or not horizons:
+        raise ValueError("give at least one command and one horizon <= duration")
+    runs = [puppet.simulate(c, duration, record_every=1) for c in commands]
+    q, qd, u = (np.stack([getattr(r, k) for r in runs]) for k in ("q", "qd", "tau"))
+    pred = open_loop_prediction(model, q, qd, u, dt)
+    idx = [min(q.shape[1] - 1, int(round(h / dt))) for h in horizons]
+    err = mean_keypoint_distance(pred["q_pred"], q)
+    motion = mean_keypoint_distance(q, q[:, :1])
+    every = max(1, int(round(0.01 / dt)))
+    return {"horizons_s": np.asarray(horizons), "error_mm": err[:, idx], "motion_mm": motion[:, idx],
+            "initial_error_mm": err[:, 0], "t": runs[0].t[::every], "error_curve_mm": err[:, ::every],
+            "motion_curve_mm": motion[:, ::every]}

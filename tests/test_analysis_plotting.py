@@ -120,8 +120,13 @@ def test_puppet_plots_return_figures(rng):
         plotting.plot_puppet_distances(t, {"rolnn": [np.abs(rng.standard_normal(11))] * 2,
                                            "other": [np.ones(11)] * 2}, {"rolnn": "RO-LNN"}, ["a", "b"]),
         plotting.plot_images([refs[0], refs[1]], ["x", "y"]),
+        plotting.plot_actuation_check(rng.uniform(-1, 1, (2, 6)), rng.uniform(0.1, 10, (2, 6)), ["a", "b"],
+                                      list("uvwxyz"), 0.25),
+        plotting.plot_prediction_check(t, np.ones((2, 11)), 2 * np.ones((2, 11)), ["a", "b"]),
     ]
     assert all(isinstance(f, Figure) for f in figs)
     assert len(figs[0].axes) == 2 * 4  # 3 times + the reference column, per row
     with pytest.raises(ValueError, match="frames must be"):
         plotting.plot_puppet_frames(frames[0], refs, [0.0], ["a"])
+    with pytest.raises(ValueError, match="cos and ratio"):
+        plotting.plot_actuation_check(np.zeros((2, 6)), np.ones((2, 5)), ["a", "b"], list("uvwxyz"), 0.25)

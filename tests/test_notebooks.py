@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -113,6 +114,18 @@ def check_puppet(r: dict) -> None:
         assert r["settings"]["duration"] == r["settings"]["settle"]
         assert ref["controllers"]["replay"]["min_mm"] < 0.2 * zero["initial_mm"]
     assert all(isinstance(c["reproduced"], bool) and c["numbers"] for c in r["claims"])
+    act = r["model_checks"]["actuation"]
+    n_starts = 1 + r["settings"]["n_references"]  # the initial pose and each reference
+    assert np.shape(act["cos"]) == np.shape(act["ratio"]) == (n_starts, 6) == (len(act["start_labels"]), 6)
+    assert np.all(np.abs(act["cos"]) <= 1) and np.all(np.asarray(act["ratio"]) > 0)
+    assert act["median_cos"] == pytest.approx(float(np.median(act["cos"])))
+    pred = r["model_checks"]["prediction"]
+    assert np.shape(pred["error_mm"]) == np.shape(pred["motion_mm"]) == (r["settings"]["n_references"],
+                                                                          len(pred["horizons_s"]))
+    assert np.all(np.asarray(pred["error_mm"]) >= 0) and max(pred["horizons_s"]) <= pred["seconds"]
+    assert len(pred["initial_error_mm"]) == r["settings"]["n_references"]
+    for e in r["model_checks"]["by_snapshot"]:
+        assert -1 <= e["median_cos"] <= 1 and 0 <= e["epoch"] <= r["model_epoch"]
 
 
 # results/<name>.json written by each notebook, and the sanity checks of its numbers

@@ -135,6 +135,18 @@ def main() -> int:
         for c in pup["claims"]:
             rows.append((c["claim"], ("reproduced" if c["reproduced"] else "not reproduced") + note, c["numbers"],
                          src, "executed/06_puppet"))
+        chk = pup.get("model_checks")
+        if chk:
+            a, p = chk["actuation"], chk["prediction"]
+            rows.append((
+                "diagnosis (ours): the learned actuation against the simulated wrist",
+                "measured" + note,
+                f"step responses ({a['seconds']:g} s, {len(a['start_labels'])} rest states x 6 commands): median "
+                f"cosine (predicted, true latent displacement) {a['median_cos']:.2f}, "
+                f"{100 * a['fraction_cos_above_0.5']:.0f} % above 0.5; open-loop prediction of the reference pulses "
+                f"after {p['horizons_s'][-1]:g} s: error {', '.join(f'{e[-1]:.0f}' for e in p['error_mm'])} mm vs "
+                f"motion {', '.join(f'{m[-1]:.0f}' for m in p['motion_mm'])} mm",
+                src, "executed/06_puppet"))
     iss, src = load("iss")
     if iss:
         rows.append(

@@ -394,7 +394,8 @@ def open_loop_prediction(model: object, q: np.ndarray, qd: np.ndarray, u: np.nda
     rho(q[:, 0], qd[:, 0]) under the recorded inputs (u[:, k] acts on [t_k, t_k + dt)), decoded by phi.
 
     q, qd (R, K, n); u (R, K, w) or (R, K - 1, w), w = m for a model with learned actuation, else n (forces).
-    Returns z_pred, zd_pred (R, K, d), q_pred (R, K, n) and the encoded truth z_true (R, K, d)."""
+    Returns z_pred, zd_pred (R, K, d), q_pred (R, K, n) and the encoded truth z_true (R, K, d); raises
+    FloatingPointError when the rollout diverges."""
     q, qd, u = (np.asarray(x, dtype=float) for x in (q, qd, u))
     if q.ndim != 3 or q.shape[-1] != model.n or qd.shape != q.shape:
         raise ValueError(f"q, qd must have shape (runs, samples, {model.n}); got {q.shape}, {qd.shape}")
@@ -410,23 +411,47 @@ def open_loop_prediction(model: object, q: np.ndarray, qd: np.ndarray, u: np.nda
         raise ValueError(f"dt must be > 0, got {dt}")
     with torch.no_grad():
         z0, zd0 = model.reduce(_t(q[:, 0]), _t(qd[:, 0]))
-        zs, zds = model.rollout(z0, zd0, _t(u[:, : k - 1]), dt, hold=hold)
+        try:
+            zs, zds = model.rollout(z0, zd0, _t(u[:, : k - 1]), dt, hold=hold)
+        except FloatingPointError as exc:
+            raise FloatingPointError(f"the latent rollout diverged ({exc})") from exc
+        bad = ~torch.isfinite(zs).all(dim=-1).all(dim=0) | ~torch.isfinite(zds).all(dim=-1).all(dim=0)
+        if bad.any():
+            raise FloatingPointError(f"the latent rollout diverged at step {int(bad.nonzero()[0])} of {k - 1}")
         qp, _ = model.lift(zs.reshape(-1, model.d), zds.reshape(-1, model.d))
         zt, _ = model.reduce(_t(q).reshape(-1, n), _t(qd).reshape(-1, n))
     return {"z_pred": zs.numpy(), "zd_pred": zds.numpy(), "q_pred": qp.numpy().reshape(r, k, n),
             "z_true": zt.numpy().reshape(r, k, model.d)}
 
 
-def response_agreement(z_true: np.ndarray, z_pred: np.ndarray, index: int = -1) -> dict[str, np.ndarray]:
-    """How well a prediction reproduces the response of the truth: with the displacements from the first sample
-    at sample ``index``, dz_true and dz_pred (runs (R, K, d)), the cosine of the angle between them (1: the right
-    direction, 0: unrelated, -1: opposite) and the ratio |dz_pred| / |dz_true| (R,) each."""
-    z_true, z_pred = np.asarray(z_true, dtype=float), np.asarray(z_pred, dtype=float)
-    if z_true.ndim != 3 or z_pred.shape != z_true.shape:
-        raise ValueError(f"z_true and z_pred must have the same shape (runs, samples, d); got {z_true.shape}, "
-                         f"{z_pred.shape}")
-    dt_, dp = z_true[:, index] - z_true[:, 0], z_pred[:, index] - z_pred[:, 0]
-    nt, npred = np.linalg.norm(dt_, axis=-1), np.linalg.norm(dp, axis=-1)
-    tiny = 1e-15
-    cos = np.sum(dt_ * dp, axis=-1) / np.maximum(nt * npred, tiny)
-    return {"cos": np.clip(cos, -1.0, 1.0), "ratio": npred / np.maximum(nt, tiny)}
+def displacement_agreement(d_true: np.ndarray, d_pred: np.ndarray) -> dict[str, np.ndarray]:
+    """How well predicted displacements d_pred reproduce true ones d_true (R, k): the cosine of the angle
+    between them (1: the right direction, 0: unrelated, -1: opposite) and the length ratio
+    |d_pred| / |d_true|, (R,) each; NaN where a displacement is zero (no direction to compare)."""
+    d_true, d_pred = np.asarray(d_true, dtype=float), np.asarray(d_pred, dtype=float)
+    if d_true.ndim != 2 or d_pred.shape != d_true.shape:
+        raise ValueError(f"d_true and d_pred must have the same shape (runs, k); got {d_true.shape}, {d_pred.shape}")
+    nt, npred = np.linalg.norm(d_true, axis=-1), np.linalg.norm(d_pred, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cos = np.where((nt > 0) & (npred > 0), np.sum(d_true * d_pred, axis=-1) / (nt * npred), np.nan)
+        ratio = np.where(nt > 0, npred / nt, np.nan)
+    return {"cos": np.clip(cos, -1.0, 1.0), "ratio": ratio}
+
+
+def latent_term_scales(model: object, q: np.ndarray, qd: np.ndarray, u: np.ndarray | None = None
+                       ) -> dict[str, float]:
+    """Median sizes of the learned latent forces over states q, qd (N, n) (eq. reducedequationsofmotion): the
+    potential force |g(z)|, the damping force |D(z) zd|, the Coriolis force |C(z, zd) zd| and, for inputs
+    u (N, m) of a model with learned actuation, the input force |d phi^T B_theta u|. A term whose median is
+    orders of magnitude below the others plays no part in the model (e.g. a collapsed potential network)."""
+    q, qd = np.asarray(q, dtype=float).reshape(-1, model.n), np.asarray(qd, dtype=float).reshape(-1, model.n)
+    if qd.shape != q.shape:
+        raise ValueError(f"q and qd must have the same shape, got {q.shape}, {qd.shape}")
+    with torch.no_grad():
+        z, zd = model.reduce(_t(q), _t(qd))
+        terms = model.lnn.terms(z, zd)
+        out = {"potential": terms["g"], "damping": (terms["D"] @ zd[..., None])[..., 0], "coriolis": terms["Czd"]}
+        if u is not None:
+            u = np.asarray(u, dtype=float).reshape(q.shape[0], -1)
+            out["input"] = model.input_force(z, _t(u))
+    return {k: float(torch.linalg.norm(v, dim=-1).median()) for k, v in out.items()}

@@ -614,7 +614,8 @@ def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[
                          seconds: float) -> Figure:
     """The learned input model against the simulation (rolnn.puppet_experiments.actuation_check): per start
     (rows) and step command (columns) the cosine between the predicted and the true latent displacement after
-    ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true (log scale)."""
+    ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true (log scale); NaN cells
+    (commands that do not move the puppet) are marked "no effect"."""
     cos, ratio = np.asarray(cos, dtype=float), np.asarray(ratio, dtype=float)
     if cos.shape != ratio.shape or cos.shape != (len(start_labels), len(command_labels)):
         raise ValueError(f"cos and ratio must be (starts, commands) = ({len(start_labels)}, {len(command_labels)}); "
@@ -626,7 +627,7 @@ def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[
     for a, (val, cmap, lo, hi, title, fmt) in zip(axes, panels, strict=True):
         im = a.imshow(val, cmap=cmap, vmin=lo, vmax=hi, aspect="auto")
         for (i, j), v in np.ndenumerate(val):
-            a.text(j, i, fmt.format(v), ha="center", va="center", fontsize=7)
+            a.text(j, i, "no effect" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=7)
         a.set_xticks(range(len(command_labels)), command_labels)
         a.set_yticks(range(len(start_labels)), start_labels if a is axes[0] else [""] * len(start_labels))
         a.set_title(title, fontsize=9)
@@ -654,3 +655,21 @@ def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.nda
     axes[0].set_ylabel("mean keypoint distance [mm]")
     axes[-1].legend(fontsize=6, loc="upper left")
     return _finish_time_axes(fig, axes)
+
+
+def plot_parameter_norms(log: list[dict]) -> Figure:
+    """|theta| of each latent network against the epoch (the ``norm_*`` entries of a training log)."""
+    keys = [k for k in ("norm_potential", "norm_mass", "norm_damping", "norm_actuation") if k in log[0]]
+    if not keys:
+        raise ValueError("the training log has no norm_* entries (runs before the norms were logged)")
+    fig = Figure(figsize=(6.5, 3.2))
+    ax = fig.subplots()
+    epochs = np.array([e["epoch"] for e in log])
+    for k in keys:
+        ax.plot(epochs, [e[k] for e in log], label=k.removeprefix("norm_"))
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("|theta| of the network")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

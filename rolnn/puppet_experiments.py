@@ -221,35 +221,84 @@ def step_commands(amplitude: float = PUPPET_STEP_AMPLITUDE) -> np.ndarray:
     return np.stack([s * amplitude * e for e in np.eye(3) for s in (1.0, -1.0)])
 
 
+def step_response_runs(puppet: object, starts: list[tuple[np.ndarray, np.ndarray]],
+                       amplitude: float = PUPPET_STEP_AMPLITUDE, seconds: float = PUPPET_STEP_SECONDS
+                       ) -> dict[str, np.ndarray]:
+    """Simulate, from each start (qpos, qvel), u = 0 and each of the 6 step commands (:func:`step_commands`)
+    held for ``seconds``, sampled every physics step up to t = ``seconds`` included. Returns q, qd (S, 7, K, n),
+    u (S, 7, K, 3) (index 0: u = 0, then the commands in the order of STEP_LABELS) and the commands (6, 3)."""
+    if not starts:
+        raise ValueError("give at least one start state (qpos, qvel)")
+    if not (np.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"seconds must be > 0, got {seconds}")
+    cmds = step_commands(amplitude)
+    dt = puppet.params.timestep
+    out: dict[str, list] = {"q": [], "qd": [], "u": []}
+    for start in starts:
+        runs = [puppet.simulate(lambda t, q, qd, c=c: c, seconds + dt, record_every=1, initial=start)
+                for c in np.vstack([np.zeros(3), cmds])]
+        for key, attr in (("q", "q"), ("qd", "qd"), ("u", "tau")):
+            out[key].append(np.stack([getattr(r, attr) for r in runs]))
+    return {"q": np.stack(out["q"]), "qd": np.stack(out["qd"]), "u": np.stack(out["u"]), "commands": cmds,
+            "dt": dt, "seconds": seconds}
+
+
+def actuation_agreement(model: object, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01
+                        ) -> dict[str, np.ndarray]:
+    """The RO-LNN's response to each step command against the simulation (runs from :func:`step_response_runs`):
+    the *input effect* at the end, the run under the command minus the run under u = 0 from the same start (which
+    removes the drift of either, e.g. a rest state that is no equilibrium of the learned model), compared with
+    :func:`rolnn.analysis.displacement_agreement` in keypoint space (phi of the latent rollout against q; scale
+    free) and in the latent space (the rollout against rho(q)). Returns cos, ratio, latent_cos, latent_ratio
+    (starts, 6), the true input effect [mm] (starts, 6) and the model's drift under u = 0 against the true one
+    [mm] (starts,). Where the true effect is below ``min_effect_mm`` (a command that does not move the puppet,
+    e.g. a yaw of the bar while only the string on its axis is taut) the direction is undefined: NaN."""
+    from rolnn.analysis import displacement_agreement, open_loop_prediction
+
+    s, c, k, n = runs["q"].shape
+    pred = open_loop_prediction(model, runs["q"].reshape(s * c, k, n), runs["qd"].reshape(s * c, k, n),
+                                runs["u"].reshape(s * c, k, -1), runs["dt"])
+    q_pred = pred["q_pred"][:, -1].reshape(s, c, n)
+    z_pred, z_true = pred["z_pred"][:, -1].reshape(s, c, -1), pred["z_true"][:, -1].reshape(s, c, -1)
+    q_true = runs["q"][:, :, -1]
+    flat = lambda x: x.reshape(s * (c - 1), -1)  # noqa: E731
+    kp = displacement_agreement(flat(q_true[:, 1:] - q_true[:, :1]), flat(q_pred[:, 1:] - q_pred[:, :1]))
+    lat = displacement_agreement(flat(z_true[:, 1:] - z_true[:, :1]), flat(z_pred[:, 1:] - z_pred[:, :1]))
+    shape = (s, c - 1)
+    effect = mean_keypoint_distance(q_true[:, 1:], q_true[:, :1])
+    moved = (effect >= min_effect_mm).ravel()
+    for d in (kp, lat):
+        for key in d:
+            d[key] = np.where(moved, d[key], np.nan)
+    q0_pred = pred["q_pred"][:, 0].reshape(s, c, n)[:, 0]
+    return {"cos": kp["cos"].reshape(shape), "ratio": kp["ratio"].reshape(shape),
+            "latent_cos": lat["cos"].reshape(shape), "latent_ratio": lat["ratio"].reshape(shape),
+            "effect_mm": effect,
+            "model_drift_mm": mean_keypoint_distance(q_pred[:, 0], q0_pred),
+            "true_drift_mm": mean_keypoint_distance(q_true[:, 0], runs["q"][:, 0, 0])}
+
+
 def actuation_check(puppet: object, model: object, starts: list[tuple[np.ndarray, np.ndarray]],
                     amplitude: float = PUPPET_STEP_AMPLITUDE, seconds: float = PUPPET_STEP_SECONDS
                     ) -> dict[str, np.ndarray]:
-    """Does the learned model know what the wrist does? From each start (qpos, qvel), e.g. rest states, apply
-    each of the 6 step commands (:func:`step_commands`) for ``seconds`` in the simulation and in the RO-LNN
-    (latent rollout from the encoded start, the learned B_theta carrying u); compare the latent displacements
-    rho(q(T)) - rho(q(0)) with :func:`rolnn.analysis.response_agreement`. The underactuated lift inverts this
-    input-to-latent map, so a cosine near 0 or below means its commands push the puppet in unrelated or opposite
-    directions. Returns cos and ratio (starts, 6), the true latent displacement norms (starts, 6), and the
-    commands (6, 3)."""
-    from rolnn.analysis import open_loop_prediction, response_agreement
+    """Does the learned model know what the wrist does? :func:`step_response_runs` then
+    :func:`actuation_agreement`. The underactuated lift relies on this input-to-state map: a cosine near 0 or
+    below means the model expects a command to move the puppet in an unrelated or the opposite direction."""
+    return {**actuation_agreement(model, step_response_runs(puppet, starts, amplitude, seconds)),
+            "commands": step_commands(amplitude)}
 
-    if not starts:
-        raise ValueError("give at least one start state (qpos, qvel)")
-    cmds = step_commands(amplitude)
-    dt = puppet.params.timestep
-    qs, qds, us = [], [], []
-    for start in starts:
-        for c in cmds:
-            tr = puppet.simulate(lambda t, q, qd, c=c: c, seconds, record_every=1, initial=start)
-            qs.append(tr.q)
-            qds.append(tr.qd)
-            us.append(tr.tau)
-    pred = open_loop_prediction(model, np.stack(qs), np.stack(qds), np.stack(us), dt)
-    agree = response_agreement(pred["z_true"], pred["z_pred"])
-    shape = (len(starts), len(cmds))
-    moved = np.linalg.norm(pred["z_true"][:, -1] - pred["z_true"][:, 0], axis=-1)
-    return {"cos": agree["cos"].reshape(shape), "ratio": agree["ratio"].reshape(shape),
-            "true_latent_displacement": moved.reshape(shape), "commands": cmds}
+
+def actuation_summary(check: dict[str, np.ndarray]) -> dict[str, float | int]:
+    """Summary of :func:`actuation_agreement` over the commands that move the puppet (the scored cells): their
+    number, the median keypoint and latent cosines, the fraction of keypoint cosines above 0.5 and the median
+    length ratio."""
+    ok = ~np.isnan(check["cos"])
+    if not ok.any():
+        raise ValueError("no step command moved the puppet: nothing to score")
+    return {"n_scored": int(ok.sum()), "median_cos": float(np.median(check["cos"][ok])),
+            "fraction_cos_above_0.5": float(np.mean(check["cos"][ok] > 0.5)),
+            "median_latent_cos": float(np.nanmedian(check["latent_cos"][ok])),
+            "median_ratio": float(np.median(check["ratio"][ok]))}
 
 
 def prediction_check(puppet: object, model: object, commands: list[object], duration: float,
@@ -265,7 +314,7 @@ def prediction_check(puppet: object, model: object, commands: list[object], dura
     horizons = tuple(h for h in horizons if h <= duration + 1e-12)
     if not commands or not horizons:
         raise ValueError("give at least one command and one horizon <= duration")
-    runs = [puppet.simulate(c, duration, record_every=1) for c in commands]
+    runs = [puppet.simulate(c, duration + dt, record_every=1) for c in commands]  # samples up to t = duration
     q, qd, u = (np.stack([getattr(r, k) for r in runs]) for k in ("q", "qd", "tau"))
     pred = open_loop_prediction(model, q, qd, u, dt)
     idx = [min(q.shape[1] - 1, int(round(h / dt))) for h in horizons]

@@ -113,6 +113,18 @@ def _write_log(out_dir: Path, log: list[dict], meta: dict) -> None:
     os.replace(tmp, out_dir / "log.json")
 
 
+def parameter_norms(model: ROLNN) -> dict[str, float]:
+    """|theta| of each network of the latent model (``norm_potential``, ``norm_mass``, ``norm_damping`` and, with
+    learned actuation, ``norm_actuation``): logged per epoch, since a network whose data gradient is smaller
+    than its weight-decay gradient 2 w theta decays towards zero under Adam (seen on the puppet's potential)."""
+    nets = {"potential": model.lnn.potential_net, "mass": model.lnn.mass_net, "damping": model.lnn.damping_net}
+    if model.actuation is not None:
+        nets["actuation"] = model.actuation
+    with torch.no_grad():
+        return {f"norm_{k}": float(torch.sqrt(sum((p.double() ** 2).sum() for p in net.parameters())))
+                for k, net in nets.items()}
+
+
 def evaluate(model: ROLNN, w: Windows, s: TrainSettings, batch: int = 1000) -> dict[str, float]:
     """Mean loss terms over all windows (no gradient)."""
     sums: dict[str, float] = {}
@@ -124,6 +136,10 @@ def evaluate(model: ROLNN, w: Windows, s: TrainSettings, batch: int = 1000) -> d
             for k, v in {**terms.as_floats(), **terms.extra}.items():
                 sums[k] = sums.get(k, 0.0) + frac * float(v)
     return sums
+
+
+RESUMABLE_CHANGES = ("epochs", "checkpoint_every", "snapshots")
+"""Settings that may differ between a checkpoint and the run that resumes it (e.g. to train longer)."""
 
 
 def train(
@@ -163,8 +179,13 @@ def train(
         except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
             raise ValueError(f"cannot resume from {ckpt_path} ({exc}); delete it to start afresh "
                              "or restore it from git") from exc
-        if ck.get("meta", {}).get("train_settings", {}).get("n_windows") not in (None, s.n_windows):
-            raise ValueError(f"{ckpt_path} was made with other settings; use another out_dir or resume=False")
+        saved = ck.get("meta", {}).get("train_settings", {})
+        changed = sorted(k for k, v in s.to_dict().items() if k not in RESUMABLE_CHANGES and k in saved
+                         and saved[k] != (list(v) if isinstance(v, tuple) else v))
+        if changed:
+            raise ValueError(f"{ckpt_path} was made with other settings ({', '.join(changed)}: "
+                             f"{[saved[k] for k in changed]} there, {[getattr(s, k) for k in changed]} now); use "
+                             "another out_dir, or resume=False (--fresh) to start afresh")
 
     def checkpoint(epoch: int) -> None:
         _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "meta": meta},
@@ -179,7 +200,7 @@ def train(
         if 0 in s.snapshots:
             snapshot(0)
         log.append({"epoch": 0, "seconds": 0.0, **evaluate(model, windows, s),
-                    "biorthogonality": model.ae.biorthogonality_error()})
+                    "biorthogonality": model.ae.biorthogonality_error(), **parameter_norms(model)})
     t_start = time.perf_counter()
     bar = tqdm(range(start_epoch, s.epochs), desc="RO-LNN training", disable=not progress, initial=start_epoch,
                total=s.epochs)
@@ -209,7 +230,7 @@ def train(
                 sums[k] = sums.get(k, 0.0) + frac * float(v)
         done = epoch + 1
         log.append({"epoch": done, "seconds": time.perf_counter() - t0, **sums,
-                    "biorthogonality": model.ae.biorthogonality_error()})
+                    "biorthogonality": model.ae.biorthogonality_error(), **parameter_norms(model)})
         bar.set_postfix(loss=f"{sums['total']:.3g}")
         if done in s.snapshots:
             snapshot(done)
@@ -258,8 +279,12 @@ def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | 
 
 PUPPET_RUN = "puppet"
 PUPPET_SETTINGS = TrainSettings(n_windows=2000, epochs=4800, snapshots=(0, 10, 100, 500, 1000, 2000, 4800),
-                                hold="latent")
-"""App. datasets-models (puppet): 2000 windows, up to 4800 epochs; ours: the latent force held per step."""
+                                hold="latent", weight_decay=0.0)
+"""App. datasets-models (puppet): 2000 windows, up to 4800 epochs; ours: the latent force held per step, and
+w = 0 in eq. loss_RO_LNN (the paper gives no value). With the pendulum's w = 1e-5 the puppet's potential network
+collapsed: on these 10 ms windows its data gradient (1e-4 at epoch 10, 6e-6 at epoch 500) is no larger than
+the decay gradient 2 w theta (2e-4, 2e-5), Adam follows the decay, and |theta_V| fell from 11.7 to 1.0 by
+epoch 500, leaving |g(z)| ~ 1e-8 at epoch 1000 and 1e-57 at 1786 (every state an equilibrium of the model)."""
 PUPPET_MODEL = ModelConfig(dims=(351, 128, 64, 32, 6), n_inputs=3)
 
 

@@ -123,10 +123,14 @@ def test_puppet_plots_return_figures(rng):
         plotting.plot_actuation_check(rng.uniform(-1, 1, (2, 6)), rng.uniform(0.1, 10, (2, 6)), ["a", "b"],
                                       list("uvwxyz"), 0.25),
         plotting.plot_prediction_check(t, np.ones((2, 11)), 2 * np.ones((2, 11)), ["a", "b"]),
+        plotting.plot_parameter_norms([{"epoch": e, "norm_potential": 1.0 / (e + 1), "norm_mass": 2.0}
+                                       for e in range(5)]),
     ]
     assert all(isinstance(f, Figure) for f in figs)
     assert len(figs[0].axes) == 2 * 4  # 3 times + the reference column, per row
     with pytest.raises(ValueError, match="frames must be"):
         plotting.plot_puppet_frames(frames[0], refs, [0.0], ["a"])
+    with pytest.raises(ValueError, match="no norm_"):
+        plotting.plot_parameter_norms([{"epoch": 0, "total": 1.0}])
     with pytest.raises(ValueError, match="cos and ratio"):
         plotting.plot_actuation_check(np.zeros((2, 6)), np.ones((2, 5)), ["a", "b"], list("uvwxyz"), 0.25)

@@ -114,11 +114,17 @@ def check_puppet(r: dict) -> None:
         assert r["settings"]["duration"] == r["settings"]["settle"]
         assert ref["controllers"]["replay"]["min_mm"] < 0.2 * zero["initial_mm"]
     assert all(isinstance(c["reproduced"], bool) and c["numbers"] for c in r["claims"])
+    assert set(r["latent_term_scales"]) == {"potential", "damping", "coriolis", "input"}
+    assert all(v >= 0 for v in r["latent_term_scales"].values()) and r["weight_decay"] >= 0
     act = r["model_checks"]["actuation"]
     n_starts = 1 + r["settings"]["n_references"]  # the initial pose and each reference
     assert np.shape(act["cos"]) == np.shape(act["ratio"]) == (n_starts, 6) == (len(act["start_labels"]), 6)
-    assert np.all(np.abs(act["cos"]) <= 1) and np.all(np.asarray(act["ratio"]) > 0)
-    assert act["median_cos"] == pytest.approx(float(np.median(act["cos"])))
+    cos = np.array(act["cos"], dtype=float)  # None (a command that does not move the puppet) -> NaN
+    scored = ~np.isnan(cos)
+    assert act["n_scored"] == scored.sum() >= 4 * n_starts  # at most the two yaws go unscored per start
+    assert np.all(np.abs(cos[scored]) <= 1) and np.all(np.array(act["ratio"], dtype=float)[scored] > 0)
+    assert act["median_cos"] == pytest.approx(float(np.median(cos[scored])))
+    assert np.all(np.array(act["effect_mm"])[scored] >= 0.01)
     pred = r["model_checks"]["prediction"]
     assert np.shape(pred["error_mm"]) == np.shape(pred["motion_mm"]) == (r["settings"]["n_references"],
                                                                           len(pred["horizons_s"]))

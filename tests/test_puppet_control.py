@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from rolnn import config
-from rolnn.analysis import open_loop_prediction, response_agreement
+from rolnn.analysis import displacement_agreement, latent_term_scales, open_loop_prediction
 from rolnn.control import UnderactuatedLatentPDPlus, numpy_mlp
 from rolnn.lagrangian import ActuationNet
 from rolnn.model import ROLNN, ModelConfig, load_pretrained
@@ -222,7 +222,8 @@ def test_open_loop_prediction_of_the_model_itself(tiny_actuated, rng):
     assert pred["q_pred"].shape == (3, 20, 12) and pred["z_pred"].shape == (3, 20, 3)
     np.testing.assert_allclose(pred["q_pred"], q, atol=1e-9)
     np.testing.assert_allclose(pred["z_true"], zs.numpy(), atol=1e-9)
-    agree = response_agreement(pred["z_true"], pred["z_pred"])
+    agree = displacement_agreement(pred["z_true"][:, -1] - pred["z_true"][:, 0],
+                                   pred["z_pred"][:, -1] - pred["z_pred"][:, 0])
     np.testing.assert_allclose(agree["cos"], 1.0, atol=1e-9)
     np.testing.assert_allclose(agree["ratio"], 1.0, atol=1e-7)
     # the same runs under other inputs are not predicted
@@ -244,17 +245,61 @@ def test_open_loop_prediction_rejects_bad_input(tiny_actuated):
         open_loop_prediction(tiny_actuated, q, q, np.zeros((2, 4, 3)), 0.0)
 
 
-def test_response_agreement_known_answers():
-    base = np.zeros((4, 2, 3))
-    true = base.copy()
-    true[:, 1] = [1.0, 0.0, 0.0]
-    pred = base.copy()
-    pred[:, 1] = [[2.0, 0, 0], [-1.0, 0, 0], [0, 3.0, 0], [1.0, 1.0, 0]]
-    out = response_agreement(true, pred)
-    np.testing.assert_allclose(out["cos"], [1.0, -1.0, 0.0, 1 / np.sqrt(2)], atol=1e-12)
-    np.testing.assert_allclose(out["ratio"], [2.0, 1.0, 3.0, np.sqrt(2)], atol=1e-12)
+def test_displacement_agreement_known_answers():
+    true = np.tile([1.0, 0.0, 0.0], (5, 1))
+    pred = np.array([[2.0, 0, 0], [-1.0, 0, 0], [0, 3.0, 0], [1.0, 1.0, 0], [0, 0, 0]])
+    out = displacement_agreement(true, pred)
+    np.testing.assert_allclose(out["cos"][:4], [1.0, -1.0, 0.0, 1 / np.sqrt(2)], atol=1e-12)
+    np.testing.assert_allclose(out["ratio"], [2.0, 1.0, 3.0, np.sqrt(2), 0.0], atol=1e-12)
+    assert np.isnan(out["cos"][4])  # a zero prediction has no direction
+    assert np.isnan(displacement_agreement(np.zeros((1, 3)), np.ones((1, 3)))["ratio"][0])
     with pytest.raises(ValueError, match="same shape"):
-        response_agreement(true, pred[:2])
+        displacement_agreement(true, pred[:2])
+
+
+def test_open_loop_prediction_reports_divergence(tiny_actuated):
+    q = np.zeros((1, 4, 12))
+    with pytest.raises(FloatingPointError, match="diverged"):
+        open_loop_prediction(tiny_actuated, q, q, np.full((1, 3, 3), 1e300), 0.01)
+
+
+class _ModelAsPuppet:
+    """A stand-in 'simulation' whose truth is the tiny model itself, driven by S u: the actuation check must
+    then find cosine 1 for the x commands, -1 for y (S flips them) and a ratio 2 for z (S halves them)."""
+
+    S = np.diag([1.0, -1.0, 0.5])
+
+    def __init__(self, model: ROLNN) -> None:
+        self.model = model
+        self.params = dataclasses.make_dataclass("P", [("timestep", float)])(0.002)
+
+    def simulate(self, controller, duration, record_every=1, initial=None):
+        from rolnn.systems.base import Trajectory
+
+        steps = int(round(duration / self.params.timestep))
+        u = np.stack([controller(k * self.params.timestep, None, None) for k in range(steps)])
+        z0, zd0 = (torch.tensor(x)[None] for x in initial)
+        with torch.no_grad():
+            zs, zds = self.model.rollout(z0, zd0, torch.tensor(u @ self.S.T)[None, : steps - 1],
+                                         self.params.timestep, hold="latent")
+            q, qd = self.model.lift(zs[0], zds[0])
+        return Trajectory(t=np.arange(steps) * self.params.timestep, q=q.numpy(), qd=qd.numpy(),
+                          qdd=np.zeros_like(q.numpy()), tau=u)
+
+
+def test_actuation_check_known_answer(tiny_actuated, rng):
+    starts = [(0.2 * rng.standard_normal(3), 0.1 * rng.standard_normal(3)) for _ in range(2)]
+    chk = actuation_check(_ModelAsPuppet(tiny_actuated), tiny_actuated, starts, amplitude=0.5, seconds=0.1)
+    assert chk["cos"].shape == chk["ratio"].shape == chk["effect_mm"].shape == (2, 6)
+    for key in ("cos", "latent_cos"):
+        np.testing.assert_allclose(chk[key][:, :2], 1.0, atol=1e-6)
+        np.testing.assert_allclose(chk[key][:, 2:4], -1.0, atol=1e-3)  # to first order in u: S flips y
+        np.testing.assert_allclose(chk[key][:, 4:], 1.0, atol=1e-3)
+    np.testing.assert_allclose(chk["ratio"][:, :2], 1.0, atol=1e-6)
+    np.testing.assert_allclose(chk["ratio"][:, 4:], 2.0, rtol=1e-2)  # the model's input is twice the truth's
+    # the model is its own truth under u = 0: no excess drift
+    np.testing.assert_allclose(chk["model_drift_mm"], chk["true_drift_mm"], rtol=1e-6)
+    assert np.all(chk["effect_mm"] > 0)
 
 
 def test_step_commands():
@@ -270,9 +315,14 @@ def test_step_commands():
 def test_actuation_and_prediction_checks(puppet, model, targets):
     starts = [puppet.initial_state(), (targets[0].qpos, targets[0].qvel)]
     chk = actuation_check(puppet, model, starts, amplitude=0.5, seconds=0.05)
-    assert chk["cos"].shape == chk["ratio"].shape == chk["true_latent_displacement"].shape == (2, 6)
-    assert np.all(np.abs(chk["cos"]) <= 1.0) and np.all(chk["ratio"] >= 0)
-    assert np.all(chk["true_latent_displacement"] > 0)  # every step command moves the puppet
+    assert chk["cos"].shape == chk["latent_cos"].shape == chk["effect_mm"].shape == (2, 6)
+    # at the settled pose only the head string, on the bar's yaw axis, is taut: a yaw does not move the puppet,
+    # and its direction is not scored; every other command moves it
+    no_effect = chk["effect_mm"] < 0.01
+    np.testing.assert_array_equal(no_effect, [[False] * 4 + [True] * 2, [False] * 6])
+    assert np.all(np.isnan(chk["cos"][no_effect])) and np.all(np.isnan(chk["ratio"][no_effect]))
+    assert np.all(np.abs(chk["cos"][~no_effect]) <= 1.0) and np.all(chk["ratio"][~no_effect] > 0)
+    assert chk["true_drift_mm"].shape == (2,) and chk["true_drift_mm"][0] < 0.5  # the settled pose stays
     pred = prediction_check(puppet, model, [targets[0].command, Pulse(np.array([1.0, 0, 0]), 0.0, 1.0)], 0.6,
                             horizons=(0.1, 0.5, 2.0))
     np.testing.assert_allclose(pred["horizons_s"], [0.1, 0.5])  # 2 s lies beyond the duration
@@ -284,3 +334,20 @@ def test_actuation_and_prediction_checks(puppet, model, targets):
     np.testing.assert_allclose(pred["error_curve_mm"][:, 0], pred["initial_error_mm"])
     with pytest.raises(ValueError, match="at least one"):
         actuation_check(puppet, model, [])
+
+
+def test_latent_term_scales_known_answers(tiny_actuated, rng):
+    m = tiny_actuated
+    z = torch.tensor(0.3 * rng.standard_normal((5, 3)))
+    with torch.no_grad():
+        q, _ = m.lift(z, torch.zeros_like(z))
+    u = rng.standard_normal((5, 3))
+    out = latent_term_scales(m, q.numpy(), np.zeros((5, 12)), u)
+    assert out["damping"] == 0.0 and out["coriolis"] == 0.0  # at rest only g and the input act
+    with torch.no_grad():
+        g = m.lnn.gravity(z)
+        f = m.input_force(z, torch.tensor(u))
+    assert out["potential"] == pytest.approx(float(torch.linalg.norm(g, dim=1).median()), rel=1e-9)
+    assert out["input"] == pytest.approx(float(torch.linalg.norm(f, dim=1).median()), rel=1e-9)
+    moving = latent_term_scales(m, q.numpy(), rng.standard_normal((5, 12)))
+    assert moving["damping"] > 0 and "input" not in moving

@@ -189,6 +189,21 @@ def test_training_resumes_exactly(gen, tmp_path):
     assert {"epoch_0000.pt", "epoch_0004.pt", "final.pt"} <= set(manifest)
 
 
+def test_resume_refuses_changed_settings_and_logs_norms(gen, tmp_path):
+    w = _tiny_windows(gen)
+    s = TrainSettings(n_windows=64, horizon=5, epochs=1, batch_size=32, snapshots=(), checkpoint_every=1)
+    _, log = train(w, tmp_path, s, resume=False, progress=False, manifest=tmp_path / "MANIFEST.json")
+    assert {"norm_potential", "norm_mass", "norm_damping"} <= set(log[-1]) and log[-1]["norm_potential"] > 0
+    assert "norm_actuation" not in log[-1]  # no learned actuation in this model
+    with pytest.raises(ValueError, match=r"other settings \(weight_decay"):
+        train(w, tmp_path, TrainSettings(**{**s.to_dict(), "weight_decay": 0.0}), resume=True, progress=False,
+              manifest=tmp_path / "MANIFEST.json")
+    # training longer is a change a resume allows
+    _, more = train(w, tmp_path, TrainSettings(**{**s.to_dict(), "epochs": 2}), resume=True, progress=False,
+                    manifest=tmp_path / "MANIFEST.json")
+    assert [e["epoch"] for e in more] == [0, 1, 2]
+
+
 def test_nan_stops_training_and_keeps_checkpoint(gen, tmp_path):
     w = _tiny_windows(gen)
     s = TrainSettings(n_windows=64, horizon=5, epochs=3, batch_size=64, snapshots=(), checkpoint_every=1)

@@ -141,8 +141,8 @@ def main() -> int:
             rows.append((
                 "diagnosis (ours): the learned actuation against the simulated wrist",
                 "measured" + note,
-                f"step responses ({a['seconds']:g} s, {len(a['start_labels'])} rest states x 6 commands): median "
-                f"cosine (predicted, true latent displacement) {a['median_cos']:.2f}, "
+                f"step responses ({a['seconds']:g} s, {a['n_scored']} commands from {len(a['start_labels'])} rest "
+                f"states): median cosine (predicted, true effect on the keypoints) {a['median_cos']:.2f}, "
                 f"{100 * a['fraction_cos_above_0.5']:.0f} % above 0.5; open-loop prediction of the reference pulses "
                 f"after {p['horizons_s'][-1]:g} s: error {', '.join(f'{e[-1]:.0f}' for e in p['error_mm'])} mm vs "
                 f"motion {', '.join(f'{m[-1]:.0f}' for m in p['motion_mm'])} mm",

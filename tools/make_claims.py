@@ -145,7 +145,10 @@ def main() -> int:
                 f"states): median cosine (predicted, true effect on the keypoints) {a['median_cos']:.2f}, "
                 f"{100 * a['fraction_cos_above_0.5']:.0f} % above 0.5; open-loop prediction of the reference pulses "
                 f"after {p['horizons_s'][-1]:g} s: error {', '.join(f'{e[-1]:.0f}' for e in p['error_mm'])} mm vs "
-                f"motion {', '.join(f'{m[-1]:.0f}' for m in p['motion_mm'])} mm",
+                f"motion {', '.join(f'{m[-1]:.0f}' for m in p['motion_mm'])} mm"
+                + ("; median learned latent forces over the data: " + ", ".join(
+                    f"{k} {v:.1e}" for k, v in pup["latent_term_scales"].items())
+                   if "latent_term_scales" in pup else ""),
                 src, "executed/06_puppet"))
     iss, src = load("iss")
     if iss:

@@ -438,20 +438,22 @@ def displacement_agreement(d_true: np.ndarray, d_pred: np.ndarray) -> dict[str, 
     return {"cos": np.clip(cos, -1.0, 1.0), "ratio": ratio}
 
 
-def latent_term_scales(model: object, q: np.ndarray, qd: np.ndarray, u: np.ndarray | None = None
-                       ) -> dict[str, float]:
+def latent_term_scales(model: object, q: np.ndarray, qd: np.ndarray) -> dict[str, float]:
     """Median sizes of the learned latent forces over states q, qd (N, n) (eq. reducedequationsofmotion): the
-    potential force |g(z)|, the damping force |D(z) zd|, the Coriolis force |C(z, zd) zd| and, for inputs
-    u (N, m) of a model with learned actuation, the input force |d phi^T B_theta u|. A term whose median is
-    orders of magnitude below the others plays no part in the model (e.g. a collapsed potential network)."""
+    potential force |g(z)|, the damping force |D(z) zd|, the Coriolis force |C(z, zd) zd| and, for a model with
+    learned actuation, the input force per unit input: the largest singular value of the latent actuation
+    d phi^T B_theta(phi(z)) (d, m) (per rad/s for the puppet). A term whose median is orders of magnitude below
+    the others plays no part in the model (e.g. a collapsed potential network)."""
     q, qd = np.asarray(q, dtype=float).reshape(-1, model.n), np.asarray(qd, dtype=float).reshape(-1, model.n)
     if qd.shape != q.shape:
         raise ValueError(f"q and qd must have the same shape, got {q.shape}, {qd.shape}")
     with torch.no_grad():
         z, zd = model.reduce(_t(q), _t(qd))
         terms = model.lnn.terms(z, zd)
-        out = {"potential": terms["g"], "damping": (terms["D"] @ zd[..., None])[..., 0], "coriolis": terms["Czd"]}
-        if u is not None:
-            u = np.asarray(u, dtype=float).reshape(q.shape[0], -1)
-            out["input"] = model.input_force(z, _t(u))
-    return {k: float(torch.linalg.norm(v, dim=-1).median()) for k, v in out.items()}
+        out = {k: torch.linalg.norm(v, dim=-1) for k, v in (
+            ("potential", terms["g"]), ("damping", (terms["D"] @ zd[..., None])[..., 0]), ("coriolis", terms["Czd"]))}
+        if getattr(model, "actuation", None) is not None:
+            qz, jac, _, _ = model.ae.decode_jet(z)
+            b_lat = jac.transpose(-1, -2) @ model.actuation(qz)
+            out["input_per_unit"] = torch.linalg.matrix_norm(b_lat, ord=2)
+    return {k: float(v.median()) for k, v in out.items()}

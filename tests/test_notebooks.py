@@ -114,7 +114,7 @@ def check_puppet(r: dict) -> None:
         assert r["settings"]["duration"] == r["settings"]["settle"]
         assert ref["controllers"]["replay"]["min_mm"] < 0.2 * zero["initial_mm"]
     assert all(isinstance(c["reproduced"], bool) and c["numbers"] for c in r["claims"])
-    assert set(r["latent_term_scales"]) == {"potential", "damping", "coriolis", "input"}
+    assert set(r["latent_term_scales"]) == {"potential", "damping", "coriolis", "input_per_unit"}
     assert all(v >= 0 for v in r["latent_term_scales"].values()) and r["weight_decay"] >= 0
     act = r["model_checks"]["actuation"]
     n_starts = 1 + r["settings"]["n_references"]  # the initial pose and each reference

@@ -341,13 +341,16 @@ def test_latent_term_scales_known_answers(tiny_actuated, rng):
     z = torch.tensor(0.3 * rng.standard_normal((5, 3)))
     with torch.no_grad():
         q, _ = m.lift(z, torch.zeros_like(z))
-    u = rng.standard_normal((5, 3))
-    out = latent_term_scales(m, q.numpy(), np.zeros((5, 12)), u)
+    out = latent_term_scales(m, q.numpy(), np.zeros((5, 12)))
     assert out["damping"] == 0.0 and out["coriolis"] == 0.0  # at rest only g and the input act
     with torch.no_grad():
         g = m.lnn.gravity(z)
-        f = m.input_force(z, torch.tensor(u))
+        # the input force of a unit command along the top right singular vector of d phi^T B
+        forces = torch.stack([m.input_force(z, e.expand(5, 3)) for e in torch.eye(3, dtype=torch.float64)], -1)
     assert out["potential"] == pytest.approx(float(torch.linalg.norm(g, dim=1).median()), rel=1e-9)
-    assert out["input"] == pytest.approx(float(torch.linalg.norm(f, dim=1).median()), rel=1e-9)
+    top = torch.linalg.svdvals(forces)[:, 0]
+    assert out["input_per_unit"] == pytest.approx(float(top.median()), rel=1e-9)
     moving = latent_term_scales(m, q.numpy(), rng.standard_normal((5, 12)))
-    assert moving["damping"] > 0 and "input" not in moving
+    assert moving["damping"] > 0
+    plain = ROLNN.from_config(ModelConfig(dims=(12, 8, 3), hidden=(8,), seed=1), dtype=torch.float64)
+    assert "input_per_unit" not in latent_term_scales(plain, q.numpy(), np.zeros((5, 12)))

@@ -453,7 +453,5 @@ def latent_term_scales(model: object, q: np.ndarray, qd: np.ndarray) -> dict[str
         out = {k: torch.linalg.norm(v, dim=-1) for k, v in (
             ("potential", terms["g"]), ("damping", (terms["D"] @ zd[..., None])[..., 0]), ("coriolis", terms["Czd"]))}
         if getattr(model, "actuation", None) is not None:
-            qz, jac, _, _ = model.ae.decode_jet(z)
-            b_lat = jac.transpose(-1, -2) @ model.actuation(qz)
-            out["input_per_unit"] = torch.linalg.matrix_norm(b_lat, ord=2)
+            out["input_per_unit"] = torch.linalg.matrix_norm(model.latent_actuation(z), ord=2)
     return {k: float(v.median()) for k, v in out.items()}

@@ -122,13 +122,16 @@ class ROLNN(nn.Module):
         jac = self.decoder_jacobian(z)
         return (jac.transpose(-1, -2) @ tau[..., None])[..., 0]
 
-    def input_force(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """tau_check = d phi(z)^T B_theta(phi(z)) u for inputs u (B, m) (Sec. method_part2), (B, d)."""
+    def latent_actuation(self, z: torch.Tensor) -> torch.Tensor:
+        """The latent input matrix d phi(z)^T B_theta(phi(z)) (Sec. method_part2), (B, d, m)."""
         if self.actuation is None:
             raise ValueError("this RO-LNN has no actuation model (ModelConfig.n_inputs is None)")
         q, jac, _, _ = self.ae.decode_jet(z)
-        tau = (self.actuation(q) @ u[..., None])[..., 0]
-        return (jac.transpose(-1, -2) @ tau[..., None])[..., 0]
+        return jac.transpose(-1, -2) @ self.actuation(q)
+
+    def input_force(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """tau_check = d phi(z)^T B_theta(phi(z)) u for inputs u (B, m) (Sec. method_part2), (B, d)."""
+        return (self.latent_actuation(z) @ u[..., None])[..., 0]
 
     def latent_acceleration(self, z: torch.Tensor, zd: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
         """Latent dynamics under a full-order force tau (B, n) pulled back by d phi^T or, for a model with

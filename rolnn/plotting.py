@@ -613,9 +613,9 @@ def plot_images(images: list[np.ndarray], titles: list[str]) -> Figure:
 def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[str], command_labels: list[str],
                          seconds: float) -> Figure:
     """The learned input model against the simulation (rolnn.puppet_experiments.actuation_check): per start
-    (rows) and step command (columns) the cosine between the predicted and the true latent displacement after
-    ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true (log scale); NaN cells
-    (commands that do not move the puppet) are marked "no effect"."""
+    (rows) and step command (columns) the cosine between the predicted and the true input effect on the
+    keypoints after ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true
+    (log scale); NaN cells (commands that do not move the puppet) are marked "no effect"."""
     cos, ratio = np.asarray(cos, dtype=float), np.asarray(ratio, dtype=float)
     if cos.shape != ratio.shape or cos.shape != (len(start_labels), len(command_labels)):
         raise ValueError(f"cos and ratio must be (starts, commands) = ({len(start_labels)}, {len(command_labels)}); "

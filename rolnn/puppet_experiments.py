@@ -284,8 +284,8 @@ def actuation_check(puppet: object, model: object, starts: list[tuple[np.ndarray
     """Does the learned model know what the wrist does? :func:`step_response_runs` then
     :func:`actuation_agreement`. The underactuated lift relies on this input-to-state map: a cosine near 0 or
     below means the model expects a command to move the puppet in an unrelated or the opposite direction."""
-    return {**actuation_agreement(model, step_response_runs(puppet, starts, amplitude, seconds)),
-            "commands": step_commands(amplitude)}
+    runs = step_response_runs(puppet, starts, amplitude, seconds)
+    return {**actuation_agreement(model, runs), "commands": runs["commands"]}
 
 
 def actuation_summary(check: dict[str, np.ndarray]) -> dict[str, float | int]:

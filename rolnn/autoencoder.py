@@ -59,6 +59,28 @@ class SmoothLeakyActivation:
         return y, dy, d2y
 
 
+class _ActivationWithSlope(torch.autograd.Function):
+    """(s(x), s'(x)) for s = s_plus (sign +1) or s_minus (sign -1) in one autograd node, backward by s''(x):
+    the fast path's first-order jets (the same numbers as :meth:`SmoothLeakyActivation.plus` / ``minus``)."""
+
+    @staticmethod
+    def forward(ctx, x, act, sign):  # noqa: ANN001, ANN205
+        w = act.alpha * x - sign * act.beta
+        r = torch.sqrt(w * w + 2 * act.a)
+        y = (act.c / act.a) * x - sign * act.shift + (sign / act.a) * r
+        dy = act.c / act.a + (sign * act.alpha / act.a) * (w / r)
+        ctx.save_for_backward(dy, (sign * 2 * act.alpha**2) / (r * r * r))
+        return y, dy
+
+    @staticmethod
+    def backward(ctx, g_y, g_dy):  # noqa: ANN001, ANN205
+        dy, d2y = ctx.saved_tensors
+        out = g_y * dy if g_y is not None else None
+        if g_dy is not None:
+            out = g_dy * d2y if out is None else out + g_dy * d2y
+        return out, None, None
+
+
 def _check(x: torch.Tensor, n: int, name: str) -> None:
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
@@ -144,6 +166,42 @@ class BiorthogonalAutoencoder(nn.Module):
                 xd, xdd = (dy * xd) @ phi.transpose(0, 1), (d2y * xd * xd + dy * xdd) @ phi.transpose(0, 1)
             x = y @ phi.transpose(0, 1) + b
         return x, jac, xd, xdd
+
+    # ------------------------------------------------------------------ fast path (training)
+    def reduce_fast(self, q: torch.Tensor, qd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(rho(q), d rho(q) qd), (B, n) -> (B, d): the first-order jet of :meth:`encode_jet` without the
+        Jacobian and second-order terms, one autograd node per activation."""
+        x, xd = q, qd
+        for _phi, psi, b in self._pairs():
+            y, dy = _ActivationWithSlope.apply((x - b) @ psi, self.act, -1.0)
+            x, xd = y, dy * (xd @ psi)
+        return x, xd
+
+    def lift_fast(self, z: torch.Tensor, zd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(phi(z), d phi(z) zd), (B, d) -> (B, n): the first-order jet of :meth:`decode_jet`."""
+        x, xd = z, zd
+        for phi, _psi, b in reversed(list(self._pairs())):
+            y, dy = _ActivationWithSlope.apply(x, self.act, 1.0)
+            x, xd = torch.addmm(b, y, phi.transpose(0, 1)), (dy * xd) @ phi.transpose(0, 1)
+        return x, xd
+
+    def decode_with_slopes(self, z: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """phi(z) (B, n) and the activation slopes of each layer, for :meth:`pullback`."""
+        x = z
+        slopes = []
+        for phi, _psi, b in reversed(list(self._pairs())):
+            y, dy = _ActivationWithSlope.apply(x, self.act, 1.0)
+            slopes.append(dy)
+            x = torch.addmm(b, y, phi.transpose(0, 1))
+        return x, slopes
+
+    def pullback(self, slopes: list[torch.Tensor], tau: torch.Tensor) -> torch.Tensor:
+        """d phi(z)^T tau (B, n) -> (B, d) by a reverse sweep over the slopes of :meth:`decode_with_slopes` at z:
+        a vector-Jacobian product instead of the (B, n, d) Jacobian of :meth:`decode_jet`."""
+        g = tau
+        for (phi, _psi, _b), dy in zip(self._pairs(), reversed(slopes), strict=True):
+            g = (g @ phi) * dy
+        return g
 
     def encoder_jacobian(self, q: torch.Tensor) -> torch.Tensor:
         """d rho(q): (B, n) -> (B, d, n)."""

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
-from rolnn.geometry import expm_taylor, vec_to_sym
+from rolnn.geometry import _sym_index, expm_taylor, vec_to_sym
 
 SPD_OUTPUT_GAIN = 0.1
 
@@ -142,8 +143,25 @@ class LatentLNN(nn.Module):
         cor = (mdot @ zd[..., None])[..., 0] - 0.5 * grad_ke
         return {"M": m, "Czd": cor, "D": self.damping(z), "g": self.gravity(z)}
 
-    def acceleration(self, z: torch.Tensor, zd: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
-        """zdd = M^-1 (tau - C zd - D zd - g) (eq. reducedequationsofmotion), (B, d)."""
+    def acceleration(self, z: torch.Tensor, zd: torch.Tensor, tau: torch.Tensor | None = None,
+                     reference: bool = False, warm: dict | None = None) -> torch.Tensor:
+        """zdd = M^-1 (tau - C zd - D zd - g) (eq. reducedequationsofmotion), (B, d).
+
+        The default (training) path is one autograd node, :class:`LatentAccelerationNode`: the three networks and
+        their backward written out, M and D by one symmetric eigendecomposition each in a compiled kernel;
+        ``reference=True`` is the straightforward autograd path (Taylor exponential, block Frechet derivatives,
+        ``linalg.solve``), kept as the oracle that the tests compare against. Both give the same numbers (to
+        round-off) and the same first-order gradients; the node supports no double backward. ``warm``: a dict
+        that carries the eigenvectors from one call to the next (a rollout's RK4 stages), to start the
+        eigen-solver near the answer; it changes the iteration count, not the result."""
+        if not reference:
+            self._check(z)
+            self._check(zd, "zd")
+            if tau is not None:
+                self._check(tau, "tau")
+            nets = (self.mass_net, self.damping_net, self.potential_net)
+            params = [p for net in nets for lin in net.layers for p in (lin.weight, lin.bias)]
+            return LatentAccelerationNode.apply(self.d, len(self.mass_net.layers), warm, z, zd, tau, *params)
         t = self.terms(z, zd)
         rhs = -t["Czd"] - (t["D"] @ zd[..., None])[..., 0] - t["g"]
         if tau is not None:
@@ -156,6 +174,202 @@ class LatentLNN(nn.Module):
         self._check(zd, "zd")
         m = self.mass(z)
         return 0.5 * torch.einsum("bi,bij,bj->b", zd, m, zd) + self.potential(z)
+
+
+def _np64(x: torch.Tensor):  # noqa: ANN202
+    return x.detach().to(torch.float64).contiguous().numpy()
+
+
+def _mlp_forward(x: torch.Tensor, params: list[torch.Tensor], mode: str) -> tuple[torch.Tensor | None,
+                                                                                 torch.Tensor | None, list[tuple]]:
+    """A softplus MLP (weights and biases alternating in ``params``) at x (B, n_in), without autograd (inside
+    :class:`LatentAccelerationNode`). ``mode``: ``"value"`` (out, None), ``"jacobian"`` (out and the forward-mode
+    Jacobian as tangents J[k] = d out / d x_k, (n_in, B, m): tangent-major, so that every product is one
+    contiguous matrix product) or ``"gradient"`` (None and, for a scalar net, dV/dx (B, n_in) by a reverse sweep).
+    Returns the two results and the tape for :func:`_mlp_backward`."""
+    n_hidden = len(params) // 2 - 1
+    tape = []
+    tan = None
+    for i in range(n_hidden):
+        w, b = params[2 * i], params[2 * i + 1]
+        a = torch.addmm(b, x, w.transpose(0, 1))
+        sg = torch.sigmoid(a)
+        x_next = nn.functional.softplus(a)
+        pre = None
+        if mode == "jacobian":
+            if tan is None:
+                pre = w.transpose(0, 1).contiguous()[:, None, :]  # (n_in, 1, out)
+            else:
+                k, bsz, width = tan.shape
+                pre = (tan.reshape(k * bsz, width) @ w.transpose(0, 1)).reshape(k, bsz, -1)
+            tan_next = sg[None] * pre
+        tape.append((x, tan, pre, sg))
+        x = x_next
+        if mode == "jacobian":
+            tan = tan_next
+    w, b = params[-2], params[-1]
+    tape.append((x, tan))
+    if mode == "value":
+        return torch.addmm(b, x, w.transpose(0, 1)), None, tape
+    if mode == "jacobian":
+        k, bsz, width = tan.shape
+        return (torch.addmm(b, x, w.transpose(0, 1)),
+                (tan.reshape(k * bsz, width) @ w.transpose(0, 1)).reshape(k, bsz, -1), tape)
+    r = w[0] * tape[-2][3]  # reverse sweep: r_l = (r_{l+1} W_{l+1}) o sigma_l
+    rs = [r]
+    for i in reversed(range(n_hidden - 1)):
+        r = (r @ params[2 * (i + 1)]) * tape[i][3]
+        rs.append(r)
+    tape.append(tuple(reversed(rs)))  # r_1 .. r_L
+    return None, r @ params[0], tape
+
+
+def _mlp_backward(params: list[torch.Tensor], tape: list[tuple], mode: str, g_out: torch.Tensor | None,
+                  g_res: torch.Tensor | None) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """Gradients (input (B, n_in), parameters) of <g_out, out> + <g_res, J or dV/dx> for :func:`_mlp_forward`:
+    reverse sweeps through the values and the tangents (or the reverse chain of the gradient), with
+    sigmoid' = sigmoid (1 - sigmoid)."""
+    n_hidden = len(params) // 2 - 1
+    grads: list[torch.Tensor] = [None] * len(params)  # type: ignore[list-item]
+    if mode == "gradient":
+        return _mlp_gradient_backward(params, tape, g_res)
+    x_last, tan_last = tape[n_hidden]
+    w = params[-2]
+    g_w = g_out.transpose(0, 1) @ x_last
+    g_x = g_out @ w
+    g_tan = None
+    if mode == "jacobian":
+        k, bsz, p = g_res.shape
+        g_flat = g_res.reshape(k * bsz, p)
+        g_w = g_w + g_flat.transpose(0, 1) @ tan_last.reshape(k * bsz, -1)
+        g_tan = (g_flat @ w).reshape(k, bsz, -1)
+    grads[-2], grads[-1] = g_w, g_out.sum(0)
+    for i in reversed(range(n_hidden)):
+        w = params[2 * i]
+        x_in, tan_in, pre, sg = tape[i]
+        g_a = g_x * sg
+        g_w = None
+        if g_tan is not None:
+            g_a = g_a + (g_tan * pre).sum(0) * (sg * (1.0 - sg))
+            g_pre = g_tan * sg[None]
+            if tan_in is None:  # first layer: pre = W^T, the input's tangents are the identity
+                g_w = g_pre.sum(1).transpose(0, 1)
+                g_tan = None
+            else:
+                k, bsz, width = g_pre.shape
+                g_pre = g_pre.reshape(k * bsz, width)
+                g_w = g_pre.transpose(0, 1) @ tan_in.reshape(k * bsz, -1)
+                g_tan = (g_pre @ w).reshape(k, bsz, -1)
+        g_wx = g_a.transpose(0, 1) @ x_in
+        grads[2 * i], grads[2 * i + 1] = (g_wx if g_w is None else g_wx + g_w), g_a.sum(0)
+        g_x = g_a @ w
+    return g_x, grads
+
+
+def _mlp_gradient_backward(params: list[torch.Tensor], tape: list[tuple], g_g: torch.Tensor
+                           ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """Backward of the reverse-mode gradient g = r_1 W_1, r_L = w_out o sigma_L, r_l = (r_{l+1} W_{l+1}) o sigma_l."""
+    n_hidden = len(params) // 2 - 1
+    rs = tape[-1]
+    grads: list[torch.Tensor] = [torch.zeros_like(x) for x in params]
+    g_sigma: list[torch.Tensor] = [None] * n_hidden  # type: ignore[list-item]
+    g_r = g_g @ params[0].transpose(0, 1)  # d/d r_1
+    grads[0] = grads[0] + rs[0].transpose(0, 1) @ g_g
+    for i in range(n_hidden):
+        sg = tape[i][3]
+        if i < n_hidden - 1:  # r_i = q_i o sigma_i, q_i = r_{i+1} W_{i+1}
+            q = rs[i + 1] @ params[2 * (i + 1)]
+            g_sigma[i] = g_r * q
+            g_q = g_r * sg
+            grads[2 * (i + 1)] = grads[2 * (i + 1)] + rs[i + 1].transpose(0, 1) @ g_q
+            g_r = g_q @ params[2 * (i + 1)].transpose(0, 1)
+        else:  # r_L = w_out o sigma_L
+            w_out = params[-2][0]
+            g_sigma[i] = g_r * w_out
+            grads[-2] = grads[-2] + (g_r * sg).sum(0)[None]
+    # the sigmoids depend on the pre-activations: a standard reverse sweep through the values
+    g_x = None
+    for i in reversed(range(n_hidden)):
+        x_in, _, _, sg = tape[i]
+        g_a = g_sigma[i] * (sg * (1.0 - sg))
+        if g_x is not None:
+            g_a = g_a + g_x * sg
+        grads[2 * i] = grads[2 * i] + g_a.transpose(0, 1) @ x_in
+        grads[2 * i + 1] = grads[2 * i + 1] + g_a.sum(0)
+        g_x = g_a @ params[2 * i]
+    return g_x, grads
+
+
+class LatentAccelerationNode(torch.autograd.Function):
+    """zdd = M^-1 (tau - C zd - D zd - g) (eq. reducedequationsofmotion) as one autograd node, the training path.
+
+    Forward: the mass net with its forward-mode Jacobian (S, dS/dz), the damping net (S_D) and the potential net
+    with its gradient (g = dV/dz, one reverse sweep), without autograd; then the compiled per-state kernel
+    (:mod:`rolnn.kernels`, float64): S = U diag(l) U^T, M^-1 = U diag(e^-l) U^T, C zd = L(S, dS zd) zd -
+    1/2 grad_z(zd^T M zd) with the Frechet derivatives L by Daleckii-Krein, D zd likewise. Backward in closed
+    form: the kernel's adjoint (first and second divided differences of exp: no derivative of the
+    eigendecomposition, which is singular at repeated eigenvalues), then the networks' reverse sweeps.
+    Inputs: latent dimension d, layers per net, a warm-start dict or None, z, zd (B, d), tau (B, d) or None, then
+    the weights and biases of
+    the mass, damping and potential nets. First-order gradients only (no double backward).
+    """
+
+    @staticmethod
+    def forward(ctx, d, n_layers, warm, z, zd, tau, *params):  # noqa: ANN001, ANN205
+        from rolnn import kernels
+
+        k = 2 * n_layers
+        p_m, p_d, p_v = list(params[:k]), list(params[k:2 * k]), list(params[2 * k:])
+        v_m, j_m, tape_m = _mlp_forward(z, p_m, "jacobian")
+        v_d, _, tape_d = _mlp_forward(z, p_d, "value")
+        _, grad_v, tape_v = _mlp_forward(z, p_v, "gradient")
+        idx = _sym_index(d).reshape(-1)
+        bsz = z.shape[0]
+        s = v_m.index_select(1, idx).reshape(bsz, d, d)
+        ds = j_m.index_select(2, idx).reshape(d, bsz, d, d).permute(1, 2, 3, 0)  # [b, i, j, k] = dS_ij / dz_k
+        sd = v_d.index_select(1, idx).reshape(bsz, d, d)
+        kernels.set_threads(torch.get_num_threads())
+        arrays = [_np64(x) for x in (s, ds, sd, grad_v, zd)]
+        arrays.append(_np64(tau) if tau is not None else np.zeros((bsz, d)))
+        lam, u, lam_d, u_d = np.empty((bsz, d)), np.empty((bsz, d, d)), np.empty((bsz, d)), np.empty((bsz, d, d))
+        out = np.empty((bsz, d))
+        use_warm = warm is not None and warm.get("u") is not None and warm["u"].shape == u.shape
+        u0, u0_d = (warm["u"], warm["u_d"]) if use_warm else (u, u_d)
+        kernels.latent_acceleration_forward(*arrays, lam, u, lam_d, u_d, out, u0, u0_d, use_warm)
+        if warm is not None:
+            warm["u"], warm["u_d"] = u, u_d
+        ctx.kernel_state = (arrays[1], arrays[4], lam, u, lam_d, u_d, out)
+        ctx.tapes = (tape_m, tape_d, tape_v)
+        ctx.params = (p_m, p_d, p_v)
+        ctx.shape = (d, n_layers, tau is not None)
+        return torch.from_numpy(out).to(z.dtype)
+
+    @staticmethod
+    def backward(ctx, a_bar):  # noqa: ANN001, ANN205
+        from rolnn import kernels
+
+        d, n_layers, has_tau = ctx.shape
+        ds_, zd_, lam, u, lam_d, u_d, out = ctx.kernel_state
+        bsz = zd_.shape[0]
+        g = [np.empty((bsz, d, d)), np.empty((bsz, d, d, d)), np.empty((bsz, d, d)), np.empty((bsz, d)),
+             np.empty((bsz, d)), np.empty((bsz, d))]
+        kernels.set_threads(torch.get_num_threads())
+        kernels.latent_acceleration_backward(ds_, zd_, lam, u, lam_d, u_d, out, _np64(a_bar), *g)
+        dtype = a_bar.dtype
+        g_s, g_ds, g_sd, g_g, g_zd, g_tau = (torch.from_numpy(x).to(dtype) for x in g)
+        # adjoint of the symmetric fill: each vector entry collects the cotangents of its (i, j) and (j, i)
+        idx = _sym_index(d).reshape(-1)
+        p = d * (d + 1) // 2
+        g_vm = torch.zeros(bsz, p, dtype=dtype).index_add_(1, idx, g_s.reshape(bsz, d * d))
+        g_vd = torch.zeros(bsz, p, dtype=dtype).index_add_(1, idx, g_sd.reshape(bsz, d * d))
+        g_jm = torch.zeros(d, bsz, p, dtype=dtype).index_add_(2, idx, g_ds.permute(3, 0, 1, 2).reshape(d, bsz, d * d))
+        tape_m, tape_d, tape_v = ctx.tapes
+        p_m, p_d, p_v = ctx.params
+        gz_m, gp_m = _mlp_backward(p_m, tape_m, "jacobian", g_vm, g_jm)
+        gz_d, gp_d = _mlp_backward(p_d, tape_d, "value", g_vd, None)
+        gz_v, gp_v = _mlp_backward(p_v, tape_v, "gradient", None, g_g)
+        g_z = gz_m + gz_d + gz_v
+        return (None, None, None, g_z, g_zd, g_tau if has_tau else None, *gp_m, *gp_d, *gp_v)
 
 
 class ActuationNet(nn.Module):

@@ -133,26 +133,42 @@ class ROLNN(nn.Module):
         """tau_check = d phi(z)^T B_theta(phi(z)) u for inputs u (B, m) (Sec. method_part2), (B, d)."""
         return (self.latent_actuation(z) @ u[..., None])[..., 0]
 
-    def latent_acceleration(self, z: torch.Tensor, zd: torch.Tensor, tau: torch.Tensor | None = None) -> torch.Tensor:
+    def _pulled_back_force(self, z: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        """The fast path's latent force: d phi(z)^T tau, or d phi(z)^T B_theta(phi(z)) u with learned actuation,
+        by one decoder sweep and one vector-Jacobian product (the numbers of :meth:`latent_force` and
+        :meth:`input_force`)."""
+        q, slopes = self.ae.decode_with_slopes(z)
+        if self.actuation is not None:
+            f = (self.actuation(q) @ f[..., None])[..., 0]
+        return self.ae.pullback(slopes, f)
+
+    def latent_acceleration(self, z: torch.Tensor, zd: torch.Tensor, tau: torch.Tensor | None = None,
+                            reference: bool = False, warm: dict | None = None) -> torch.Tensor:
         """Latent dynamics under a full-order force tau (B, n) pulled back by d phi^T or, for a model with
-        learned actuation, under inputs u (B, m) through B_theta."""
+        learned actuation, under inputs u (B, m) through B_theta. ``reference`` selects the oracle path of
+        :meth:`LatentLNN.acceleration`."""
         if tau is None:
             tau_l = None
+        elif not reference:
+            tau_l = self._pulled_back_force(z, tau)
         elif self.actuation is not None:
             tau_l = self.input_force(z, tau)
         else:
             tau_l = self.latent_force(z, tau)
-        return self.lnn.acceleration(z, zd, tau_l)
+        return self.lnn.acceleration(z, zd, tau_l, reference=reference, warm=warm)
 
     # ------------------------------------------------------------------ rollouts
     def rollout(self, z0: torch.Tensor, zd0: torch.Tensor, tau: torch.Tensor | None, dt: float,
-                steps: int | None = None, hold: str = "force") -> tuple[torch.Tensor, torch.Tensor]:
+                steps: int | None = None, hold: str = "force", reference: bool = False
+                ) -> tuple[torch.Tensor, torch.Tensor]:
         """RK4 latent rollout from (z0, zd0); tau (B, H, n), or inputs (B, H, m) for a model with learned
         actuation, held constant over each step (or None with ``steps``).
 
         ``hold="force"`` (default) holds the full-order force (or input) and pulls it back at every RK4 stage;
         ``hold="latent"`` pulls it back once per step, at the step's start, and holds the latent force: 4x fewer
         decoder Jacobians (and actuation evaluations), an O(dt) change of the model of the input.
+
+        ``reference=True`` evaluates the latent dynamics by the oracle path (see :meth:`LatentLNN.acceleration`).
 
         Returns z, zd of shape (B, H + 1, d), the initial state first."""
         if hold not in ("force", "latent"):
@@ -166,16 +182,20 @@ class ROLNN(nn.Module):
             raise ValueError("give tau (B, H, n) or the number of steps")
         zs, zds = [z0], [zd0]
         z, zd = z0, zd0
+        warm: dict = {}  # eigenvectors from stage to stage (fast path)
         for k in range(steps):
             f = None if tau is None else tau[:, k]
             if f is not None and hold == "latent":
-                f_lat = self.input_force(z, f) if self.actuation is not None else self.latent_force(z, f)
+                if not reference:
+                    f_lat = self._pulled_back_force(z, f)
+                else:
+                    f_lat = self.input_force(z, f) if self.actuation is not None else self.latent_force(z, f)
 
                 def acc(zz: torch.Tensor, vv: torch.Tensor, f_lat: torch.Tensor = f_lat) -> torch.Tensor:
-                    return self.lnn.acceleration(zz, vv, f_lat)
+                    return self.lnn.acceleration(zz, vv, f_lat, reference=reference, warm=warm)
             else:
                 def acc(zz: torch.Tensor, vv: torch.Tensor, f: torch.Tensor | None = f) -> torch.Tensor:
-                    return self.latent_acceleration(zz, vv, f)
+                    return self.latent_acceleration(zz, vv, f, reference=reference, warm=warm)
 
             k1v, k1a = zd, acc(z, zd)
             k2v, k2a = zd + 0.5 * dt * k1a, acc(z + 0.5 * dt * k1v, zd + 0.5 * dt * k1a)
@@ -189,25 +209,29 @@ class ROLNN(nn.Module):
 
     # ------------------------------------------------------------------ loss
     def loss(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, dt: float,
-             weight_decay: float = 0.0, hold: str = "force") -> LossTerms:
+             weight_decay: float = 0.0, hold: str = "force", reference: bool = False) -> LossTerms:
         """Eq. loss_RO_LNN on windows q, qd (B, H + 1, n), tau (B, H, n) (tau[:, j] acts on [t_j, t_j+1)).
 
         l_AE: |q~ - q|^2 + |q~dot - qdot|^2 with (q~, q~dot) = Pi_AE(q, qd), over the H + 1 samples;
         l_LNN,d: |zd_p(t_j) - d rho qd(t_j)|^2 and l_LNN,n: |d phi(z_p) zd_p - qd(t_j)|^2 for j = 1..H
-        with (z_p, zd_p) the RK4 latent rollout from rho(q(t_0), qd(t_0)); plus w |theta_LNN|^2."""
+        with (z_p, zd_p) the RK4 latent rollout from rho(q(t_0), qd(t_0)); plus w |theta_LNN|^2.
+
+        ``reference=True`` computes the same loss by the straightforward autograd path (the oracle of the
+        equivalence tests; 3-4x slower), the default by the fast path of :meth:`LatentLNN.acceleration`."""
         b, h1, n = q.shape
         width = self.m if self.actuation is not None else self.n
         if n != self.n or qd.shape != q.shape or tau.shape != (b, h1 - 1, width):
             raise ValueError(f"expected q, qd (B, H+1, {self.n}) and tau (B, H, {width}); got "
                              f"{tuple(q.shape)}, {tuple(qd.shape)}, {tuple(tau.shape)}")
         qf, qdf = q.reshape(-1, n), qd.reshape(-1, n)
-        z, zd = self.reduce(qf, qdf)
-        q_rec, qd_rec = self.lift(z, zd)
+        reduce, lift = (self.reduce, self.lift) if reference else (self.ae.reduce_fast, self.ae.lift_fast)
+        z, zd = reduce(qf, qdf)
+        q_rec, qd_rec = lift(z, zd)
         l_ae = ((q_rec - qf) ** 2).sum(-1).mean() + ((qd_rec - qdf) ** 2).sum(-1).mean()
         z, zd = z.reshape(b, h1, self.d), zd.reshape(b, h1, self.d)
-        zp, zdp = self.rollout(z[:, 0], zd[:, 0], tau, dt, hold=hold)
+        zp, zdp = self.rollout(z[:, 0], zd[:, 0], tau, dt, hold=hold, reference=reference)
         l_lat = ((zdp[:, 1:] - zd[:, 1:]) ** 2).sum(-1).mean()
-        _, qdp = self.lift(zp[:, 1:].reshape(-1, self.d), zdp[:, 1:].reshape(-1, self.d))
+        _, qdp = lift(zp[:, 1:].reshape(-1, self.d), zdp[:, 1:].reshape(-1, self.d))
         l_full = ((qdp - qd[:, 1:].reshape(-1, n)) ** 2).sum(-1).mean()
         decayed = list(self.lnn.parameters())
         if self.actuation is not None:

@@ -101,13 +101,15 @@ def test_latent_lagrangian_structure(model, gen):
 
 
 def test_undamped_latent_energy_conserved_to_rk4_order(model, gen, monkeypatch):
-    """Unforced, undamped latent dynamics conserve energy; RK4's drift falls ~16x when dt halves."""
+    """Unforced, undamped latent dynamics conserve energy; RK4's drift falls ~16x when dt halves. (The damping is
+    patched out of the reference path: the fast path's D = expm(S_D) is SPD by construction; the two paths are
+    compared in tests/test_fastpath.py.)"""
     monkeypatch.setattr(model.lnn, "damping", lambda z: torch.zeros(z.shape[0], 3, 3, dtype=F64))
     z0 = 0.5 * torch.randn(4, 3, generator=gen, dtype=F64)
     zd0 = torch.randn(4, 3, generator=gen, dtype=F64)
     drifts = []
     for dt, steps in ((0.02, 25), (0.01, 50)):
-        z, zd = model.rollout(z0, zd0, None, dt, steps=steps)
+        z, zd = model.rollout(z0, zd0, None, dt, steps=steps, reference=True)
         e = model.lnn.energy(z.reshape(-1, 3), zd.reshape(-1, 3)).reshape(4, steps + 1)
         drifts.append(float((e - e[:, :1]).abs().max()))
         assert drifts[-1] < 1e-3 * float(e.abs().max())

@@ -1,17 +1,21 @@
-"""Benchmark of the RO-LNN (not a timed test): prints, in one run,
+"""Benchmark of RO-LNN training (not a timed test). In one run, on one machine, for each thread count:
 
-1. seconds per training epoch at paper settings (4000 windows, H = 10, RK4) and the projected time of
-   2000 epochs (target < 30 min on 2 CPU cores);
-2. the speed of the closed-form derivatives (d rho, d2rho[qd, qd], dM/dz) as a ratio to torch.func
-   (vmap of jacfwd / nested jvp) computing the same quantities, checked to agree.
+1. seconds per training epoch of the reference path (``ROLNN.loss(..., reference=True)``: autograd through the
+   Taylor exponential and block Frechet derivatives) and of the default fast path (one autograd node per RK4
+   stage with compiled kernels), for the pendulum at paper settings (4000 windows, H = 10, RK4) with batch 500
+   and 128, and for the puppet (2000 windows of 351 coordinates with learned actuation, batch 500); the two
+   paths are timed in alternation, the median of the rounds is kept, and their ratio is the speed-up;
+2. the speed of the closed-form derivatives (d rho, d2rho[qd, qd], dM/dz) as a ratio to torch.func.
 
-Writes ``results/bench_rolnn.json``. Run with ``make bench`` (threads: ``--threads``).
+Writes ``results/bench_rolnn.json``. Run with ``make bench`` (``--threads 1 2``; ``--rounds`` per measurement).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
+import time
 
 import torch
 from timing import best_of
@@ -22,30 +26,75 @@ from rolnn.data import generate_dataset
 from rolnn.geometry import vec_to_sym
 from rolnn.model import ROLNN, ModelConfig
 from rolnn.paths import results_dir
-from rolnn.training import TrainSettings, make_optimizer, make_windows
+from rolnn.training import TrainSettings, Windows, make_optimizer, make_windows
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--threads", type=int, default=2)
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+def epoch_times(windows: Windows, settings: TrainSettings, config: ModelConfig, batch: int, rounds: int,
+                steps: int | None = None) -> dict:
+    """Median seconds per epoch (``len(windows) / batch`` optimiser steps; with ``steps``, that many steps timed
+    and scaled to an epoch) of the reference and the fast path, timed in alternation after one warm-up each."""
+    paths = {}
+    for ref in (True, False):
+        model = ROLNN.from_config(config)
+        paths[ref] = (model, make_optimizer(model, settings))
+    n_steps = -(-len(windows) // batch)
+    timed = n_steps if steps is None else min(steps, n_steps)
 
-    s = TrainSettings()
-    windows = make_windows(generate_dataset(TRAIN_SET, progress=False), s.n_windows, s.horizon, s.seed)
-    model = ROLNN.from_config(ModelConfig())
-    opt = make_optimizer(model, s)
-
-    def epoch() -> None:
-        for i in range(0, len(windows), s.batch_size):
-            sl = slice(i, i + s.batch_size)
-            loss = model.loss(windows.q[sl], windows.qd[sl], windows.tau[sl], s.dt, s.weight_decay).total
+    def run(ref: bool) -> float:
+        model, opt = paths[ref]
+        t0 = time.perf_counter()
+        for i in range(timed):
+            sl = slice(i * batch, (i + 1) * batch)
+            loss = model.loss(windows.q[sl], windows.qd[sl], windows.tau[sl], settings.dt, settings.weight_decay,
+                              hold=settings.hold, reference=ref).total
             opt.zero_grad()
             loss.backward()
             opt.step()
+        return (time.perf_counter() - t0) * n_steps / timed
 
-    t_epoch = best_of(epoch, repeats=2, warmup=True)
+    run(True)
+    run(False)
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(rounds):
+        for ref in (True, False):
+            times[ref].append(run(ref))
+    ref_s, fast_s = statistics.median(times[True]), statistics.median(times[False])
+    return {"batch_size": batch, "steps_per_epoch": n_steps, "steps_timed": timed, "rounds": rounds,
+            "reference_seconds_per_epoch": ref_s, "seconds_per_epoch": fast_s, "speedup": ref_s / fast_s,
+            "reference_rounds": times[True], "fast_rounds": times[False]}
 
+
+def training(threads: int, rounds: int) -> dict:
+    """Epoch times of both paths for the pendulum (batch 500 and 128) and the puppet at ``threads`` threads."""
+    from rolnn.data import generate_puppet_dataset
+    from rolnn.training import PUPPET_MODEL, PUPPET_SETTINGS, make_puppet_windows
+
+    torch.set_num_threads(threads)
+    s = TrainSettings()
+    windows = make_windows(generate_dataset(TRAIN_SET, progress=False), s.n_windows, s.horizon, s.seed)
+    out: dict = {"threads": threads}
+    for batch, key in ((500, "pendulum"), (128, "pendulum_batch128")):
+        r = epoch_times(windows, s, ModelConfig(), batch, rounds, steps=None if batch == 500 else 8)
+        r["projected_2000_epochs_min"] = 2000 * r["seconds_per_epoch"] / 60
+        r["reference_projected_2000_epochs_min"] = 2000 * r["reference_seconds_per_epoch"] / 60
+        out[key] = r
+    ps = PUPPET_SETTINGS
+    pw = make_puppet_windows(generate_puppet_dataset(progress=False), ps.n_windows, ps.horizon, ps.dt, ps.seed)
+    r = epoch_times(pw, ps, PUPPET_MODEL, ps.batch_size, rounds)
+    r["puppet_projected_4800_epochs_h"] = 4800 * r["seconds_per_epoch"] / 3600
+    r["reference_projected_4800_epochs_h"] = 4800 * r["reference_seconds_per_epoch"] / 3600
+    out["puppet"] = r
+    print(f"{threads} thread(s): pendulum batch 500 {out['pendulum']['reference_seconds_per_epoch']:.2f} -> "
+          f"{out['pendulum']['seconds_per_epoch']:.2f} s/epoch ({out['pendulum']['speedup']:.2f}x, 2000 epochs "
+          f"{out['pendulum']['projected_2000_epochs_min']:.0f} min); batch 128 "
+          f"{out['pendulum_batch128']['speedup']:.2f}x; puppet {r['reference_seconds_per_epoch']:.2f} -> "
+          f"{r['seconds_per_epoch']:.2f} s/epoch ({r['speedup']:.2f}x, 4800 epochs "
+          f"{r['puppet_projected_4800_epochs_h']:.2f} h)")
+    return out
+
+
+def derivatives() -> dict:
+    """Closed-form encoder jets and mass derivatives against torch.func (float64, batch 1000)."""
     m64 = ROLNN.from_config(ModelConfig(), dtype=torch.float64)
     b = 1000
     q = torch.randn(b, 15, dtype=torch.float64)
@@ -80,52 +129,44 @@ def main() -> None:
         t_ce, t_fe = best_of(closed_enc, 5, True), best_of(func_enc, 5, True)
         t_cm, t_fm = best_of(closed_mass, 5, True), best_of(func_mass, 5, True)
 
-    out = {
-        "threads": args.threads,
-        "seconds_per_epoch": t_epoch,
-        "projected_2000_epochs_min": 2000 * t_epoch / 60,
+    return {
         "encoder_jet_closed_ms": 1e3 * t_ce, "encoder_jet_torch_func_ms": 1e3 * t_fe,
         "encoder_speedup": t_fe / t_ce, "encoder_max_abs_diff": err_enc,
         "mass_derivative_closed_ms": 1e3 * t_cm, "mass_derivative_torch_func_ms": 1e3 * t_fm,
         "mass_speedup": t_fm / t_cm, "mass_max_abs_diff": err_mass,
     }
-    print(f"training epoch (4000 windows, H = 10, batch {s.batch_size}, {args.threads} threads): {t_epoch:.2f} s"
-          f" -> 2000 epochs ~ {out['projected_2000_epochs_min']:.0f} min (target < 30 min)")
-    print(f"d rho + d2rho[qd, qd], batch {b}: closed form {1e3 * t_ce:.2f} ms, torch.func {1e3 * t_fe:.2f} ms"
-          f" ({out['encoder_speedup']:.1f}x; max diff {err_enc:.1e})")
-    print(f"dM/dz, batch {b}: closed form {1e3 * t_cm:.2f} ms, torch.func {1e3 * t_fm:.2f} ms"
-          f" ({out['mass_speedup']:.1f}x; max diff {err_mass:.1e})")
-    out["puppet"] = puppet_batches(s.batch_size)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args()
+    if any(t < 1 for t in args.threads) or args.rounds < 1:
+        raise SystemExit("--threads and --rounds must be positive")
+    runs = [training(t, args.rounds) for t in args.threads]
+    best = min(runs, key=lambda r: r["pendulum"]["seconds_per_epoch"])
+    torch.set_num_threads(1)
+    out = {
+        "machine": f"{torch.get_num_interop_threads()} inter-op threads; torch {torch.__version__}",
+        "runs": runs,
+        # headline: the thread count with the fastest pendulum epoch (each ratio measured at one thread count)
+        "threads": best["threads"],
+        "reference_seconds_per_epoch": best["pendulum"]["reference_seconds_per_epoch"],
+        "seconds_per_epoch": best["pendulum"]["seconds_per_epoch"],
+        "speedup": best["pendulum"]["speedup"],
+        "projected_2000_epochs_min": best["pendulum"]["projected_2000_epochs_min"],
+        "reference_projected_2000_epochs_min": best["pendulum"]["reference_projected_2000_epochs_min"],
+        "puppet_seconds_per_epoch": best["puppet"]["seconds_per_epoch"],
+        "puppet_reference_seconds_per_epoch": best["puppet"]["reference_seconds_per_epoch"],
+        "puppet_speedup": best["puppet"]["speedup"],
+        "puppet_projected_4800_epochs_h": best["puppet"]["puppet_projected_4800_epochs_h"],
+        **derivatives(),
+    }
+    print(f"d rho + d2rho[qd, qd]: closed form {out['encoder_jet_closed_ms']:.2f} ms, torch.func "
+          f"{out['encoder_jet_torch_func_ms']:.2f} ms ({out['encoder_speedup']:.1f}x); dM/dz: "
+          f"{out['mass_speedup']:.1f}x")
     (results_dir() / "bench_rolnn.json").write_text(json.dumps(out, indent=2))
-
-
-def puppet_batches(batch_size: int) -> dict:
-    """One training step of the puppet RO-LNN (351-128-64-32-6 with B_theta) on a batch of windows, with the
-    input force held per RK4 stage ("force") or per step ("latent", our puppet setting), as a ratio."""
-    from rolnn.data import generate_puppet_dataset
-    from rolnn.training import PUPPET_MODEL, PUPPET_SETTINGS, make_puppet_windows
-
-    ps = PUPPET_SETTINGS
-    w = make_puppet_windows(generate_puppet_dataset(progress=False), batch_size, ps.horizon, ps.dt, ps.seed)
-    model = ROLNN.from_config(PUPPET_MODEL)
-    opt = make_optimizer(model, ps)
-    times = {}
-    for hold in ("force", "latent"):
-        def step(hold: str = hold) -> None:
-            loss = model.loss(w.q, w.qd, w.tau, ps.dt, ps.weight_decay, hold=hold).total
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-
-        times[hold] = best_of(step, repeats=3, warmup=True)
-    batches = -(-ps.n_windows // batch_size)
-    out = {"batch_seconds": times, "latent_hold_speedup": times["force"] / times["latent"],
-           "projected_seconds_per_epoch": batches * times["latent"],
-           "projected_4800_epochs_h": 4800 * batches * times["latent"] / 3600}
-    print(f"puppet training step, batch {batch_size}: force held per stage {times['force']:.3f} s, per step "
-          f"{times['latent']:.3f} s ({out['latent_hold_speedup']:.2f}x) -> ~{out['projected_seconds_per_epoch']:.1f} s "
-          f"per epoch, 4800 epochs ~ {out['projected_4800_epochs_h']:.1f} h")
-    return out
 
 
 if __name__ == "__main__":

@@ -128,7 +128,7 @@ def sym(a: torch.Tensor) -> torch.Tensor:
 _SYM_INDEX: dict[int, torch.Tensor] = {}
 
 
-def _sym_index(d: int) -> torch.Tensor:
+def sym_index(d: int) -> torch.Tensor:
     """(d, d) map from matrix entry to its index in the row-wise upper-triangle vector."""
     if d not in _SYM_INDEX:
         iu = torch.triu_indices(d, d)
@@ -145,7 +145,7 @@ def vec_to_sym(v: torch.Tensor, d: int, dim: int = -1) -> torch.Tensor:
     dim = dim % v.ndim
     if v.shape[dim] != d * (d + 1) // 2:
         raise ValueError(f"expected {d * (d + 1) // 2} entries for a {d} x {d} symmetric matrix, got {v.shape[dim]}")
-    out = torch.index_select(v, dim, _sym_index(d).reshape(-1))
+    out = torch.index_select(v, dim, sym_index(d).reshape(-1))
     return out.reshape(v.shape[:dim] + (d, d) + v.shape[dim + 1:])
 
 
@@ -254,64 +254,3 @@ def riemannian_angle(p: np.ndarray, qd: np.ndarray, mass: np.ndarray) -> np.ndar
     nn = np.sqrt(np.einsum("...i,...ij,...j->...", qn, mass, qn))
     return np.arccos(np.clip(ip / (nt * nn), 0.0, 1.0))
 
-
-# ----------------------------------------------------------------------------- spectral (Daleckii-Krein) torch
-_DD2_SERIES_GAP = 0.1
-_DD2_INDEX: dict[int, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
-
-
-def _sinhc(x: torch.Tensor) -> torch.Tensor:
-    """sinh(x) / x, by its series 1 + x^2/6 + x^4/120 for |x| < 1e-3 (blended by a 0/1 mask: cheaper than
-    ``torch.where`` on small CPU tensors, and finite everywhere)."""
-    ax = x.abs()
-    axc = ax.clamp_min(1e-3)
-    exact = torch.sinh(axc) / axc
-    x2 = x * x
-    series = 1.0 + x2 * (1.0 / 6.0 + x2 / 120.0)
-    return exact + (ax < 1e-3).to(x.dtype) * (series - exact)
-
-
-def exp_divided_differences(lam: torch.Tensor) -> torch.Tensor:
-    """First divided differences of exp, F_ij = (e^li - e^lj) / (li - lj) (= e^li when li = lj), as
-    exp((li + lj) / 2) sinh(x) / x with x = (li - lj) / 2: accurate for nearly equal eigenvalues.
-    lam (..., d) -> (..., d, d), symmetric."""
-    x = 0.5 * (lam[..., :, None] - lam[..., None, :])
-    return torch.exp(0.5 * (lam[..., :, None] + lam[..., None, :])) * _sinhc(x)
-
-
-def _dd2_index(d: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """For every (i, j, k) of a d x d x d array: the largest, middle and smallest index (flattened)."""
-    if d not in _DD2_INDEX:
-        idx = torch.stack(torch.meshgrid(*(torch.arange(d),) * 3, indexing="ij")).reshape(3, -1)
-        srt = idx.sort(dim=0).values
-        _DD2_INDEX[d] = (srt[2], srt[1], srt[0])
-    return _DD2_INDEX[d]
-
-
-def exp_second_divided_differences(lam: torch.Tensor, f1: torch.Tensor | None = None) -> torch.Tensor:
-    """Second divided differences of exp, T_ijk = exp[li, lj, lk] (symmetric in i, j, k), for eigenvalues in
-    ascending order (as ``torch.linalg.eigh`` returns them), (..., d) -> (..., d, d, d); ``f1`` the first divided
-    differences if at hand.
-
-    With hi >= mid >= lo the triple: (exp[hi, mid] - exp[mid, lo]) / (hi - lo) when hi - lo > 0.1, else the series
-    exp(mu) sum_n h_n(x) / (n + 2)! about the mean mu, with h_n the complete homogeneous symmetric polynomials of
-    the deviations x (e1 = 0: h_n = -e2 h_{n-2} + e3 h_{n-3}), to n = 7 (truncation < 1e-17 relative)."""
-    d = lam.shape[-1]
-    if f1 is None:
-        f1 = exp_divided_differences(lam)
-    i_hi, i_mid, i_lo = _dd2_index(d)
-    hi, mid, lo = lam.index_select(-1, i_hi), lam.index_select(-1, i_mid), lam.index_select(-1, i_lo)
-    f1f = f1.reshape(*f1.shape[:-2], d * d)
-    gap = hi - lo
-    rec = (f1f.index_select(-1, i_hi * d + i_mid) - f1f.index_select(-1, i_mid * d + i_lo)) / gap.clamp_min(
-        _DD2_SERIES_GAP)
-    mu = (hi + mid + lo) / 3.0
-    x, y, w = hi - mu, mid - mu, lo - mu
-    e2 = x * y + y * w + w * x
-    e3 = x * y * w
-    # sum_n h_n / (n + 2)! with h = 1, 0, -e2, e3, e2^2, -2 e2 e3, e3^2 - e2^3, 3 e2^2 e3
-    e22 = e2 * e2
-    series = torch.exp(mu) * (0.5 - e2 / 24.0 + e3 / 120.0 + e22 / 720.0 - e2 * e3 / 2520.0
-                              + (e3 * e3 - e22 * e2) / 40320.0 + e22 * e3 / 120960.0)
-    out = series + (gap > _DD2_SERIES_GAP).to(lam.dtype) * (rec - series)
-    return out.reshape(*lam.shape, d, d)

@@ -208,8 +208,25 @@ def _eig_warm(x: np.ndarray, u0: np.ndarray, warm: bool, a: np.ndarray, v: np.nd
 
 
 @njit(cache=True)
-def _forward_range(start, stop, s, ds, sd, g, zd, tau, lam, u, lam_d, u_d, out, u0, u0_d, warm):  # noqa: ANN001, ANN202
+def _unpack(b, idx, vm, jm, vd, s_loc, ds_loc, sd_loc):  # noqa: ANN001, ANN202
+    """S, dS/dz (ds_loc[i, j, k] = dS_ij / dz_k) and S_D of state b from the packed upper triangles."""
+    d = idx.shape[0]
+    for i in range(d):
+        for j in range(d):
+            t = idx[i, j]
+            s_loc[i, j] = vm[b, t]
+            sd_loc[i, j] = vd[b, t]
+            for k in range(d):
+                ds_loc[i, j, k] = jm[k, b, t]
+
+
+@njit(cache=True)
+def _forward_range(start, stop, idx, vm, jm, vd, g, zd, tau, has_tau, lam, u, lam_d, u_d, out,  # noqa: ANN001, ANN202
+                   u0, u0_d, warm):
     d = zd.shape[1]
+    s_loc = np.empty((d, d))
+    sd_loc = np.empty((d, d))
+    ds = np.empty((d, d, d))
     vv = np.empty((d, d))
     a = np.empty((d, d))
     f1 = np.empty((d, d))
@@ -222,8 +239,9 @@ def _forward_range(start, stop, s, ds, sd, g, zd, tau, lam, u, lam_d, u_d, out, 
     vec = np.empty(d)
     r = np.empty(d)
     for b in range(start, stop):
-        _eig_warm(s[b], u0[b], warm, a, vv, tmp, lam[b], u[b])
-        _eig_warm(sd[b], u0_d[b], warm, a, vv, tmp, lam_d[b], u_d[b])
+        _unpack(b, idx, vm, jm, vd, s_loc, ds, sd_loc)
+        _eig_warm(s_loc, u0[b], warm, a, vv, tmp, lam[b], u[b])
+        _eig_warm(sd_loc, u0_d[b], warm, a, vv, tmp, lam_d[b], u_d[b])
         ub = u[b]
         lb = lam[b]
         _divided_differences(lb, f1)
@@ -236,7 +254,7 @@ def _forward_range(start, stop, s, ds, sd, g, zd, tau, lam, u, lam_d, u_d, out, 
             for j in range(d):
                 acc = 0.0
                 for k in range(d):
-                    acc += ds[b, i, j, k] * zd[b, k]
+                    acc += ds[i, j, k] * zd[b, k]
                 e1[i, j] = acc
         _to_eig(ub, e1, e1h, tmp)
         for i in range(d):
@@ -256,8 +274,8 @@ def _forward_range(start, stop, s, ds, sd, g, zd, tau, lam, u, lam_d, u_d, out, 
             hk = 0.0
             for p in range(d):
                 for q in range(d):
-                    hk += ds[b, p, q, i] * l2[p, q]
-            r[i] = tau[b, i] - g[b, i] - (acc - 0.5 * hk)
+                    hk += ds[p, q, i] * l2[p, q]
+            r[i] = (tau[b, i] if has_tau else 0.0) - g[b, i] - (acc - 0.5 * hk)
         # - D zd
         udb = u_d[b]
         for i in range(d):
@@ -284,9 +302,13 @@ def _forward_range(start, stop, s, ds, sd, g, zd, tau, lam, u, lam_d, u_d, out, 
 
 
 @njit(cache=True)
-def _backward_range(start, stop, ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # noqa: ANN001, ANN202
-                    grad_s, grad_ds, grad_sd, grad_g, grad_zd, grad_tau):
+def _backward_range(start, stop, idx, jm, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # noqa: ANN001, ANN202
+                    grad_vm, grad_jm, grad_vd, grad_g, grad_zd, grad_tau):
     d = zd.shape[1]
+    ds = np.empty((d, d, d))
+    grad_ds = np.empty((d, d, d))
+    g_s = np.empty((d, d))
+    g_sd = np.empty((d, d))
     f1 = np.empty((d, d))
     f1d = np.empty((d, d))
     e1 = np.empty((d, d))
@@ -310,7 +332,13 @@ def _backward_range(start, stop, ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # 
     wd = np.empty(d)
     vd = np.empty(d)
     vec = np.empty(d)
+    p = grad_vm.shape[1]
     for b in range(start, stop):
+        for i in range(d):
+            for j in range(d):
+                t = idx[i, j]
+                for k in range(d):
+                    ds[i, j, k] = jm[k, b, t]
         ub = u[b]
         lb = lam[b]
         udb = u_d[b]
@@ -338,7 +366,7 @@ def _backward_range(start, stop, ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # 
             for j in range(d):
                 acc = 0.0
                 for k in range(d):
-                    acc += ds[b, i, j, k] * zd[b, k]
+                    acc += ds[i, j, k] * zd[b, k]
                 e1[i, j] = acc
         _to_eig(ub, e1, e1h, tmp)
         for i in range(d):
@@ -358,7 +386,7 @@ def _backward_range(start, stop, ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # 
         for i in range(d):
             for j in range(d):
                 mat[i, j] = -f1d[i, j] * wd[i] * vd[j]
-        _from_eig(udb, mat, grad_sd[b], tmp)
+        _from_eig(udb, mat, g_sd, tmp)
         for i in range(d):
             vec[i] = math.exp(ldb[i]) * wd[i]
         for i in range(d):
@@ -388,8 +416,8 @@ def _backward_range(start, stop, ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # 
                 acc = 0.0
                 for k in range(d):
                     hb = 0.5 * w[k]
-                    grad_ds[b, i, j, k] = l2[i, j] * hb + e1bar[i, j] * zd[b, k]
-                    acc += ds[b, i, j, k] * hb
+                    grad_ds[i, j, k] = l2[i, j] * hb + e1bar[i, j] * zd[b, k]
+                    acc += ds[i, j, k] * hb
                 l2bar[i, j] = acc
         _to_eig(ub, l2bar, l2bar_h, tmp)
         for i in range(d):
@@ -404,13 +432,13 @@ def _backward_range(start, stop, ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # 
                     acc += t2[k, a_, c_] * (e1h[k, a_] * l1bar_h[k, c_] + v[k] * v[a_] * l2bar_h[k, c_]
                                             + e1h[c_, k] * l1bar_h[a_, k] + v[c_] * v[k] * l2bar_h[a_, k])
                 sbar_h[a_, c_] += acc
-        _from_eig(ub, sbar_h, grad_s[b], tmp)
+        _from_eig(ub, sbar_h, g_s, tmp)
         # E1 = sum_k dS_k zd_k: grad_zd_k += <E1_bar, dS_k>;  E2 = zd zd^T: grad_zd += U (e2bar_h + e2bar_h^T) v
         for k in range(d):
             acc = 0.0
             for i in range(d):
                 for j in range(d):
-                    acc += e1bar[i, j] * ds[b, i, j, k]
+                    acc += e1bar[i, j] * ds[i, j, k]
             grad_zd[b, k] += acc
         for i in range(d):
             acc = 0.0
@@ -425,34 +453,49 @@ def _backward_range(start, stop, ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # 
         for i in range(d):
             grad_g[b, i] = -w[i]
             grad_tau[b, i] = w[i]
+        # adjoint of the symmetric fill: each packed entry collects its (i, j) and (j, i) cotangents
+        for t in range(p):
+            grad_vm[b, t] = 0.0
+            grad_vd[b, t] = 0.0
+            for k in range(d):
+                grad_jm[k, b, t] = 0.0
+        for i in range(d):
+            for j in range(d):
+                t = idx[i, j]
+                grad_vm[b, t] += g_s[i, j]
+                grad_vd[b, t] += g_sd[i, j]
+                for k in range(d):
+                    grad_jm[k, b, t] += grad_ds[i, j, k]
 
 
 _CHUNK = 64
 
 
 @njit(cache=True, parallel=True)
-def latent_acceleration_forward(s, ds, sd, g, zd, tau, lam, u, lam_d, u_d, out, u0, u0_d, warm):  # noqa: ANN001, ANN201
+def latent_acceleration_forward(idx, vm, jm, vd, g, zd, tau, has_tau, lam, u, lam_d, u_d, out,  # noqa: ANN001, ANN201
+                                u0, u0_d, warm):
     """zdd (B, d) into ``out``; the eigen-decompositions of S and S_D into lam, u, lam_d, u_d (kept for the
-    backward). s, sd (B, d, d); ds (B, d, d, d), ds[b, i, j, k] = dS_ij / dz_k; g, zd, tau (B, d); with ``warm``,
-    u0, u0_d are eigenvector estimates (the previous RK4 stage's) that start the Jacobi iterations.
-    Chunks of states run in parallel on numba's threads (set from torch's thread count by the caller)."""
+    backward). The networks' packed outputs: vm, vd (B, p) the upper triangles of S and S_D (``idx`` (d, d) maps
+    an entry to its index), jm (d, B, p) their derivatives d/dz_k; g, zd, tau (B, d) (tau ignored unless
+    ``has_tau``). With ``warm``, u0 and u0_d (eigenvectors of the previous RK4 stage) start the Jacobi
+    iterations. Chunks of states run in parallel on numba's threads (set by the caller)."""
     bsz = zd.shape[0]
     n_chunks = (bsz + _CHUNK - 1) // _CHUNK
     for c in prange(n_chunks):
-        _forward_range(c * _CHUNK, min(bsz, (c + 1) * _CHUNK), s, ds, sd, g, zd, tau, lam, u, lam_d, u_d, out,
-                       u0, u0_d, warm)
+        _forward_range(c * _CHUNK, min(bsz, (c + 1) * _CHUNK), idx, vm, jm, vd, g, zd, tau, has_tau, lam, u,
+                       lam_d, u_d, out, u0, u0_d, warm)
 
 
 @njit(cache=True, parallel=True)
-def latent_acceleration_backward(ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # noqa: ANN001, ANN201
-                                 grad_s, grad_ds, grad_sd, grad_g, grad_zd, grad_tau):
-    """Closed-form gradients of <a_bar, zdd> with respect to s, ds, sd, g, zd, tau (written into the grad_ arrays),
-    from the saved eigen-decompositions and the forward output ``acc_out``."""
+def latent_acceleration_backward(idx, jm, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # noqa: ANN001, ANN201
+                                 grad_vm, grad_jm, grad_vd, grad_g, grad_zd, grad_tau):
+    """Closed-form gradients of <a_bar, zdd> with respect to vm, jm, vd, g, zd, tau (written into the grad_
+    arrays), from the saved eigen-decompositions and the forward output ``acc_out``."""
     bsz = zd.shape[0]
     n_chunks = (bsz + _CHUNK - 1) // _CHUNK
     for c in prange(n_chunks):
-        _backward_range(c * _CHUNK, min(bsz, (c + 1) * _CHUNK), ds, zd, lam, u, lam_d, u_d, acc_out, a_bar,
-                        grad_s, grad_ds, grad_sd, grad_g, grad_zd, grad_tau)
+        _backward_range(c * _CHUNK, min(bsz, (c + 1) * _CHUNK), idx, jm, zd, lam, u, lam_d, u_d, acc_out, a_bar,
+                        grad_vm, grad_jm, grad_vd, grad_g, grad_zd, grad_tau)
 
 
 def set_threads(n: int) -> None:

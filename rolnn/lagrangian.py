@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rolnn.geometry import _sym_index, expm_taylor, vec_to_sym
+from rolnn.geometry import expm_taylor, sym_index, vec_to_sym
 
 SPD_OUTPUT_GAIN = 0.1
 
@@ -176,8 +176,9 @@ class LatentLNN(nn.Module):
         return 0.5 * torch.einsum("bi,bij,bj->b", zd, m, zd) + self.potential(z)
 
 
-def _np64(x: torch.Tensor):  # noqa: ANN202
-    return x.detach().to(torch.float64).contiguous().numpy()
+def _np(x: torch.Tensor, dtype: type) -> np.ndarray:
+    """A C-contiguous numpy view (a copy only where needed) of x in ``dtype``."""
+    return np.ascontiguousarray(x.detach().numpy(), dtype=dtype)
 
 
 def _mlp_forward(x: torch.Tensor, params: list[torch.Tensor], mode: str) -> tuple[torch.Tensor | None,
@@ -323,22 +324,21 @@ class LatentAccelerationNode(torch.autograd.Function):
         v_m, j_m, tape_m = _mlp_forward(z, p_m, "jacobian")
         v_d, _, tape_d = _mlp_forward(z, p_d, "value")
         _, grad_v, tape_v = _mlp_forward(z, p_v, "gradient")
-        idx = _sym_index(d).reshape(-1)
         bsz = z.shape[0]
-        s = v_m.index_select(1, idx).reshape(bsz, d, d)
-        ds = j_m.index_select(2, idx).reshape(d, bsz, d, d).permute(1, 2, 3, 0)  # [b, i, j, k] = dS_ij / dz_k
-        sd = v_d.index_select(1, idx).reshape(bsz, d, d)
-        kernels.set_threads(torch.get_num_threads())
-        arrays = [_np64(x) for x in (s, ds, sd, grad_v, zd)]
-        arrays.append(_np64(tau) if tau is not None else np.zeros((bsz, d)))
+        idx = sym_index(d).numpy()
+        dt = np.float64 if z.dtype == torch.float64 else np.float32
+        vm, jm, vd, gv, zd_ = (_np(x, dt) for x in (v_m, j_m, v_d, grad_v, zd))
+        tau_ = _np(tau, dt) if tau is not None else zd_
         lam, u, lam_d, u_d = np.empty((bsz, d)), np.empty((bsz, d, d)), np.empty((bsz, d)), np.empty((bsz, d, d))
-        out = np.empty((bsz, d))
+        out = np.empty((bsz, d), dtype=dt)
         use_warm = warm is not None and warm.get("u") is not None and warm["u"].shape == u.shape
         u0, u0_d = (warm["u"], warm["u_d"]) if use_warm else (u, u_d)
-        kernels.latent_acceleration_forward(*arrays, lam, u, lam_d, u_d, out, u0, u0_d, use_warm)
+        kernels.set_threads(torch.get_num_threads())
+        kernels.latent_acceleration_forward(idx, vm, jm, vd, gv, zd_, tau_, tau is not None, lam, u, lam_d, u_d, out,
+                                            u0, u0_d, use_warm)
         if warm is not None:
             warm["u"], warm["u_d"] = u, u_d
-        ctx.kernel_state = (arrays[1], arrays[4], lam, u, lam_d, u_d, out)
+        ctx.kernel_state = (idx, jm, zd_, lam, u, lam_d, u_d, out)
         ctx.tapes = (tape_m, tape_d, tape_v)
         ctx.params = (p_m, p_d, p_v)
         ctx.shape = (d, n_layers, tau is not None)
@@ -349,20 +349,14 @@ class LatentAccelerationNode(torch.autograd.Function):
         from rolnn import kernels
 
         d, n_layers, has_tau = ctx.shape
-        ds_, zd_, lam, u, lam_d, u_d, out = ctx.kernel_state
-        bsz = zd_.shape[0]
-        g = [np.empty((bsz, d, d)), np.empty((bsz, d, d, d)), np.empty((bsz, d, d)), np.empty((bsz, d)),
-             np.empty((bsz, d)), np.empty((bsz, d))]
+        idx, jm, zd_, lam, u, lam_d, u_d, out = ctx.kernel_state
+        bsz, p = zd_.shape[0], jm.shape[2]
+        dt = out.dtype
+        g = [np.empty((bsz, p), dt), np.empty((d, bsz, p), dt), np.empty((bsz, p), dt), np.empty((bsz, d), dt),
+             np.empty((bsz, d), dt), np.empty((bsz, d), dt)]
         kernels.set_threads(torch.get_num_threads())
-        kernels.latent_acceleration_backward(ds_, zd_, lam, u, lam_d, u_d, out, _np64(a_bar), *g)
-        dtype = a_bar.dtype
-        g_s, g_ds, g_sd, g_g, g_zd, g_tau = (torch.from_numpy(x).to(dtype) for x in g)
-        # adjoint of the symmetric fill: each vector entry collects the cotangents of its (i, j) and (j, i)
-        idx = _sym_index(d).reshape(-1)
-        p = d * (d + 1) // 2
-        g_vm = torch.zeros(bsz, p, dtype=dtype).index_add_(1, idx, g_s.reshape(bsz, d * d))
-        g_vd = torch.zeros(bsz, p, dtype=dtype).index_add_(1, idx, g_sd.reshape(bsz, d * d))
-        g_jm = torch.zeros(d, bsz, p, dtype=dtype).index_add_(2, idx, g_ds.permute(3, 0, 1, 2).reshape(d, bsz, d * d))
+        kernels.latent_acceleration_backward(idx, jm, zd_, lam, u, lam_d, u_d, out, _np(a_bar, dt), *g)
+        g_vm, g_jm, g_vd, g_g, g_zd, g_tau = (torch.from_numpy(x) for x in g)
         tape_m, tape_d, tape_v = ctx.tapes
         p_m, p_d, p_v = ctx.params
         gz_m, gp_m = _mlp_backward(p_m, tape_m, "jacobian", g_vm, g_jm)

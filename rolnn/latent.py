@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from rolnn.geometry import _divided_difference_exp, _sym_index
+from rolnn.geometry import _divided_difference_exp, sym_index
 
 
 @dataclass
@@ -95,7 +95,7 @@ class FastLatent:
                 self.mlp.append((w, np.concatenate(bs)))
         p = self.d * (self.d + 1) // 2
         self._split = (p, 2 * p)
-        self.sym_idx = _sym_index(self.d).numpy()
+        self.sym_idx = sym_index(self.d).numpy()
 
     def _encode(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a, c, alpha, _, _ = self._act

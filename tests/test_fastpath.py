@@ -1,0 +1,209 @@
+"""The training fast path against its oracle, the reference path (``reference=True``).
+
+In float64 the loss and every parameter gradient of the fast path (one autograd node per RK4 stage, numba kernels
+for the eigen-decompositions and the Daleckii-Krein Frechet derivatives, first-order AE jets, a VJP for the
+pulled-back force) must match the reference path to 1e-8 relative, on random models and windows, for the
+pendulum and the puppet architecture, with and without learned actuation and for both ways of holding the
+input; the kernels' building blocks are checked against high-precision and LAPACK answers; the committed
+models' losses are reproduced.
+"""
+
+from __future__ import annotations
+
+import json
+
+import mpmath
+import numpy as np
+import pytest
+import torch
+
+from rolnn import kernels
+from rolnn.model import ROLNN, ModelConfig, checkpoint_dir, load_pretrained
+
+F64 = torch.float64
+REL = 1e-8
+
+
+@pytest.fixture
+def gen() -> torch.Generator:
+    return torch.Generator().manual_seed(7)
+
+
+def _dd2_exact(a: float, b: float, c: float) -> float:
+    """exp[a, b, c] = sum_n h_n(a, b, c) / (n + 2)! in 40-digit arithmetic."""
+    with mpmath.workdps(40):
+        a, b, c = mpmath.mpf(a), mpmath.mpf(b), mpmath.mpf(c)
+        e1, e2, e3 = a + b + c, a * b + b * c + c * a, a * b * c
+        h = [mpmath.mpf(1), e1, e1 * e1 - e2]
+        total = h[0] / 2 + h[1] / 6 + h[2] / 24
+        fact = mpmath.mpf(24)
+        for n in range(3, 150):
+            h.append(e1 * h[n - 1] - e2 * h[n - 2] + e3 * h[n - 3])
+            fact *= n + 2
+            total += h[n] / fact
+        return float(total)
+
+
+@pytest.mark.parametrize("scale", [3.0, 1.0, 0.1, 1e-2, 1e-4, 1e-8, 0.0])
+def test_divided_differences_match_high_precision(scale):
+    """First and second divided differences of exp, for spreads from 3 down to coincident eigenvalues."""
+    rng = np.random.default_rng(int(1e3 * scale) + 1)
+    worst1 = worst2 = 0.0
+    for _ in range(20):
+        lam = rng.normal(size=3) * scale + rng.normal()
+        f1 = np.empty((3, 3))
+        t2 = np.empty((3, 3, 3))
+        kernels._divided_differences(lam, f1)
+        kernels._second_divided_differences(lam, f1, t2)
+        for i in range(3):
+            for j in range(3):
+                with mpmath.workdps(40):
+                    x, y = mpmath.mpf(lam[i]), mpmath.mpf(lam[j])
+                    ex = float(mpmath.exp(x) if x == y else (mpmath.exp(x) - mpmath.exp(y)) / (x - y))
+                worst1 = max(worst1, abs(f1[i, j] - ex) / ex)
+                for k in range(3):
+                    ex2 = _dd2_exact(lam[i], lam[j], lam[k])
+                    worst2 = max(worst2, abs(t2[i, j, k] - ex2) / ex2)
+    assert worst1 < 1e-12
+    assert worst2 < 1e-12
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 6, 7])
+def test_jacobi_eigendecomposition(d, gen):
+    """Cyclic Jacobi: U orthogonal and U diag(l) U^T = A to round-off, also for repeated eigenvalues, a diagonal
+    and the zero matrix; started from a nearby matrix's eigenvectors (the RK4 warm start) it gives the same."""
+    rng = np.random.default_rng(d)
+    q, _ = np.linalg.qr(rng.normal(size=(d, d)))
+    cases = [rng.normal(size=(d, d)), q @ np.diag(np.r_[np.ones(max(d - 1, 1)), 2.0][:d]) @ q.T,
+             np.diag(rng.normal(size=d)), np.zeros((d, d)), 50 * rng.normal(size=(d, d))]
+    for a in cases:
+        a = 0.5 * (a + a.T)
+        lam, u = np.empty(d), np.empty((d, d))
+        kernels._jacobi(a.copy(), lam, u)
+        np.testing.assert_allclose(u.T @ u, np.eye(d), atol=1e-13)
+        np.testing.assert_allclose(u @ np.diag(lam) @ u.T, a, atol=1e-13 * max(1.0, np.abs(a).max()))
+        np.testing.assert_allclose(np.sort(lam), np.linalg.eigvalsh(a), atol=1e-12 * max(1.0, np.abs(a).max()))
+        b = a + 1e-4 * (lambda e: e + e.T)(rng.normal(size=(d, d)))
+        lam2, u2 = np.empty(d), np.empty((d, d))
+        kernels._eig_warm(b, u, True, np.empty((d, d)), np.empty((d, d)), np.empty((d, d)), lam2, u2)
+        np.testing.assert_allclose(u2 @ np.diag(lam2) @ u2.T, b, atol=1e-13 * max(1.0, np.abs(b).max()))
+        np.testing.assert_allclose(u2.T @ u2, np.eye(d), atol=1e-13)
+
+
+@pytest.mark.parametrize("d,hidden", [(3, (32, 32)), (6, (16, 16, 8)), (2, (8,))])
+def test_acceleration_node_gradcheck(d, hidden, gen):
+    """The fused node: finite differences in float64 (z, zd, tau), any number of hidden layers."""
+    lnn = ROLNN.from_config(ModelConfig(dims=(15, 12, d), hidden=hidden), dtype=F64).lnn
+    z = (0.5 * torch.randn(4, d, generator=gen, dtype=F64)).requires_grad_()
+    zd = torch.randn(4, d, generator=gen, dtype=F64).requires_grad_()
+    tau = torch.randn(4, d, generator=gen, dtype=F64).requires_grad_()
+    assert torch.autograd.gradcheck(lambda a, b, c: lnn.acceleration(a, b, c), (z, zd, tau))
+    assert torch.autograd.gradcheck(lambda a, b: lnn.acceleration(a, b), (z, zd))
+
+
+def _loss_and_grads(model: ROLNN, q, qd, tau, hold: str, reference: bool):
+    model.zero_grad()
+    terms = model.loss(q, qd, tau, 1e-3, 1e-5, hold=hold, reference=reference)
+    terms.total.backward()
+    grads = {n: (p.grad.clone() if p.grad is not None else torch.zeros_like(p)) for n, p in model.named_parameters()}
+    values = {k: float(v) for k, v in terms.as_floats().items()}
+    return values, grads
+
+
+CASES = {
+    "pendulum, force held per stage": (ModelConfig(), "force", 8, 0),
+    "pendulum, latent force held per step": (ModelConfig(), "latent", 8, 1),
+    "pendulum net, latent dimension 6, 3 hidden layers": (ModelConfig(dims=(15, 12, 6), hidden=(16, 16, 8)),
+                                                          "force", 6, 2),
+    "puppet (351-128-64-32-6, learned actuation), latent hold": (
+        ModelConfig(dims=(351, 128, 64, 32, 6), n_inputs=3), "latent", 3, 3),
+    "puppet, force held per stage": (ModelConfig(dims=(351, 128, 64, 32, 6), n_inputs=3), "force", 3, 4),
+    "puppet AE without actuation": (ModelConfig(dims=(351, 128, 64, 32, 6)), "latent", 3, 5),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_fast_loss_and_every_gradient_match_reference(name):
+    """Eq. loss_RO_LNN and d loss / d theta for every parameter: fast path = reference to 1e-8 relative (float64)."""
+    config, hold, batch, seed = CASES[name]
+    g = torch.Generator().manual_seed(seed)
+    model = ROLNN.from_config(ModelConfig(**{**config.to_dict(), "seed": seed}), dtype=F64)
+    n = config.dims[0]
+    q = 0.3 * torch.randn(batch, 11, n, generator=g, dtype=F64)
+    qd = torch.randn(batch, 11, n, generator=g, dtype=F64)
+    width = n if config.n_inputs is None else config.n_inputs
+    tau = torch.randn(batch, 10, width, generator=g, dtype=F64)
+    ref_v, ref_g = _loss_and_grads(model, q, qd, tau, hold, reference=True)
+    fast_v, fast_g = _loss_and_grads(model, q, qd, tau, hold, reference=False)
+    for k in ("total", "ae", "lnn_latent", "lnn_full", "weight_decay"):
+        assert fast_v[k] == pytest.approx(ref_v[k], rel=REL, abs=1e-300), k
+    assert set(fast_g) == set(ref_g)
+    for k, gr in ref_g.items():
+        err = float((fast_g[k] - gr).norm())
+        assert err <= REL * float(gr.norm()) or err == 0.0, (k, err, float(gr.norm()))
+
+
+def test_rollout_warm_start_changes_nothing(gen):
+    """The eigenvectors carried from stage to stage only start the Jacobi iterations: same rollout as without."""
+    model = ROLNN.from_config(ModelConfig(), dtype=F64)
+    z0 = 0.4 * torch.randn(6, 3, generator=gen, dtype=F64)
+    zd0 = torch.randn(6, 3, generator=gen, dtype=F64)
+    z, zd = model.rollout(z0, zd0, None, 1e-3, steps=20)
+    zz, vv = z0, zd0
+    for _ in range(20):
+        def acc(a, b):
+            return model.lnn.acceleration(a, b)  # a fresh call: no warm start
+        k1v, k1a = vv, acc(zz, vv)
+        k2v, k2a = vv + 5e-4 * k1a, acc(zz + 5e-4 * k1v, vv + 5e-4 * k1a)
+        k3v, k3a = vv + 5e-4 * k2a, acc(zz + 5e-4 * k2v, vv + 5e-4 * k2a)
+        k4v, k4a = vv + 1e-3 * k3a, acc(zz + 1e-3 * k3v, vv + 1e-3 * k3a)
+        zz = zz + 1e-3 / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        vv = vv + 1e-3 / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
+    torch.testing.assert_close(z[:, -1], zz, atol=1e-12, rtol=0)
+    torch.testing.assert_close(zd[:, -1], vv, atol=1e-12, rtol=0)
+
+
+def test_fast_path_float32_matches_reference(gen):
+    """Training precision: float32 fast and reference losses and gradients agree to float32 round-off."""
+    model = ROLNN.from_config(ModelConfig())
+    q = 0.3 * torch.randn(16, 11, 15, generator=gen)
+    qd = torch.randn(16, 11, 15, generator=gen)
+    tau = torch.randn(16, 10, 15, generator=gen)
+    ref_v, ref_g = _loss_and_grads(model, q, qd, tau, "force", reference=True)
+    fast_v, fast_g = _loss_and_grads(model, q, qd, tau, "force", reference=False)
+    assert fast_v["total"] == pytest.approx(ref_v["total"], rel=1e-5)
+    for k, gr in ref_g.items():
+        assert float((fast_g[k] - gr).norm()) <= 1e-4 * float(gr.norm()) + 1e-12, k
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("system", ["pendulum", "puppet"])
+def test_committed_models_loss_reproduced(system):
+    """The committed models are not retrained: on their committed training windows the fast path gives (float32)
+    the loss the training log recorded at epoch 0 (by the code of that time, i.e. the reference path), and the
+    same loss as the reference path for the final model."""
+    from rolnn.config import TRAIN_SET
+    from rolnn.data import generate_dataset, generate_puppet_dataset
+    from rolnn.training import PUPPET_SETTINGS, TrainSettings, evaluate, make_puppet_windows, make_windows
+
+    run = checkpoint_dir() / system
+    log = json.loads((run / "log.json").read_text())
+    s = PUPPET_SETTINGS if system == "puppet" else TrainSettings()
+    assert log["meta"]["train_settings"]["hold"] == s.hold
+    if system == "puppet":
+        w = make_puppet_windows(generate_puppet_dataset(progress=False), s.n_windows, s.horizon, s.dt, s.seed)
+    else:
+        w = make_windows(generate_dataset(TRAIN_SET, progress=False), s.n_windows, s.horizon, s.seed)
+    torch.set_num_threads(1)
+    initial = load_pretrained(system, "epoch_0000", dtype=torch.float32)
+    logged = log["epochs"][0]
+    got = evaluate(initial, w, s)
+    for k in ("total", "ae", "lnn_latent", "lnn_full"):
+        assert got[k] == pytest.approx(logged[k], rel=1e-6), k
+    final = load_pretrained(system, "final", dtype=torch.float32)
+    sub = slice(0, 500)
+    with torch.no_grad():
+        ref = final.loss(w.q[sub], w.qd[sub], w.tau[sub], s.dt, s.weight_decay, hold=s.hold, reference=True)
+        fast = final.loss(w.q[sub], w.qd[sub], w.tau[sub], s.dt, s.weight_decay, hold=s.hold)
+    for k in ("total", "ae", "lnn_latent", "lnn_full"):
+        assert fast.as_floats()[k] == pytest.approx(ref.as_floats()[k], rel=1e-5), k

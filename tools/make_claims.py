@@ -219,21 +219,48 @@ def performance() -> str:
             "",
         ]
     r = get("bench_rolnn")
-    if r:
+    if r and "runs" in r:
         out += [
-            "## Training and derivatives",
+            "## Training",
             "",
-            "| what | measured | target |",
-            "|---|---|---|",
-            f"| one training epoch at paper settings (4000 windows, H = 10, RK4, batch 500, {r['threads']} "
-            f"thread(s)) | {r['seconds_per_epoch']:.1f} s | |",
-            f"| projected 2000 epochs | {r['projected_2000_epochs_min']:.0f} min | < 30 min |",
+            "Seconds per training epoch of the reference path (`ROLNN.loss(..., reference=True)`: autograd through the",
+            "Taylor exponential, its block Frechet derivatives and `linalg.solve`) and of the default fast path (one",
+            "autograd node per RK4 stage: the networks and their backward written out, M and D by one Jacobi",
+            "eigendecomposition each and Daleckii-Krein derivatives in compiled kernels), timed in alternation in one",
+            "run (median of the rounds). Both compute the same loss and gradients: they agree to 1e-8 relative in",
+            "float64 (tests/test_fastpath.py). Paper settings: pendulum 4000 windows, H = 10, RK4; puppet 2000",
+            "windows of 351 coordinates with learned actuation, latent force held per step.",
+            "",
+            "| threads | system, batch | reference s/epoch | fast s/epoch | speed-up | projected run, reference -> fast |",
+            "|---|---|---|---|---|---|",
+        ]
+        for run in r["runs"]:
+            t = run["threads"]
+            for key, label in (("pendulum", "pendulum, 500"), ("pendulum_batch128", "pendulum, 128")):
+                x = run[key]
+                out.append(f"| {t} | {label} | {x['reference_seconds_per_epoch']:.2f} | {x['seconds_per_epoch']:.2f} | "
+                           f"{x['speedup']:.2f}x | 2000 epochs: {x['reference_projected_2000_epochs_min']:.0f} -> "
+                           f"{x['projected_2000_epochs_min']:.0f} min |")
+            x = run["puppet"]
+            out.append(f"| {t} | puppet, 500 | {x['reference_seconds_per_epoch']:.2f} | {x['seconds_per_epoch']:.2f} | "
+                       f"{x['speedup']:.2f}x | 4800 epochs: {x['reference_projected_4800_epochs_h']:.1f} -> "
+                       f"{x['puppet_projected_4800_epochs_h']:.1f} h |")
+        out += [
+            "",
+            f"Targets: pendulum 2000 epochs < 30 min (best here: {r['projected_2000_epochs_min']:.0f} min, "
+            f"{r['speedup']:.1f}x, {r['threads']} thread(s)); puppet 4800 epochs < 2 h "
+            f"({r['puppet_projected_4800_epochs_h']:.1f} h). Batch 128 runs 8 of its 32 steps per epoch, scaled.",
+            "",
+            "## Derivatives",
+            "",
+            "| what | measured |",
+            "|---|---|",
             f"| d rho and d2rho[qd, qd], batch 1000: closed form vs `torch.func` | {r['encoder_jet_closed_ms']:.1f} ms "
             f"vs {r['encoder_jet_torch_func_ms']:.1f} ms ({r['encoder_speedup']:.0f}x; agree to "
-            f"{r['encoder_max_abs_diff']:.0e}) | |",
+            f"{r['encoder_max_abs_diff']:.0e}) |",
             f"| dM/dz, batch 1000: closed form vs `torch.func` jacfwd of `matrix_exp` | "
             f"{r['mass_derivative_closed_ms']:.1f} ms vs {r['mass_derivative_torch_func_ms']:.1f} ms "
-            f"({r['mass_speedup']:.1f}x) | |",
+            f"({r['mass_speedup']:.1f}x) |",
             "",
         ]
     c = get("bench_control")

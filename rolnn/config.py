@@ -36,6 +36,10 @@ class PendulumParams:
     mesh_spacing: float = 0.3
     # observation map q = h(q_aug) (DESIGN section 3)
     eps: float = 0.4
+    """Amplitude of the nonlinear chart of the pendulum block: y_pend = q_pend + (eps/2) sin(3 S q_pend)."""
+    coupling: float = 0.0
+    """Amplitude with which the pendulum enters the observed mesh coordinates, y_ms = q_ms + coupling tanh(W q_pend):
+    0 for the ``paper`` variant (block-diagonal h), 0.4 for ``coupled`` (see :data:`PENDULUM_VARIANTS`)."""
     map_seed: int = 7
     full_rotation: bool = False
     """False: the random rotation R acts on the 12 mesh coordinates only, so that the first three
@@ -59,9 +63,38 @@ class PendulumParams:
             raise ValueError("PendulumParams.mesh_coupling_stiffness must be >= 0")
         if not math.isfinite(self.eps) or not 0 <= self.eps <= 1:
             raise ValueError(f"PendulumParams.eps must lie in [0, 1], got {self.eps}")
+        if not math.isfinite(self.coupling) or not 0 <= self.coupling <= 1:
+            raise ValueError(f"PendulumParams.coupling must lie in [0, 1], got {self.coupling}")
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @property
+    def variant(self) -> str:
+        """The name of the preset these parameters equal ("paper", "coupled"), or "custom"."""
+        for name, preset in PENDULUM_VARIANTS.items():
+            if preset == self:
+                return name
+        return "custom"
+
+
+PENDULUM_VARIANTS: dict[str, PendulumParams] = {
+    "paper": PendulumParams(coupling=0.0),
+    "coupled": PendulumParams(coupling=0.4),
+}
+"""The two augmented pendulums of DESIGN section 3. ``paper`` (the default): block-diagonal h, as the paper's
+text implies (the linear embedding (I_3 0)^T is M-orthogonal). ``coupled``: the pendulum also enters every
+observed mesh coordinate, our first benchmark, kept as a stress test."""
+
+PENDULUM_RUNS: dict[str, str] = {"paper": "pendulum", "coupled": "pendulum_coupled"}
+"""The committed training run (folder of data/checkpoints/) of each variant."""
+
+
+def pendulum_params(variant: str = "paper") -> PendulumParams:
+    """The parameters of a named variant of the augmented pendulum (``"paper"`` or ``"coupled"``)."""
+    if variant not in PENDULUM_VARIANTS:
+        raise ValueError(f"unknown pendulum variant {variant!r}; choose one of {sorted(PENDULUM_VARIANTS)}")
+    return PENDULUM_VARIANTS[variant]
 
 
 # Mesh topology: masses on a 2 x 3 grid, index = row * 3 + col.

@@ -147,22 +147,32 @@ def regulation_problems(n_trials: int, seed: int, n_steps: int, system: Augmente
     return out
 
 
+def pendulum_and_model(variant: str = "paper", model: object | None = None) -> tuple[AugmentedPendulum, object]:
+    """The augmented pendulum of a named variant (config.PENDULUM_VARIANTS) and, unless given, the committed
+    RO-LNN trained on it (its best available snapshot)."""
+    from rolnn.model import load_pretrained
+
+    system = AugmentedPendulum(config.pendulum_params(variant))
+    if model is None:
+        model = load_pretrained(config.PENDULUM_RUNS[variant], "best-available")
+    return system, model
+
+
 def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = None,
                    controllers: tuple[str, ...] = REGULATION_CONTROLLERS, quick: bool = False,
                    model: object | None = None, gains: Gains = REGULATION_GAINS,
-                   progress: bool = True) -> ExperimentResult:
-    """Regulation to random set points (paper Fig. bd_pend:regulation_errors_median_over_time)."""
-    from rolnn.model import load_pretrained
-
+                   progress: bool = True, variant: str = "paper") -> ExperimentResult:
+    """Regulation to random set points (paper Fig. bd_pend:regulation_errors_median_over_time) on the pendulum
+    ``variant``, with the model trained on it unless ``model`` is given."""
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
     duration = duration if duration is not None else (1.5 if quick else 5.0)
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be > 0, got {duration}")
-    system = AugmentedPendulum()
-    model = model if model is not None else load_pretrained("pendulum", "best-available")
+    system, model = pendulum_and_model(variant, model)
     problems = regulation_problems(n_trials, seed, int(round(duration / config.DT)), system)
-    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "gains": gains.__dict__}
+    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "gains": gains.__dict__,
+                "variant": system.variant}
     return _run(problems, controllers, gains, model, system, duration, progress, settings)
 
 
@@ -207,23 +217,22 @@ def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedP
 
 def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = None,
                  controllers: tuple[str, ...] = TRACKING_CONTROLLERS, projected: bool = False, quick: bool = False,
-                 model: object | None = None, gains: Gains = TRACKING_GAINS, progress: bool = True) -> ExperimentResult:
-    """Tracking of task-space circles (paper Figs. bd_pend:tracking_errors_median_over_time and following).
+                 model: object | None = None, gains: Gains = TRACKING_GAINS, progress: bool = True,
+                 variant: str = "paper") -> ExperimentResult:
+    """Tracking of task-space circles (paper Figs. bd_pend:tracking_errors_median_over_time and following) on the
+    pendulum ``variant``, with the model trained on it unless ``model`` is given.
 
     ``projected=True`` tracks the reference projected onto the learned submanifold, phi(rho(q_d))."""
-    from rolnn.model import load_pretrained
-
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
     duration = duration if duration is not None else (1.5 if quick else 5.0)
-    system = AugmentedPendulum()
-    model = model if model is not None else load_pretrained("pendulum", "best-available")
+    system, model = pendulum_and_model(variant, model)
     n_steps = int(round(duration / config.DT))
     problems, circles = tracking_problems(n_trials, seed, n_steps, system)
     if projected:
         problems = [(q0, qd0, project_reference(model, ref)) for q0, qd0, ref in problems]
     settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "projected": projected,
-                "gains": gains.__dict__}
+                "gains": gains.__dict__, "variant": system.variant}
     res = _run(problems, controllers, gains, model, system, duration, progress, settings)
     res.extra["circles"] = circles
     return res
@@ -272,12 +281,12 @@ def settling_time(errors: np.ndarray, t: np.ndarray, fraction: float = 0.1) -> n
 
 
 def consecutive_regulation(model: object, controllers: tuple[str, ...] = REGULATION_CONTROLLERS, n_refs: int = 3,
-                           segment: float = 3.0, seed: int = 1, gains: Gains = REGULATION_GAINS
-                           ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+                           segment: float = 3.0, seed: int = 1, gains: Gains = REGULATION_GAINS,
+                           variant: str = "paper") -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Paper Fig. bd_pend:regulation_pend_dofs: one run through ``n_refs`` consecutive set points held for
     ``segment`` s each. Returns t (T,), the pendulum reference (T, 3) and each controller's pendulum DoFs
     (augmented, rad) up to its end (shorter if it diverged)."""
-    system = AugmentedPendulum()
+    system = AugmentedPendulum(config.pendulum_params(variant))
     rng = np.random.default_rng(seed)
     n_seg = int(round(segment / config.DT))
     a_refs = [np.concatenate([rng.uniform(-np.pi / 2, np.pi / 2, 3), rng.uniform(-0.015, 0.015, 12)])

@@ -43,6 +43,7 @@ class TrainSettings:
     seed: int = 0
     dt: float = DT
     hold: str = "force"  # how the RK4 rollout holds the input over a step (see ROLNN.rollout)
+    amsgrad: bool = False  # the AMSGrad variant of (Riemannian) Adam, as in the authors' public code
 
     def __post_init__(self) -> None:
         for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every"):
@@ -92,12 +93,13 @@ def make_windows(ds: Dataset, n_windows: int, horizon: int, seed: int = 0,
 
 
 def make_optimizer(model: ROLNN, s: TrainSettings) -> geoopt.optim.RiemannianAdam:
-    """Riemannian Adam with two groups: the AE (biorthogonal weights and biases, lr 1.5e-2) and the LNN (7e-4)."""
+    """Riemannian Adam with two groups: the AE (biorthogonal weights and biases, lr 1.5e-2) and the LNN (7e-4);
+    AMSGrad when ``s.amsgrad``."""
     return geoopt.optim.RiemannianAdam(
         [{"params": list(model.ae.parameters()), "lr": s.lr_ae},
          {"params": list(model.lnn.parameters())
           + (list(model.actuation.parameters()) if model.actuation is not None else []), "lr": s.lr_lnn}],
-        stabilize=s.stabilize,
+        stabilize=s.stabilize, amsgrad=s.amsgrad,
     )
 
 
@@ -152,10 +154,12 @@ def train(
     max_seconds: float | None = None,
     manifest: str | Path | None = None,
     progress: bool = True,
+    system: dict | None = None,
 ) -> tuple[ROLNN, list[dict]]:
     """Train (or continue training) an RO-LNN on ``windows``; returns the model and the epoch log.
 
-    ``max_seconds`` stops cleanly (after a checkpoint) once exceeded, for runs done in parts.
+    ``max_seconds`` stops cleanly (after a checkpoint) once exceeded, for runs done in parts. ``system``: what
+    the windows come from (e.g. the pendulum variant and its parameters), recorded in the log.
     """
     s = settings or TrainSettings()
     cfg = model_config or ModelConfig(seed=s.seed)
@@ -168,6 +172,8 @@ def train(
     log: list[dict] = []
     start_epoch = 0
     meta = {"train_settings": s.to_dict(), "model_config": cfg.to_dict(), "n_windows": len(windows)}
+    if system is not None:
+        meta["system"] = system
 
     if resume and ckpt_path.is_file():
         try:
@@ -248,6 +254,11 @@ def train(
 
 
 PENDULUM_RUN = "pendulum"
+PAPER_PENDULUM_SETTINGS = TrainSettings(batch_size=128, amsgrad=True,
+                                        snapshots=(0, 10, 100, 250, 500, 750, 1000, 1250, 1500, 1750, 2000))
+"""The `paper` variant's run (issue: the paper's own benchmark): the paper's learning rates, windows, horizon and
+epochs; where the paper is silent, the authors' public code (train_ro_lnn.py): batch 128 and AMSGrad. Snapshots
+every 250 epochs, to follow the residual angle, which converges far more slowly than the loss."""
 
 
 def export_latest(out_dir: str | Path, manifest: str | Path | None = None) -> Path:
@@ -262,19 +273,23 @@ def export_latest(out_dir: str | Path, manifest: str | Path | None = None) -> Pa
 
 def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,
                    quick_data: bool = False, resume: bool = True, max_seconds: float | None = None,
-                   progress: bool = True) -> tuple[ROLNN, list[dict]]:
-    """The paper-scale training of App. datasets-models-pendulum on the training set of the foundation
-    (default output: the committed ``data/checkpoints/pendulum/``, manifest ``data/checkpoints/MANIFEST.json``)."""
-    from rolnn.config import train_set
+                   progress: bool = True, variant: str = "paper") -> tuple[ROLNN, list[dict]]:
+    """The paper-scale training of App. datasets-models-pendulum on the training set of the pendulum ``variant``
+    (default output: the committed run of the variant, ``data/checkpoints/<config.PENDULUM_RUNS[variant]>/``,
+    manifest ``data/checkpoints/MANIFEST.json``; default settings: PAPER_PENDULUM_SETTINGS for ``paper``,
+    TrainSettings() (batch 500, Adam), those of the committed run, for ``coupled``)."""
+    from rolnn.config import PENDULUM_RUNS, pendulum_params, train_set
     from rolnn.data import generate_dataset
     from rolnn.model import checkpoint_dir
 
-    s = settings or TrainSettings()
-    out = Path(out_dir) if out_dir is not None else checkpoint_dir() / PENDULUM_RUN
-    ds = generate_dataset(train_set(quick_data), progress=progress)
+    params = pendulum_params(variant)
+    s = settings or (PAPER_PENDULUM_SETTINGS if variant == "paper" else TrainSettings())
+    out = Path(out_dir) if out_dir is not None else checkpoint_dir() / PENDULUM_RUNS[variant]
+    ds = generate_dataset(train_set(quick_data), params, progress=progress)
     windows = make_windows(ds, s.n_windows, s.horizon, s.seed)
     manifest = out.parent / "MANIFEST.json"
-    return train(windows, out, s, resume=resume, max_seconds=max_seconds, manifest=manifest, progress=progress)
+    return train(windows, out, s, resume=resume, max_seconds=max_seconds, manifest=manifest, progress=progress,
+                 system={"name": "pendulum", "variant": variant, "params": params.to_dict()})
 
 
 PUPPET_RUN = "puppet"
@@ -307,6 +322,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description="Train an RO-LNN at paper scale (resumes by default).")
     ap.add_argument("--system", choices=("pendulum", "puppet"), default="pendulum")
+    ap.add_argument("--variant", choices=("paper", "coupled"), default="paper", help="pendulum variant")
     ap.add_argument("--max-minutes", type=float, default=None, help="stop cleanly after this long")
     ap.add_argument("--epochs", type=int, default=None, help="default: the paper's (2000 pendulum, 4800 puppet)")
     ap.add_argument("--out", type=Path, default=None)
@@ -314,8 +330,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     max_seconds = None if args.max_minutes is None else 60 * args.max_minutes
     if args.system == "pendulum":
-        s = TrainSettings(epochs=args.epochs or TrainSettings.epochs)
-        _, log = train_pendulum(args.out, s, resume=not args.fresh, max_seconds=max_seconds)
+        base = PAPER_PENDULUM_SETTINGS if args.variant == "paper" else TrainSettings()
+        s = TrainSettings(**{**base.to_dict(), "epochs": args.epochs or base.epochs})
+        _, log = train_pendulum(args.out, s, resume=not args.fresh, max_seconds=max_seconds, variant=args.variant)
     else:
         s = TrainSettings(**{**PUPPET_SETTINGS.to_dict(), "epochs": args.epochs or PUPPET_SETTINGS.epochs})
         _, log = train_puppet(args.out, s, resume=not args.fresh, max_seconds=max_seconds)

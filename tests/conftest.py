@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from rolnn.config import pendulum_params
 from rolnn.systems import AugmentedPendulum
 
 # tiny problems gain nothing from threads, and oversubscribed OpenMP threads slow everything else down
@@ -16,9 +17,10 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
 
 
-@pytest.fixture(scope="session")
-def pendulum() -> AugmentedPendulum:
-    return AugmentedPendulum()
+@pytest.fixture(scope="session", params=["paper", "coupled"])
+def pendulum(request) -> AugmentedPendulum:
+    """Both variants of DESIGN section 3: every physics test runs on each."""
+    return AugmentedPendulum(pendulum_params(request.param))
 
 
 def random_aug_state(rng: np.random.Generator, n: int = 15) -> tuple[np.ndarray, np.ndarray]:

@@ -177,30 +177,31 @@ def test_fast_path_float32_matches_reference(gen):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("system", ["pendulum", "puppet"])
-def test_committed_models_loss_reproduced(system):
-    """The committed models are not retrained: on their committed training windows the fast path gives (float32)
-    the loss the training log recorded at epoch 0 (by the code of that time, i.e. the reference path), and the
-    same loss as the reference path for the final model."""
-    from rolnn.config import TRAIN_SET
+@pytest.mark.parametrize("run", ["pendulum_coupled", "puppet"])
+def test_committed_models_loss_reproduced(run):
+    """The committed, finished models are not retrained: on their committed training windows the fast path gives
+    (float32) the loss that the training log recorded at epoch 0 (by the code of that time, i.e. the reference
+    path), and the same loss as the reference path for the final model."""
+    from rolnn.config import TRAIN_SET, pendulum_params
     from rolnn.data import generate_dataset, generate_puppet_dataset
     from rolnn.training import PUPPET_SETTINGS, TrainSettings, evaluate, make_puppet_windows, make_windows
 
-    run = checkpoint_dir() / system
-    log = json.loads((run / "log.json").read_text())
-    s = PUPPET_SETTINGS if system == "puppet" else TrainSettings()
+    log = json.loads((checkpoint_dir() / run / "log.json").read_text())
+    s = PUPPET_SETTINGS if run == "puppet" else TrainSettings()
     assert log["meta"]["train_settings"]["hold"] == s.hold
-    if system == "puppet":
+    assert log["meta"]["train_settings"]["batch_size"] == s.batch_size
+    if run == "puppet":
         w = make_puppet_windows(generate_puppet_dataset(progress=False), s.n_windows, s.horizon, s.dt, s.seed)
-    else:
-        w = make_windows(generate_dataset(TRAIN_SET, progress=False), s.n_windows, s.horizon, s.seed)
+    else:  # the committed pendulum model of the `coupled` variant (trained before the variants had names)
+        ds = generate_dataset(TRAIN_SET, pendulum_params("coupled"), progress=False)
+        w = make_windows(ds, s.n_windows, s.horizon, s.seed)
     torch.set_num_threads(1)
-    initial = load_pretrained(system, "epoch_0000", dtype=torch.float32)
+    initial = load_pretrained(run, "epoch_0000", dtype=torch.float32)
     logged = log["epochs"][0]
     got = evaluate(initial, w, s)
     for k in ("total", "ae", "lnn_latent", "lnn_full"):
         assert got[k] == pytest.approx(logged[k], rel=1e-6), k
-    final = load_pretrained(system, "final", dtype=torch.float32)
+    final = load_pretrained(run, "final", dtype=torch.float32)
     sub = slice(0, 500)
     with torch.no_grad():
         ref = final.loss(w.q[sub], w.qd[sub], w.tau[sub], s.dt, s.weight_decay, hold=s.hold, reference=True)

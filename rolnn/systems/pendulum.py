@@ -6,13 +6,17 @@ mass-spring-damper mesh of 6 point masses (x, y each). The robot observes ``q = 
 diffeomorphism with a closed-form inverse (DESIGN section 3):
 
     y_pend = q_pend + (eps / 2) * sin(3 S q_pend)      (S: the 3 x 3 shift, (S p)_i = p_{i-1})
-    y_ms   = q_ms + eps * tanh(W q_pend)
+    y_ms   = q_ms + coupling * tanh(W q_pend)
     q      = R (y_pend, y_ms)
+
+``coupling`` names the variant (DESIGN section 3): 0 (``paper``, the default) makes h block-diagonal, so that the
+observed mesh is the physical mesh, rotated; 0.4 (``coupled``) mixes the pendulum into every observed mesh
+coordinate.
 
 with ``W`` a fixed random 12 x 3 matrix (scaled by 1/sqrt(3)) and ``R`` a fixed random rotation (of
 the mesh block by default). ``dh`` is block-triangular with unit diagonal (``det dh = 1``), so ``h`` is
 a global diffeomorphism with the inverse p_1 = y_1, p_i = y_i - (eps/2) sin(3 p_{i-1}),
-q_ms = y_ms - eps tanh(W p).
+q_ms = y_ms - coupling tanh(W p).
 
 DESIGN section 3 proposed y_pend = q_pend + (eps/2) sin(3 y_ms[0:3]); we measured that with it a
 torque on an observed pendulum coordinate pushes the light, soft mesh by 1.5 eps cos(.) N per N m, and
@@ -116,6 +120,8 @@ class AugmentedPendulum:
             self.R = np.eye(self.n)
             self.R[3:, 3:] = _random_rotation(rng, self.n_mesh)
         self.eps = float(p.eps)
+        self.coupling = float(p.coupling)
+        self.variant = p.variant
         self._eye_mesh = np.eye(self.n_mesh)
 
         self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf(DT))
@@ -248,7 +254,7 @@ class AugmentedPendulum:
     def _h(self, a: np.ndarray) -> np.ndarray:
         p = a[..., :3]
         y_p = p + 0.5 * self.eps * np.sin(3.0 * (p @ _S.T))
-        y_ms = a[..., 3:] + self.eps * np.tanh(p @ self.W.T)
+        y_ms = a[..., 3:] + self.coupling * np.tanh(p @ self.W.T)
         return np.concatenate([y_p, y_ms], axis=-1) @ self.R.T
 
     def h_inv(self, q: np.ndarray) -> np.ndarray:
@@ -259,7 +265,7 @@ class AugmentedPendulum:
         p2 = y[..., 1] - half * np.sin(3.0 * p1)
         p3 = y[..., 2] - half * np.sin(3.0 * p2)
         p = np.stack([p1, p2, p3], axis=-1)
-        m = y[..., 3:] - self.eps * np.tanh(p @ self.W.T)
+        m = y[..., 3:] - self.coupling * np.tanh(p @ self.W.T)
         return np.concatenate([p, m], axis=-1)
 
     def dh(self, q_aug: np.ndarray) -> np.ndarray:
@@ -276,10 +282,10 @@ class AugmentedPendulum:
         p = a[..., :3]
         th = np.tanh(p @ self.W.T)
         sp = 3.0 * (p @ _S.T)
-        y = np.concatenate([p + 0.5 * eps * np.sin(sp), a[..., 3:] + eps * th], axis=-1)
+        y = np.concatenate([p + 0.5 * eps * np.sin(sp), a[..., 3:] + self.coupling * th], axis=-1)
         jy = np.zeros(a.shape[:-1] + (self.n, self.n))
         jy[..., :3, :3] = np.eye(3) + (1.5 * eps * np.cos(sp))[..., :, None] * _S
-        jy[..., 3:, :3] = eps * (1.0 - th**2)[..., :, None] * self.W
+        jy[..., 3:, :3] = self.coupling * (1.0 - th**2)[..., :, None] * self.W
         jy[..., 3:, 3:] = self._eye_mesh
         return y @ self.R.T, self.R @ jy
 
@@ -294,7 +300,7 @@ class AugmentedPendulum:
         eps = self.eps
         p = a[..., :3]
         th = np.tanh(p @ self.W.T)
-        d2ym = eps * (-2.0 * th * (1.0 - th**2)) * (v[..., :3] @ self.W.T) * (w[..., :3] @ self.W.T)
+        d2ym = self.coupling * (-2.0 * th * (1.0 - th**2)) * (v[..., :3] @ self.W.T) * (w[..., :3] @ self.W.T)
         d2yp = -4.5 * eps * np.sin(3.0 * (p @ _S.T)) * (v[..., :3] @ _S.T) * (w[..., :3] @ _S.T)
         shape = np.broadcast_shapes(d2yp.shape[:-1], d2ym.shape[:-1])
         y2 = np.concatenate([np.broadcast_to(d2yp, shape + (3,)), np.broadcast_to(d2ym, shape + (12,))], axis=-1)

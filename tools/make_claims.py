@@ -231,7 +231,7 @@ def performance() -> str:
             "float64 (tests/test_fastpath.py). Paper settings: pendulum 4000 windows, H = 10, RK4; puppet 2000",
             "windows of 351 coordinates with learned actuation, latent force held per step.",
             "",
-            "| threads | system, batch | reference s/epoch | fast s/epoch | speed-up | projected run, reference -> fast |",
+            "| threads | system, batch | reference s/epoch | fast s/epoch | speed-up | projected, reference -> fast |",
             "|---|---|---|---|---|---|",
         ]
         for run in r["runs"]:

@@ -104,20 +104,31 @@ def rollout_errors(model: object, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
             "t": np.arange(horizon + 1) * dt}
 
 
-def pullback_gain_eigenvalues(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarray:
-    """App. gains: eigenvalues (N, d) of the pullback d phi^T K d phi of a full-order gain K (n, n) at the
-    latent points rho(q) of the samples q (N, n)."""
+def pullback_gains(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarray:
+    """App. gains: the pullbacks d phi^T K d phi (N, d, d) of a full-order gain K (n, n) at the latent points
+    rho(q) of the samples q (N, n)."""
     with torch.no_grad():
         z = model.encode(_t(q).reshape(-1, model.n))
         dphi = model.decoder_jacobian(z).numpy()
-    return np.linalg.eigvalsh(np.swapaxes(dphi, -1, -2) @ np.asarray(k_full) @ dphi)
+    return np.swapaxes(dphi, -1, -2) @ np.asarray(k_full) @ dphi
+
+
+def pullback_gain_eigenvalues(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarray:
+    """Eigenvalues (N, d), ascending, of the pullbacks of :func:`pullback_gains`: their spread over the data."""
+    return np.linalg.eigvalsh(pullback_gains(model, q, k_full))
 
 
 def design_latent_gains(model: object, q: np.ndarray, kd_full: np.ndarray, kp_over_kd: float
                         ) -> tuple[np.ndarray, np.ndarray]:
-    """App. gains: a constant diagonal latent Kd from the median eigenvalues (ascending) of the pullback of a
-    constant full-order Kd over the data, and Kp = kp_over_kd * Kd. Returns the two diagonals (d,)."""
-    kd = np.median(pullback_gain_eigenvalues(model, q, kd_full), axis=0)
+    """App. gains: a constant diagonal latent Kd, the diagonal of the entry-wise median over the data of the
+    pullback d phi^T Kd d phi of a constant full-order Kd, and Kp = kp_over_kd * Kd. Returns the two diagonals (d,).
+
+    Each latent axis gets the gain that the full-order gain has along it. (Until December 2026 this took the
+    sorted median eigenvalues, which are not attached to axes: on the coupled model the median pullback's
+    diagonal was (7.5, 4.8, 9.6) and z1 got about 4x too little.)"""
+    kd = np.diagonal(np.median(pullback_gains(model, q, kd_full), axis=0)).copy()
+    if not np.all(np.isfinite(kd)) or np.any(kd <= 0):
+        raise ValueError(f"the median pullback gain has a non-positive diagonal {kd}; check the model and kd_full")
     return kp_over_kd * kd, kd
 
 

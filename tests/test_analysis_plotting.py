@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from matplotlib.figure import Figure
 
 from rolnn import plotting
@@ -134,3 +135,35 @@ def test_puppet_plots_return_figures(rng):
         plotting.plot_parameter_norms([{"epoch": 0, "total": 1.0}])
     with pytest.raises(ValueError, match="cos and ratio"):
         plotting.plot_actuation_check(np.zeros((2, 6)), np.ones((2, 5)), ["a", "b"], list("uvwxyz"), 0.25)
+
+
+class _LinearDecoder:
+    """A stand-in RO-LNN with a constant decoder Jacobian: phi(z) = A z, rho(q) = A^+ q."""
+
+    n = 5
+
+    def __init__(self, a: np.ndarray) -> None:
+        self.a = torch.as_tensor(a, dtype=torch.float64)
+
+    def encode(self, q: torch.Tensor) -> torch.Tensor:
+        return q @ torch.linalg.pinv(self.a).T
+
+    def decoder_jacobian(self, z: torch.Tensor) -> torch.Tensor:
+        return self.a.expand(z.shape[0], *self.a.shape)
+
+
+def test_designed_latent_gains_follow_the_axes(rng):
+    """Known answer: with d phi = diag(2, 1, 3) stacked on zeros and K = 10 I, the pullback is diag(40, 10, 90), and
+    each latent axis keeps its own gain (sorted eigenvalues would give z1 10 instead of 40)."""
+    from rolnn.analysis import design_latent_gains, pullback_gain_eigenvalues
+
+    a = np.zeros((5, 3))
+    a[:3, :3] = np.diag([2.0, 1.0, 3.0])
+    model = _LinearDecoder(a)
+    q = rng.standard_normal((20, 5))
+    kp, kd = design_latent_gains(model, q, 10.0 * np.eye(5), 400 / 60)
+    np.testing.assert_allclose(kd, [40.0, 10.0, 90.0])
+    np.testing.assert_allclose(kp, 400 / 60 * kd)
+    np.testing.assert_allclose(pullback_gain_eigenvalues(model, q, 10.0 * np.eye(5))[0], [10.0, 40.0, 90.0])
+    with pytest.raises(ValueError, match="non-positive diagonal"):
+        design_latent_gains(model, q, -np.eye(5), 1.0)

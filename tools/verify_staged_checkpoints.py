@@ -1,5 +1,6 @@
 """Check that the staged (git index) data/checkpoints/MANIFEST.json matches the staged checkpoint files, so that a
-commit made while a training rewrites its files is consistent. Exit 1 on a mismatch; run before `git commit`."""
+commit made while a training rewrites its files is consistent. Exit 1 on a mismatch; run before `git commit`
+(``--rev HEAD`` checks a commit instead)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,17 @@ import subprocess
 import sys
 
 
+REV = ""
+
+
 def staged(path: str) -> bytes:
-    return subprocess.run(["git", "show", f":{path}"], check=True, capture_output=True).stdout
+    return subprocess.run(["git", "show", f"{REV}:{path}"], check=True, capture_output=True).stdout
 
 
 def main() -> int:
+    global REV
+    if len(sys.argv) == 3 and sys.argv[1] == "--rev":
+        REV = sys.argv[2]
     manifest = json.loads(staged("data/checkpoints/MANIFEST.json"))
     bad = []
     for rel, digest in manifest.items():

@@ -243,33 +243,39 @@ class ROLNN(nn.Module):
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path, manifest: str | Path | None = None, meta: dict | None = None) -> Path:
-        """Write ``<path>.pt`` (plain tensors) and ``<path>.json`` (config and ``meta``, e.g. the epoch);
-        record the sha256 in ``manifest`` (default: MANIFEST.json beside the file). Returns the .pt path."""
+        """Write ``<path>.pt`` (plain tensors) and ``<path>.json`` (config and ``meta``, e.g. the epoch) and record
+        the sha256 of both in ``manifest`` (default: the MANIFEST.json of the folder or of a folder above it, else
+        a new one beside the file). Returns the .pt path."""
         path = Path(path).with_suffix(".pt")
         path.parent.mkdir(parents=True, exist_ok=True)
+        mpath = _manifest_path(path, manifest, must_exist=False)
+        _relative_to_manifest(path, mpath)  # fail before writing anything if the manifest cannot list the file
         state = {k: v.detach().clone().contiguous() for k, v in self.state_dict().items()}
         torch.save(state, path)
         info = {"config": self.config.to_dict(), "dtype": str(next(self.parameters()).dtype), **(meta or {})}
         path.with_suffix(".json").write_text(json.dumps(info, indent=2))
-        record_in_manifest(path, manifest)
+        record_in_manifest(path, mpath)
+        record_in_manifest(path.with_suffix(".json"), mpath)
         return path
 
     @classmethod
     def load(cls, path: str | Path, manifest: str | Path | None = None, verify: bool = True,
              dtype: torch.dtype = torch.float64) -> ROLNN:
-        """Load a checkpoint written by :meth:`save` (``weights_only=True``), checking its sha256
-        against the manifest (default: MANIFEST.json beside it) unless ``verify=False``."""
+        """Load a checkpoint written by :meth:`save` (``weights_only=True``), checking the sha256 of the weights
+        and of the config against the manifest (default: the MANIFEST.json of the checkpoint's folder or of a
+        folder above it) unless ``verify=False``."""
         path = Path(path).with_suffix(".pt")
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint {path} does not exist; train a model (rolnn.training) or "
                                     "restore data/checkpoints from git")
+        meta_path = path.with_suffix(".json")
         if verify:
             verify_checkpoint(path, manifest)
-        meta_path = path.with_suffix(".json")
+            verify_checkpoint(meta_path, manifest)
         try:
             meta = json.loads(meta_path.read_text())
             config = ModelConfig.from_dict(meta["config"])
-        except (OSError, KeyError, ValueError) as exc:
+        except (OSError, KeyError, ValueError, TypeError) as exc:
             raise ValueError(f"checkpoint config {meta_path} is missing or unreadable ({exc})") from exc
         state = torch.load(path, map_location="cpu", weights_only=True)
         model = cls.from_config(config, dtype=dtype)
@@ -286,8 +292,41 @@ def sha256_file(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _manifest_path(path: Path, manifest: str | Path | None) -> Path:
-    return Path(manifest) if manifest is not None else path.parent / "MANIFEST.json"
+def _manifest_path(path: Path, manifest: str | Path | None, must_exist: bool = True) -> Path:
+    """The manifest given, else the nearest MANIFEST.json in the file's folder or a folder above it (e.g.
+    data/checkpoints/MANIFEST.json for data/checkpoints/<run>/x.pt); without one, the folder's (new) manifest,
+    or, with ``must_exist``, an error that says where it was looked for."""
+    if manifest is not None:
+        return Path(manifest)
+    folder = Path(path).resolve().parent
+    for candidate in (folder, *folder.parents):
+        if (candidate / "MANIFEST.json").is_file():
+            return candidate / "MANIFEST.json"
+    if must_exist:
+        raise ValueError(f"no MANIFEST.json in {folder} or a folder above it to verify {Path(path).name} against; "
+                         "restore data/checkpoints/MANIFEST.json from git, or pass the manifest the file was "
+                         "recorded in (manifest=...)")
+    return folder / "MANIFEST.json"
+
+
+def _relative_to_manifest(path: Path, mpath: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(Path(mpath).parent.resolve()))
+    except ValueError:
+        raise ValueError(f"{path} is not inside the folder of the manifest {mpath}: a manifest lists the files of its "
+                         "own folder tree; save beside it or pass another manifest") from None
+
+
+def read_manifest(mpath: Path) -> dict[str, str]:
+    """The entries of a manifest, with a clear error for an unreadable one."""
+    try:
+        entries = json.loads(Path(mpath).read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"manifest {mpath} is unreadable or not valid JSON ({exc}); restore it with "
+                         f"`git checkout -- {mpath}`") from exc
+    if not isinstance(entries, dict) or not all(isinstance(v, str) for v in entries.values()):
+        raise ValueError(f"manifest {mpath} is not a mapping from file to sha256; restore it from git")
+    return entries
 
 
 def record_in_manifest(path: Path, manifest: str | Path | None = None) -> None:
@@ -295,12 +334,12 @@ def record_in_manifest(path: Path, manifest: str | Path | None = None) -> None:
     import fcntl
     import os
 
-    mpath = _manifest_path(path, manifest)
+    mpath = _manifest_path(path, manifest, must_exist=False)
+    rel = _relative_to_manifest(path, mpath)
     mpath.parent.mkdir(parents=True, exist_ok=True)
     with open(mpath.with_name(mpath.name + ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        entries = json.loads(mpath.read_text()) if mpath.is_file() else {}
-        rel = str(path.resolve().relative_to(mpath.parent.resolve()))
+        entries = read_manifest(mpath) if mpath.is_file() else {}
         entries[rel] = sha256_file(path)
         tmp = mpath.with_name(mpath.name + ".tmp")
         tmp.write_text(json.dumps(dict(sorted(entries.items())), indent=2) + "\n")
@@ -308,18 +347,20 @@ def record_in_manifest(path: Path, manifest: str | Path | None = None) -> None:
 
 
 def verify_checkpoint(path: Path, manifest: str | Path | None = None) -> None:
-    """Raise ValueError unless the file's sha256 matches its manifest entry."""
+    """Raise ValueError unless the file's sha256 matches its manifest entry (weights, config or training state)."""
     mpath = _manifest_path(path, manifest)
     if not mpath.is_file():
-        raise ValueError(f"no manifest {mpath} to verify {path.name} against; pass verify=False to trust it")
-    entries = json.loads(mpath.read_text())
-    rel = str(path.resolve().relative_to(mpath.parent.resolve()))
+        raise ValueError(f"no manifest {mpath} to verify {Path(path).name} against; restore it from git or pass the "
+                         "manifest the file was recorded in")
+    entries = read_manifest(mpath)
+    rel = _relative_to_manifest(path, mpath)
     if rel not in entries:
-        raise ValueError(f"{rel} is not listed in {mpath}; pass verify=False to trust it")
+        raise ValueError(f"{rel} is not listed in {mpath}: it was not written by rolnn (ROLNN.save or training) or the "
+                         "manifest is stale; restore both from git, or retrain")
     actual = sha256_file(path)
     if actual != entries[rel]:
-        raise ValueError(f"checkpoint {path} is corrupted or was modified: sha256 {actual[:12]}... does not match "
-                         f"{entries[rel][:12]}... in {mpath.name}; restore it with `git checkout -- {path.name}` "
+        raise ValueError(f"{path} is corrupted or was modified: sha256 {actual[:12]}... does not match "
+                         f"{entries[rel][:12]}... in {mpath.name}; restore it with `git checkout -- {path}` "
                          "or retrain")
 
 

@@ -9,6 +9,7 @@ error and leave the last good checkpoint in place.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -23,7 +24,7 @@ from tqdm import tqdm
 
 from rolnn.config import DT
 from rolnn.data import Dataset
-from rolnn.model import ROLNN, ModelConfig
+from rolnn.model import ROLNN, ModelConfig, read_manifest, record_in_manifest, verify_checkpoint
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,90 @@ RESUMABLE_CHANGES = ("epochs", "checkpoint_every", "snapshots")
 """Settings that may differ between a checkpoint and the run that resumes it (e.g. to train longer)."""
 
 
+def windows_sha256(windows: Windows) -> str:
+    """sha256 of the training windows (q, qd, tau, as stored): what a resumed run must train on."""
+    h = hashlib.sha256()
+    for x in (windows.q, windows.qd, windows.tau):
+        h.update(str(tuple(x.shape)).encode())
+        h.update(x.detach().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _read_checkpoint(path: Path, manifest: str | Path | None, adopt_unrecorded: bool) -> dict:
+    if manifest is not None:
+        listed = Path(path).resolve().relative_to(Path(manifest).resolve().parent).as_posix() in (
+            read_manifest(Path(manifest)) if Path(manifest).is_file() else {})
+        if listed:
+            verify_checkpoint(path, manifest)
+        elif not adopt_unrecorded:
+            raise ValueError(f"{path} is not listed in {manifest}, so it cannot be verified; restore the run from git, "
+                             "or, for a checkpoint written before checkpoints were recorded, resume once with "
+                             "adopt_unrecorded=True (--adopt-unrecorded)")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
+        raise ValueError(f"cannot resume from {path} ({exc}); delete it to start afresh or restore it from "
+                         "git") from exc
+    if not isinstance(ck, dict) or not {"model", "optimizer", "epoch"} <= set(ck):
+        raise ValueError(f"{path} is not a training checkpoint (model, optimizer, epoch); delete it to start afresh")
+    return ck
+
+
+def _as_json(x: object) -> object:
+    return json.loads(json.dumps(x, default=list))
+
+
+def _check_resume_record(path: Path, saved: dict, meta: dict, s: TrainSettings, adopt_unrecorded: bool) -> None:
+    """Refuse to resume a checkpoint made with other settings, another model config or other training data."""
+    if "train_settings" not in saved or "model_config" not in saved:
+        raise ValueError(f"{path} has no record of its settings and model config, so a resume cannot be checked; "
+                         "delete it to start afresh (resume=False, --fresh) or restore the run from git")
+    now = _as_json(s.to_dict())
+    # a setting added after the checkpoint was written had its default value there
+    then = {**_as_json(TrainSettings().to_dict()), **saved["train_settings"]}
+    changed = sorted(k for k, v in now.items() if k not in RESUMABLE_CHANGES and then.get(k) != v)
+    if changed:
+        raise ValueError(f"{path} was made with other settings ({', '.join(changed)}: "
+                         f"{[then.get(k) for k in changed]} there, {[now[k] for k in changed]} now); "
+                         "use another out_dir, or resume=False (--fresh) to start afresh")
+    if _as_json(saved["model_config"]) != _as_json(meta["model_config"]):
+        diff = sorted(k for k, v in _as_json(meta["model_config"]).items() if saved["model_config"].get(k) != v)
+        raise ValueError(f"{path} was made with another model config (differs in {', '.join(diff)}); use another "
+                         "out_dir, or resume=False (--fresh) to start afresh")
+    if "windows_sha256" not in saved:
+        if not adopt_unrecorded:
+            raise ValueError(f"{path} records no hash of its training windows, so a resume cannot check the data; "
+                             "resume once with adopt_unrecorded=True (--adopt-unrecorded) if the data are unchanged")
+    elif saved["windows_sha256"] != meta["windows_sha256"]:
+        raise ValueError(f"{path} was trained on other windows (sha256 {saved['windows_sha256'][:12]}... there, "
+                         f"{meta['windows_sha256'][:12]}... now: another data seed, system variant or window count); "
+                         "use another out_dir, or resume=False (--fresh) to start afresh")
+
+
+def _restore_integer_steps(opt: torch.optim.Optimizer) -> None:
+    """``Optimizer.load_state_dict`` turns geoopt's integer step counters into float32 tensors, which changes the
+    bias corrections in the last bits; make them integers again so that a resumed run is bitwise the same."""
+    for state in opt.state.values():
+        if "step" in state and isinstance(state["step"], torch.Tensor):
+            state["step"] = int(state["step"].item())
+
+
+def _read_log(path: Path, epoch: int, ckpt_path: Path) -> list[dict]:
+    """The epoch log up to ``epoch``, which must have an entry for every epoch 0 .. epoch."""
+    try:
+        entries = json.loads(path.read_text())["epochs"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"cannot read the training log {path} ({exc}) that belongs to {ckpt_path}; restore both "
+                         "from git, or delete the checkpoint to start afresh") from exc
+    log = [e for e in entries if int(e["epoch"]) <= epoch]
+    if [int(e["epoch"]) for e in log] != list(range(epoch + 1)):
+        last = int(entries[-1]["epoch"]) if entries else None
+        raise ValueError(f"the training log {path} (last epoch {last}) does not cover the checkpoint's {epoch} epochs "
+                         "without a gap: it is stale or from another run; restore both from git, or delete the "
+                         "checkpoint to start afresh")
+    return log
+
+
 def train(
     windows: Windows,
     out_dir: str | Path,
@@ -155,11 +240,18 @@ def train(
     manifest: str | Path | None = None,
     progress: bool = True,
     system: dict | None = None,
+    adopt_unrecorded: bool = False,
 ) -> tuple[ROLNN, list[dict]]:
     """Train (or continue training) an RO-LNN on ``windows``; returns the model and the epoch log.
 
     ``max_seconds`` stops cleanly (after a checkpoint) once exceeded, for runs done in parts. ``system``: what
     the windows come from (e.g. the pendulum variant and its parameters), recorded in the log.
+
+    A resume checks, and refuses with a message on a mismatch: the checkpoint's sha256 (with a ``manifest``), its
+    record of the settings (only ``RESUMABLE_CHANGES`` may differ), of the model config and of the training
+    windows (sha256), and that ``log.json`` covers every epoch up to the checkpoint. ``adopt_unrecorded=True``
+    accepts, once, a checkpoint written before these records existed (no windows hash, not in the manifest);
+    the records are written from then on. A resumed run is bitwise the uninterrupted one.
     """
     s = settings or TrainSettings()
     cfg = model_config or ModelConfig(seed=s.seed)
@@ -175,29 +267,30 @@ def train(
     if system is not None:
         meta["system"] = system
 
+    meta["windows_sha256"] = windows_sha256(windows)
+
     if resume and ckpt_path.is_file():
+        ck = _read_checkpoint(ckpt_path, manifest, adopt_unrecorded)
+        saved = ck.get("meta") if isinstance(ck.get("meta"), dict) else {}
+        _check_resume_record(ckpt_path, saved, meta, s, adopt_unrecorded)
         try:
-            ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
             model.load_state_dict(ck["model"])
             opt.load_state_dict(ck["optimizer"])
             start_epoch = int(ck["epoch"])
-            log = [e for e in json.loads((out_dir / "log.json").read_text())["epochs"] if e["epoch"] <= start_epoch]
         except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
             raise ValueError(f"cannot resume from {ckpt_path} ({exc}); delete it to start afresh "
                              "or restore it from git") from exc
-        saved = ck.get("meta", {}).get("train_settings", {})
-        changed = sorted(k for k, v in s.to_dict().items() if k not in RESUMABLE_CHANGES and k in saved
-                         and saved[k] != (list(v) if isinstance(v, tuple) else v))
-        if changed:
-            raise ValueError(f"{ckpt_path} was made with other settings ({', '.join(changed)}: "
-                             f"{[saved[k] for k in changed]} there, {[getattr(s, k) for k in changed]} now); use "
-                             "another out_dir, or resume=False (--fresh) to start afresh")
+        _restore_integer_steps(opt)
+        log = _read_log(out_dir / "log.json", start_epoch, ckpt_path)
 
     def checkpoint(epoch: int) -> None:
         _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "meta": meta},
                      ckpt_path)
         model.save(out_dir / "latest.pt", manifest=manifest, meta={"epoch": epoch})  # the model alone, as of now
         _write_log(out_dir, log, meta)
+        if manifest is not None:  # the resumable state and its log are verified on resume
+            record_in_manifest(ckpt_path, manifest)
+            record_in_manifest(out_dir / "log.json", manifest)
 
     def snapshot(epoch: int) -> None:
         model.save(out_dir / f"epoch_{epoch:04d}.pt", manifest=manifest, meta={"epoch": epoch})
@@ -261,19 +354,10 @@ epochs; where the paper is silent, the authors' public code (train_ro_lnn.py): b
 every 250 epochs, to follow the residual angle, which converges far more slowly than the loss."""
 
 
-def export_latest(out_dir: str | Path, manifest: str | Path | None = None) -> Path:
-    """Write ``latest.pt`` (the model alone) from a run's ``checkpoint.pt``, recording it in the manifest."""
-    out_dir = Path(out_dir)
-    ck = torch.load(out_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
-    cfg = ModelConfig.from_dict(ck["meta"]["model_config"])
-    model = ROLNN.from_config(cfg)
-    model.load_state_dict(ck["model"])
-    return model.save(out_dir / "latest.pt", manifest=manifest, meta={"epoch": int(ck["epoch"])})
-
-
 def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,
                    quick_data: bool = False, resume: bool = True, max_seconds: float | None = None,
-                   progress: bool = True, variant: str = "paper") -> tuple[ROLNN, list[dict]]:
+                   progress: bool = True, variant: str = "paper", adopt_unrecorded: bool = False
+                   ) -> tuple[ROLNN, list[dict]]:
     """The paper-scale training of App. datasets-models-pendulum on the training set of the pendulum ``variant``
     (default output: the committed run of the variant, ``data/checkpoints/<config.PENDULUM_RUNS[variant]>/``,
     manifest ``data/checkpoints/MANIFEST.json``; default settings: PAPER_PENDULUM_SETTINGS for ``paper``,
@@ -289,7 +373,8 @@ def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | 
     windows = make_windows(ds, s.n_windows, s.horizon, s.seed)
     manifest = out.parent / "MANIFEST.json"
     return train(windows, out, s, resume=resume, max_seconds=max_seconds, manifest=manifest, progress=progress,
-                 system={"name": "pendulum", "variant": variant, "params": params.to_dict()})
+                 system={"name": "pendulum", "variant": variant, "params": params.to_dict()},
+                 adopt_unrecorded=adopt_unrecorded)
 
 
 PUPPET_RUN = "puppet"
@@ -304,7 +389,8 @@ PUPPET_MODEL = ModelConfig(dims=(351, 128, 64, 32, 6), n_inputs=3)
 
 
 def train_puppet(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *, resume: bool = True,
-                 max_seconds: float | None = None, progress: bool = True) -> tuple[ROLNN, list[dict]]:
+                 max_seconds: float | None = None, progress: bool = True, adopt_unrecorded: bool = False
+                 ) -> tuple[ROLNN, list[dict]]:
     """The puppet RO-LNN with learned actuation (AE 351-128-64-32-6, latent LNN 2 x 32, B_theta 2 x 64) on
     windows of the interpolated 4 Hz recording (default output: data/checkpoints/puppet/)."""
     from rolnn.data import generate_puppet_dataset
@@ -314,7 +400,8 @@ def train_puppet(out_dir: str | Path | None = None, settings: TrainSettings | No
     out = Path(out_dir) if out_dir is not None else checkpoint_dir() / PUPPET_RUN
     windows = make_puppet_windows(generate_puppet_dataset(progress=progress), s.n_windows, s.horizon, s.dt, s.seed)
     return train(windows, out, s, PUPPET_MODEL, resume=resume, max_seconds=max_seconds,
-                 manifest=out.parent / "MANIFEST.json", progress=progress)
+                 manifest=out.parent / "MANIFEST.json", progress=progress, system={"name": "puppet"},
+                 adopt_unrecorded=adopt_unrecorded)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -327,15 +414,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=None, help="default: the paper's (2000 pendulum, 4800 puppet)")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    ap.add_argument("--adopt-unrecorded", action="store_true",
+                    help="resume, once, a checkpoint written before resume records existed (no data hash)")
     args = ap.parse_args(argv)
+    if args.epochs is not None and args.epochs < 1:
+        ap.error(f"--epochs must be a positive number of epochs, got {args.epochs}")
+    if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
+        ap.error(f"--max-minutes must be a positive finite number, got {args.max_minutes}")
     max_seconds = None if args.max_minutes is None else 60 * args.max_minutes
+    common = {"resume": not args.fresh, "max_seconds": max_seconds, "adopt_unrecorded": args.adopt_unrecorded}
     if args.system == "pendulum":
         base = PAPER_PENDULUM_SETTINGS if args.variant == "paper" else TrainSettings()
-        s = TrainSettings(**{**base.to_dict(), "epochs": args.epochs or base.epochs})
-        _, log = train_pendulum(args.out, s, resume=not args.fresh, max_seconds=max_seconds, variant=args.variant)
+        s = TrainSettings(**{**base.to_dict(), "epochs": args.epochs if args.epochs is not None else base.epochs})
+        _, log = train_pendulum(args.out, s, variant=args.variant, **common)
     else:
-        s = TrainSettings(**{**PUPPET_SETTINGS.to_dict(), "epochs": args.epochs or PUPPET_SETTINGS.epochs})
-        _, log = train_puppet(args.out, s, resume=not args.fresh, max_seconds=max_seconds)
+        epochs = args.epochs if args.epochs is not None else PUPPET_SETTINGS.epochs
+        s = TrainSettings(**{**PUPPET_SETTINGS.to_dict(), "epochs": epochs})
+        _, log = train_puppet(args.out, s, **common)
     print(f"stopped at epoch {log[-1]['epoch']} of {s.epochs}: loss {log[-1]['total']:.4g}")
     return 0
 

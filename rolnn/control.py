@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from rolnn.references import Reference
+from rolnn.systems.base import Diverged
 
 
 def validate_gain(gain: object, n: int, name: str) -> np.ndarray:
@@ -20,7 +21,10 @@ def validate_gain(gain: object, n: int, name: str) -> np.ndarray:
     A 1-D array of length n is read as a diagonal. Raises ``ValueError`` naming ``name`` for a wrong
     shape, NaN/Inf entries, asymmetry or a non-positive eigenvalue.
     """
-    k = np.asarray(gain, dtype=np.float64)
+    raw = np.asarray(gain)
+    if raw.dtype.kind not in "biuf":
+        raise ValueError(f"gain {name} must be real, got dtype {raw.dtype}")
+    k = raw.astype(np.float64)
     if k.ndim == 1:
         k = np.diag(k)
     if k.shape != (n, n):
@@ -35,11 +39,36 @@ def validate_gain(gain: object, n: int, name: str) -> np.ndarray:
     return k
 
 
-def _check_state(q: np.ndarray, qd: np.ndarray, n: int, t: float) -> None:
-    if q.shape != (n,) or qd.shape != (n,):
-        raise ValueError(f"controller expects q, qd of shape ({n},), got {q.shape} and {qd.shape}")
-    if not math.isfinite(q.sum() + qd.sum()):
-        raise ValueError(f"controller got a NaN/Inf state at t = {t:.4f} s: q = {q}, qd = {qd}")
+def reference_at(reference: object, t: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``reference(t)`` checked: three real, finite arrays of shape (n,) (q_d, qd_d, qdd_d); ValueError naming the
+    problem otherwise (a scalar, a (1,) or an (n + 1,) array would broadcast or be cut silently)."""
+    out = reference(t)
+    if not isinstance(out, tuple | list) or len(out) != 3:
+        raise ValueError(f"reference({t:.4f}) must return (q_d, qd_d, qdd_d), got {type(out).__name__}")
+    arrays = []
+    for label, x in zip(("q_d", "qd_d", "qdd_d"), out, strict=True):
+        a = np.asarray(x)
+        if a.dtype.kind not in "biuf" or a.shape != (n,):
+            raise ValueError(f"reference({t:.4f}) returned {label} of shape {a.shape} and dtype {a.dtype}; each of "
+                             f"q_d, qd_d, qdd_d must be a real array of shape ({n},)")
+        a = a.astype(np.float64)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"reference({t:.4f}) returned a non-finite {label}: {a}")
+        arrays.append(a)
+    return arrays[0], arrays[1], arrays[2]
+
+
+def _check_state(q: object, qd: object, n: int, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """The state as float64 (n,) arrays (lists and tuples accepted); ValueError for a wrong shape or a non-real
+    value, :class:`Diverged` for NaN/Inf (a closed loop that blew up)."""
+    qa, qda = np.asarray(q), np.asarray(qd)
+    if qa.shape != (n,) or qda.shape != (n,) or qa.dtype.kind not in "biuf" or qda.dtype.kind not in "biuf":
+        raise ValueError(f"controller expects real q, qd of shape ({n},), got {qa.shape} {qa.dtype} and "
+                         f"{qda.shape} {qda.dtype}")
+    qa, qda = qa.astype(np.float64), qda.astype(np.float64)
+    if not math.isfinite(qa.sum() + qda.sum()):
+        raise Diverged(f"controller got a NaN/Inf state at t = {t:.4f} s: q = {qa}, qd = {qda}")
+    return qa, qda
 
 
 class PD:
@@ -52,8 +81,8 @@ class PD:
         self.reference = reference
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        _check_state(q, qd, self.n, t)
-        q_d, qd_d, _ = self.reference(t)
+        q, qd = _check_state(q, qd, self.n, t)
+        q_d, qd_d, _ = reference_at(self.reference, t, self.n)
         return -self.Kp @ (q - q_d) - self.Kd @ (qd - qd_d)
 
 
@@ -71,8 +100,8 @@ class PDPlus(PD):
         self.system = system
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        _check_state(q, qd, self.n, t)
-        q_d, qd_d, qdd_d = self.reference(t)
+        q, qd = _check_state(q, qd, self.n, t)
+        q_d, qd_d, qdd_d = reference_at(self.reference, t, self.n)
         ff = self.system.feedforward(q, qd, qd_d, qdd_d)
         return ff - self.Kp @ (q - q_d) - self.Kd @ (qd - qd_d)
 
@@ -97,7 +126,7 @@ class AugmentedPDPlus:
         self.reference = aug_reference
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        _check_state(q, qd, self.n, t)
+        q, qd = _check_state(q, qd, self.n, t)
         s = self.system
         a = s.h_inv(q)
         j = s.dh(a)
@@ -122,7 +151,7 @@ class _LatentReference:
         self.table = None
         self.constant = None
         if isinstance(reference, ConstantReference):  # a set point: encode it once
-            q_d, qd_d, qdd_d = reference(0.0)
+            q_d, qd_d, qdd_d = reference_at(reference, 0.0, model.n)
             z, zd, zdd = encode_reference(model, q_d[None], qd_d[None], qdd_d[None])
             self.constant = (z[0], zd[0], zdd[0])
         elif isinstance(reference, TabulatedReference):
@@ -134,7 +163,7 @@ class _LatentReference:
             return self.constant
         if self.table is not None:
             return self.table(t)
-        q, qd, qdd = self.reference(t)
+        q, qd, qdd = reference_at(self.reference, t, self.model.n)
         z, zd, zdd = self._encode(self.model, q[None], qd[None], qdd[None])
         return z[0], zd[0], zdd[0]
 
@@ -171,11 +200,11 @@ class LatentPDPlus:
         self.latent_reference = latent_reference if latent_reference is not None else _LatentReference(model, reference)
 
     def latent_torque(self, t: float, q: np.ndarray, qd: np.ndarray, feedback: bool = True):
-        _check_state(q, qd, self.n, t)
+        q, qd = _check_state(q, qd, self.n, t)
         try:
             lt = self.latent(q, qd)  # the fast path raises FloatingPointError on non-finite terms
         except FloatingPointError as exc:
-            raise FloatingPointError(f"at t = {t:.4f} s: {exc}; the closed loop diverged, lower the gains") from exc
+            raise Diverged(f"at t = {t:.4f} s: {exc}; the closed loop diverged, lower the gains") from exc
         z_d, zd_d, zdd_d = self.latent_reference(t)
         tau = lt.M @ zdd_d + (lt.C + lt.D) @ zd_d + lt.g
         if feedback:
@@ -199,7 +228,7 @@ class HybridLatentPD(LatentPDPlus):
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         tau_ff, lt = self.latent_torque(t, q, qd, feedback=False)
-        q_d, qd_d, _ = self.reference(t)
+        q_d, qd_d, _ = reference_at(self.reference, t, self.n)
         return lt.drho.T @ tau_ff - self.Kp @ (q - q_d) - self.Kd @ (qd - qd_d)
 
 
@@ -234,9 +263,12 @@ class LinearIntrusive:
         return a[..., :3], ad[..., :3], add[..., :3]
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        _check_state(q, qd, self.n, t)
+        q, qd = _check_state(q, qd, self.n, t)
         s = self.system
-        z_d, zd_d, zdd_d = self.table(t) if self.table is not None else self._aug_reference(*self.reference(t))
+        if self.table is not None:
+            z_d, zd_d, zdd_d = self.table(t)
+        else:
+            z_d, zd_d, zdd_d = self._aug_reference(*reference_at(self.reference, t, self.n))
         a = s.h_inv(q)
         j = s.dh(a)
         ad = np.linalg.solve(j, qd)

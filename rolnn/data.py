@@ -15,6 +15,7 @@ import os
 import time
 import warnings
 import zipfile
+import zlib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing import get_context
@@ -32,8 +33,9 @@ from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum import AugmentedPendulum
 
 DATA_FORMAT_VERSION = 2
-KINDS = ("unforced", "regulation", "tracking")
 _ARRAYS = ("q", "qd", "qdd", "tau", "q_aug", "qd_aug")
+_CACHE_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError)
+"""What reading a damaged cache file can raise (a bit flip in a compressed array raises zlib.error)."""
 
 
 @dataclass(frozen=True)
@@ -156,9 +158,9 @@ def _load_cached(path: Path, key: str, settings: DataSettings) -> Dataset | None
         ok = ok and arrays["t"].shape == (k_len,)
         if not ok:
             raise ValueError("contents do not match the settings hash or expected shapes")
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-        warnings.warn(f"cached data set {path.name} is unreadable or corrupt ({exc}); regenerating it",
-                      RuntimeWarning, stacklevel=3)
+    except _CACHE_ERRORS as exc:
+        warnings.warn(f"cached data set {path.name} is unreadable or corrupt ({type(exc).__name__}: {exc}); "
+                      "regenerating it", RuntimeWarning, stacklevel=3)
         return None
     kinds = arrays.pop("kind").astype(str)
     arrays.pop("hash")
@@ -279,6 +281,23 @@ class PuppetDataset:
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), self.u_native[runs][:, k].astype(float)
 
 
+def _check_puppet_arrays(arrays: dict, n_runs: int, duration: float, record_hz: float, params: object) -> None:
+    """Shapes and finiteness of a cached puppet data set (a file cut short keeps its hash but not its shape)."""
+    k_rec = arrays["t_rec"].shape[0]
+    k_native = arrays["t_native"].shape[0]
+    expect_native = int(round(duration / (params.timestep * NATIVE_STRIDE)))
+    expect_rec = int(np.ceil(expect_native / int(round(1.0 / (record_hz * params.timestep * NATIVE_STRIDE)))))
+    if k_native != expect_native or k_rec != expect_rec:
+        raise ValueError(f"time grids of {k_rec} / {k_native} samples, expected {expect_rec} / {expect_native}")
+    for name, k in (("q_rec", k_rec), ("qd_rec", k_rec), ("u_rec", k_rec), ("q_native", k_native),
+                    ("qd_native", k_native), ("u_native", k_native)):
+        a = arrays[name]
+        if a.ndim != 3 or a.shape[:2] != (n_runs, k) or not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} has shape {a.shape} or non-finite values (expected ({n_runs}, {k}, ...))")
+    if arrays["combos"].shape != (n_runs, 2):
+        raise ValueError(f"combos has shape {arrays['combos'].shape}, expected ({n_runs}, 2)")
+
+
 def generate_puppet_dataset(duration: float = 10.0, record_hz: float = 4.0,
                             combos: list[tuple[int, int]] | None = None, *, cache: bool = True,
                             directory: Path | None = None, progress: bool = True) -> PuppetDataset:
@@ -301,10 +320,11 @@ def generate_puppet_dataset(duration: float = 10.0, record_hz: float = 4.0,
                 arrays = {k: f[k] for k in names}
                 if str(f["hash"]) != key:
                     raise ValueError("hash mismatch")
+            _check_puppet_arrays(arrays, len(combos), duration, record_hz, params)
             return PuppetDataset(**arrays, meta=json.loads(path.with_suffix(".json").read_text()))
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-            warnings.warn(f"cached puppet data {path.name} is unreadable or corrupt ({exc}); regenerating it",
-                          RuntimeWarning, stacklevel=2)
+        except _CACHE_ERRORS as exc:
+            warnings.warn(f"cached puppet data {path.name} is unreadable or corrupt ({type(exc).__name__}: {exc}); "
+                          "regenerating it", RuntimeWarning, stacklevel=2)
     puppet = Puppet(params)
     t0 = time.perf_counter()
     runs = [puppet.simulate(command(i, j), duration, record_every=NATIVE_STRIDE)

@@ -26,7 +26,7 @@ from rolnn.references import (
     sine_block,
     task_space_to_joints,
 )
-from rolnn.systems import AugmentedPendulum, Trajectory
+from rolnn.systems import AugmentedPendulum, Diverged, Trajectory
 
 REGULATION_CONTROLLERS = ("rolnn", "linear_intrusive", "pd")
 TRACKING_CONTROLLERS = ("rolnn", "hybrid", "linear_intrusive", "pd")
@@ -107,9 +107,7 @@ def _run(problems: list[tuple[np.ndarray, np.ndarray, TabulatedReference]], cont
             ctrl = make_controller(name, ref, gains, model, system)
             try:
                 traj = system.simulate(q0, qd0, ctrl, duration=duration)
-            except (FloatingPointError, ValueError) as exc:
-                if not any(key in str(exc) for key in ("NaN", "diverged", "must return a finite")):
-                    raise
+            except Diverged:  # a malformed controller (ValueError) is a bug and propagates
                 bad.append(i)
                 nan = np.full(n_steps, np.nan)
                 errs.append(nan)
@@ -167,8 +165,8 @@ def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = N
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
     duration = duration if duration is not None else (1.5 if quick else 5.0)
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be > 0, got {duration}")
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * config.DT):
+        raise ValueError(f"duration must be a finite number of seconds >= {2 * config.DT}, got {duration}")
     system, model = pendulum_and_model(variant, model)
     problems = regulation_problems(n_trials, seed, int(round(duration / config.DT)), system)
     settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "gains": gains.__dict__,
@@ -226,6 +224,8 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
     duration = duration if duration is not None else (1.5 if quick else 5.0)
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * config.DT):
+        raise ValueError(f"duration must be a finite number of seconds >= {2 * config.DT}, got {duration}")
     system, model = pendulum_and_model(variant, model)
     n_steps = int(round(duration / config.DT))
     problems, circles = tracking_problems(n_trials, seed, n_steps, system)
@@ -300,9 +300,7 @@ def consecutive_regulation(model: object, controllers: tuple[str, ...] = REGULAT
         try:
             traj = system.simulate(system.h(np.zeros(15)), np.zeros(15), ctrl, duration=n_refs * segment)
             runs[name] = traj.q_aug[:, :3]
-        except (FloatingPointError, ValueError) as exc:
-            if not any(key in str(exc) for key in ("NaN", "diverged", "must return a finite")):
-                raise
+        except Diverged:
             runs[name] = np.empty((0, 3))
     return np.arange(a_d.shape[0]) * config.DT, a_d[:, :3], runs
 

@@ -27,7 +27,7 @@ from rolnn.config import (
     PUPPET_U_MAX,
     PuppetRegulationSettings,
 )
-from rolnn.systems.base import Trajectory
+from rolnn.systems.base import Diverged, Trajectory
 
 CONTROLLERS = ("rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibrated")
 LABELS = {"rolnn": "RO-LNN (designed gains)", "rolnn_paper_gains": "RO-LNN (paper gains)", "zero": "u = 0",
@@ -165,7 +165,7 @@ def run_puppet_regulation(puppet: object, model: object, targets: list[PuppetTar
         error = None
         try:
             traj = puppet.simulate(ctrl, settings.duration, record_every=settings.record_every, record_qpos=True)
-        except (FloatingPointError, ValueError) as exc:
+        except Diverged as exc:  # a malformed controller (ValueError) is a bug and propagates
             error = str(exc)
             n = steps // settings.record_every
             nan = np.full((n, puppet.n), np.nan)

@@ -17,6 +17,7 @@ from rolnn.references import (
     sine_block,
     task_space_to_joints,
 )
+from rolnn.systems.base import Diverged
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +140,7 @@ def test_latent_controller_input_checks(model):
     with pytest.raises(ValueError, match="backend"):
         LatentPDPlus(model, np.ones(3), np.ones(3), ref, backend="gpu")
     ctrl = LatentPDPlus(model, np.ones(3), np.ones(3), ref)
-    with pytest.raises(ValueError, match="NaN/Inf state"):
+    with pytest.raises(Diverged, match="NaN/Inf state"):
         ctrl(0.0, np.full(15, np.nan), np.zeros(15))
     with pytest.raises(ValueError, match="shape"):
         ctrl(0.0, np.zeros(14), np.zeros(14))

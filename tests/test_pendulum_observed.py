@@ -95,8 +95,9 @@ def test_mdot_minus_2c_is_skew_along_a_trajectory(pendulum, rng):
     a, ad = random_aug_state(rng)
     traj = pendulum.simulate(*pendulum.from_aug(a, ad), None, duration=0.3)
     dt = traj.dt
-    for k in (50, 150, 250):
-        mdot = (pendulum.mass_matrix(traj.q[k + 1]) - pendulum.mass_matrix(traj.q[k - 1])) / (2 * dt)
+    mm = pendulum.mass_matrix
+    for k in (50, 150, 250):  # fourth-order central difference (the second-order one's O(dt^2) error is 1e-4)
+        mdot = (-mm(traj.q[k + 2]) + 8 * mm(traj.q[k + 1]) - 8 * mm(traj.q[k - 1]) + mm(traj.q[k - 2])) / (12 * dt)
         n = mdot - 2 * pendulum.coriolis(traj.q[k], traj.qd[k])
         scale = np.abs(mdot).max()
         assert np.abs(n + n.T).max() < 1e-4 * scale
@@ -173,7 +174,7 @@ def test_pd_keeps_steady_state_error_under_gravity(pendulum):
     ref = ConstantReference(target)
     kp = np.diag((25.0, 15.0, 10.0) + (1.5,) * 12)
     ctrl = PD(kp, np.full(15, 5.0), ref)
-    traj = pendulum.simulate(pendulum.h(np.zeros(15)), np.zeros(15), ctrl, duration=15.0)
+    traj = pendulum.simulate(pendulum.h(np.zeros(15)), np.zeros(15), ctrl, duration=25.0)  # settled to < 1e-5
     q_star = fsolve(lambda q: kp @ (q - target) + pendulum.gravity(q), target, xtol=1e-12)
     assert np.linalg.norm(q_star - target) > 0.1  # a real steady-state error ...
     np.testing.assert_allclose(traj.q[-1], q_star, atol=1e-4)  # ... and PD reaches exactly it

@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from rolnn.systems.base import Diverged
 from rolnn.systems.puppet import DIRECTIONS, Puppet, command, speed_profile
 
 
@@ -45,7 +46,7 @@ def test_keypoints_follow_the_body_and_velocities_match(puppet):
 def test_bad_commands_raise(puppet):
     with pytest.raises(ValueError, match="shape \\(3,\\)"):
         puppet.simulate(lambda t, q, qd: np.zeros(2), duration=0.01)
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(Diverged, match="non-finite force"):
         puppet.simulate(lambda t, q, qd: np.full(3, np.nan), duration=0.01)
     with pytest.raises(ValueError, match="duration"):
         puppet.simulate(lambda t, q, qd: np.zeros(3), duration=-1.0)

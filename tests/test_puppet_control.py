@@ -97,12 +97,14 @@ def test_exact_replay_reaches_the_reference_and_zero_input_stays(puppet, targets
     assert mean_keypoint_distance(still.q[-1], still.q[0]) < 1.0
 
 
-def test_latent_gains_are_spd_and_ordered(model):
+def test_latent_gains_are_positive_and_follow_the_axes(model):
+    from rolnn.analysis import pullback_gains
     from rolnn.data import generate_puppet_dataset
 
     q = generate_puppet_dataset(duration=2.0, combos=[(0, 1)], progress=False).q_rec.reshape(-1, 351)
     kp, kd = latent_gains(model, q, 1.0)
-    assert kd.shape == (6,) and np.all(kd > 0) and np.all(np.diff(kd) >= 0)
+    assert kd.shape == (6,) and np.all(kd > 0)
+    np.testing.assert_allclose(kd, np.diagonal(np.median(pullback_gains(model, q, np.eye(351)), axis=0)))
     np.testing.assert_allclose(kp, config.PUPPET_KP_OVER_KD * kd)
     kp2, kd2 = latent_gains(model, q, 2.0)
     np.testing.assert_allclose(kd2, 2 * kd, rtol=1e-12)  # linear in the full-order gain

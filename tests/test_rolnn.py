@@ -206,13 +206,20 @@ def test_resume_refuses_changed_settings_and_logs_norms(gen, tmp_path):
     assert [e["epoch"] for e in more] == [0, 1, 2]
 
 
-def test_nan_stops_training_and_keeps_checkpoint(gen, tmp_path):
+def test_nan_stops_training_and_keeps_checkpoint(gen, tmp_path, monkeypatch):
     w = _tiny_windows(gen)
     s = TrainSettings(n_windows=64, horizon=5, epochs=3, batch_size=64, snapshots=(), checkpoint_every=1)
     train(w, tmp_path, TrainSettings(**{**s.to_dict(), "epochs": 1}), resume=False, progress=False,
           manifest=tmp_path / "MANIFEST.json")
     before = (tmp_path / "checkpoint.pt").read_bytes()
-    w.q[0, 0, 0] = float("nan")
+    loss = ROLNN.loss
+
+    def nan_loss(self, q, *args, **kwargs):  # the same windows (a resume checks their hash), a NaN inside
+        q = q.clone()
+        q[0, 0, 0] = float("nan")
+        return loss(self, q, *args, **kwargs)
+
+    monkeypatch.setattr(ROLNN, "loss", nan_loss)
     with pytest.raises(FloatingPointError, match=r"non-finite loss at epoch 2.*last good checkpoint \(epoch 1\)"):
         train(w, tmp_path, s, resume=True, progress=False, manifest=tmp_path / "MANIFEST.json")
     assert (tmp_path / "checkpoint.pt").read_bytes() == before

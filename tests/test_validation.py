@@ -8,6 +8,7 @@ import pytest
 from rolnn.config import DataSettings, PendulumParams
 from rolnn.control import PD, PDPlus, validate_gain
 from rolnn.references import ConstantReference, SineReference
+from rolnn.systems.base import Diverged
 
 
 @pytest.mark.parametrize(
@@ -32,7 +33,7 @@ def test_bad_system_inputs(pendulum, call, match):
 
 
 def test_controller_returning_nan_is_reported(pendulum):
-    with pytest.raises(ValueError, match=r"controller returned tau.*t = 0.0000"):
+    with pytest.raises(Diverged, match=r"controller returned a non-finite force at t = 0.0000"):
         pendulum.simulate(np.zeros(15), np.zeros(15), lambda t, q, qd: np.full(15, np.nan), 0.01)
     with pytest.raises(ValueError, match=r"shape \(3,\)"):
         pendulum.simulate(np.zeros(15), np.zeros(15), lambda t, q, qd: np.zeros(3), 0.01)
@@ -70,7 +71,7 @@ def test_controller_checks(pendulum):
     with pytest.raises(ValueError, match="Kd"):
         PD(np.ones(15), np.zeros(15), ref)
     ctrl = PDPlus(pendulum, np.ones(15), np.ones(15), ref)
-    with pytest.raises(ValueError, match="NaN/Inf state"):
+    with pytest.raises(Diverged, match="NaN/Inf state"):
         ctrl(0.0, np.full(15, np.nan), np.zeros(15))
     with pytest.raises(ValueError, match="shape"):
         ctrl(0.0, np.zeros(3), np.zeros(3))

@@ -39,14 +39,26 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     params = {} if args.full else {"quick": True}
     for item in args.param:
-        name, _, value = item.partition("=")
-        params[name] = ast.literal_eval(value)
+        name, sep, value = item.partition("=")
+        if not sep or not name.isidentifier():
+            ap.error(f"-p {item!r}: write NAME=VALUE, e.g. -p n_trials=3")
+        try:
+            params[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            ap.error(f"-p {item!r}: the value must be a Python literal (True, 3, 0.5, 'paper'); quote strings")
+    # each notebook gets the parameters it declares; a name that none declares is an error (papermill only warns)
+    declared = {nb: set(pm.inspect_notebook(str(nb))) for nb in notebooks}
+    unknown = sorted(set(params) - set().union(*declared.values()))
+    if unknown:
+        valid = {nb.name: sorted(names) for nb, names in declared.items()}
+        ap.error(f"no notebook has the parameter(s) {unknown}; the parameters are {valid}")
     total = time.perf_counter()
     for nb in notebooks:
         t0 = time.perf_counter()
         out = args.out / nb.name
         print(f"[papermill] {nb.name} ({'full' if args.full else 'quick'}) ...", flush=True)
-        pm.execute_notebook(str(nb), str(out), parameters=params, cwd=str(nb.parent), progress_bar=False,
+        mine = {k: v for k, v in params.items() if k in declared[nb]}
+        pm.execute_notebook(str(nb), str(out), parameters=mine, cwd=str(nb.parent), progress_bar=False,
                             kernel_name="python3")
         hide_injected_parameters(out)
         print(f"[papermill] {nb.name}: {time.perf_counter() - t0:.1f} s", flush=True)

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from rolnn.systems.base import Controller, Trajectory
+from rolnn.systems.base import Controller, Diverged, Trajectory
 from rolnn.systems.pendulum import AugmentedPendulum
 from rolnn.systems.puppet import Puppet
 
-__all__ = ["AugmentedPendulum", "Controller", "Puppet", "Trajectory"]
+__all__ = ["AugmentedPendulum", "Controller", "Diverged", "Puppet", "Trajectory"]

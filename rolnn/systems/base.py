@@ -7,6 +7,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+
+class Diverged(FloatingPointError):
+    """A closed loop or simulation diverged (a NaN/Inf or runaway state or force): an outcome of the experiment
+    that a study records ("diverged, k of n"), unlike a malformed controller or reference, which raises
+    ValueError and stops the run."""
+
+
 Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 """``controller(t, q, qd) -> tau``: a generalized force in observed q-coordinates."""
 
@@ -49,4 +56,20 @@ def as_state(x: object, n: int, name: str, *, batch: bool = True) -> np.ndarray:
         raise ValueError(f"{name} must have shape {want}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains NaN or Inf: {arr}")
+    return arr
+
+
+def controller_output(tau: object, n: int, t: float) -> np.ndarray:
+    """A controller's force as a float64 (n,) array: ValueError for a wrong shape or a complex/non-numeric value
+    (a defect of the controller), :class:`Diverged` for NaN/Inf (the loop blew up)."""
+    arr = np.asarray(tau)
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"controller returned a {arr.dtype} value at t = {t:.4f} s; it must return a real array of "
+                         f"shape ({n},)")
+    arr = arr.astype(np.float64)
+    if arr.shape != (n,):
+        raise ValueError(f"controller returned tau of shape {arr.shape} at t = {t:.4f} s; it must return a real "
+                         f"array of shape ({n},)")
+    if not np.all(np.isfinite(arr)):
+        raise Diverged(f"controller returned a non-finite force at t = {t:.4f} s (the closed loop diverged): {arr}")
     return arr

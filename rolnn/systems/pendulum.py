@@ -43,7 +43,8 @@ import numpy as np
 from tqdm import tqdm
 
 from rolnn.config import DT, MESH_EDGES, MESH_GRID, PendulumParams
-from rolnn.systems.base import Controller, Trajectory, as_state
+from rolnn.systems.base import Controller, Diverged, Trajectory, as_state
+from rolnn.systems.base import controller_output as _controller_output
 
 _T = np.tril(np.ones((3, 3)))  # absolute link angles theta = T q_pend
 _S = np.eye(3, k=-1)  # shift: (S p)_i = p_{i-1}
@@ -476,20 +477,13 @@ class AugmentedPendulum:
             a = data.qpos.copy()
             ad = data.qvel.copy()
             if not (math.isfinite(a.sum()) and math.isfinite(ad.sum())):
-                raise FloatingPointError(
-                    f"simulation diverged at t = {k * dt:.4f} s (NaN/Inf state); lower the gains or dt"
-                )
+                raise Diverged(f"simulation diverged at t = {k * dt:.4f} s (NaN/Inf state); lower the gains or dt")
             aa[k], aad[k] = a, ad
             if controller is not None:
                 q, j = self._h_dh(a)
                 qd = j @ ad
                 qs[k], qds[k] = q, qd
-                tau = np.asarray(controller(k * dt, q, qd), dtype=np.float64)
-                if tau.shape != (n,) or not math.isfinite(tau.sum()):
-                    raise ValueError(
-                        f"controller returned tau of shape {tau.shape} with values {tau} at t = {k * dt:.4f} s; "
-                        f"it must return a finite array of shape ({n},)"
-                    )
+                tau = _controller_output(controller(k * dt, q, qd), n, k * dt)
                 taus[k] = tau
                 data.qfrc_applied[:] = tau @ j
             forward(model, data)

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass
 import mujoco
 import numpy as np
 
-from rolnn.systems.base import Trajectory
+from rolnn.systems.base import Diverged, Trajectory, controller_output
 
 
 @dataclass(frozen=True)
@@ -216,8 +216,10 @@ class Puppet:
         (3,) bar angular velocity in the bar frame [rad/s], held over each physics step. Samples every
         ``record_every`` steps; ``tau`` holds u. ``record_qpos`` adds the MuJoCo state to ``meta["qpos"]``,
         ``meta["qvel"]`` (for rendering; the last entry is the state after the final step)."""
-        if not (math.isfinite(duration) and duration > 0):
-            raise ValueError(f"duration must be a positive number of seconds, got {duration}")
+        dt = self.params.timestep
+        if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= dt):
+            raise ValueError(f"duration must be a finite number of seconds >= one physics step ({dt} s), "
+                             f"got {duration}")
         if not (isinstance(record_every, int) and record_every >= 1):
             raise ValueError(f"record_every must be a positive int, got {record_every!r}")
         m = self.mj_model
@@ -226,20 +228,19 @@ class Puppet:
         if np.shape(qpos0) != (m.nq,) or np.shape(qvel0) != (m.nv,):
             raise ValueError(f"initial must be (qpos ({m.nq},), qvel ({m.nv},)); got shapes "
                              f"{np.shape(qpos0)}, {np.shape(qvel0)}")
+        if not (np.all(np.isfinite(qpos0)) and np.all(np.isfinite(qvel0))):
+            raise ValueError("the initial state (qpos, qvel) contains NaN or Inf; pass a finite state, e.g. "
+                             "Puppet.initial_state()")
         d.qpos[:], d.qvel[:] = qpos0, qvel0
         mujoco.mj_forward(m, d)
         bad0 = _bad_state_warnings(d)
-        dt = self.params.timestep
         n_steps = int(round(duration / dt))
         ts, qs, qds, us = [], [], [], []
         qpos, qvel = [], []
         for k in range(n_steps):
             t = k * dt
             q, qd = self.observe(d)
-            u = np.asarray(controller(t, q, qd), dtype=float)
-            if u.shape != (3,) or not np.all(np.isfinite(u)):
-                raise ValueError(f"controller returned u = {u} at t = {t:.3f} s; "
-                                 "it must be a finite array of shape (3,)")
+            u = controller_output(controller(t, q, qd), 3, t)
             if k % record_every == 0:
                 ts.append(t)
                 qs.append(q)
@@ -252,7 +253,7 @@ class Puppet:
             mujoco.mj_step(m, d)
             # MuJoCo resets the state (and warns) on a bad acceleration instead of returning NaN: check both
             if _bad_state_warnings(d) != bad0 or not np.all(np.isfinite(d.qacc)):
-                raise FloatingPointError(f"puppet simulation diverged at t = {t:.3f} s (MuJoCo found a bad "
+                raise Diverged(f"puppet simulation diverged at t = {t:.3f} s (MuJoCo found a bad "
                                          f"position, velocity or acceleration); last command u = {u}")
         t_arr = np.asarray(ts)
         qd_arr = np.asarray(qds)

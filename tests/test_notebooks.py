@@ -19,7 +19,10 @@ def check_augmented_pendulum(r: dict) -> None:
     assert 0 <= r["energy_defect_max"] < 1e-4  # simulator, model and coordinates agree on energy
     assert r["mesh_peak_m"]["median"] < 0.1 < r["pend_peak_rad"]["median"]  # the mesh is the small part
     assert r["pca_rmse"]["3"] > r["pca_rmse"]["6"] > r["pca_rmse"]["12"] > 0
-    assert r["pca3_over_floor"] > 1.0  # a linear 3-D reduction is worse than the ideal nonlinear one
+    if r["variant"] == "paper":  # block-diagonal h: the submanifold is flat in the mesh, PCA attains the floor
+        assert r["pca3_over_floor"] <= 1.0 + 1e-9
+    else:  # coupled: the pendulum bends it into the mesh coordinates; a linear 3-D reduction is worse
+        assert r["pca3_over_floor"] > 1.0
 
 
 def check_training(r: dict) -> None:

@@ -16,10 +16,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def load(name: str) -> tuple[dict | None, str]:
+    """A chapter's results and where they come from (scale and, for the pendulum, the variant of DESIGN section 3:
+    the committed paper-scale pendulum results before December 2026 are of the `coupled` variant)."""
     for folder, label in ((ROOT / "results", "paper scale"), (ROOT / "results" / "quick", "quick build")):
         path = folder / f"{name}.json"
         if path.is_file():
-            return json.loads(path.read_text()), label
+            data = json.loads(path.read_text())
+            if "variant" in data:
+                label += f", {data['variant']} variant"
+            return data, label
     return None, "missing"
 
 
@@ -27,15 +32,16 @@ def main() -> int:
     rows = []
     pend, src = load("augmented_pendulum")
     if pend:
-        ok = pend["mesh_peak_m"]["median"] < 0.05 and pend["pca3_over_floor"] > 1
+        ok = pend["mesh_peak_m"]["median"] < 0.05
+        flat = pend.get("variant") == "paper"  # block-diagonal h: the 3-D submanifold is flat, PCA reaches the floor
         rows.append(
             (
-                "the system is approximately reducible to 3 DoFs (mesh small; a nonlinear 3-D reduction "
-                "beats a linear one)",
+                "the system is approximately reducible to 3 DoFs (the mesh moves little)",
                 "reproduced on our definition" if ok else "not reproduced",
                 f"median peak mesh {1e3 * pend['mesh_peak_m']['median']:.1f} mm vs pendulum "
                 f"{pend['pend_peak_rad']['median']:.2f} rad; 3-D PCA RMSE {pend['pca_rmse']['3']:.4f} = "
-                f"{pend['pca3_over_floor']:.1f}x the nonlinear floor",
+                f"{pend['pca3_over_floor']:.2f}x the nonlinear floor "
+                + ("(flat submanifold: a linear reduction suffices)" if flat else "(the coupling bends it)"),
                 src,
                 "executed/01_augmented_pendulum",
             )

@@ -150,11 +150,12 @@ class LatentLNN(nn.Module):
         The default (training) path is one autograd node, :class:`LatentAccelerationNode`: the three networks and
         their backward written out, M and D by one symmetric eigendecomposition each in a compiled kernel;
         ``reference=True`` is the straightforward autograd path (Taylor exponential, block Frechet derivatives,
-        ``linalg.solve``), kept as the oracle that the tests compare against. Both give the same numbers (to
+        ``linalg.solve``), kept as the oracle that the tests compare against (and used for tensors off the CPU,
+        where the compiled kernels cannot run). Both give the same numbers (to
         round-off) and the same first-order gradients; the node supports no double backward. ``warm``: a dict
         that carries the eigenvectors from one call to the next (a rollout's RK4 stages), to start the
         eigen-solver near the answer; it changes the iteration count, not the result."""
-        if not reference:
+        if not reference and z.device.type == "cpu":  # the kernels are CPU code; elsewhere the autograd path runs
             self._check(z)
             self._check(zd, "zd")
             if tau is not None:

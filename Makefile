@@ -45,10 +45,13 @@ bench: $(STAMP) ## benchmarks: data, simulation, training and derivative speed (
 train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/ (resumes; MINUTES=n stops after n min; SYSTEM=puppet)
 	$(BIN)/python -m rolnn.training --system $(or $(SYSTEM),pendulum) $(if $(MINUTES),--max-minutes $(MINUTES),)
 
+sweep: $(STAMP) ## DESIGN section 9 through Dask: exact angles (results/orthogonality.json); SWEEP=coupling trains the sweep
+	$(BIN)/python -m rolnn.sweep $(or $(SWEEP),exact)
+
 lint: $(STAMP) ## ruff
 	$(BIN)/ruff check rolnn tests benchmarks tools
 
 clean: ## remove the built book and executed notebooks (keeps .venv and the data cache)
 	rm -rf book/_build book/executed
 
-.PHONY: help venv test notebooks book lab bench train lint clean
+.PHONY: help venv test notebooks book lab bench train sweep lint clean

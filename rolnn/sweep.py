@@ -1,0 +1,207 @@
+"""Sweeps and multi-seed trainings through Dask (DESIGN section 9): when does the RO-LNN learn M-orthogonal fibres?
+
+Each :class:`SweepTask` is one independent, resumable training: it writes its own folder (checkpoints, log, a
+manifest) and, when done, ``result.json`` keyed by a hash of the task; a rerun skips tasks whose result matches and
+resumes unfinished ones from their last checkpoint. :func:`run_sweep` submits the tasks to a Dask cluster: by
+default a ``LocalCluster`` with one single-threaded worker process per core; with ``address`` a running scheduler,
+e.g. one started by dask-jobqueue on a SLURM cluster::
+
+    from dask_jobqueue import SLURMCluster
+    cluster = SLURMCluster(cores=1, processes=1, memory="4GB", walltime="04:00:00")
+    cluster.scale(jobs=20)
+    run_sweep(tasks, root, address=cluster.scheduler_address)
+
+A task that fails is reported in the returned ``failures`` (with its error), never dropped.
+
+``python -m rolnn.sweep exact`` writes the part that needs no training: the exact residual angle of the
+Euclidean-orthogonal projection onto the ideal manifold against the coupling (``results/orthogonality.json``).
+``python -m rolnn.sweep coupling`` trains the coupling sweep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+COUPLINGS = (0.0, 0.05, 0.1, 0.2, 0.4)
+"""The coupling values of the sweep (the amplitude of the pendulum in the observed mesh coordinates)."""
+
+
+@dataclass(frozen=True)
+class SweepTask:
+    """One training of a sweep: the pendulum with ``coupling``, a seed, and overrides of the training settings and
+    model config (``TrainSettings`` / ``ModelConfig`` field names); ``quick_data`` uses the small data sets."""
+
+    name: str
+    coupling: float = 0.0
+    seed: int = 0
+    settings: dict = field(default_factory=dict)
+    model: dict = field(default_factory=dict)
+    quick_data: bool = False
+    n_angle_samples: int = 1000
+
+    def __post_init__(self) -> None:
+        if not self.name or "/" in self.name or self.name.startswith("."):
+            raise ValueError(f"task name {self.name!r} must be a plain folder name")
+
+    def key(self) -> str:
+        """sha256 of the task's definition: a result is reused only for the same task."""
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=list).encode()).hexdigest()
+
+
+def _stats_deg(rad: np.ndarray) -> dict[str, float]:
+    deg = np.degrees(np.asarray(rad, dtype=float))
+    return {"median": float(np.median(deg)), "q25": float(np.percentile(deg, 25)),
+            "q75": float(np.percentile(deg, 75))}
+
+
+def run_task(task: SweepTask, root: str | Path) -> dict:
+    """Train (or resume, or skip) one task in ``root / task.name`` and return its result: the learned residual angle
+    90 deg - alpha and the exact one of the Euclidean-orthogonal projection on test states, loss, epochs, time."""
+    import torch
+
+    from rolnn.analysis import ideal_projection_residual_angles, riemannian_angles
+    from rolnn.config import PendulumParams, test_set, train_set
+    from rolnn.data import generate_dataset
+    from rolnn.model import ROLNN, ModelConfig
+    from rolnn.systems import AugmentedPendulum
+    from rolnn.training import TrainSettings, make_windows, train
+
+    torch.set_num_threads(1)  # one thread per worker: workers, not threads, use the cores
+    out = Path(root) / task.name
+    result_path = out / "result.json"
+    if result_path.is_file():
+        try:
+            done = json.loads(result_path.read_text())
+            if done.get("task_key") == task.key():
+                return {**done, "skipped": True}
+        except ValueError:
+            pass  # an unreadable result is recomputed
+    t0 = time.perf_counter()
+    params = PendulumParams(coupling=task.coupling)
+    system = AugmentedPendulum(params)
+    ds = generate_dataset(train_set(task.quick_data), params, progress=False, workers=1)
+    s = TrainSettings(**{**TrainSettings().to_dict(), "seed": task.seed, **task.settings})
+    cfg = ModelConfig(**{**ModelConfig().to_dict(), "seed": task.seed, **task.model})
+    windows = make_windows(ds, s.n_windows, s.horizon, s.seed)
+    model, log = train(windows, out, s, cfg, manifest=out / "MANIFEST.json", progress=False,
+                       system={"name": "pendulum", "variant": params.variant, "params": params.to_dict()})
+    if log[-1]["epoch"] < s.epochs:
+        raise RuntimeError(f"task {task.name} stopped at epoch {log[-1]['epoch']} of {s.epochs}")
+    model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
+    test = generate_dataset(test_set(task.quick_data), params, progress=False, workers=1)
+    q, qd = test.q.reshape(-1, system.n), test.qd.reshape(-1, system.n)
+    pick = np.random.default_rng(task.seed).choice(q.shape[0], size=min(task.n_angle_samples, q.shape[0]),
+                                                   replace=False)
+    learned = np.pi / 2 - riemannian_angles(model64, system, q[pick], qd[pick])
+    exact = ideal_projection_residual_angles(system, q[pick], qd[pick])
+    result = {"task": asdict(task), "task_key": task.key(), "epochs": int(log[-1]["epoch"]),
+              "final_loss": float(log[-1]["total"]), "learned_residual_deg": _stats_deg(learned),
+              "euclidean_residual_deg": _stats_deg(exact), "seconds": time.perf_counter() - t0,
+              "training_seconds": float(sum(e["seconds"] for e in log))}
+    tmp = result_path.with_name("result.json.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, result_path)
+    return {**result, "skipped": False}
+
+
+def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = None,
+              n_workers: int | None = None) -> dict:
+    """Run ``tasks`` as independent Dask tasks (a LocalCluster with ``n_workers`` single-threaded worker processes,
+    default one per core, or the scheduler at ``address``). Returns ``{"results": {name: result},
+    "failures": {name: error}}``; every task appears in exactly one of the two."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    names = [t.name for t in tasks]
+    if len(set(names)) != len(names):
+        raise ValueError(f"task names must be unique, got {names}")
+    cluster = None
+    if address is None:
+        cluster = LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+    client = Client(address if address is not None else cluster)
+    results: dict[str, dict] = {}
+    failures: dict[str, str] = {}
+    try:
+        futures = {client.submit(run_task, t, str(root), key=f"rolnn-sweep-{t.name}-{t.key()[:12]}", pure=False): t
+                   for t in tasks}
+        for fut in as_completed(futures):
+            task = futures[fut]
+            try:
+                results[task.name] = fut.result()
+            except Exception as exc:  # noqa: BLE001 - every failure is reported with its task
+                failures[task.name] = f"{type(exc).__name__}: {exc}"
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return {"results": results, "failures": failures}
+
+
+def exact_angles(couplings: tuple[float, ...] = COUPLINGS, quick: bool = False, n_samples: int = 1000,
+                 seed: int = 0) -> dict:
+    """The no-training part of the sweep: median and quartiles of the exact residual angle of the
+    Euclidean-orthogonal projection onto the ideal manifold, over test states, for each coupling."""
+    from rolnn.analysis import ideal_projection_residual_angles
+    from rolnn.config import PendulumParams, test_set
+    from rolnn.data import generate_dataset
+    from rolnn.systems import AugmentedPendulum
+
+    out = {}
+    for c in couplings:
+        params = PendulumParams(coupling=c)
+        system = AugmentedPendulum(params)
+        test = generate_dataset(test_set(quick), params, progress=False)
+        q, qd = test.q.reshape(-1, system.n), test.qd.reshape(-1, system.n)
+        pick = np.random.default_rng(seed).choice(q.shape[0], size=min(n_samples, q.shape[0]), replace=False)
+        out[str(c)] = _stats_deg(ideal_projection_residual_angles(system, q[pick], qd[pick]))
+    return {"quick": quick, "n_samples": n_samples, "euclidean_residual_deg_by_coupling": out}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rolnn.paths import project_root, results_dir
+
+    ap = argparse.ArgumentParser(description="DESIGN section 9: the coupling sweep through Dask.")
+    sub = ap.add_subparsers(dest="what", required=True)
+    ex = sub.add_parser("exact", help="exact Euclidean-vs-M residual angles, no training (results/orthogonality.json)")
+    ex.add_argument("--quick", action="store_true")
+    tr = sub.add_parser("coupling", help="train one model per coupling and seed (resumable)")
+    tr.add_argument("--values", type=float, nargs="+", default=list(COUPLINGS))
+    tr.add_argument("--seeds", type=int, nargs="+", default=[0])
+    tr.add_argument("--epochs", type=int, default=2000)
+    tr.add_argument("--batch-size", type=int, default=128)
+    tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
+    tr.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
+    tr.add_argument("--workers", type=int, default=None)
+    args = ap.parse_args(argv)
+    path = results_dir() / "orthogonality.json"
+    summary = json.loads(path.read_text()) if path.is_file() else {}
+    if args.what == "exact":
+        summary["exact"] = exact_angles(quick=args.quick)
+        for c, st in summary["exact"]["euclidean_residual_deg_by_coupling"].items():
+            print(f"coupling {c}: Euclidean-orthogonal residual angle median {st['median']:.2f} deg "
+                  f"(quartiles {st['q25']:.2f} - {st['q75']:.2f})")
+    else:
+        if args.epochs < 1 or args.batch_size < 1:
+            ap.error("--epochs and --batch-size must be positive")
+        root = args.root or project_root() / "data" / "sweeps" / "coupling"
+        tasks = [SweepTask(f"c{c:g}_s{s}", coupling=c, seed=s,
+                           settings={"epochs": args.epochs, "batch_size": args.batch_size, "amsgrad": True})
+                 for c in args.values for s in args.seeds]
+        out = run_sweep(tasks, root, address=args.address, n_workers=args.workers)
+        summary["coupling_sweep"] = out
+        for name, err in out["failures"].items():
+            print(f"FAILED {name}: {err}")
+    path.write_text(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -34,6 +34,9 @@ book: notebooks ## execute the notebooks, then build the book (warnings are erro
 	$(BIN)/jupyter-book build book --config _config.yml --toc $(CURDIR)/book/_toc.yml --path-output book -W -n --keep-going
 	@echo "open book/_build/html/index.html"
 
+check-book: $(STAMP) ## open every built page in headless Chromium from 127.0.0.1: external requests, unrendered math, broken links, bare outputs
+	$(BIN)/python tools/check_book.py
+
 lab: $(STAMP) ## open the notebooks in JupyterLab with the package installed
 	$(BIN)/jupyter lab notebooks/
 
@@ -54,4 +57,4 @@ lint: $(STAMP) ## ruff
 clean: ## remove the built book and executed notebooks (keeps .venv and the data cache)
 	rm -rf book/_build book/executed
 
-.PHONY: help venv test notebooks book lab bench train sweep lint clean
+.PHONY: help venv test notebooks book check-book lab bench train sweep lint clean

@@ -21,7 +21,10 @@ html:
   home_page_in_navbar: true
 
 sphinx:
+  # MathJax 3 ships with the build (sphinx-mathjax-offline, a pip package): no page requests anything from outside
+  extra_extensions: ["sphinx-mathjax-offline"]
   config:
+    mathjax_path: mathjax/tex-chtml.js
     html_show_copyright: false
     # progress bars (tqdm) go to stderr: keep them out of the rendered pages
     nb_output_stderr: remove

@@ -40,3 +40,11 @@ def figures_dir() -> Path:
     path = Path(os.environ.get("ROLNN_FIGURES", project_root() / "book" / "figures"))
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def write_results(name: str, data: dict, quick: bool = False) -> None:
+    """Write a chapter's key numbers to ``results_dir(quick) / f"{name}.json"`` (numpy scalars as floats). Returns
+    None, so that a notebook cell ending with it shows nothing."""
+    import json
+
+    (results_dir(quick) / f"{name}.json").write_text(json.dumps(data, indent=2, default=float) + "\n")

@@ -1,0 +1,116 @@
+"""Open every page of the built book in headless Chromium, served from 127.0.0.1, and fail on what a reader would
+see as broken (run by ``make check-book`` and by .ci/run after the build):
+
+- a request to anything but the local server (Chromium's net log of the page load, after its scripts ran);
+- a page with math whose DOM has no rendered MathJax element (``mjx-container``);
+- an ``<img>`` or internal link to a file that the build does not have;
+- an output cell that is a bare return value (an int such as the byte count of ``Path.write_text``, ``True``), a
+  traceback or stderr.
+
+Prints one line per page and exits 1 if any page fails. Needs ``chromium`` (Debian package) on the PATH.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import html
+import http.server
+import json
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+
+ROOT = Path(__file__).resolve().parents[1]
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--disable-default-apps", "--disable-extensions", "--virtual-time-budget=15000"]
+BARE_OUTPUT = re.compile(r'<div class="output text_plain[^"]*"><div class="highlight"><pre><span></span>'
+                         r"\s*(-?\d+|True|False|None)\s*</pre>")
+TRACEBACK = re.compile(r"Traceback \(most recent call last\)|class=\"output (?:traceback|stderr)")
+
+
+def serve(directory: Path) -> tuple[http.server.ThreadingHTTPServer, int]:
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(directory))
+    handler.log_message = lambda *a, **k: None  # quiet
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server, server.server_address[1]
+
+
+def load(chromium: str, url: str, workdir: Path) -> tuple[str, list[str]]:
+    """The DOM after the page's scripts ran, and every URL that the page requested."""
+    netlog = workdir / "net.json"
+    profile = tempfile.mkdtemp(dir=workdir)
+    out = subprocess.run([chromium, *FLAGS, f"--user-data-dir={profile}", f"--log-net-log={netlog}", "--dump-dom",
+                          url], capture_output=True, text=True, timeout=120)
+    urls: list[str] = []
+    if netlog.is_file():
+        text = netlog.read_text(errors="replace")
+        urls = sorted(set(re.findall(r'"url"\s*:\s*"([^"]+)"', text)))
+        netlog.unlink()
+    shutil.rmtree(profile, ignore_errors=True)
+    return out.stdout, urls
+
+
+def check_page(page: Path, build: Path, dom: str, urls: list[str], port: int) -> list[str]:
+    problems = []
+    external = [u for u in urls if urlparse(u).scheme in ("http", "https", "ws", "wss")
+                and urlparse(u).hostname not in ("127.0.0.1", "localhost")]
+    if external:
+        problems.append(f"requests outside: {external[:3]}")
+    source = page.read_text(errors="replace")
+    if ('class="math' in source or "\\(" in source) and "mjx-container" not in dom:
+        problems.append("math not rendered (no mjx-container)")
+    refs = [("src", r) for r in re.findall(r'<(?:img|script)\b[^>]*?\ssrc="([^"]+)"', source)]
+    refs += [("href", r) for r in re.findall(r'<a\b[^>]*?\shref="([^"#][^"]*)"', source)]
+    for attr, ref in refs:
+        parsed = urlparse(html.unescape(ref))
+        if parsed.scheme or ref.startswith("//") or ref.startswith("mailto:"):
+            continue
+        target = (page.parent / unquote(parsed.path)).resolve()
+        if parsed.path and not target.exists():
+            problems.append(f"broken {attr}: {ref}")
+    bare = BARE_OUTPUT.findall(source)
+    if bare:
+        problems.append(f"bare output values {bare[:5]}")
+    if TRACEBACK.search(source):
+        problems.append("traceback or stderr in an output")
+    return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--build", type=Path, default=ROOT / "book" / "_build" / "html")
+    ap.add_argument("--chromium", default=shutil.which("chromium") or shutil.which("chromium-browser"))
+    args = ap.parse_args(argv)
+    if not args.chromium:
+        ap.error("chromium not found: apt-get install chromium (Debian) or pass --chromium PATH")
+    pages = sorted(p for p in args.build.glob("*.html") if p.name not in ("genindex.html", "search.html"))
+    pages += sorted((args.build / "executed").glob("*.html")) if (args.build / "executed").is_dir() else []
+    if not pages:
+        ap.error(f"no pages in {args.build}; build the book first (make book)")
+    server, port = serve(args.build)
+    failed = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for page in pages:
+            rel = page.relative_to(args.build).as_posix()
+            dom, urls = load(args.chromium, f"http://127.0.0.1:{port}/{rel}", Path(tmp))
+            problems = check_page(page, args.build, dom, urls, port)
+            n_math = dom.count("<mjx-container")
+            n_img = len(re.findall(r"<img ", dom))
+            status = "FAIL " + "; ".join(problems) if problems else "ok"
+            print(f"{rel}: {status} ({len(urls)} requests, {n_math} math, {n_img} images)")
+            failed += bool(problems)
+    server.shutdown()
+    print(json.dumps({"pages": len(pages), "failed": failed}))
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -19,13 +19,36 @@ PEND_COLORS = ("#1f77b4", "#2ca02c", "#d62728")
 KIND_COLORS = {"unforced": "#7f7f7f", "regulation": "#ff7f0e", "tracking": "#9467bd"}
 
 
+PAGE_WIDTH_IN = 7.0
+"""The width of the book's text column: a figure wider than this is shrunk on the page, and its text with it."""
+MIN_FONT_PT = 8.0
+FIGURE_DPI = 150
+
+
+def apply_page_style(fig: Figure) -> Figure:
+    """The book's one figure style, applied in place: at most :data:`PAGE_WIDTH_IN` wide (the height scaled with
+    it), every text at least :data:`MIN_FONT_PT` on the page, :data:`FIGURE_DPI` dpi, laid out again."""
+    w, h = fig.get_size_inches()
+    if w > PAGE_WIDTH_IN:
+        fig.set_size_inches(PAGE_WIDTH_IN, h * max(PAGE_WIDTH_IN / w, 0.75), forward=False)
+    for text in fig.findobj(lambda a: hasattr(a, "get_fontsize") and hasattr(a, "set_fontsize")):
+        if text.get_fontsize() < MIN_FONT_PT:
+            text.set_fontsize(MIN_FONT_PT)
+    fig.set_dpi(FIGURE_DPI)
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
+    return fig
+
+
 def save_figure(fig: Figure, name: str, directory: Path | None = None, formats: tuple[str, ...] = ("png",)) -> Path:
-    """Write ``fig`` as ``<directory>/<name>.<fmt>`` (default directory: :func:`rolnn.paths.figures_dir`)."""
+    """Write ``fig`` as ``<directory>/<name>.<fmt>`` (default directory: :func:`rolnn.paths.figures_dir`), in the
+    book's style (:func:`apply_page_style`, which also changes the figure the notebook then displays)."""
+    apply_page_style(fig)
     directory = Path(directory) if directory is not None else figures_dir()
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / name
     for fmt in formats:
-        fig.savefig(path.with_suffix(f".{fmt}"), dpi=150, bbox_inches="tight")
+        fig.savefig(path.with_suffix(f".{fmt}"), dpi=FIGURE_DPI, bbox_inches="tight")
     return path.with_suffix(f".{formats[0]}")
 
 

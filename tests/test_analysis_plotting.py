@@ -42,6 +42,12 @@ def test_plots_return_figures(pendulum, tmp_path):
     assert all(isinstance(f, Figure) for f in figs)
     path = plotting.save_figure(figs[0], "sketch", directory=tmp_path)
     assert path.is_file() and path.stat().st_size > 10_000
+    for i, fig in enumerate(figs):  # the book's style: page width, readable text, print resolution
+        plotting.save_figure(fig, f"fig{i}", directory=tmp_path)
+        assert fig.get_size_inches()[0] <= plotting.PAGE_WIDTH_IN + 1e-9
+        assert fig.dpi == plotting.FIGURE_DPI
+        sizes = [t.get_fontsize() for t in fig.findobj(lambda a: hasattr(a, "get_fontsize"))]
+        assert min(sizes) >= plotting.MIN_FONT_PT
 
 
 def test_projection_identities_hold_and_can_fail(pendulum, rng):

@@ -4,14 +4,16 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-FULL ?=
-NB_FLAGS := $(if $(FULL),--full,)
+QUICK ?=
+NB_FLAGS := $(if $(QUICK),,--full)
+CLAIM_FLAGS := $(if $(QUICK),--quick,)
 
 .DEFAULT_GOAL := help
 
 help: ## show this help
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
-	@echo "  FULL=1 with notebooks/book: paper-scale parameters instead of quick ones"
+	@echo "  notebooks/book run at paper scale from the committed models (~5 min, no training);"
+	@echo "  QUICK=1: small settings (CI, ~70 s), with a banner on every chapter"
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -26,11 +28,11 @@ venv: $(STAMP) ## create .venv and install rolnn with its extras (idempotent)
 test: $(STAMP) ## run the test suite (physics, data, notebooks)
 	$(BIN)/python -m pytest
 
-notebooks: $(STAMP) ## execute every notebook with papermill into book/executed (FULL=1: paper scale)
+notebooks: $(STAMP) ## execute every notebook with papermill into book/executed (paper scale; QUICK=1: quick)
 	$(BIN)/python tools/run_notebooks.py $(NB_FLAGS)
 
 book: notebooks ## execute the notebooks, then build the book (warnings are errors) into book/_build/html
-	$(BIN)/python tools/make_claims.py
+	$(BIN)/python tools/make_claims.py $(CLAIM_FLAGS)
 	$(BIN)/jupyter-book build book --config _config.yml --toc $(CURDIR)/book/_toc.yml --path-output book -W -n --keep-going
 	@echo "open book/_build/html/index.html"
 

@@ -1,8 +1,8 @@
 """Write book/claims.md (the status of every claim of the paper) and book/performance.md from results/*.json
 (never hand-typed).
 
-Paper-scale results (results/*.json, committed) are used where they exist; otherwise the quick ones
-(results/quick/*.json), and the page says so per line.
+A paper-scale build (``make book``) reads the committed results/*.json, a quick build (``make book QUICK=1``,
+``--quick``) the results/quick/*.json of its own chapters: a chapter and the claims page never disagree.
 """
 
 from __future__ import annotations
@@ -15,10 +15,15 @@ from statistics import median
 ROOT = Path(__file__).resolve().parents[1]
 
 
+QUICK = "--quick" in sys.argv[1:]
+"""A quick build's claims page reads the quick results its chapters show; a paper-scale build the committed ones."""
+
+
 def load(name: str) -> tuple[dict | None, str]:
     """A chapter's results and where they come from (scale and, for the pendulum, the variant of DESIGN section 3:
     the committed paper-scale pendulum results before December 2026 are of the `coupled` variant)."""
-    for folder, label in ((ROOT / "results", "paper scale"), (ROOT / "results" / "quick", "quick build")):
+    sources = ((ROOT / "results" / "quick", "quick build"),) if QUICK else ((ROOT / "results", "paper scale"),)
+    for folder, label in sources:
         path = folder / f"{name}.json"
         if path.is_file():
             data = json.loads(path.read_text())

@@ -18,12 +18,20 @@ import papermill as pm
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def hide_injected_parameters(path: Path) -> None:
+QUICK_BANNER = (":::{warning}\nQuick build: small settings (few trials, short runs, the small data sets). These are "
+                "not the paper-scale results; `make book` builds those from the committed models.\n:::")
+
+
+def hide_injected_parameters(path: Path, quick: bool = False) -> None:
+    """Tag papermill's injected cell ``remove-cell``; in a quick build, put a visible banner under the title."""
     nb = nbformat.read(path, as_version=4)
     for cell in nb.cells:
         tags = cell.get("metadata", {}).get("tags", [])
         if "injected-parameters" in tags and "remove-cell" not in tags:
             tags.append("remove-cell")
+    if quick and not any("quick-banner" in c.get("metadata", {}).get("tags", []) for c in nb.cells):
+        banner = nbformat.v4.new_markdown_cell(QUICK_BANNER, metadata={"tags": ["quick-banner"]})
+        nb.cells.insert(1, banner)
     nbformat.write(nb, path)
 
 
@@ -60,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         mine = {k: v for k, v in params.items() if k in declared[nb]}
         pm.execute_notebook(str(nb), str(out), parameters=mine, cwd=str(nb.parent), progress_bar=False,
                             kernel_name="python3")
-        hide_injected_parameters(out)
+        hide_injected_parameters(out, quick=not args.full)
         print(f"[papermill] {nb.name}: {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"[papermill] {len(notebooks)} notebooks in {time.perf_counter() - total:.1f} s")
     return 0

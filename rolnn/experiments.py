@@ -305,5 +305,15 @@ def consecutive_regulation(model: object, controllers: tuple[str, ...] = REGULAT
     return np.arange(a_d.shape[0]) * config.DT, a_d[:, :3], runs
 
 
+def fmt_value(x: float, n_diverged: int = 0, n_trials: int | None = None, unit: str = "") -> str:
+    """A median for a reader: 3 significant digits (and ``unit``), or, when it is infinite because most runs
+    diverged or never got there, "diverged (k of n)" / "not reached" instead of ``inf``."""
+    if np.isfinite(x):
+        return f"{x:.3g}{unit}"
+    if n_trials is not None and n_diverged * 2 >= n_trials:
+        return f"diverged ({n_diverged} of {n_trials})"
+    return "not reached" + (f" ({n_diverged} of {n_trials} diverged)" if n_diverged else "")
+
+
 def verdict(ok: bool) -> str:
     return "reproduced" if ok else "not reproduced"

@@ -303,3 +303,12 @@ def test_pendulum_variant_model_pairs_load():
     """The committed runs load through their variants' names (a smoke check of the migration of the manifest)."""
     assert load_pretrained("pendulum_coupled", "final").n == 15
     assert AugmentedPendulum(pendulum_params("coupled")).variant == "coupled"
+
+
+def test_diverged_medians_read_as_words():
+    from rolnn.experiments import fmt_value
+
+    assert fmt_value(0.123456) == "0.123"
+    assert fmt_value(float("inf"), 7, 10) == "diverged (7 of 10)"
+    assert fmt_value(float("inf"), 2, 10, " s") == "not reached (2 of 10 diverged)"
+    assert fmt_value(float("inf")) == "not reached"

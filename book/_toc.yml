@@ -21,5 +21,6 @@ parts:
       - file: performance
       - file: claims
       - file: reproducibility
+      - file: paper_map
       - file: figures
       - file: bibliography

@@ -253,7 +253,7 @@ def plot_angle_histograms(angles: dict[int, np.ndarray]) -> Figure:
     ax.set_xlabel(r"residual angle $90^\circ - \alpha$ [deg]")
     ax.set_ylabel("count")
     ax.set_title(r"Riemannian angle between image and kernel of $P = d\varphi\, d\rho$")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     return fig
 
@@ -306,12 +306,23 @@ def plot_error_bands(t: np.ndarray, errors: dict[str, np.ndarray], title: str, y
         ax.fill_between(t, q25, q75, color=color, alpha=0.25, lw=0)
     if log:
         ax.set_yscale("log")
+        _log_floor(ax, errors)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     return fig
+
+
+def _log_floor(ax, errors: dict[str, np.ndarray]) -> None:
+    """Start a log axis where the data start (their 1st percentile of positive values), not at the 1e-16 of an
+    error that begins at exactly 0."""
+    vals = np.concatenate([np.asarray(e)[np.isfinite(e) & (np.asarray(e) > 0)] for e in errors.values()] or [[1.0]])
+    if vals.size:
+        lo, hi = np.percentile(vals, 1), vals.max()
+        if lo > 0 and hi > lo:
+            ax.set_ylim(lo / 2, hi * 2)
 
 
 def plot_pendulum_dofs(t: np.ndarray, reference: np.ndarray, runs: dict[str, np.ndarray], title: str = "") -> Figure:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import re
 import sys
 import time
 from pathlib import Path
@@ -22,6 +23,35 @@ QUICK_BANNER = (":::{warning}\nQuick build: small settings (few trials, short ru
                 "not the paper-scale results; `make book` builds those from the committed models.\n:::")
 
 
+def _plain(markdown: str, limit: int = 220) -> str:
+    """A markdown cell as plain text, cut at a word boundary (for an image's alt text)."""
+    lines = markdown.strip().split("\n")
+    head = re.sub(r"^#+\s*", "", lines[0]) if lines and lines[0].startswith("#") else ""
+    body = "\n".join(lines[1:] if head else lines)
+    body = re.sub(r"\$[^$]*\$", "", body)
+    body = re.sub(r"[*`{}\[\]]|\(executed/[^)]*\)", "", body)
+    body = " ".join(body.split())
+    if len(body) > limit:
+        body = body[:limit].rsplit(" ", 1)[0] + " ..."
+    return f"{head}. {body}" if head and body else head or body
+
+
+def set_alt_texts(nb: nbformat.NotebookNode) -> None:
+    """Give every figure output an alt text (myst-nb's ``mystnb.image.alt``): the figure's name and the first
+    sentence of the text above it, instead of the image's file path."""
+    last_md = ""
+    for cell in nb.cells:
+        if cell.cell_type == "markdown":
+            last_md = _plain(cell.source)
+            continue
+        if not any("image/png" in o.get("data", {}) for o in cell.get("outputs", [])):
+            continue
+        m = re.search(r'save_figure\([^,]+,\s*[f]?"([^"]+)"', cell.source)
+        name = m.group(1).replace("_", " ") if m else "figure"
+        alt = f"{name}: {last_md}" if last_md else name
+        cell.metadata.setdefault("mystnb", {}).setdefault("image", {})["alt"] = alt
+
+
 def hide_injected_parameters(path: Path, quick: bool = False) -> None:
     """Tag papermill's injected cell ``remove-cell``; in a quick build, put a visible banner under the title."""
     nb = nbformat.read(path, as_version=4)
@@ -29,6 +59,7 @@ def hide_injected_parameters(path: Path, quick: bool = False) -> None:
         tags = cell.get("metadata", {}).get("tags", [])
         if "injected-parameters" in tags and "remove-cell" not in tags:
             tags.append("remove-cell")
+    set_alt_texts(nb)
     if quick and not any("quick-banner" in c.get("metadata", {}).get("tags", []) for c in nb.cells):
         banner = nbformat.v4.new_markdown_cell(QUICK_BANNER, metadata={"tags": ["quick-banner"]})
         nb.cells.insert(1, banner)

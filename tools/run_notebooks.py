@@ -28,6 +28,7 @@ def _plain(markdown: str, limit: int = 220) -> str:
     lines = markdown.strip().split("\n")
     head = re.sub(r"^#+\s*", "", lines[0]) if lines and lines[0].startswith("#") else ""
     body = "\n".join(lines[1:] if head else lines)
+    body = re.sub(r"\{ref\}`([^<`]*?)\s*<[^>]*>`", r"\1", body)
     body = re.sub(r"\$[^$]*\$", "", body)
     body = re.sub(r"[*`{}\[\]]|\(executed/[^)]*\)", "", body)
     body = " ".join(body.split())

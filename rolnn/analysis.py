@@ -129,11 +129,6 @@ def pullback_gains(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarr
     return np.swapaxes(dphi, -1, -2) @ np.asarray(k_full) @ dphi
 
 
-def pullback_gain_eigenvalues(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarray:
-    """Eigenvalues (N, d), ascending, of the pullbacks of :func:`pullback_gains`: their spread over the data."""
-    return np.linalg.eigvalsh(pullback_gains(model, q, k_full))
-
-
 def design_latent_gains(model: object, q: np.ndarray, kd_full: np.ndarray, kp_over_kd: float
                         ) -> tuple[np.ndarray, np.ndarray]:
     """App. gains: a constant diagonal latent Kd, the diagonal of the entry-wise median over the data of the

@@ -525,20 +525,21 @@ def plot_keypoints(frames: list[np.ndarray], labels: list[str]) -> Figure:
     return fig
 
 
-def plot_pullback_gain_spread(eigenvalues: np.ndarray, paper_kd: tuple[float, ...], designed_kd: np.ndarray) -> Figure:
-    """App. gains: the spread over the data of the eigenvalues (N, d) of the pullback d phi^T Kd d phi of a
-    constant full-order gain, with the designed constant latent Kd (medians) and the paper's latent Kd."""
+def plot_pullback_gain_spread(diagonal: np.ndarray, paper_kd: tuple[float, ...], designed_kd: np.ndarray) -> Figure:
+    """App. gains: the spread over the data of each latent axis's entry (N, d) of the pullback d phi^T Kd d phi of
+    a constant full-order gain (its diagonal), with the designed constant latent Kd (their medians) and the paper's
+    latent Kd."""
     fig = Figure(figsize=(6.5, 3.6))
     ax = fig.subplots()
-    d = eigenvalues.shape[1]
-    ax.boxplot([eigenvalues[:, i] for i in range(d)], whis=(5, 95), showfliers=False)
+    d = diagonal.shape[1]
+    ax.boxplot([diagonal[:, i] for i in range(d)], whis=(5, 95), showfliers=False)
     ax.plot(np.arange(1, d + 1), designed_kd, "o", color="#17becf", label="designed latent Kd (medians)")
-    ax.plot(np.arange(1, d + 1), sorted(paper_kd), "s", color="#d62728", label="paper's latent Kd (sorted)")
+    ax.plot(np.arange(1, d + 1), paper_kd, "s", color="#d62728", label="paper's latent Kd")
     ax.set_yscale("log")
-    ax.set_xlabel("eigenvalue index (ascending)")
-    ax.set_ylabel(r"eigenvalues of $d\varphi^T K_d\, d\varphi$")
+    ax.set_xlabel("latent axis")
+    ax.set_ylabel(r"$(d\varphi^T K_d\, d\varphi)_{ii}$")
     ax.set_title("pullback of the full-order Kd over the training data (App. gains)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     return fig
 

@@ -161,7 +161,7 @@ class _LinearDecoder:
 def test_designed_latent_gains_follow_the_axes(rng):
     """Known answer: with d phi = diag(2, 1, 3) stacked on zeros and K = 10 I, the pullback is diag(40, 10, 90), and
     each latent axis keeps its own gain (sorted eigenvalues would give z1 10 instead of 40)."""
-    from rolnn.analysis import design_latent_gains, pullback_gain_eigenvalues
+    from rolnn.analysis import design_latent_gains, pullback_gains
 
     a = np.zeros((5, 3))
     a[:3, :3] = np.diag([2.0, 1.0, 3.0])
@@ -170,6 +170,6 @@ def test_designed_latent_gains_follow_the_axes(rng):
     kp, kd = design_latent_gains(model, q, 10.0 * np.eye(5), 400 / 60)
     np.testing.assert_allclose(kd, [40.0, 10.0, 90.0])
     np.testing.assert_allclose(kp, 400 / 60 * kd)
-    np.testing.assert_allclose(pullback_gain_eigenvalues(model, q, 10.0 * np.eye(5))[0], [10.0, 40.0, 90.0])
+    np.testing.assert_allclose(pullback_gains(model, q, 10.0 * np.eye(5))[0], np.diag([40.0, 10.0, 90.0]))
     with pytest.raises(ValueError, match="non-positive diagonal"):
         design_latent_gains(model, q, -np.eye(5), 1.0)

@@ -35,12 +35,34 @@ BARE_OUTPUT = re.compile(r'<div class="output text_plain[^"]*"><div class="highl
 TRACEBACK = re.compile(r"Traceback \(most recent call last\)|class=\"output (?:traceback|stderr)")
 
 
+class _QuietHandler(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args: object) -> None:  # noqa: D102 - no access log on the console
+        pass
+
+
+class _QuietServer(http.server.ThreadingHTTPServer):
+    def handle_error(self, request: object, client_address: object) -> None:  # a browser that closed early
+        pass
+
+
 def serve(directory: Path) -> tuple[http.server.ThreadingHTTPServer, int]:
-    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(directory))
-    handler.log_message = lambda *a, **k: None  # quiet
-    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    handler = functools.partial(_QuietHandler, directory=str(directory))
+    server = _QuietServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     return server, server.server_address[1]
+
+
+def _page_requests(netlog: Path, origin: str) -> list[str]:
+    """Every URL that the page itself requested: net-log events whose initiator is the page's origin (Chromium's
+    own update, time and account checks have the initiator "not an origin" and are not the page's)."""
+    text = netlog.read_text(errors="replace")
+    try:
+        log = json.loads(text)
+    except ValueError:  # a log cut at exit: close it
+        log = json.loads(text.rstrip().rstrip(",") + "]}")
+    urls = {e["params"]["url"] for e in log.get("events", [])
+            if e.get("params", {}).get("initiator") == origin and "url" in e.get("params", {})}
+    return sorted(urls)
 
 
 def load(chromium: str, url: str, workdir: Path) -> tuple[str, list[str]]:
@@ -49,11 +71,9 @@ def load(chromium: str, url: str, workdir: Path) -> tuple[str, list[str]]:
     profile = tempfile.mkdtemp(dir=workdir)
     out = subprocess.run([chromium, *FLAGS, f"--user-data-dir={profile}", f"--log-net-log={netlog}", "--dump-dom",
                           url], capture_output=True, text=True, timeout=120)
-    urls: list[str] = []
-    if netlog.is_file():
-        text = netlog.read_text(errors="replace")
-        urls = sorted(set(re.findall(r'"url"\s*:\s*"([^"]+)"', text)))
-        netlog.unlink()
+    parsed = urlparse(url)
+    urls = _page_requests(netlog, f"{parsed.scheme}://{parsed.netloc}") if netlog.is_file() else []
+    netlog.unlink(missing_ok=True)
     shutil.rmtree(profile, ignore_errors=True)
     return out.stdout, urls
 

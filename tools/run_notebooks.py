@@ -58,7 +58,8 @@ def hide_injected_parameters(path: Path, quick: bool = False) -> None:
     nb = nbformat.read(path, as_version=4)
     for cell in nb.cells:
         tags = cell.get("metadata", {}).get("tags", [])
-        if "injected-parameters" in tags and "remove-cell" not in tags:
+        hide = "injected-parameters" in tags or (quick and "parameters" in tags)  # quick: its defaults do not apply
+        if hide and "remove-cell" not in tags:
             tags.append("remove-cell")
     set_alt_texts(nb)
     if quick and not any("quick-banner" in c.get("metadata", {}).get("tags", []) for c in nb.cells):

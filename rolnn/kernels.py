@@ -68,26 +68,9 @@ def _jacobi(a: np.ndarray, lam: np.ndarray, u: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def _dd1(x: float, y: float) -> float:
-    """exp[x, y] = (e^x - e^y) / (x - y) = exp((x + y) / 2) sinh(h) / h, h = (x - y) / 2."""
-    h = 0.5 * (x - y)
-    if abs(h) < 1e-3:
-        h2 = h * h
-        sh = 1.0 + h2 * (1.0 / 6.0 + h2 / 120.0)
-    else:
-        sh = math.sinh(h) / h
-    return math.exp(0.5 * (x + y)) * sh
-
-
-@njit(cache=True)
-def _dd2(x: float, y: float, z: float) -> float:
-    """exp[x, y, z]: the recursion over the widest pair when it is wider than 0.1, else the series about the mean."""
-    hi = max(x, max(y, z))
-    lo = min(x, min(y, z))
-    mid = x + y + z - hi - lo
-    gap = hi - lo
-    if gap > _SERIES_GAP:
-        return (_dd1(hi, mid) - _dd1(mid, lo)) / gap
+def _dd2_series(x: float, y: float, z: float) -> float:
+    """exp[x, y, z] for a narrow triple (spread <= 0.1, where the recursion over f1 would cancel): the series
+    exp(mu) sum_n h_n / (n + 2)! about the mean mu, h_n the complete homogeneous polynomials of the deviations."""
     mu = (x + y + z) / 3.0
     a = x - mu
     b = y - mu
@@ -137,7 +120,7 @@ def _second_divided_differences(lam: np.ndarray, f1: np.ndarray, t2: np.ndarray)
                 if gap > _SERIES_GAP:
                     val = (f1[a, b] - f1[b, c]) / gap
                 else:
-                    val = _dd2(lam[a], lam[b], lam[c])
+                    val = _dd2_series(lam[a], lam[b], lam[c])
                 t2[i, j, k] = val
                 t2[i, k, j] = val
                 t2[j, i, k] = val

@@ -170,6 +170,26 @@ def test_set(quick: bool = False) -> DataSettings:
     return QUICK_TEST_SET if quick else TEST_SET
 
 
+# ----------------------------------------------------------------------------- tracking references
+@dataclass(frozen=True)
+class CircleRanges:
+    """The paper's tracking circles (App. datasets-models-pendulum): centre x, z in the hinge frame [m], radius
+    [m], frequency [Hz]; and ours: the workspace margin, the null-space posture gain of the IK (1/s; 0 is the
+    paper's min-norm J^+ xd, which drifts, see rolnn.references.task_space_to_joints) and the number of draws
+    allowed before giving up (circles whose joint reference leaves the training data are redrawn)."""
+
+    centre_x: tuple[float, float] = (0.5, 1.0)
+    centre_z: tuple[float, float] = (-1.0, 1.0)
+    radius: tuple[float, float] = (0.25, 0.8)
+    frequency: tuple[float, float] = (0.5, 3.0)
+    reach_margin: float = 0.97
+    posture_gain: float = 5.0
+    max_draws: int = 200
+
+
+CIRCLES = CircleRanges()
+
+
 # ----------------------------------------------------------------------------- gains
 # Model-free PD baseline, regulation (App. datasets-models-pendulum).
 REG_PD_KP: tuple[float, ...] = (25.0, 15.0, 10.0) + (1.5,) * 12

@@ -159,47 +159,141 @@ def pendulum_and_model(variant: str = "paper", model: object | None = None) -> t
 def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = None,
                    controllers: tuple[str, ...] = REGULATION_CONTROLLERS, quick: bool = False,
                    model: object | None = None, gains: Gains = REGULATION_GAINS,
-                   progress: bool = True, variant: str = "paper") -> ExperimentResult:
+                   progress: bool = True, variant: str = "paper", system: AugmentedPendulum | None = None
+                   ) -> ExperimentResult:
     """Regulation to random set points (paper Fig. bd_pend:regulation_errors_median_over_time) on the pendulum
-    ``variant``, with the model trained on it unless ``model`` is given."""
+    ``variant``, with the model trained on it unless ``model`` is given; ``system`` (with ``model``) replaces the
+    named variant, e.g. a pendulum of the coupling sweep."""
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
     duration = duration if duration is not None else (1.5 if quick else 5.0)
     if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * config.DT):
         raise ValueError(f"duration must be a finite number of seconds >= {2 * config.DT}, got {duration}")
-    system, model = pendulum_and_model(variant, model)
+    if system is None:
+        system, model = pendulum_and_model(variant, model)
+    elif model is None:
+        raise ValueError("run_regulation(system=...) needs the model trained on that system")
     problems = regulation_problems(n_trials, seed, int(round(duration / config.DT)), system)
     settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "gains": gains.__dict__,
                 "variant": system.variant}
     return _run(problems, controllers, gains, model, system, duration, progress, settings)
 
 
-def sample_circle(rng: np.random.Generator, reach: float, margin: float = 0.97
+def designed_regulation_gains(model: object, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
+    """App. gains for regulation: latent Kd the diagonal of the median pullback of the paper's full-order
+    regulation Kd over ``n_samples`` evenly spaced training states q_train (..., n), Kp / Kd the ratio of the
+    paper's latent regulation gains; the full-order PD gains stay the paper's."""
+    from rolnn.analysis import design_latent_gains
+
+    q = np.asarray(q_train).reshape(-1, np.asarray(q_train).shape[-1])
+    sample = q[:: max(1, q.shape[0] // n_samples)]
+    ratio = config.REG_LATENT_KP[0] / config.REG_LATENT_KD[0]
+    kp, kd = design_latent_gains(model, sample, np.diag(config.REG_PD_KD), ratio)
+    return Gains(tuple(float(x) for x in kp), tuple(float(x) for x in kd), config.REG_PD_KP, config.REG_PD_KD)
+
+
+def regulation_consequence(model: object, system: AugmentedPendulum, q_train: np.ndarray, n_trials: int = 10,
+                           seed: int = 0, duration: float = 5.0) -> dict:
+    """What a projection means for control (DESIGN section 9): RO-LNN (designed gains) and PD regulation on
+    ``n_trials`` set points, their median final errors and ratio, and the lift floor of the holding force at the
+    set points (the part of g(q_d) outside the range of d rho^T; median over set points)."""
+    from rolnn.analysis import feedforward_error
+
+    gains = designed_regulation_gains(model, q_train)
+    res = run_regulation(n_trials, seed, duration, controllers=("rolnn", "pd"), model=model, gains=gains,
+                         progress=False, system=system)
+    stats = {name: error_statistics(e, res.t) for name, e in res.errors.items()}
+    floor = [feedforward_error(model, system, ref, np.array([0.0]))["floor_median_relative"]
+             for ref in res.references]
+    final = {name: st["final"]["median"] for name, st in stats.items()}
+    return {"final_error_median": final, "ratio_to_pd": final["rolnn"] / final["pd"],
+            "n_diverged": {name: st["n_diverged"] for name, st in stats.items()},
+            "lift_floor_median": float(np.median(floor)),
+            "designed_gains": {"Kp": gains.latent_kp, "Kd": gains.latent_kd},
+            "n_trials": n_trials, "seed": seed, "duration": duration}
+
+
+def sample_circle(rng: np.random.Generator, reach: float, ranges: config.CircleRanges = config.CIRCLES
                   ) -> tuple[np.ndarray, float, float]:
-    """Circle centre x in [0.5, 1] m, z in [-1, 1] m, radius in [0.25, 0.8] m, 0.5-3 Hz, resampled until it
-    lies inside the workspace (|centre| + r <= margin * reach; the paper's ranges reach beyond our arm)."""
+    """A circle in the paper's ranges (``config.CIRCLES``: centre x in [0.5, 1] m, z in [-1, 1] m, radius
+    [0.25, 0.8] m, 0.5-3 Hz), redrawn until it lies inside the workspace (|centre| + r <= margin * reach and
+    |centre| - r >= 0.2 m; the paper's ranges reach beyond our arm). Returns centre (2,), radius, frequency."""
     for _ in range(10_000):
-        centre = np.array([rng.uniform(0.5, 1.0), rng.uniform(-1.0, 1.0)])
-        radius = rng.uniform(0.25, 0.8)
-        freq = rng.uniform(0.5, 3.0)
-        if np.linalg.norm(centre) + radius <= margin * reach and np.linalg.norm(centre) - radius >= 0.2:
+        centre = np.array([rng.uniform(*ranges.centre_x), rng.uniform(*ranges.centre_z)])
+        radius = rng.uniform(*ranges.radius)
+        freq = rng.uniform(*ranges.frequency)
+        if np.linalg.norm(centre) + radius <= ranges.reach_margin * reach and np.linalg.norm(centre) - radius >= 0.2:
             return centre, radius, freq
     raise RuntimeError("could not sample a reachable circle")
 
 
-def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum
+@dataclass(frozen=True)
+class JointBox:
+    """Per-joint range of the pendulum's positions [rad] and speeds [rad/s] (augmented coordinates) in a data
+    set: where a learned model has seen the pendulum. Arrays (3,)."""
+
+    q_lo: np.ndarray
+    q_hi: np.ndarray
+    qd_lo: np.ndarray
+    qd_hi: np.ndarray
+
+    @classmethod
+    def of(cls, q_pend: np.ndarray, qd_pend: np.ndarray) -> JointBox:
+        """The box of samples q_pend, qd_pend (..., 3)."""
+        q, qd = np.asarray(q_pend).reshape(-1, 3), np.asarray(qd_pend).reshape(-1, 3)
+        return cls(q.min(0), q.max(0), qd.min(0), qd.max(0))
+
+    def inside(self, q_pend: np.ndarray, qd_pend: np.ndarray) -> np.ndarray:
+        """Per sample, whether every joint position and speed lies in the box: (T, 3) x 2 -> (T,) bool."""
+        return np.all((q_pend >= self.q_lo) & (q_pend <= self.q_hi) & (qd_pend >= self.qd_lo) & (qd_pend <= self.qd_hi),
+                      axis=-1)
+
+
+def training_joint_box(variant: str = "paper") -> JointBox:
+    """The JointBox of the paper-scale training set of the pendulum ``variant`` (the data of its committed
+    model; generated once and cached, about 17 s)."""
+    from rolnn.data import generate_dataset
+
+    ds = generate_dataset(config.train_set(False), config.pendulum_params(variant), progress=False)
+    return JointBox.of(ds.q_aug[..., :3], ds.qd_aug[..., :3])
+
+
+def draw_tracking_circle(rng: np.random.Generator, system: AugmentedPendulum, t: np.ndarray, box: JointBox,
+                         ranges: config.CircleRanges = config.CIRCLES) -> dict:
+    """A tracking circle of the paper's ranges whose joint-space reference stays inside the training data:
+    circles (sample_circle) are mapped to joint space (IK from the posture nearest the hanging one, with the
+    null-space posture term of ``ranges``) and redrawn while any reference state leaves ``box``.
+    Returns centre, radius, frequency, the task path x (T, 2), the joint reference p, pd, pdd (T, 3) each and
+    ``rejected``, the number of circles redrawn before this one."""
+    from rolnn.references import ik_posture
+
+    reach = float(np.sum(system.link_lengths))
+    for rejected in range(ranges.max_draws):
+        centre, radius, freq = sample_circle(rng, reach, ranges)
+        x, xd, xdd = circle(t, centre, radius, freq)
+        p, pd, pdd = task_space_to_joints(system, x, xd, xdd, q_init=ik_posture(system, x[0]),
+                                          posture_gain=ranges.posture_gain)
+        if bool(np.all(np.isfinite(p)) and box.inside(p, pd).all()):
+            return {"centre": centre.tolist(), "radius": radius, "frequency": freq, "task_path": x,
+                    "joints": (p, pd, pdd), "rejected": rejected}
+    raise RuntimeError(f"no circle of {ranges} stayed inside the training data in {ranges.max_draws} draws: widen "
+                       "the data (rolnn.config.TRAIN_SET) or raise CircleRanges.max_draws")
+
+
+def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum, box: JointBox | None = None,
+                      ranges: config.CircleRanges = config.CIRCLES
                       ) -> tuple[list[tuple[np.ndarray, np.ndarray, TabulatedReference]], list[dict]]:
-    """Task-space circles for the pendulum tip (IK to joint space) and random sines on the mesh, in
-    augmented coordinates, mapped to observed ones; each run starts on its reference."""
+    """Task-space circles for the pendulum tip (draw_tracking_circle: inside ``box``, by default the training
+    data of the system's variant) and random sines on the mesh, in augmented coordinates, mapped to observed
+    ones; each run starts on its reference. The circle records keep their ``rejected`` counts."""
     rng = np.random.default_rng(seed)
     r = config.SamplingRanges()
     t = np.arange(n_steps) * config.DT
-    reach = float(np.sum(system.link_lengths))
+    box = box if box is not None else training_joint_box(system.variant)
     out, circles = [], []
     for _ in range(n_trials):
-        centre, radius, freq = sample_circle(rng, reach)
-        x, xd, xdd = circle(t, centre, radius, freq)
-        p, pd, pdd = task_space_to_joints(system, x, xd, xdd, q_init=np.array([1.0, 0.3, 0.3]))
+        c = draw_tracking_circle(rng, system, t, box, ranges)
+        p, pd, pdd = c.pop("joints")
         amp = rng.uniform(*r.sine_amp_ms, 12)
         f = rng.uniform(*r.sine_freq_ms, 12)
         q0_ms = rng.uniform(-r.q_ms0, r.q_ms0, 12)
@@ -209,8 +303,15 @@ def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedP
         q, qd, qdd = observed_from_aug(system, a, ad, add)
         ref = TabulatedReference(config.DT, q, qd, qdd)
         out.append((q[0].copy(), qd[0].copy(), ref))
-        circles.append({"centre": centre.tolist(), "radius": radius, "frequency": freq, "task_path": x})
+        circles.append(c)
     return out, circles
+
+
+def reference_sampling_summary(circles: list[dict]) -> dict[str, float | int]:
+    """How many circles were drawn to get the accepted ones: accepted, rejected, rejection rate."""
+    rejected = int(sum(c["rejected"] for c in circles))
+    return {"accepted": len(circles), "rejected": rejected,
+            "rejection_rate": rejected / (rejected + len(circles)) if circles else float("nan")}
 
 
 def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = None,
@@ -232,9 +333,10 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
     if projected:
         problems = [(q0, qd0, project_reference(model, ref)) for q0, qd0, ref in problems]
     settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "projected": projected,
-                "gains": gains.__dict__, "variant": system.variant}
+                "gains": gains.__dict__, "variant": system.variant, "circles": config.CIRCLES.__dict__}
     res = _run(problems, controllers, gains, model, system, duration, progress, settings)
     res.extra["circles"] = circles
+    res.extra["reference_sampling"] = reference_sampling_summary(circles)
     return res
 
 

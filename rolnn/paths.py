@@ -42,9 +42,32 @@ def figures_dir() -> Path:
     return path
 
 
+def variant_results_dir(quick: bool = False, variant: str = "paper") -> Path:
+    """Where the results of a pendulum ``variant`` live: ``results_dir(quick)`` for ``paper`` (and systems without
+    variants), its subfolder ``<variant>/`` for the others (e.g. ``results/coupled/``, the stress test)."""
+    if not (isinstance(variant, str) and variant.isidentifier()):
+        raise ValueError(f"variant must be a plain name such as 'paper' or 'coupled', got {variant!r}")
+    path = results_dir(quick) if variant == "paper" else results_dir(quick) / variant
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 def write_results(name: str, data: dict, quick: bool = False) -> None:
-    """Write a chapter's key numbers to ``results_dir(quick) / f"{name}.json"`` (numpy scalars as floats). Returns
-    None, so that a notebook cell ending with it shows nothing."""
+    """Write a chapter's key numbers to ``f"{name}.json"`` in ``variant_results_dir(quick, data["variant"])``
+    (numpy scalars as floats; no ``variant`` key: the paper variant's folder). Returns None, so that a notebook
+    cell ending with it shows nothing."""
     import json
 
-    (results_dir(quick) / f"{name}.json").write_text(json.dumps(data, indent=2, default=float) + "\n")
+    path = variant_results_dir(quick, data.get("variant", "paper")) / f"{name}.json"
+    path.write_text(json.dumps(data, indent=2, default=float) + "\n")
+
+
+def read_results(name: str, quick: bool = False, variant: str = "paper") -> dict:
+    """The key numbers written by ``write_results`` for a chapter and variant; a clear error if they are missing."""
+    import json
+
+    path = variant_results_dir(quick, variant) / f"{name}.json"
+    if not path.is_file():
+        hint = "make coupled" if variant == "coupled" else "make book"
+        raise FileNotFoundError(f"{path} is missing: run the chapter for variant {variant!r} first ({hint})")
+    return json.loads(path.read_text())

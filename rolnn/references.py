@@ -6,6 +6,7 @@ mapped to observed coordinates by :class:`ObservedReference` with h, dh and d2h.
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
@@ -128,12 +129,46 @@ def dls_ik(system: object, x_target: np.ndarray, q_init: np.ndarray, damping: fl
     return q
 
 
+def wrap_angle(q: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi), same shape."""
+    return (np.asarray(q, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def ik_posture(system: object, x_target: np.ndarray, n_starts: int = 64, seed: int = 0, tol: float = 1e-9
+               ) -> np.ndarray:
+    """The IK solution of the pendulum tip closest to the hanging posture q = 0: damped least squares from
+    ``n_starts`` start postures (q = 0 and uniform ones in [-pi, pi)^3), each solution wrapped to [-pi, pi), the
+    one of least |q| among those that reach ``x_target`` to ``tol``. A single solve from an arbitrary start can
+    land several turns away (measured: joint angles of 18 rad for a circle 1.4 m below the pivot), which the
+    observation map does not identify with the wrapped posture. (2,) -> (3,)."""
+    rng = np.random.default_rng(seed)
+    starts = np.vstack([np.zeros(3), rng.uniform(-np.pi, np.pi, (n_starts - 1, 3))])
+    best, best_norm = None, np.inf
+    for q0 in starts:
+        q = wrap_angle(dls_ik(system, x_target, q0, damping=1e-2, tol=tol, max_iter=500))
+        q = dls_ik(system, x_target, q, tol=tol)  # polish after wrapping (the tip does not change with 2 pi turns)
+        if np.linalg.norm(x_target - system.end_effector(q)) < 1e3 * tol and np.linalg.norm(q) < best_norm:
+            best, best_norm = q, float(np.linalg.norm(q))
+    if best is None:
+        raise ValueError(f"no IK solution reaches the tip target {np.asarray(x_target).tolist()}: is it in reach?")
+    return best
+
+
 def task_space_to_joints(system: object, x: np.ndarray, xd: np.ndarray, xdd: np.ndarray, q_init: np.ndarray,
-                         dt_grid: float | None = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                         dt_grid: float | None = 1e-3, posture_gain: float = 0.0
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Joint-space pendulum reference from a task-space one (App. datasets-models-pendulum): positions by
     damped least-squares IK warm-started along the path, qd = J^+ xd, and qdd = d/dt (J^+ xd), which is the
     paper's J^+ (xdd - Jdot qd) plus a null-space term: for our redundant 3-link arm the paper's formula alone
-    is not the derivative of qd (measured: 5 % of the peak acceleration). (T, 3) each."""
+    is not the derivative of qd (measured: 5 % of the peak acceleration). (T, 3) each.
+
+    ``posture_gain`` k0 > 0 adds the gradient-projection term of redundancy resolution,
+    qd = J^+ xd - k0 (I - J^+ J) q, which pulls the arm's self-motion towards the hanging posture q = 0: the
+    min-norm motion alone (k0 = 0, the paper's formula) is not cyclic on a closed tip path and drifts (measured:
+    a 0.8 Hz circle's joints move by 2-3 rad in 5 s), out of the range the training data cover. qdd is then
+    J^+ xdd + (d/dt J^+) xd - k0 (N qd + (dN/dt) q), N = I - J^+ J, still exactly d/dt qd."""
+    if not (isinstance(posture_gain, int | float) and math.isfinite(posture_gain) and posture_gain >= 0):
+        raise ValueError(f"posture_gain must be a finite number >= 0 (1/s), got {posture_gain!r}")
     n_steps = x.shape[0]
     q = np.empty((n_steps, 3))
     qd = np.empty((n_steps, 3))
@@ -147,13 +182,15 @@ def task_space_to_joints(system: object, x: np.ndarray, xd: np.ndarray, xdd: np.
         j = system.end_effector_jacobian(qk)
         gram_inv = np.linalg.inv(j @ j.T)
         jp = j.T @ gram_inv
+        null = np.eye(3) - jp @ j
         q[k] = qk
-        qd[k] = jp @ xd[k]
+        qd[k] = jp @ xd[k] - posture_gain * (null @ qk)
         jd = system.end_effector_jacobian_dot(qk, qd[k])
         # d/dt J^+ = Jd^T G^-1 - J^+ (Jd J^T + J Jd^T) G^-1 with G = J J^T; then qdd = J^+ xdd + (d/dt J^+) xd
         # equals the paper's J^+ (xdd - Jd qd) plus the null-space term that makes qdd = d/dt qd exactly
         jp_dot = jd.T @ gram_inv - jp @ (jd @ j.T + j @ jd.T) @ gram_inv
-        qdd[k] = jp @ xdd[k] + jp_dot @ xd[k]
+        null_dot = -(jp_dot @ j + jp @ jd)
+        qdd[k] = jp @ xdd[k] + jp_dot @ xd[k] - posture_gain * (null @ qd[k] + null_dot @ qk)
     return q, qd, qdd
 
 

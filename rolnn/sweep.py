@@ -46,6 +46,7 @@ class SweepTask:
     model: dict = field(default_factory=dict)
     quick_data: bool = False
     n_angle_samples: int = 1000
+    n_control_trials: int = 10
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or self.name.startswith("."):
@@ -95,6 +96,8 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
                        system={"name": "pendulum", "variant": params.variant, "params": params.to_dict()})
     if log[-1]["epoch"] < s.epochs:
         raise RuntimeError(f"task {task.name} stopped at epoch {log[-1]['epoch']} of {s.epochs}")
+    from rolnn.experiments import regulation_consequence
+
     model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
     test = generate_dataset(test_set(task.quick_data), params, progress=False, workers=1)
     q, qd = test.q.reshape(-1, system.n), test.qd.reshape(-1, system.n)
@@ -102,10 +105,20 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
                                                    replace=False)
     learned = np.pi / 2 - riemannian_angles(model64, system, q[pick], qd[pick])
     exact = ideal_projection_residual_angles(system, q[pick], qd[pick])
+    by_epoch = {}  # the residual angle of every snapshot: whether the angle has plateaued at the end of the run
+    for snap in sorted(out.glob("epoch_*.pt")):
+        m = ROLNN.load(snap, manifest=out / "MANIFEST.json", dtype=torch.float64)
+        by_epoch[str(int(snap.stem.split("_")[1]))] = _stats_deg(
+            np.pi / 2 - riemannian_angles(m, system, q[pick], qd[pick]))
+    losses = [float(e["total"]) for e in log]
     result = {"task": asdict(task), "task_key": task.key(), "epochs": int(log[-1]["epoch"]),
-              "final_loss": float(log[-1]["total"]), "learned_residual_deg": _stats_deg(learned),
+              "final_loss": losses[-1], "learned_residual_deg": _stats_deg(learned),
+              "learned_residual_deg_by_epoch": by_epoch, "loss_by_epoch": losses,
               "euclidean_residual_deg": _stats_deg(exact), "seconds": time.perf_counter() - t0,
               "training_seconds": float(sum(e["seconds"] for e in log))}
+    if task.n_control_trials > 0:
+        result["regulation"] = regulation_consequence(model64, system, ds.q, n_trials=task.n_control_trials,
+                                                      seed=task.seed, duration=1.0 if task.quick_data else 5.0)
     tmp = result_path.with_name("result.json.tmp")
     tmp.write_text(json.dumps(result, indent=2))
     os.replace(tmp, result_path)
@@ -177,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--seeds", type=int, nargs="+", default=[0])
     tr.add_argument("--epochs", type=int, default=2000)
     tr.add_argument("--batch-size", type=int, default=128)
+    tr.add_argument("--snapshot-every", type=int, default=50, help="epochs between snapshots (the angle curve)")
     tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
     tr.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
     tr.add_argument("--workers", type=int, default=None)
@@ -189,11 +203,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"coupling {c}: Euclidean-orthogonal residual angle median {st['median']:.2f} deg "
                   f"(quartiles {st['q25']:.2f} - {st['q75']:.2f})")
     else:
-        if args.epochs < 1 or args.batch_size < 1:
-            ap.error("--epochs and --batch-size must be positive")
+        if args.epochs < 1 or args.batch_size < 1 or args.snapshot_every < 1:
+            ap.error("--epochs, --batch-size and --snapshot-every must be positive")
         root = args.root or project_root() / "data" / "sweeps" / "coupling"
         tasks = [SweepTask(f"c{c:g}_s{s}", coupling=c, seed=s,
-                           settings={"epochs": args.epochs, "batch_size": args.batch_size, "amsgrad": True})
+                           settings={"epochs": args.epochs, "batch_size": args.batch_size, "amsgrad": True,
+                                     "snapshots": tuple(range(0, args.epochs + 1, args.snapshot_every))})
                  for c in args.values for s in args.seeds]
         out = run_sweep(tasks, root, address=args.address, n_workers=args.workers)
         summary["coupling_sweep"] = out

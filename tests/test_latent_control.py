@@ -13,6 +13,7 @@ from rolnn.references import (
     TabulatedReference,
     circle,
     dls_ik,
+    ik_posture,
     observed_from_aug,
     sine_block,
     task_space_to_joints,
@@ -129,6 +130,67 @@ def test_ik_reaches_the_circle(pendulum):
     np.testing.assert_allclose(jd, (jac[101] - jac[99]) / 2e-3, atol=1e-3)
     q_far = dls_ik(pendulum, np.array([10.0, 0.0]), np.zeros(3))  # unreachable: best effort, no blow-up
     assert np.all(np.isfinite(q_far))
+
+
+def test_ik_posture_is_wrapped_and_nearest_the_hanging_posture(pendulum):
+    target = np.array([0.6, -0.4])
+    q = ik_posture(pendulum, target)
+    np.testing.assert_allclose(pendulum.end_effector(q), target, atol=1e-8)
+    assert np.all(np.abs(q) <= np.pi)
+    # no other solution found from many starts has a smaller norm (the tip is invariant to 2 pi turns)
+    rng = np.random.default_rng(3)
+    for q0 in rng.uniform(-np.pi, np.pi, (40, 3)):
+        other = dls_ik(pendulum, target, q0, damping=1e-2, max_iter=500)
+        other = (other + np.pi) % (2 * np.pi) - np.pi
+        if np.linalg.norm(pendulum.end_effector(other) - target) < 1e-8:
+            assert np.linalg.norm(q) <= np.linalg.norm(other) + 1e-6
+    with pytest.raises(ValueError, match="in reach"):
+        ik_posture(pendulum, np.array([5.0, 0.0]), n_starts=4)
+
+
+def test_posture_term_keeps_the_ik_consistent_and_cyclic(pendulum):
+    """The min-norm IK (the paper's J^+ xd) drifts on a closed path; the null-space posture term does not,
+    and the reference stays exactly consistent (qd = dq/dt, qdd = dqd/dt, J qd = xd)."""
+    f = 0.8
+    t = np.arange(int(4 / f / 1e-3)) * 1e-3  # 4 periods
+    x, xd, xdd = circle(t, np.array([0.58, -0.46]), 0.53, f)
+    q0 = ik_posture(pendulum, x[0])
+    period = int(round(1 / f / 1e-3))
+    drift = {}
+    for k0 in (0.0, 5.0):
+        q, qd, qdd = task_space_to_joints(pendulum, x, xd, xdd, q_init=q0, posture_gain=k0)
+        assert np.abs(pendulum.end_effector(q) - x).max() < 1e-6
+        jac = pendulum.end_effector_jacobian(q)
+        np.testing.assert_allclose((jac @ qd[..., None])[..., 0], xd, atol=1e-9)
+        # this circle passes near a stretched arm (|qdd| up to 60 rad/s^2): central differences agree to
+        # 2-4e-5 (qd) and 1e-4 (qdd) of the peak, the same with and without the posture term
+        np.testing.assert_allclose((q[2:] - q[:-2]) / 2e-3, qd[1:-1], atol=1e-4 * np.abs(qd).max())
+        np.testing.assert_allclose((qd[2:] - qd[:-2]) / 2e-3, qdd[1:-1], atol=3e-4 * np.abs(qdd).max())
+        drift[k0] = float(np.abs(q[-1] - q[-1 - period]).max())  # joint change over the last full period
+    assert drift[0.0] > 0.1  # measured 0.2-0.9 rad per period
+    assert drift[5.0] < 1e-3
+    with pytest.raises(ValueError, match="posture_gain"):
+        task_space_to_joints(pendulum, x[:3], xd[:3], xdd[:3], q_init=q0, posture_gain=-1.0)
+
+
+def test_tracking_circles_are_redrawn_until_inside_the_data(pendulum):
+    from rolnn import config
+    from rolnn.experiments import JointBox, reference_sampling_summary, tracking_problems
+
+    box = JointBox(np.full(3, -2.5), np.full(3, 2.5), np.full(3, -4.0), np.full(3, 4.0))
+    problems, circles = tracking_problems(4, 0, 400, pendulum, box=box)
+    for (_, _, ref), c in zip(problems, circles, strict=True):
+        a, ad = pendulum.h_inv(ref.q), None
+        ad = np.linalg.solve(pendulum.dh(a), ref.qd[..., None])[..., 0]
+        assert box.inside(a[:, :3], ad[:, :3]).all()
+        assert c["rejected"] >= 0 and "joints" not in c
+    summary = reference_sampling_summary(circles)
+    assert summary["accepted"] == 4 and summary["rejected"] == sum(c["rejected"] for c in circles)
+    assert summary["rejected"] > 0  # 4 rad/s rules out the fast circles (tip speed up to 15 m/s)
+    tight = JointBox(np.full(3, -0.01), np.full(3, 0.01), np.full(3, -0.01), np.full(3, 0.01))
+    ranges = config.CircleRanges(max_draws=3)
+    with pytest.raises(RuntimeError, match="max_draws"):
+        tracking_problems(1, 0, 50, pendulum, box=tight, ranges=ranges)
 
 
 def test_latent_controller_input_checks(model):

@@ -23,8 +23,10 @@ TOY = {"n_windows": 16, "horizon": 3, "epochs": 2, "batch_size": 8, "checkpoint_
 @pytest.mark.slow
 def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
     model = {"dims": (15, 6, 3), "hidden": (8,)}
-    tasks = [SweepTask("a", coupling=0.0, settings=TOY, model=model, quick_data=True, n_angle_samples=50),
-             SweepTask("b", coupling=0.4, seed=1, settings=TOY, model=model, quick_data=True, n_angle_samples=50)]
+    tasks = [SweepTask("a", coupling=0.0, settings={**TOY, "snapshots": (0, 2)}, model=model, quick_data=True,
+                       n_angle_samples=50, n_control_trials=1),
+             SweepTask("b", coupling=0.4, seed=1, settings=TOY, model=model, quick_data=True, n_angle_samples=50,
+                       n_control_trials=0)]
     bad = SweepTask("bad", settings={**TOY, "horizon": 100_000}, model=model, quick_data=True)
     out = run_sweep([*tasks, bad], tmp_path, n_workers=2)
     assert set(out["results"]) == {"a", "b"} and set(out["failures"]) == {"bad"}
@@ -33,6 +35,14 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
         r = out["results"][name]
         assert r["epochs"] == 2 and not r["skipped"] and np.isfinite(r["final_loss"])
         assert 0.0 <= r["learned_residual_deg"]["median"] <= 90.0
+    a = out["results"]["a"]
+    assert set(a["learned_residual_deg_by_epoch"]) == {"0", "2"} and len(a["loss_by_epoch"]) == 3
+    assert a["learned_residual_deg_by_epoch"]["2"] == a["learned_residual_deg"]  # the last snapshot is the model
+    reg = a["regulation"]
+    assert set(reg["final_error_median"]) == {"rolnn", "pd"} and reg["n_trials"] == 1
+    assert reg["ratio_to_pd"] == pytest.approx(reg["final_error_median"]["rolnn"] / reg["final_error_median"]["pd"])
+    assert 0.0 <= reg["lift_floor_median"] <= 1.0
+    assert "regulation" not in out["results"]["b"]
     assert out["results"]["a"]["euclidean_residual_deg"]["median"] < 1e-9
     assert out["results"]["b"]["euclidean_residual_deg"]["median"] > 1.0
     # resume: a finished task is skipped, a task without its result is recomputed (from its checkpoints)

@@ -48,6 +48,10 @@ bench: $(STAMP) ## benchmarks: data, simulation, training and derivative speed (
 	$(BIN)/python benchmarks/bench_rolnn.py
 	$(BIN)/python benchmarks/bench_control.py
 
+coupled: $(STAMP) ## the coupled stress test at paper scale: chapters 02-04 on variant coupled into results/coupled/ (the book quotes them)
+	ROLNN_FIGURES=$(CURDIR)/build/coupled/figures $(BIN)/python tools/run_notebooks.py --full --out build/coupled -p "variant='coupled'" \
+		notebooks/02_learning.ipynb notebooks/03_regulation.ipynb notebooks/04_tracking.ipynb
+
 train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/ (resumes; MINUTES=n stops after n min; SYSTEM=puppet)
 	$(BIN)/python -m rolnn.training --system $(or $(SYSTEM),pendulum) $(if $(MINUTES),--max-minutes $(MINUTES),)
 
@@ -60,4 +64,4 @@ lint: $(STAMP) ## ruff
 clean: ## remove the built book and executed notebooks (keeps .venv and the data cache)
 	rm -rf book/_build book/executed
 
-.PHONY: help venv test notebooks book check-book lab bench train sweep lint clean
+.PHONY: help venv test notebooks book check-book lab bench train coupled sweep lint clean

@@ -10,6 +10,7 @@ parts:
     chapters:
       - file: executed/01_augmented_pendulum
       - file: executed/02_learning
+      - file: executed/02b_orthogonality
       - file: executed/03_regulation
       - file: executed/04_tracking
       - file: executed/05_iss

@@ -419,3 +419,17 @@ def fmt_value(x: float, n_diverged: int = 0, n_trials: int | None = None, unit: 
 
 def verdict(ok: bool) -> str:
     return "reproduced" if ok else "not reproduced"
+
+
+def stress_test_claims(chapter: str) -> str:
+    """A markdown table of a chapter's claims measured on the ``coupled`` stress-test variant, from its committed
+    paper-scale results (``results/coupled/<chapter>.json``, written by ``make coupled``)."""
+    from rolnn.paths import read_results
+
+    r = read_results(chapter, variant="coupled")
+    if r.get("variant") != "coupled" or r.get("quick"):
+        raise ValueError(f"results/coupled/{chapter}.json is not a paper-scale run of the coupled variant: "
+                         "rerun `make coupled`")
+    rows = "\n".join(f"| {c['claim']} | {verdict(c['reproduced'])} | {c['numbers']} |" for c in r["claims"])
+    return (f"Coupled variant, model `{r['model']}.pt` (epoch {r['model_epoch']}), {r['n_trials']} trials "
+            f"(`results/coupled/{chapter}.json`):\n\n| claim | status | numbers |\n|---|---|---|\n{rows}")

@@ -62,12 +62,19 @@ def write_results(name: str, data: dict, quick: bool = False) -> None:
     path.write_text(json.dumps(data, indent=2, default=float) + "\n")
 
 
-def read_results(name: str, quick: bool = False, variant: str = "paper") -> dict:
-    """The key numbers written by ``write_results`` for a chapter and variant; a clear error if they are missing."""
+def read_results(name: str, variant: str = "paper") -> dict:
+    """The committed paper-scale key numbers of a chapter (``<root>/results/[<variant>/]<name>.json``, whatever
+    ``$ROLNN_RESULTS`` says: they are artefacts of the repository, like the checkpoints), for the chapters that
+    quote another's results (the stress tests, the orthogonality chapter); a clear error if they are missing."""
     import json
 
-    path = variant_results_dir(quick, variant) / f"{name}.json"
+    if not (isinstance(variant, str) and variant.isidentifier()):
+        raise ValueError(f"variant must be a plain name such as 'paper' or 'coupled', got {variant!r}")
+    folder = project_root() / "results"
+    path = (folder if variant == "paper" else folder / variant) / f"{name}.json"
     if not path.is_file():
-        hint = "make coupled" if variant == "coupled" else "make book"
-        raise FileNotFoundError(f"{path} is missing: run the chapter for variant {variant!r} first ({hint})")
+        hint = {"coupled": "make coupled", "paper": "make book"}.get(variant, "the chapter")
+        if name == "orthogonality":
+            hint = "make sweep"
+        raise FileNotFoundError(f"{path} is missing: run {hint} first (variant {variant!r})")
     return json.loads(path.read_text())

@@ -239,17 +239,19 @@ def plot_loss_curves(log: list[dict]) -> Figure:
     return fig
 
 
-def plot_angle_histograms(angles: dict[int, np.ndarray]) -> Figure:
-    """Paper Fig. bd_pend:projection_vs_ns_angle_histogram: residual angle 90 deg - alpha per epoch."""
+def plot_angle_histograms(angles: dict[int, np.ndarray] | dict[str, np.ndarray]) -> Figure:
+    """Paper Fig. bd_pend:projection_vs_ns_angle_histogram: residual angle 90 deg - alpha per epoch (int keys,
+    labelled "epoch e") or per named model (str keys, in the given order); alpha in rad, (N,) each."""
     fig = Figure(figsize=(7, 3.8))
     ax = fig.subplots()
     res = {e: 90.0 - np.degrees(a) for e, a in angles.items()}
     hi = max(float(np.percentile(np.concatenate(list(res.values())), 99.5)), 1.0)
     bins = np.linspace(0.0, hi, 50)
     cmap = _cmap(len(res))
-    for i, (epoch, r) in enumerate(sorted(res.items())):
-        ax.hist(r, bins=bins, histtype="step", lw=1.6, color=cmap[i],
-                label=f"epoch {epoch} (median {np.median(r):.2f} deg)")
+    items = sorted(res.items()) if all(isinstance(k, int) for k in res) else list(res.items())
+    for i, (key, r) in enumerate(items):
+        name = f"epoch {key}" if isinstance(key, int) else str(key)
+        ax.hist(r, bins=bins, histtype="step", lw=1.6, color=cmap[i], label=f"{name} (median {np.median(r):.2f} deg)")
     ax.set_xlabel(r"residual angle $90^\circ - \alpha$ [deg]")
     ax.set_ylabel("count")
     ax.set_title(r"Riemannian angle between image and kernel of $P = d\varphi\, d\rho$")
@@ -706,5 +708,49 @@ def plot_parameter_norms(log: list[dict]) -> Figure:
     ax.set_xlabel("epoch")
     ax.set_ylabel("|theta| of the network")
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_orthogonality_sweep(coupling: np.ndarray, exact: np.ndarray, learned: np.ndarray,
+                             ratio_to_pd: np.ndarray, lift_floor: np.ndarray, epochs: int) -> Figure:
+    """DESIGN section 9, against the coupling (C,): the residual angle 90 deg - alpha (medians [deg]) of the exact
+    Euclidean-orthogonal projection (exact, (C, 3) median, q25, q75) and of the learned one after ``epochs``
+    (learned, (C, 3)); RO-LNN / PD median final regulation error (C,); the lift floor of the holding force (C,)."""
+    fig = Figure(figsize=(7, 2.9))
+    ax_a, ax_r, ax_f = fig.subplots(1, 3)
+    for data, label, color, marker in ((exact, "Euclidean-orthogonal (exact)", "0.35", "s"),
+                                       (learned, f"learned, {epochs} epochs", "#1f77b4", "o")):
+        err = np.abs(data[:, 1:] - data[:, :1]).T
+        ax_a.errorbar(coupling, data[:, 0], yerr=err, color=color, marker=marker, ms=4, capsize=2, label=label)
+    ax_a.set_ylabel(r"residual $90^\circ - \alpha$ [deg]")
+    ax_a.legend(fontsize=8, loc="upper left")
+    ax_r.plot(coupling, ratio_to_pd, "o-", color="#d62728", ms=4)
+    ax_r.axhline(1.0, color="0.5", lw=0.8, ls="--")
+    ax_r.set_ylabel("RO-LNN / PD final error")
+    ax_f.plot(coupling, 100 * np.asarray(lift_floor), "o-", color="#2ca02c", ms=4)
+    ax_f.set_ylabel("lift floor of g(q_d) [%]")
+    for ax in (ax_a, ax_r, ax_f):
+        ax.set_xlabel("coupling")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def plot_angle_over_epochs(curves: dict[str, dict[int, float]], title: str = "") -> Figure:
+    """Median residual angle 90 deg - alpha [deg] against the epoch, one curve per named run ({epoch: median})."""
+    fig = Figure(figsize=(7, 3.2))
+    ax = fig.subplots()
+    cmap = _cmap(len(curves))
+    for i, (name, curve) in enumerate(curves.items()):
+        e = np.array(sorted(curve))
+        ax.plot(e, [curve[k] for k in e], "o-", ms=3, color=cmap[i], label=name)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel(r"median $90^\circ - \alpha$ [deg]")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     return fig

@@ -33,6 +33,32 @@ import numpy as np
 COUPLINGS = (0.0, 0.05, 0.1, 0.2, 0.4)
 """The coupling values of the sweep (the amplitude of the pendulum in the observed mesh coordinates)."""
 
+RECIPE = {"batch_size": 128, "amsgrad": True}
+"""The recipe of every sweep task, that of the paper run (training.PAPER_PENDULUM_SETTINGS), over a shorter budget."""
+
+CHANGES: dict[str, tuple[dict, str]] = {
+    "more_steps": ({"batch_size": 32, "lr_ae": 5e-2},
+                   "4x the optimiser steps per epoch (batch 32) and the authors' AE learning rate 5e-2"),
+    "lnn_x10": ({"lnn_weight": 10.0}, "the two LNN terms of eq. loss_RO_LNN weighted 10x against l_AE"),
+    "horizon_50": ({"horizon": 50}, "windows of H = 50 steps (5x the paper's), over 1/5 of the epochs: equal compute"),
+}
+"""Training changes that might carry the M signal into the fibres (DESIGN section 9): name -> (settings over the
+recipe, what it is). Each runs at the sweep's budget in epochs, except where its note says otherwise."""
+
+
+def sweep_tasks(couplings: tuple[float, ...], seeds: tuple[int, ...], epochs: int, snapshot_every: int,
+                change: str | None = None) -> list[SweepTask]:
+    """The tasks of the coupling sweep (``change=None``: the recipe) or of a training change, one per coupling and
+    seed; horizon_50 trains epochs // 5 epochs (its windows cost 5x)."""
+    extra = {} if change is None else CHANGES[change][0]
+    n_epochs = max(1, epochs // 5) if change == "horizon_50" else epochs
+    every = max(1, snapshot_every // 5) if change == "horizon_50" else snapshot_every
+    prefix = "" if change is None else f"{change}_"
+    return [SweepTask(f"{prefix}c{c:g}_s{s}", coupling=c, seed=s,
+                      settings={**RECIPE, **extra, "epochs": n_epochs,
+                                "snapshots": tuple(range(0, n_epochs + 1, every))})
+            for c in couplings for s in seeds]
+
 
 @dataclass(frozen=True)
 class SweepTask:
@@ -68,7 +94,7 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
     90 deg - alpha and the exact one of the Euclidean-orthogonal projection on test states, loss, epochs, time."""
     import torch
 
-    from rolnn.analysis import ideal_projection_residual_angles, riemannian_angles
+    from rolnn.analysis import ideal_projection_residual_angles, reconstruction_rmse, riemannian_angles
     from rolnn.config import PendulumParams, test_set, train_set
     from rolnn.data import generate_dataset
     from rolnn.model import ROLNN, ModelConfig
@@ -110,11 +136,13 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
         m = ROLNN.load(snap, manifest=out / "MANIFEST.json", dtype=torch.float64)
         by_epoch[str(int(snap.stem.split("_")[1]))] = _stats_deg(
             np.pi / 2 - riemannian_angles(m, system, q[pick], qd[pick]))
+    rec_q, rec_qd = reconstruction_rmse(model64, test.q, test.qd)
     losses = [float(e["total"]) for e in log]
     result = {"task": asdict(task), "task_key": task.key(), "epochs": int(log[-1]["epoch"]),
               "final_loss": losses[-1], "learned_residual_deg": _stats_deg(learned),
               "learned_residual_deg_by_epoch": by_epoch, "loss_by_epoch": losses,
-              "euclidean_residual_deg": _stats_deg(exact), "seconds": time.perf_counter() - t0,
+              "euclidean_residual_deg": _stats_deg(exact), "test_reconstruction_rmse": {"q": rec_q, "qd": rec_qd},
+              "seconds": time.perf_counter() - t0,
               "training_seconds": float(sum(e["seconds"] for e in log))}
     if task.n_control_trials > 0:
         result["regulation"] = regulation_consequence(model64, system, ds.q, n_trials=task.n_control_trials,
@@ -178,6 +206,72 @@ def exact_angles(couplings: tuple[float, ...] = COUPLINGS, quick: bool = False, 
     return {"quick": quick, "n_samples": n_samples, "euclidean_residual_deg_by_coupling": out}
 
 
+def task_rows(summary: dict, change: str | None = None, seeds: tuple[int, ...] = (0,)) -> list[dict]:
+    """The finished tasks of ``results/orthogonality.json`` (``summary``) of the recipe (``change=None``) or of a
+    training change, for ``seeds``, sorted by coupling then seed: one flat row each (coupling, seed, epochs, the
+    exact and learned median residual angles [deg] with quartiles, the angle per snapshot, the RO-LNN / PD
+    regulation ratio, the lift floor, the test reconstruction RMSE, training minutes, the task's settings and
+    ``compute_epochs``: its epochs in recipe epochs of equal compute, epochs x H / 10)."""
+    runs = summary.get("coupling_sweep", {}).get("results", {})
+    prefix = "" if change is None else f"{change}_"
+    rows = []
+    for name, r in runs.items():
+        of_a_change = any(name.startswith(f"{k}_") for k in CHANGES)
+        if not name.startswith(prefix) or (change is None and of_a_change):
+            continue
+        if r["task"]["seed"] not in seeds:
+            continue
+        reg = r.get("regulation", {})
+        rows.append({"name": name, "coupling": float(r["task"]["coupling"]), "seed": int(r["task"]["seed"]),
+                     "epochs": int(r["epochs"]), "exact": r["euclidean_residual_deg"],
+                     "learned": r["learned_residual_deg"],
+                     "by_epoch": {int(k): v["median"] for k, v in r.get("learned_residual_deg_by_epoch", {}).items()},
+                     "ratio_to_pd": reg.get("ratio_to_pd", float("nan")),
+                     "lift_floor": reg.get("lift_floor_median", float("nan")),
+                     "reconstruction_rmse": r.get("test_reconstruction_rmse", {}),
+                     "training_minutes": r["training_seconds"] / 60, "settings": r["task"].get("settings", {}),
+                     "compute_epochs": int(r["epochs"]) * int(r["task"].get("settings", {}).get("horizon", 10)) // 10})
+    return sorted(rows, key=lambda row: (row["coupling"], row["seed"]))
+
+
+def merge_into_summary(path: Path, update: dict | None = None, failures: dict | None = None,
+                       exact: dict | None = None) -> dict:
+    """Merge task results (name -> result), failures (name -> error) and/or exact angles into the summary JSON at
+    ``path``, under a file lock and re-read at write time, so that sweeps run side by side (e.g. the recipe and a
+    change) never lose each other's entries; a task's latest outcome replaces its earlier one. Returns the summary."""
+    import fcntl
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        summary = json.loads(path.read_text()) if path.is_file() else {}
+        if exact is not None:
+            summary["exact"] = exact
+        if update or failures:
+            merged = summary.setdefault("coupling_sweep", {"results": {}, "failures": {}})
+            for name, res in (update or {}).items():
+                merged["results"][name] = res
+                merged["failures"].pop(name, None)
+            for name, err in (failures or {}).items():
+                merged["failures"][name] = err
+                merged["results"].pop(name, None)
+            merged["changes"] = {k: {"settings": v[0], "what": v[1]} for k, v in CHANGES.items()}
+            merged["recipe"] = RECIPE
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(summary, indent=2))
+        os.replace(tmp, path)
+    return summary
+
+
+def gather(root: Path) -> dict[str, dict]:
+    """The results of every finished task under ``root`` (its ``*/result.json``), by task name."""
+    out = {}
+    for f in sorted(Path(root).glob("*/result.json")):
+        r = json.loads(f.read_text())
+        out[r["task"]["name"]] = r
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from rolnn.paths import project_root, results_dir
 
@@ -187,34 +281,36 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--quick", action="store_true")
     tr = sub.add_parser("coupling", help="train one model per coupling and seed (resumable)")
     tr.add_argument("--values", type=float, nargs="+", default=list(COUPLINGS))
+    tr.add_argument("--change", choices=sorted(CHANGES), default=None,
+                    help="a training change of DESIGN section 9 instead of the recipe (task names get its prefix)")
     tr.add_argument("--seeds", type=int, nargs="+", default=[0])
     tr.add_argument("--epochs", type=int, default=2000)
-    tr.add_argument("--batch-size", type=int, default=128)
     tr.add_argument("--snapshot-every", type=int, default=50, help="epochs between snapshots (the angle curve)")
     tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
     tr.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
     tr.add_argument("--workers", type=int, default=None)
+    ga = sub.add_parser("gather", help="merge every finished task's result.json under --root into the summary")
+    ga.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
     args = ap.parse_args(argv)
     path = results_dir() / "orthogonality.json"
-    summary = json.loads(path.read_text()) if path.is_file() else {}
+    root = getattr(args, "root", None) or project_root() / "data" / "sweeps" / "coupling"
     if args.what == "exact":
-        summary["exact"] = exact_angles(quick=args.quick)
+        summary = merge_into_summary(path, exact=exact_angles(quick=args.quick))
         for c, st in summary["exact"]["euclidean_residual_deg_by_coupling"].items():
             print(f"coupling {c}: Euclidean-orthogonal residual angle median {st['median']:.2f} deg "
                   f"(quartiles {st['q25']:.2f} - {st['q75']:.2f})")
+    elif args.what == "gather":
+        found = gather(root)
+        merge_into_summary(path, update=found)
+        print(f"{len(found)} finished tasks under {root} merged into {path}")
     else:
-        if args.epochs < 1 or args.batch_size < 1 or args.snapshot_every < 1:
-            ap.error("--epochs, --batch-size and --snapshot-every must be positive")
-        root = args.root or project_root() / "data" / "sweeps" / "coupling"
-        tasks = [SweepTask(f"c{c:g}_s{s}", coupling=c, seed=s,
-                           settings={"epochs": args.epochs, "batch_size": args.batch_size, "amsgrad": True,
-                                     "snapshots": tuple(range(0, args.epochs + 1, args.snapshot_every))})
-                 for c in args.values for s in args.seeds]
+        if args.epochs < 1 or args.snapshot_every < 1:
+            ap.error("--epochs and --snapshot-every must be positive")
+        tasks = sweep_tasks(tuple(args.values), tuple(args.seeds), args.epochs, args.snapshot_every, args.change)
         out = run_sweep(tasks, root, address=args.address, n_workers=args.workers)
-        summary["coupling_sweep"] = out
         for name, err in out["failures"].items():
             print(f"FAILED {name}: {err}")
-    path.write_text(json.dumps(summary, indent=2))
+        merge_into_summary(path, update=out["results"], failures=out["failures"])
     return 0
 
 

@@ -45,13 +45,14 @@ class TrainSettings:
     dt: float = DT
     hold: str = "force"  # how the RK4 rollout holds the input over a step (see ROLNN.rollout)
     amsgrad: bool = False  # the AMSGrad variant of (Riemannian) Adam, as in the authors' public code
+    lnn_weight: float = 1.0  # ours (a training change of DESIGN section 9): weight of the two LNN terms against l_AE
 
     def __post_init__(self) -> None:
         for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"TrainSettings.{name} must be a positive int, got {v!r}")
-        for name in ("lr_ae", "lr_lnn", "dt"):
+        for name in ("lr_ae", "lr_lnn", "dt", "lnn_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"TrainSettings.{name} must be > 0, got {v}")
@@ -139,6 +140,14 @@ def evaluate(model: ROLNN, w: Windows, s: TrainSettings, batch: int = 1000) -> d
             for k, v in {**terms.as_floats(), **terms.extra}.items():
                 sums[k] = sums.get(k, 0.0) + frac * float(v)
     return sums
+
+
+def training_objective(terms: object, s: TrainSettings) -> torch.Tensor:
+    """What the optimiser minimises: eq. loss_RO_LNN (``terms.total``), or with ``s.lnn_weight`` != 1 the two LNN
+    terms weighted against l_AE (a training change; the log keeps the unweighted terms)."""
+    if s.lnn_weight == 1.0:
+        return terms.total
+    return terms.ae + s.lnn_weight * (terms.lnn_latent + terms.lnn_full) + terms.weight_decay
 
 
 RESUMABLE_CHANGES = ("epochs", "checkpoint_every", "snapshots")
@@ -313,7 +322,7 @@ def train(
             try:
                 terms = model.loss(windows.q[idx], windows.qd[idx], windows.tau[idx], s.dt, s.weight_decay,
                                    hold=s.hold)
-                loss = terms.total
+                loss = training_objective(terms, s)
                 bad = None if torch.isfinite(loss) else str(terms.as_floats())
             except FloatingPointError as exc:  # raised inside the dynamics (e.g. expm of NaN)
                 bad = str(exc)
@@ -347,11 +356,15 @@ def train(
 
 
 PENDULUM_RUN = "pendulum"
-PAPER_PENDULUM_SETTINGS = TrainSettings(batch_size=128, amsgrad=True,
-                                        snapshots=(0, 10, 100, 250, 500, 750, 1000, 1250, 1500, 1750, 2000))
-"""The `paper` variant's run (issue: the paper's own benchmark): the paper's learning rates, windows, horizon and
-epochs; where the paper is silent, the authors' public code (train_ro_lnn.py): batch 128 and AMSGrad. Snapshots
-every 250 epochs, to follow the residual angle, which converges far more slowly than the loss."""
+PAPER_PENDULUM_SETTINGS = TrainSettings(batch_size=128, amsgrad=True, epochs=2500,
+                                        snapshots=(0, 10, 100, 250, 500, 750, 1000, 1250, 1500, 1750, 2000, 2250,
+                                                   2500))
+"""The `paper` variant's run (issue: the paper's own benchmark): the paper's learning rates, windows and horizon;
+where the paper is silent, the authors' public code (train_ro_lnn.py): batch 128 and AMSGrad. Snapshots every 250
+epochs, to follow the residual angle, which converges far more slowly than the loss. The paper's 2000 epochs,
+continued to 2500 by the convergence rule (continue while the loss falls by more than 5 % over the last 20 % of
+the epochs or the median residual angle by more than 1 deg per 250 epochs): at epoch 2000 the loss had fallen
+by 9.6 % since epoch 1600 (the angle by 0.4 deg since 1750)."""
 
 
 def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,

@@ -63,6 +63,12 @@ def check_tracking(r: dict) -> None:
     assert all(isinstance(c["reproduced"], bool) for c in r["claims"])
 
 
+def check_orthogonality(r: dict) -> None:
+    assert r["n_tasks"] >= 1 and all(e >= 1 for e in r["budget_epochs"])
+    for c in r["claims"]:
+        assert isinstance(c["reproduced"], bool) and c["numbers"] and c["claim"]
+
+
 def check_geometry(r: dict) -> None:
     exact = {k: v for k, v in r["checks"].items() if "exactly_zero" in v}
     assert len(exact) >= 12 and r["all_identities_exact"] is True
@@ -143,6 +149,7 @@ RESULT_CHECKS = {
     "00b_identities.ipynb": ("identities.json", check_identities),
     "01_augmented_pendulum.ipynb": ("augmented_pendulum.json", check_augmented_pendulum),
     "02_learning.ipynb": ("training.json", check_training),
+    "02b_orthogonality.ipynb": ("orthogonality_claims.json", check_orthogonality),
     "03_regulation.ipynb": ("regulation.json", check_regulation),
     "04_tracking.ipynb": ("tracking.json", check_tracking),
     "05_iss.ipynb": ("iss.json", check_iss),

@@ -42,6 +42,7 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
     assert set(reg["final_error_median"]) == {"rolnn", "pd"} and reg["n_trials"] == 1
     assert reg["ratio_to_pd"] == pytest.approx(reg["final_error_median"]["rolnn"] / reg["final_error_median"]["pd"])
     assert 0.0 <= reg["lift_floor_median"] <= 1.0
+    assert a["test_reconstruction_rmse"]["q"] > 0 and a["test_reconstruction_rmse"]["qd"] > 0
     assert "regulation" not in out["results"]["b"]
     assert out["results"]["a"]["euclidean_residual_deg"]["median"] < 1e-9
     assert out["results"]["b"]["euclidean_residual_deg"]["median"] > 1.0
@@ -51,3 +52,66 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
     assert again["results"]["a"]["skipped"] and not again["results"]["b"]["skipped"]
     assert json.loads((tmp_path / "b" / "result.json").read_text())["task_key"] == tasks[1].key()
     assert again["results"]["b"]["learned_residual_deg"] == out["results"]["b"]["learned_residual_deg"]
+
+
+def test_lnn_weight_scales_only_the_lnn_terms():
+    import torch
+
+    from rolnn.model import LossTerms
+    from rolnn.training import TrainSettings, training_objective
+
+    terms = LossTerms(torch.tensor(1.0), torch.tensor(2.0), torch.tensor(3.0), torch.tensor(0.5))
+    assert float(training_objective(terms, TrainSettings())) == float(terms.total) == 6.5  # the paper's loss
+    assert float(training_objective(terms, TrainSettings(lnn_weight=10.0))) == pytest.approx(1.0 + 50.0 + 0.5)
+    with pytest.raises(ValueError, match="lnn_weight"):
+        TrainSettings(lnn_weight=0.0)
+
+
+def test_sweep_tasks_of_a_change_share_the_recipe_and_equal_compute():
+    from rolnn.sweep import CHANGES, RECIPE, sweep_tasks
+
+    base = sweep_tasks((0.0, 0.4), (0, 1), 250, 50)
+    assert [t.name for t in base] == ["c0_s0", "c0_s1", "c0.4_s0", "c0.4_s1"]
+    assert all(t.settings["batch_size"] == RECIPE["batch_size"] and t.settings["epochs"] == 250 for t in base)
+    h50 = sweep_tasks((0.0,), (0,), 250, 50, "horizon_50")[0]
+    assert h50.name == "horizon_50_c0_s0" and h50.settings["horizon"] == 50
+    assert h50.settings["epochs"] * 50 == 250 * 10  # windows 5x longer, 1/5 of the epochs
+    for change in CHANGES:
+        (t,) = sweep_tasks((0.4,), (0,), 250, 50, change)
+        assert t.key() != base[2].key() and t.name.startswith(change)
+
+
+def test_task_rows_separate_the_recipe_from_the_changes():
+    from rolnn.sweep import task_rows
+
+    def result(name, coupling, seed):
+        return {"task": {"name": name, "coupling": coupling, "seed": seed}, "epochs": 250,
+                "euclidean_residual_deg": {"median": coupling}, "learned_residual_deg": {"median": 1.0},
+                "learned_residual_deg_by_epoch": {"0": {"median": 50.0}, "250": {"median": 1.0}},
+                "training_seconds": 60.0, "regulation": {"ratio_to_pd": 0.5, "lift_floor_median": 0.2}}
+
+    names = [("c0.4_s0", 0.4, 0), ("c0_s0", 0.0, 0), ("c0_s1", 0.0, 1), ("lnn_x10_c0_s0", 0.0, 0)]
+    summary = {"coupling_sweep": {"results": {n: result(n, c, s) for n, c, s in names}}}
+    rows = task_rows(summary)
+    assert [r["name"] for r in rows] == ["c0_s0", "c0.4_s0"]
+    assert rows[0]["by_epoch"] == {0: 50.0, 250: 1.0} and rows[0]["training_minutes"] == 1.0
+    assert [r["name"] for r in task_rows(summary, seeds=(0, 1))] == ["c0_s0", "c0_s1", "c0.4_s0"]
+    assert [r["name"] for r in task_rows(summary, change="lnn_x10")] == ["lnn_x10_c0_s0"]
+    assert task_rows({}) == []
+
+
+def test_summary_merges_side_by_side_sweeps_and_gathers_task_folders(tmp_path):
+    from rolnn.sweep import gather, merge_into_summary
+
+    path = tmp_path / "orthogonality.json"
+    merge_into_summary(path, exact={"quick": True})
+    merge_into_summary(path, update={"c0_s0": {"x": 1}}, failures={"c0.4_s0": "boom"})
+    merge_into_summary(path, update={"c0.4_s0": {"x": 2}})  # a second sweep: both kept, the failure superseded
+    s = json.loads(path.read_text())
+    assert s["exact"] == {"quick": True}
+    assert set(s["coupling_sweep"]["results"]) == {"c0_s0", "c0.4_s0"} and not s["coupling_sweep"]["failures"]
+    assert "recipe" in s["coupling_sweep"] and "lnn_x10" in s["coupling_sweep"]["changes"]
+    (tmp_path / "runs" / "a").mkdir(parents=True)
+    (tmp_path / "runs" / "a" / "result.json").write_text(json.dumps({"task": {"name": "a"}, "y": 3}))
+    (tmp_path / "runs" / "b").mkdir()  # unfinished: no result.json
+    assert gather(tmp_path / "runs") == {"a": {"task": {"name": "a"}, "y": 3}}

@@ -74,6 +74,11 @@ def main() -> int:
                 "executed/02_learning",
             )
         )
+    orth, src = load("orthogonality_claims")
+    if orth:
+        for c in orth["claims"]:
+            rows.append((c["claim"], "holds" if c["reproduced"] else "does not hold",
+                         c["numbers"], src, "executed/02b_orthogonality"))
     control = {name: load(name) for name in ("regulation", "tracking")}
     for name, page in (("regulation", "executed/03_regulation"), ("tracking", "executed/04_tracking")):
         r, src = control[name]
@@ -106,7 +111,11 @@ def main() -> int:
         rows.append((
             "diagnosis (ours): the tracking references against the training data",
             "measured",
-            f"{sum(c['fraction_outside'] > 0.5 for c in cov)} of {len(cov)} circles lie mostly outside the training "
+            (f"{trk['reference_sampling']['rejected']} of {trk['reference_sampling']['rejected'] + len(cov)} circles "
+             "drawn left the training data's joint range and were drawn again; "
+             f"{100 * trk['reference_sampling']['inside_latent_box']:.0f} % of the reference states inside the "
+             "training latent box (goal 95 %); " if "reference_sampling" in trk else "")
+            + f"{sum(c['fraction_outside'] > 0.5 for c in cov)} of {len(cov)} circles lie mostly outside the training "
             f"latent box; lifted feedforward error, median over circles: "
             f"{100 * median(c['feedforward_error']['median_relative'] for c in cov):.0f} % (learned), "
             f"{100 * median(c['feedforward_error']['nominal_median_relative'] for c in cov):.0f} % (nominal), "

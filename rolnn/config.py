@@ -175,8 +175,10 @@ def test_set(quick: bool = False) -> DataSettings:
 class CircleRanges:
     """The paper's tracking circles (App. datasets-models-pendulum): centre x, z in the hinge frame [m], radius
     [m], frequency [Hz]; and ours: the workspace margin, the null-space posture gain of the IK (1/s; 0 is the
-    paper's min-norm J^+ xd, which drifts, see rolnn.references.task_space_to_joints) and the number of draws
-    allowed before giving up (circles whose joint reference leaves the training data are redrawn)."""
+    paper's min-norm J^+ xd, which drifts, see rolnn.references.task_space_to_joints), the largest fraction of a
+    reference's states allowed outside the tracked model's latent box (1 switches the test off; the goal of the
+    paper-benchmark issue: 95 % inside) and the number of draws allowed before giving up (circles whose joint
+    reference leaves the training data, or whose states leave the latent box, are drawn again)."""
 
     centre_x: tuple[float, float] = (0.5, 1.0)
     centre_z: tuple[float, float] = (-1.0, 1.0)
@@ -184,7 +186,8 @@ class CircleRanges:
     frequency: tuple[float, float] = (0.5, 3.0)
     reach_margin: float = 0.97
     posture_gain: float = 5.0
-    max_draws: int = 200
+    max_latent_outside: float = 0.05
+    max_draws: int = 400
 
 
 CIRCLES = CircleRanges()

@@ -258,6 +258,32 @@ def training_joint_box(variant: str = "paper") -> JointBox:
     return JointBox.of(ds.q_aug[..., :3], ds.qd_aug[..., :3])
 
 
+@dataclass(frozen=True)
+class LatentBox:
+    """The per-axis [0.5, 99.5] percentile box of a model's training latents z = rho(q) and the 99.5th
+    percentile of their speeds |d rho qd| (rolnn.analysis.latent_coverage): where the learned terms were fitted."""
+
+    model: object
+    q_train: np.ndarray
+    qd_train: np.ndarray
+
+    @classmethod
+    def of(cls, model: object, variant: str = "paper", n_per_run: int = 500) -> LatentBox:
+        """The box of ``model`` over the paper-scale training set of ``variant`` (``n_per_run`` samples per run)."""
+        from rolnn.data import generate_dataset
+
+        ds = generate_dataset(config.train_set(False), config.pendulum_params(variant), progress=False)
+        step = max(1, ds.q.shape[1] // n_per_run)
+        return cls(model, ds.q[:, ::step].reshape(-1, ds.q.shape[-1]), ds.qd[:, ::step].reshape(-1, ds.q.shape[-1]))
+
+    def fraction_outside(self, q: np.ndarray, qd: np.ndarray, every: int = 10) -> float:
+        """The fraction of the states q, qd (T, n) (every ``every``-th) outside the latent box or faster than it."""
+        from rolnn.analysis import latent_coverage
+
+        cov = latent_coverage(self.model, self.q_train, self.qd_train, q[::every], qd[::every])
+        return 1.0 if cov["max_speed_over_train"] > 1.0 else cov["fraction_outside"]
+
+
 def draw_tracking_circle(rng: np.random.Generator, system: AugmentedPendulum, t: np.ndarray, box: JointBox,
                          ranges: config.CircleRanges = config.CIRCLES) -> dict:
     """A tracking circle of the paper's ranges whose joint-space reference stays inside the training data:
@@ -281,37 +307,57 @@ def draw_tracking_circle(rng: np.random.Generator, system: AugmentedPendulum, t:
 
 
 def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum, box: JointBox | None = None,
-                      ranges: config.CircleRanges = config.CIRCLES
+                      ranges: config.CircleRanges = config.CIRCLES, latent_box: LatentBox | None = None
                       ) -> tuple[list[tuple[np.ndarray, np.ndarray, TabulatedReference]], list[dict]]:
     """Task-space circles for the pendulum tip (draw_tracking_circle: inside ``box``, by default the training
     data of the system's variant) and random sines on the mesh, in augmented coordinates, mapped to observed
-    ones; each run starts on its reference. The circle records keep their ``rejected`` counts."""
+    ones; each run starts on its reference. With ``latent_box`` a reference is also drawn again while more than
+    ``ranges.max_latent_outside`` of its states leave the tracked model's latent box. The circle records keep
+    their counts: ``rejected`` (joint range) and ``rejected_latent`` (latent box)."""
     rng = np.random.default_rng(seed)
     r = config.SamplingRanges()
     t = np.arange(n_steps) * config.DT
     box = box if box is not None else training_joint_box(system.variant)
     out, circles = [], []
     for _ in range(n_trials):
-        c = draw_tracking_circle(rng, system, t, box, ranges)
-        p, pd, pdd = c.pop("joints")
-        amp = rng.uniform(*r.sine_amp_ms, 12)
-        f = rng.uniform(*r.sine_freq_ms, 12)
-        q0_ms = rng.uniform(-r.q_ms0, r.q_ms0, 12)
-        phase = SineReference.through(q0_ms, amp, f).phase
-        m, md, mdd = sine_block(t, amp, f, phase)
-        a, ad, add = np.hstack([p, m]), np.hstack([pd, md]), np.hstack([pdd, mdd])
-        q, qd, qdd = observed_from_aug(system, a, ad, add)
+        rejected, rejected_latent = 0, 0
+        while True:
+            c = draw_tracking_circle(rng, system, t, box, ranges)
+            rejected += c["rejected"]
+            p, pd, pdd = c.pop("joints")
+            amp = rng.uniform(*r.sine_amp_ms, 12)
+            f = rng.uniform(*r.sine_freq_ms, 12)
+            q0_ms = rng.uniform(-r.q_ms0, r.q_ms0, 12)
+            phase = SineReference.through(q0_ms, amp, f).phase
+            m, md, mdd = sine_block(t, amp, f, phase)
+            a, ad, add = np.hstack([p, m]), np.hstack([pd, md]), np.hstack([pdd, mdd])
+            q, qd, qdd = observed_from_aug(system, a, ad, add)
+            outside = latent_box.fraction_outside(q, qd) if latent_box is not None else 0.0
+            if outside <= ranges.max_latent_outside:
+                break
+            rejected_latent += 1
+            if rejected + rejected_latent >= ranges.max_draws:
+                raise RuntimeError(f"no circle stayed inside the model's latent box in {ranges.max_draws} draws "
+                                   "(raise CircleRanges.max_draws or max_latent_outside)")
         ref = TabulatedReference(config.DT, q, qd, qdd)
         out.append((q[0].copy(), qd[0].copy(), ref))
-        circles.append(c)
+        circles.append({**c, "rejected": rejected, "rejected_latent": rejected_latent, "latent_outside": outside})
     return out, circles
 
 
 def reference_sampling_summary(circles: list[dict]) -> dict[str, float | int]:
-    """How many circles were drawn to get the accepted ones: accepted, rejected, rejection rate."""
-    rejected = int(sum(c["rejected"] for c in circles))
-    return {"accepted": len(circles), "rejected": rejected,
-            "rejection_rate": rejected / (rejected + len(circles)) if circles else float("nan")}
+    """How many circles were drawn to get the accepted ones: accepted, rejected for the joint range, for the
+    latent box, and the rejection rate."""
+    joint = int(sum(c["rejected"] for c in circles))
+    latent = int(sum(c.get("rejected_latent", 0) for c in circles))
+    drawn = joint + latent + len(circles)
+    return {"accepted": len(circles), "rejected": joint + latent, "rejected_joint_range": joint,
+            "rejected_latent_box": latent, "rejection_rate": (joint + latent) / drawn if circles else float("nan")}
+
+
+_TRACKING_PROBLEMS: dict[tuple, tuple[object, tuple[list, list[dict]]]] = {}
+"""The last tracking problems drawn (keyed by their arguments and the model's identity; the model is kept with
+them so that its id cannot be reused by another object while the entry lives)."""
 
 
 def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = None,
@@ -329,7 +375,13 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
         raise ValueError(f"duration must be a finite number of seconds >= {2 * config.DT}, got {duration}")
     system, model = pendulum_and_model(variant, model)
     n_steps = int(round(duration / config.DT))
-    problems, circles = tracking_problems(n_trials, seed, n_steps, system)
+    key = (n_trials, seed, n_steps, system.variant, id(model), config.CIRCLES)
+    if key not in _TRACKING_PROBLEMS:  # drawing them takes ~10 s per circle at paper scale; the chapter asks 3 times
+        latent_box = LatentBox.of(model, system.variant) if config.CIRCLES.max_latent_outside < 1.0 else None
+        _TRACKING_PROBLEMS.clear()
+        _TRACKING_PROBLEMS[key] = (model, tracking_problems(n_trials, seed, n_steps, system, latent_box=latent_box))
+    problems, circles = _TRACKING_PROBLEMS[key][1]
+    circles = [dict(c) for c in circles]
     if projected:
         problems = [(q0, qd0, project_reference(model, ref)) for q0, qd0, ref in problems]
     settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "projected": projected,

@@ -186,7 +186,19 @@ def test_tracking_circles_are_redrawn_until_inside_the_data(pendulum):
         assert c["rejected"] >= 0 and "joints" not in c
     summary = reference_sampling_summary(circles)
     assert summary["accepted"] == 4 and summary["rejected"] == sum(c["rejected"] for c in circles)
+    assert summary["rejected_latent_box"] == 0  # no latent box given
     assert summary["rejected"] > 0  # 4 rad/s rules out the fast circles (tip speed up to 15 m/s)
+    class FirstOutside:  # a latent box that rejects the first reference offered, accepts the rest
+        calls = 0
+
+        def fraction_outside(self, q, qd):
+            FirstOutside.calls += 1
+            return 1.0 if FirstOutside.calls == 1 else 0.0
+
+    _, circles = tracking_problems(2, 0, 400, pendulum, box=box, latent_box=FirstOutside())
+    summary = reference_sampling_summary(circles)
+    assert [c["rejected_latent"] for c in circles] == [1, 0] and summary["rejected_latent_box"] == 1
+    assert summary["rejected"] == summary["rejected_joint_range"] + 1
     tight = JointBox(np.full(3, -0.01), np.full(3, 0.01), np.full(3, -0.01), np.full(3, 0.01))
     ranges = config.CircleRanges(max_draws=3)
     with pytest.raises(RuntimeError, match="max_draws"):

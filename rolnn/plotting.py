@@ -520,10 +520,12 @@ def plot_keypoints(frames: list[np.ndarray], labels: list[str]) -> Figure:
     ax[0].set_ylabel("z [m]")
     for a in ax:
         a.set_aspect("equal")
-    ax[0].legend(fontsize=7)
+    # below the axes: a legend inside would cover the keypoints
+    fig.legend(*ax[0].get_legend_handles_labels(), fontsize=8, loc="lower center", ncol=min(len(frames), 4),
+               frameon=False, markerscale=2)
     ax[0].set_title("front view")
     ax[1].set_title("side view")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     return fig
 
 
@@ -593,8 +595,9 @@ def plot_puppet_keypoint_frames(frames: np.ndarray, reference: np.ndarray, times
             if r == 0:
                 a.set_title(f"t = {times[k]:.1f} s", fontsize=9)
         axes[r, 0].set_ylabel(row_labels[r], fontsize=9)
-    axes[0, 0].legend(fontsize=6)
-    fig.tight_layout()
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), fontsize=8, loc="lower center", ncol=2, frameon=False,
+               markerscale=2)  # outside the panels, which the points fill
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     return fig
 
 

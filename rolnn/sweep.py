@@ -47,14 +47,15 @@ recipe, what it is). Each runs at the sweep's budget in epochs, except where its
 
 
 def sweep_tasks(couplings: tuple[float, ...], seeds: tuple[int, ...], epochs: int, snapshot_every: int,
-                change: str | None = None) -> list[SweepTask]:
+                change: str | None = None, init: str = "") -> list[SweepTask]:
     """The tasks of the coupling sweep (``change=None``: the recipe) or of a training change, one per coupling and
-    seed; horizon_50 trains epochs // 5 epochs (its windows cost 5x)."""
+    seed; horizon_50 trains epochs // 5 epochs (its windows cost 5x). ``init`` (a committed model): fine-tunes
+    from it, named ``ft_...``."""
     extra = {} if change is None else CHANGES[change][0]
     n_epochs = max(1, epochs // 5) if change == "horizon_50" else epochs
     every = max(1, snapshot_every // 5) if change == "horizon_50" else snapshot_every
-    prefix = "" if change is None else f"{change}_"
-    return [SweepTask(f"{prefix}c{c:g}_s{s}", coupling=c, seed=s,
+    prefix = ("ft_" if init else "") + ("" if change is None else f"{change}_")
+    return [SweepTask(f"{prefix}c{c:g}_s{s}", coupling=c, seed=s, init=init,
                       settings={**RECIPE, **extra, "epochs": n_epochs,
                                 "snapshots": tuple(range(0, n_epochs + 1, every))})
             for c in couplings for s in seeds]
@@ -73,6 +74,9 @@ class SweepTask:
     quick_data: bool = False
     n_angle_samples: int = 1000
     n_control_trials: int = 10
+    init: str = ""
+    """A committed model (path from the project root, or absolute; verified by its manifest) the training starts
+    from instead of a fresh initialisation: a fine-tune with the task's settings (its model config is the init's)."""
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or self.name.startswith("."):
@@ -116,10 +120,19 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
     system = AugmentedPendulum(params)
     ds = generate_dataset(train_set(task.quick_data), params, progress=False, workers=1)
     s = TrainSettings(**{**TrainSettings().to_dict(), "seed": task.seed, **task.settings})
-    cfg = ModelConfig(**{**ModelConfig().to_dict(), "seed": task.seed, **task.model})
+    init = None
+    if task.init:
+        from rolnn.paths import project_root
+
+        init_path = Path(task.init) if Path(task.init).is_absolute() else project_root() / task.init
+        init = ROLNN.load(init_path)
+        cfg = init.config
+    else:
+        cfg = ModelConfig(**{**ModelConfig().to_dict(), "seed": task.seed, **task.model})
     windows = make_windows(ds, s.n_windows, s.horizon, s.seed)
     model, log = train(windows, out, s, cfg, manifest=out / "MANIFEST.json", progress=False,
-                       system={"name": "pendulum", "variant": params.variant, "params": params.to_dict()})
+                       system={"name": "pendulum", "variant": params.variant, "params": params.to_dict()},
+                       init=init, init_record=task.init or None)
     if log[-1]["epoch"] < s.epochs:
         raise RuntimeError(f"task {task.name} stopped at epoch {log[-1]['epoch']} of {s.epochs}")
     from rolnn.experiments import regulation_consequence
@@ -165,8 +178,10 @@ def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = No
         raise ValueError(f"task names must be unique, got {names}")
     cluster = None
     if address is None:
+        # dashboard on a free port: None does not switch it off (dask/distributed#8136), and a fixed 8787 fails
+        # when a second sweep runs beside the first
         cluster = LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=":0")
     client = Client(address if address is not None else cluster)
     results: dict[str, dict] = {}
     failures: dict[str, str] = {}
@@ -206,18 +221,22 @@ def exact_angles(couplings: tuple[float, ...] = COUPLINGS, quick: bool = False, 
     return {"quick": quick, "n_samples": n_samples, "euclidean_residual_deg_by_coupling": out}
 
 
-def task_rows(summary: dict, change: str | None = None, seeds: tuple[int, ...] = (0,)) -> list[dict]:
+def task_rows(summary: dict, change: str | None = None, seeds: tuple[int, ...] = (0,), finetuned: bool = False
+              ) -> list[dict]:
     """The finished tasks of ``results/orthogonality.json`` (``summary``) of the recipe (``change=None``) or of a
     training change, for ``seeds``, sorted by coupling then seed: one flat row each (coupling, seed, epochs, the
     exact and learned median residual angles [deg] with quartiles, the angle per snapshot, the RO-LNN / PD
     regulation ratio, the lift floor, the test reconstruction RMSE, training minutes, the task's settings and
-    ``compute_epochs``: its epochs in recipe epochs of equal compute, epochs x H / 10)."""
+    ``compute_epochs``: its epochs in recipe epochs of equal compute, epochs x H / 10). ``finetuned``: the tasks
+    that start from a committed model (``ft_...``) instead."""
     runs = summary.get("coupling_sweep", {}).get("results", {})
     prefix = "" if change is None else f"{change}_"
     rows = []
     for name, r in runs.items():
-        of_a_change = any(name.startswith(f"{k}_") for k in CHANGES)
-        if not name.startswith(prefix) or (change is None and of_a_change):
+        fine_tune = name.startswith("ft_")
+        bare = name[3:] if fine_tune else name
+        of_a_change = any(bare.startswith(f"{k}_") for k in CHANGES)
+        if fine_tune != finetuned or not bare.startswith(prefix) or (change is None and of_a_change):
             continue
         if r["task"]["seed"] not in seeds:
             continue
@@ -281,9 +300,11 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--quick", action="store_true")
     tr = sub.add_parser("coupling", help="train one model per coupling and seed (resumable)")
     tr.add_argument("--values", type=float, nargs="+", default=list(COUPLINGS))
-    tr.add_argument("--change", choices=sorted(CHANGES), default=None,
-                    help="a training change of DESIGN section 9 instead of the recipe (task names get its prefix)")
+    tr.add_argument("--change", choices=["recipe", *sorted(CHANGES)], nargs="+", default=["recipe"],
+                    help="the recipe and/or training changes of DESIGN section 9, queued in this order (a change's "
+                         "task names get its prefix)")
     tr.add_argument("--seeds", type=int, nargs="+", default=[0])
+    tr.add_argument("--init", default="", help="fine-tune from a committed model (path from the project root)")
     tr.add_argument("--epochs", type=int, default=2000)
     tr.add_argument("--snapshot-every", type=int, default=50, help="epochs between snapshots (the angle curve)")
     tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
@@ -306,7 +327,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         if args.epochs < 1 or args.snapshot_every < 1:
             ap.error("--epochs and --snapshot-every must be positive")
-        tasks = sweep_tasks(tuple(args.values), tuple(args.seeds), args.epochs, args.snapshot_every, args.change)
+        tasks = [t for change in args.change
+                 for t in sweep_tasks(tuple(args.values), tuple(args.seeds), args.epochs, args.snapshot_every,
+                                      None if change == "recipe" else change, args.init)]
         out = run_sweep(tasks, root, address=args.address, n_workers=args.workers)
         for name, err in out["failures"].items():
             print(f"FAILED {name}: {err}")

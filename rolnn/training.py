@@ -250,6 +250,8 @@ def train(
     progress: bool = True,
     system: dict | None = None,
     adopt_unrecorded: bool = False,
+    init: ROLNN | None = None,
+    init_record: str | None = None,
 ) -> tuple[ROLNN, list[dict]]:
     """Train (or continue training) an RO-LNN on ``windows``; returns the model and the epoch log.
 
@@ -261,6 +263,9 @@ def train(
     windows (sha256), and that ``log.json`` covers every epoch up to the checkpoint. ``adopt_unrecorded=True``
     accepts, once, a checkpoint written before these records existed (no windows hash, not in the manifest);
     the records are written from then on. A resumed run is bitwise the uninterrupted one.
+
+    ``init``: a model of the same config whose weights a fresh run starts from (a fine-tune; the optimiser starts
+    afresh), described by ``init_record`` in the run's record; a resume continues its own checkpoint instead.
     """
     s = settings or TrainSettings()
     cfg = model_config or ModelConfig(seed=s.seed)
@@ -277,6 +282,11 @@ def train(
         meta["system"] = system
 
     meta["windows_sha256"] = windows_sha256(windows)
+    if init is not None:
+        if init.config.to_dict() != cfg.to_dict():
+            raise ValueError("train(init=...) needs a model of the run's model config; pass model_config=init.config")
+        model.load_state_dict(init.state_dict())
+        meta["init"] = init_record or "a given model"
 
     if resume and ckpt_path.is_file():
         ck = _read_checkpoint(ckpt_path, manifest, adopt_unrecorded)

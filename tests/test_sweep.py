@@ -52,6 +52,12 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
     assert again["results"]["a"]["skipped"] and not again["results"]["b"]["skipped"]
     assert json.loads((tmp_path / "b" / "result.json").read_text())["task_key"] == tasks[1].key()
     assert again["results"]["b"]["learned_residual_deg"] == out["results"]["b"]["learned_residual_deg"]
+    # a fine-tune starts from the given model: at its epoch 0 it is that model
+    ft = SweepTask("ft", coupling=0.0, settings={**TOY, "snapshots": (0,)}, quick_data=True, n_angle_samples=50,
+                   n_control_trials=0, init=str(tmp_path / "a" / "final.pt"))
+    res = run_sweep([ft], tmp_path, n_workers=1)["results"]["ft"]
+    start, given = res["learned_residual_deg_by_epoch"]["0"], out["results"]["a"]["learned_residual_deg"]
+    assert start == pytest.approx(given, rel=1e-6)  # float32 weights saved again: equal to round-off
 
 
 def test_lnn_weight_scales_only_the_lnn_terms():
@@ -79,6 +85,8 @@ def test_sweep_tasks_of_a_change_share_the_recipe_and_equal_compute():
     for change in CHANGES:
         (t,) = sweep_tasks((0.4,), (0,), 250, 50, change)
         assert t.key() != base[2].key() and t.name.startswith(change)
+    (ft,) = sweep_tasks((0.4,), (0,), 150, 50, "lnn_x10", init="data/checkpoints/pendulum_coupled/final.pt")
+    assert ft.name == "ft_lnn_x10_c0.4_s0" and ft.init.endswith("final.pt")
 
 
 def test_task_rows_separate_the_recipe_from_the_changes():
@@ -90,13 +98,16 @@ def test_task_rows_separate_the_recipe_from_the_changes():
                 "learned_residual_deg_by_epoch": {"0": {"median": 50.0}, "250": {"median": 1.0}},
                 "training_seconds": 60.0, "regulation": {"ratio_to_pd": 0.5, "lift_floor_median": 0.2}}
 
-    names = [("c0.4_s0", 0.4, 0), ("c0_s0", 0.0, 0), ("c0_s1", 0.0, 1), ("lnn_x10_c0_s0", 0.0, 0)]
+    names = [("c0.4_s0", 0.4, 0), ("c0_s0", 0.0, 0), ("c0_s1", 0.0, 1), ("lnn_x10_c0_s0", 0.0, 0),
+             ("ft_c0.4_s0", 0.4, 0), ("ft_lnn_x10_c0.4_s0", 0.4, 0)]
     summary = {"coupling_sweep": {"results": {n: result(n, c, s) for n, c, s in names}}}
     rows = task_rows(summary)
     assert [r["name"] for r in rows] == ["c0_s0", "c0.4_s0"]
     assert rows[0]["by_epoch"] == {0: 50.0, 250: 1.0} and rows[0]["training_minutes"] == 1.0
     assert [r["name"] for r in task_rows(summary, seeds=(0, 1))] == ["c0_s0", "c0_s1", "c0.4_s0"]
     assert [r["name"] for r in task_rows(summary, change="lnn_x10")] == ["lnn_x10_c0_s0"]
+    assert [r["name"] for r in task_rows(summary, finetuned=True)] == ["ft_c0.4_s0"]
+    assert [r["name"] for r in task_rows(summary, change="lnn_x10", finetuned=True)] == ["ft_lnn_x10_c0.4_s0"]
     assert task_rows({}) == []
 
 

@@ -366,15 +366,16 @@ def train(
 
 
 PENDULUM_RUN = "pendulum"
-PAPER_PENDULUM_SETTINGS = TrainSettings(batch_size=128, amsgrad=True, epochs=2500,
+PAPER_PENDULUM_SETTINGS = TrainSettings(batch_size=128, amsgrad=True, epochs=3000,
                                         snapshots=(0, 10, 100, 250, 500, 750, 1000, 1250, 1500, 1750, 2000, 2250,
-                                                   2500))
+                                                   2500, 2750, 3000))
 """The `paper` variant's run (issue: the paper's own benchmark): the paper's learning rates, windows and horizon;
 where the paper is silent, the authors' public code (train_ro_lnn.py): batch 128 and AMSGrad. Snapshots every 250
 epochs, to follow the residual angle, which converges far more slowly than the loss. The paper's 2000 epochs,
-continued to 2500 by the convergence rule (continue while the loss falls by more than 5 % over the last 20 % of
-the epochs or the median residual angle by more than 1 deg per 250 epochs): at epoch 2000 the loss had fallen
-by 9.6 % since epoch 1600 (the angle by 0.4 deg since 1750)."""
+continued by the convergence rule (continue while the loss falls by more than 5 % over the last 20 % of the
+epochs or the median residual angle by more than 1 deg per 250 epochs): at epoch 2000 the loss had fallen by
+9.6 % since epoch 1600 (the angle by 0.4 deg since 1750), at epoch 2500 by 9.7 % since 2000 (the angle by 0.3 deg
+since 2250): continued to 3000."""
 
 
 def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,

@@ -245,6 +245,7 @@ def task_rows(summary: dict, change: str | None = None, seeds: tuple[int, ...] =
                      "epochs": int(r["epochs"]), "exact": r["euclidean_residual_deg"],
                      "learned": r["learned_residual_deg"],
                      "by_epoch": {int(k): v["median"] for k, v in r.get("learned_residual_deg_by_epoch", {}).items()},
+                     "by_epoch_stats": {int(k): v for k, v in r.get("learned_residual_deg_by_epoch", {}).items()},
                      "ratio_to_pd": reg.get("ratio_to_pd", float("nan")),
                      "lift_floor": reg.get("lift_floor_median", float("nan")),
                      "reconstruction_rmse": r.get("test_reconstruction_rmse", {}),

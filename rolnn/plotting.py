@@ -727,16 +727,19 @@ def plot_orthogonality_sweep(coupling: np.ndarray, exact: np.ndarray, learned: n
         err = np.abs(data[:, 1:] - data[:, :1]).T
         ax_a.errorbar(coupling, data[:, 0], yerr=err, color=color, marker=marker, ms=4, capsize=2, label=label)
     ax_a.set_ylabel(r"residual $90^\circ - \alpha$ [deg]")
-    ax_a.legend(fontsize=8, loc="upper left")
+    ax_a.set_ylim(bottom=0.0)
     ax_r.plot(coupling, ratio_to_pd, "o-", color="#d62728", ms=4)
     ax_r.axhline(1.0, color="0.5", lw=0.8, ls="--")
     ax_r.set_ylabel("RO-LNN / PD final error")
     ax_f.plot(coupling, 100 * np.asarray(lift_floor), "o-", color="#2ca02c", ms=4)
     ax_f.set_ylabel("lift floor of g(q_d) [%]")
+    ax_f.set_ylim(0.0, 100.0)
+    ax_r.set_ylim(bottom=0.0)
     for ax in (ax_a, ax_r, ax_f):
         ax.set_xlabel("coupling")
         ax.grid(alpha=0.3)
-    fig.tight_layout()
+    fig.legend(*ax_a.get_legend_handles_labels(), fontsize=8, loc="lower center", ncol=2, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig
 
 

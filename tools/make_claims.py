@@ -112,7 +112,9 @@ def main() -> int:
             "diagnosis (ours): the tracking references against the training data",
             "measured",
             (f"{trk['reference_sampling']['rejected']} of {trk['reference_sampling']['rejected'] + len(cov)} circles "
-             "drawn left the training data's joint range and were drawn again; "
+             f"drawn were drawn again ({trk['reference_sampling'].get('rejected_joint_range', '?')} outside the "
+             f"training data's joint range, {trk['reference_sampling'].get('rejected_latent_box', '?')} outside the "
+             "latent box); "
              f"{100 * trk['reference_sampling']['inside_latent_box']:.0f} % of the reference states inside the "
              "training latent box (goal 95 %); " if "reference_sampling" in trk else "")
             + f"{sum(c['fraction_outside'] > 0.5 for c in cov)} of {len(cov)} circles lie mostly outside the training "

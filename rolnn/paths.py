@@ -45,11 +45,16 @@ def figures_dir() -> Path:
 def variant_results_dir(quick: bool = False, variant: str = "paper") -> Path:
     """Where the results of a pendulum ``variant`` live: ``results_dir(quick)`` for ``paper`` (and systems without
     variants), its subfolder ``<variant>/`` for the others (e.g. ``results/coupled/``, the stress test)."""
-    if not (isinstance(variant, str) and variant.isidentifier()):
-        raise ValueError(f"variant must be a plain name such as 'paper' or 'coupled', got {variant!r}")
-    path = results_dir(quick) if variant == "paper" else results_dir(quick) / variant
+    path = _variant_folder(results_dir(quick), variant)
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def _variant_folder(base: Path, variant: str) -> Path:
+    """``base`` for the ``paper`` variant, ``base / variant`` for the others."""
+    if not (isinstance(variant, str) and variant.isidentifier()):
+        raise ValueError(f"variant must be a plain name such as 'paper' or 'coupled', got {variant!r}")
+    return base if variant == "paper" else base / variant
 
 
 def write_results(name: str, data: dict, quick: bool = False) -> None:
@@ -68,10 +73,7 @@ def read_results(name: str, variant: str = "paper") -> dict:
     quote another's results (the stress tests, the orthogonality chapter); a clear error if they are missing."""
     import json
 
-    if not (isinstance(variant, str) and variant.isidentifier()):
-        raise ValueError(f"variant must be a plain name such as 'paper' or 'coupled', got {variant!r}")
-    folder = project_root() / "results"
-    path = (folder if variant == "paper" else folder / variant) / f"{name}.json"
+    path = _variant_folder(project_root() / "results", variant) / f"{name}.json"
     if not path.is_file():
         hint = {"coupled": "make coupled", "paper": "make book"}.get(variant, "the chapter")
         if name == "orthogonality":

@@ -134,14 +134,19 @@ class BiorthogonalAutoencoder(nn.Module):
         return x
 
     # ------------------------------------------------------------------ forward-mode derivatives
-    def encode_jet(self, q: torch.Tensor, qd: torch.Tensor | None = None, jacobian: bool = True):
-        """rho(q), d rho(q) (B, d, n) and, with qd, d rho qd and d2rho(q)[qd, qd] (B, d).
+    def encode_jet(self, q: torch.Tensor, qd: torch.Tensor | None = None, jacobian: bool = True,
+                   qdd: torch.Tensor | None = None):
+        """rho(q), d rho(q) (B, d, n) and, with qd, d rho qd and d2rho(q)[qd, qd] (B, d); with qdd as well, the
+        last is the latent acceleration d rho qdd + d2rho(q)[qd, qd] of the curve (q, qd, qdd).
 
-        Returns (z, J or None, zd or None, d2 or None)."""
+        Returns (z, J or None, zd or None, d2 (or zdd) or None)."""
         _check(q, self.n, "q")
+        if qdd is not None and (qd is None or qdd.shape != q.shape):
+            raise ValueError(f"qdd needs qd and the shape of q {tuple(q.shape)}, got "
+                             f"{None if qdd is None else tuple(qdd.shape)}")
         x = q
         jac = torch.eye(self.n, dtype=q.dtype).expand(q.shape[0], self.n, self.n) if jacobian else None
-        xd, xdd = (qd, torch.zeros_like(qd)) if qd is not None else (None, None)
+        xd, xdd = (qd, torch.zeros_like(qd) if qdd is None else qdd) if qd is not None else (None, None)
         for _phi, psi, b in self._pairs():
             u = (x - b) @ psi
             x, dy, d2y = self.act.minus(u)

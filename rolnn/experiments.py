@@ -192,6 +192,49 @@ def designed_regulation_gains(model: object, q_train: np.ndarray, n_samples: int
     return Gains(tuple(float(x) for x in kp), tuple(float(x) for x in kd), config.REG_PD_KP, config.REG_PD_KD)
 
 
+def designed_tracking_gains(model: object, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
+    """App. gains for tracking, as :func:`designed_regulation_gains`: the latent Kd from the pullback of the
+    paper's full-order tracking Kd over ``n_samples`` training states, Kp / Kd that of the paper's latent
+    tracking gains (10); the full-order PD gains stay the paper's."""
+    from rolnn.analysis import design_latent_gains
+
+    q = np.asarray(q_train).reshape(-1, np.asarray(q_train).shape[-1])
+    sample = q[:: max(1, q.shape[0] // n_samples)]
+    ratio = config.TRACK_LATENT_KP[0] / config.TRACK_LATENT_KD[0]
+    kp, kd = design_latent_gains(model, sample, np.diag(config.TRACK_PD_KD), ratio)
+    return Gains(tuple(float(x) for x in kp), tuple(float(x) for x in kd), config.TRACK_PD_KP, config.TRACK_PD_KD)
+
+
+def control_headline(model: object, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,
+                     quick: bool = False) -> dict:
+    """The headline control numbers of chapters 03 and 04 for one model of the pendulum ``variant`` (issue 15:
+    their spread over training seeds): RO-LNN / PD median final regulation error and median time-averaged
+    tracking error, each with the paper's and the designed latent gains, on the chapters' test problems
+    (``seed``); a ratio is inf where the RO-LNN median run diverged. ``q_train``: the training states (gain
+    design)."""
+    out: dict = {"variant": variant, "n_trials": n_trials, "seed": seed, "quick": quick}
+    runs = {
+        "regulation": (run_regulation, REGULATION_GAINS, designed_regulation_gains(model, q_train), "final"),
+        "tracking": (run_tracking, TRACKING_GAINS, designed_tracking_gains(model, q_train), "time_average"),
+    }
+    for task, (run, paper_gains, designed, measure) in runs.items():
+        res = run(n_trials, seed, quick=quick, controllers=("rolnn", "pd"), model=model, gains=paper_gains,
+                  progress=False, variant=variant)
+        res_d = run(n_trials, seed, quick=quick, controllers=("rolnn",), model=model, gains=designed,
+                    progress=False, variant=variant)
+        med = {name: error_statistics(e, res.t)[measure]["median"] for name, e in res.errors.items()}
+        med["rolnn_designed"] = error_statistics(res_d.errors["rolnn"], res.t)[measure]["median"]
+        out[task] = {"measure": measure, "median": med,
+                     "ratio_to_pd": {"paper_gains": med["rolnn"] / med["pd"],
+                                     "designed_gains": med["rolnn_designed"] / med["pd"]},
+                     "n_diverged": {"rolnn": len(res.diverged["rolnn"]), "pd": len(res.diverged["pd"]),
+                                    "rolnn_designed": len(res_d.diverged["rolnn"])},
+                     "designed_gains": {"Kp": designed.latent_kp, "Kd": designed.latent_kd}}
+        if task == "tracking":
+            out[task]["reference_sampling"] = res.extra["reference_sampling"]
+    return out
+
+
 def regulation_consequence(model: object, system: AugmentedPendulum, q_train: np.ndarray, n_trials: int = 10,
                            seed: int = 0, duration: float = 5.0) -> dict:
     """What a projection means for control (DESIGN section 9): RO-LNN (designed gains) and PD regulation on

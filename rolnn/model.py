@@ -51,6 +51,8 @@ class LossTerms:
     lnn_full: torch.Tensor
     weight_decay: torch.Tensor
     extra: dict = field(default_factory=dict)
+    acceleration: torch.Tensor | None = None
+    """The acceleration term of a training change (TrainSettings.accel_weight), not part of ``total``."""
 
     @property
     def total(self) -> torch.Tensor:
@@ -240,6 +242,24 @@ class ROLNN(nn.Module):
         with torch.no_grad():
             pos = ((zp[:, 1:] - z[:, 1:]) ** 2).sum(-1).mean()
         return LossTerms(l_ae, l_lat, l_full, torch.as_tensor(wd, dtype=q.dtype), {"latent_position": float(pos)})
+
+    def acceleration_loss(self, q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor, tau: torch.Tensor
+                          ) -> torch.Tensor:
+        """Ours (a training change of DESIGN section 9, not in eq. loss_RO_LNN): the latent acceleration of the
+        LNN under the pulled-back force, against the measured one d rho qdd + d2rho[qd, qd], mean over the
+        windows' samples t_0 .. t_{H-1} (where tau is known): mean |zdd_LNN(rho(q, qd), d phi^T tau) - zdd|^2.
+
+        For the true system this is zero for every force iff d rho = (J^T M J)^-1 J^T M: it asks for the
+        M-orthogonal fibres directly, where the velocity terms see them only through 10 ms of rollout.
+        q, qd, qdd (B, H + 1, n), tau (B, H, n) (inputs (B, H, m) with learned actuation)."""
+        b, h1, n = q.shape
+        if qdd.shape != q.shape or qd.shape != q.shape or tau.shape[:2] != (b, h1 - 1):
+            raise ValueError(f"expected q, qd, qdd (B, H+1, {self.n}) and tau (B, H, .); got {tuple(q.shape)}, "
+                             f"{tuple(qd.shape)}, {tuple(qdd.shape)}, {tuple(tau.shape)}")
+        qs, qds, qdds = (x[:, :-1].reshape(-1, n) for x in (q, qd, qdd))
+        z, _, zd, zdd = self.ae.encode_jet(qs, qds, jacobian=False, qdd=qdds)
+        pred = self.latent_acceleration(z, zd, tau.reshape(b * (h1 - 1), -1))
+        return ((pred - zdd) ** 2).sum(-1).mean()
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path, manifest: str | Path | None = None, meta: dict | None = None) -> Path:

@@ -41,6 +41,10 @@ CHANGES: dict[str, tuple[dict, str]] = {
                    "4x the optimiser steps per epoch (batch 32) and the authors' AE learning rate 5e-2"),
     "lnn_x10": ({"lnn_weight": 10.0}, "the two LNN terms of eq. loss_RO_LNN weighted 10x against l_AE"),
     "horizon_50": ({"horizon": 50}, "windows of H = 50 steps (5x the paper's), over 1/5 of the epochs: equal compute"),
+    "accel": ({"accel_weight": 1e-3},
+              "an acceleration-level term (ROLNN.acceleration_loss): the LNN's latent acceleration under d phi^T tau "
+              "against the measured d rho qdd + d2rho[qd, qd], weight 1e-3 (on the trained paper model the term "
+              "is then as large as the whole eq. loss_RO_LNN)"),
 }
 """Training changes that might carry the M signal into the fibres (DESIGN section 9): name -> (settings over the
 recipe, what it is). Each runs at the sweep's budget in epochs, except where its note says otherwise."""
@@ -93,9 +97,28 @@ def _stats_deg(rad: np.ndarray) -> dict[str, float]:
             "q75": float(np.percentile(deg, 75))}
 
 
+SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                     "NUMBA_NUM_THREADS": "1"}
+"""The environment of a sweep worker: one thread for torch, BLAS and numba. Numba reads NUMBA_NUM_THREADS once, at
+import; a pool of two OpenMP threads left idle by ``numba.set_num_threads(1)`` still spins, and on a 2-core
+machine with two workers it made every training step 2.5-3.5x slower (0.6-0.9 s against 0.23 s at batch 128,
+measured December 2026)."""
+
+
+def _single_threaded() -> None:
+    """Ask for one thread everywhere before torch or numba is imported in this process (a worker of a cluster the
+    sweep did not start); where numba is already imported, its thread count is set to one instead."""
+    import sys
+
+    for k, v in SINGLE_THREAD_ENV.items():
+        if k != "NUMBA_NUM_THREADS" or "numba" not in sys.modules:
+            os.environ.setdefault(k, v)
+
+
 def run_task(task: SweepTask, root: str | Path) -> dict:
     """Train (or resume, or skip) one task in ``root / task.name`` and return its result: the learned residual angle
     90 deg - alpha and the exact one of the Euclidean-orthogonal projection on test states, loss, epochs, time."""
+    _single_threaded()
     import torch
 
     from rolnn.analysis import ideal_projection_residual_angles, reconstruction_rmse, riemannian_angles
@@ -166,11 +189,58 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
     return {**result, "skipped": False}
 
 
+def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int = 0) -> dict:
+    """The headline control numbers (experiments.control_headline: regulation and tracking, RO-LNN / PD with
+    the paper's and the designed gains, on the chapters' test problems ``seed``) of a finished task's final
+    model, written to ``root / task.name / control.json``; reused while the model file and the settings match.
+    Only for couplings that are a named variant (0: paper, 0.4: coupled), whose training sets the tracking
+    references are drawn inside."""
+    _single_threaded()
+    import torch
+
+    from rolnn.config import PendulumParams, train_set
+    from rolnn.data import generate_dataset
+    from rolnn.experiments import control_headline
+    from rolnn.model import ROLNN, sha256_file
+
+    torch.set_num_threads(1)
+    out = Path(root) / task.name
+    params = PendulumParams(coupling=task.coupling)
+    if params.variant == "custom":
+        raise ValueError(f"task {task.name}: coupling {task.coupling} is not a named pendulum variant; the control "
+                         "headline needs its references drawn in a variant's training data (couplings 0 and 0.4)")
+    final = out / "final.pt"
+    if not final.is_file():
+        raise FileNotFoundError(f"task {task.name} has no final model {final}; train it first (python -m rolnn.sweep "
+                                "coupling ...)")
+    key = hashlib.sha256(json.dumps({"model": sha256_file(final), "n_trials": n_trials, "seed": seed,
+                                     "quick": task.quick_data}).encode()).hexdigest()
+    path = out / "control.json"
+    if path.is_file():
+        try:
+            done = json.loads(path.read_text())
+            if done.get("control_key") == key:
+                return {**done, "skipped": True}
+        except ValueError:
+            pass
+    t0 = time.perf_counter()
+    model = ROLNN.load(final, manifest=out / "MANIFEST.json", dtype=torch.float64)
+    ds = generate_dataset(train_set(task.quick_data), params, progress=False, workers=1)
+    res = {"control_key": key, "task": task.name, "epochs": json.loads(final.with_suffix(".json").read_text())["epoch"],
+           **control_headline(model, params.variant, ds.q, n_trials=n_trials, seed=seed, quick=task.quick_data)}
+    res["seconds"] = time.perf_counter() - t0
+    tmp = path.with_name("control.json.tmp")
+    tmp.write_text(json.dumps(res, indent=2))
+    os.replace(tmp, path)
+    return {**res, "skipped": False}
+
+
 def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = None,
-              n_workers: int | None = None) -> dict:
+              n_workers: int | None = None, fn: object = None) -> dict:
     """Run ``tasks`` as independent Dask tasks (a LocalCluster with ``n_workers`` single-threaded worker processes,
-    default one per core, or the scheduler at ``address``). Returns ``{"results": {name: result},
-    "failures": {name: error}}``; every task appears in exactly one of the two."""
+    default one per core, or the scheduler at ``address``): ``fn(task, root)``, by default :func:`run_task` (the
+    training), or e.g. :func:`run_control`. Returns ``{"results": {name: result}, "failures": {name: error}}``;
+    every task appears in exactly one of the two."""
     from dask.distributed import Client, LocalCluster, as_completed
 
     names = [t.name for t in tasks]
@@ -181,12 +251,14 @@ def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = No
         # dashboard on a free port: None does not switch it off (dask/distributed#8136), and a fixed 8787 fails
         # when a second sweep runs beside the first
         cluster = LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=":0")
+                               dashboard_address=":0", env=SINGLE_THREAD_ENV)
     client = Client(address if address is not None else cluster)
     results: dict[str, dict] = {}
     failures: dict[str, str] = {}
     try:
-        futures = {client.submit(run_task, t, str(root), key=f"rolnn-sweep-{t.name}-{t.key()[:12]}", pure=False): t
+        fn = fn or run_task
+        label = getattr(fn, "__name__", "task")
+        futures = {client.submit(fn, t, str(root), key=f"rolnn-{label}-{t.name}-{t.key()[:12]}", pure=False): t
                    for t in tasks}
         for fut in as_completed(futures):
             task = futures[fut]
@@ -226,8 +298,9 @@ def task_rows(summary: dict, change: str | None = None, seeds: tuple[int, ...] =
     """The finished tasks of ``results/orthogonality.json`` (``summary``) of the recipe (``change=None``) or of a
     training change, for ``seeds``, sorted by coupling then seed: one flat row each (coupling, seed, epochs, the
     exact and learned median residual angles [deg] with quartiles, the angle per snapshot, the RO-LNN / PD
-    regulation ratio, the lift floor, the test reconstruction RMSE, training minutes, the task's settings and
-    ``compute_epochs``: its epochs in recipe epochs of equal compute, epochs x H / 10). ``finetuned``: the tasks
+    regulation ratio, the lift floor, the test reconstruction RMSE, training minutes, the task's settings, the
+    control headline of :func:`run_control` where computed (else None) and ``compute_epochs``: its epochs in recipe
+    epochs of equal compute, epochs x H / 10, the same windows per epoch). ``finetuned``: the tasks
     that start from a committed model (``ft_...``) instead."""
     runs = summary.get("coupling_sweep", {}).get("results", {})
     prefix = "" if change is None else f"{change}_"
@@ -250,6 +323,7 @@ def task_rows(summary: dict, change: str | None = None, seeds: tuple[int, ...] =
                      "lift_floor": reg.get("lift_floor_median", float("nan")),
                      "reconstruction_rmse": r.get("test_reconstruction_rmse", {}),
                      "training_minutes": r["training_seconds"] / 60, "settings": r["task"].get("settings", {}),
+                     "control": r.get("control"),
                      "compute_epochs": int(r["epochs"]) * int(r["task"].get("settings", {}).get("horizon", 10)) // 10})
     return sorted(rows, key=lambda row: (row["coupling"], row["seed"]))
 
@@ -284,10 +358,14 @@ def merge_into_summary(path: Path, update: dict | None = None, failures: dict | 
 
 
 def gather(root: Path) -> dict[str, dict]:
-    """The results of every finished task under ``root`` (its ``*/result.json``), by task name."""
+    """The results of every finished task under ``root`` (its ``*/result.json``, with its control headline
+    ``control.json`` under ``"control"`` where :func:`run_control` wrote one), by task name."""
     out = {}
     for f in sorted(Path(root).glob("*/result.json")):
         r = json.loads(f.read_text())
+        control = f.with_name("control.json")
+        if control.is_file():
+            r["control"] = json.loads(control.read_text())
         out[r["task"]["name"]] = r
     return out
 
@@ -311,6 +389,13 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
     tr.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
     tr.add_argument("--workers", type=int, default=None)
+    co = sub.add_parser("control", help="the headline control numbers (regulation and tracking ratios to PD) of "
+                                         "finished tasks at coupling 0 or 0.4 (control.json in each task folder)")
+    co.add_argument("names", nargs="+", help="task names (folders under --root)")
+    co.add_argument("--trials", type=int, default=10)
+    co.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
+    co.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
+    co.add_argument("--workers", type=int, default=None)
     ga = sub.add_parser("gather", help="merge every finished task's result.json under --root into the summary")
     ga.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
     args = ap.parse_args(argv)
@@ -321,6 +406,27 @@ def main(argv: list[str] | None = None) -> int:
         for c, st in summary["exact"]["euclidean_residual_deg_by_coupling"].items():
             print(f"coupling {c}: Euclidean-orthogonal residual angle median {st['median']:.2f} deg "
                   f"(quartiles {st['q25']:.2f} - {st['q75']:.2f})")
+    elif args.what == "control":
+        if args.trials < 1:
+            ap.error("--trials must be positive")
+        tasks = []
+        for name in args.names:
+            f = root / name / "result.json"
+            if not f.is_file():
+                ap.error(f"task {name} has no result under {root}; train it first")
+            tasks.append(SweepTask(**json.loads(f.read_text())["task"]))
+        n = args.trials
+
+        def control(task: SweepTask, root: str) -> dict:
+            return run_control(task, root, n_trials=n)
+
+        control.__name__ = "control"
+        out = run_sweep(tasks, root, address=args.address, n_workers=args.workers, fn=control)
+        for name, err in out["failures"].items():
+            print(f"FAILED {name}: {err}")
+        found = gather(root)
+        merge_into_summary(path, update={k: v for k, v in found.items() if k in out["results"]},
+                           failures=out["failures"])
     elif args.what == "gather":
         found = gather(root)
         merge_into_summary(path, update=found)

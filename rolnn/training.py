@@ -46,6 +46,7 @@ class TrainSettings:
     hold: str = "force"  # how the RK4 rollout holds the input over a step (see ROLNN.rollout)
     amsgrad: bool = False  # the AMSGrad variant of (Riemannian) Adam, as in the authors' public code
     lnn_weight: float = 1.0  # ours (a training change of DESIGN section 9): weight of the two LNN terms against l_AE
+    accel_weight: float = 0.0  # ours (a training change of DESIGN section 9): weight of ROLNN.acceleration_loss
 
     def __post_init__(self) -> None:
         for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every"):
@@ -56,8 +57,10 @@ class TrainSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"TrainSettings.{name} must be > 0, got {v}")
-        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
-            raise ValueError("TrainSettings.weight_decay must be >= 0")
+        for name in ("weight_decay", "accel_weight"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"TrainSettings.{name} must be >= 0, got {v}")
         if self.hold not in ("force", "latent"):
             raise ValueError(f"TrainSettings.hold must be 'force' or 'latent', got {self.hold!r}")
 
@@ -67,12 +70,14 @@ class TrainSettings:
 
 @dataclass
 class Windows:
-    """Training windows: q, qd (W, H + 1, n), tau (W, H, n), and where they come from."""
+    """Training windows: q, qd (W, H + 1, n), tau (W, H, n), where they come from, and the measured accelerations
+    qdd (W, H + 1, n) where the data have them (for TrainSettings.accel_weight)."""
 
     q: torch.Tensor
     qd: torch.Tensor
     tau: torch.Tensor
     source: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=int))
+    qdd: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.q.shape[0])
@@ -91,7 +96,7 @@ def make_windows(ds: Dataset, n_windows: int, horizon: int, seed: int = 0,
     rows = traj[:, None]
     return Windows(q=torch.tensor(ds.q[rows, idx], dtype=dtype), qd=torch.tensor(ds.qd[rows, idx], dtype=dtype),
                    tau=torch.tensor(ds.tau[rows, idx[:, :horizon]], dtype=dtype),
-                   source=np.stack([traj, start], axis=1))
+                   source=np.stack([traj, start], axis=1), qdd=torch.tensor(ds.qdd[rows, idx], dtype=dtype))
 
 
 def make_optimizer(model: ROLNN, s: TrainSettings) -> geoopt.optim.RiemannianAdam:
@@ -136,18 +141,35 @@ def evaluate(model: ROLNN, w: Windows, s: TrainSettings, batch: int = 1000) -> d
         for i in range(0, len(w), batch):
             terms = model.loss(w.q[i:i + batch], w.qd[i:i + batch], w.tau[i:i + batch], s.dt, s.weight_decay,
                                hold=s.hold)
+            _add_acceleration(terms, model, w, slice(i, i + batch), s)
             frac = min(batch, len(w) - i) / len(w)
             for k, v in {**terms.as_floats(), **terms.extra}.items():
                 sums[k] = sums.get(k, 0.0) + frac * float(v)
     return sums
 
 
+def _add_acceleration(terms: object, model: ROLNN, w: Windows, idx: object, s: TrainSettings) -> None:
+    """With ``s.accel_weight`` > 0: ROLNN.acceleration_loss on the windows ``idx``, kept as a tensor in
+    ``terms.acceleration`` for :func:`training_objective` and logged as ``acceleration`` (unweighted)."""
+    if s.accel_weight == 0.0:
+        return
+    if w.qdd is None:
+        raise ValueError("TrainSettings.accel_weight > 0 needs windows with measured accelerations (Windows.qdd); "
+                         "build them with make_windows from a data set that has qdd")
+    acc = model.acceleration_loss(w.q[idx], w.qd[idx], w.qdd[idx], w.tau[idx])
+    terms.acceleration = acc
+    terms.extra["acceleration"] = float(acc.detach())
+
+
 def training_objective(terms: object, s: TrainSettings) -> torch.Tensor:
-    """What the optimiser minimises: eq. loss_RO_LNN (``terms.total``), or with ``s.lnn_weight`` != 1 the two LNN
-    terms weighted against l_AE (a training change; the log keeps the unweighted terms)."""
-    if s.lnn_weight == 1.0:
-        return terms.total
-    return terms.ae + s.lnn_weight * (terms.lnn_latent + terms.lnn_full) + terms.weight_decay
+    """What the optimiser minimises: eq. loss_RO_LNN (``terms.total``); with ``s.lnn_weight`` != 1 the two LNN
+    terms weighted against l_AE, with ``s.accel_weight`` > 0 plus that weight times the acceleration term
+    (training changes of DESIGN section 9; the log keeps the unweighted terms)."""
+    obj = terms.total if s.lnn_weight == 1.0 else (
+        terms.ae + s.lnn_weight * (terms.lnn_latent + terms.lnn_full) + terms.weight_decay)
+    if s.accel_weight > 0.0:
+        obj = obj + s.accel_weight * terms.acceleration
+    return obj
 
 
 RESUMABLE_CHANGES = ("epochs", "checkpoint_every", "snapshots")
@@ -332,6 +354,7 @@ def train(
             try:
                 terms = model.loss(windows.q[idx], windows.qd[idx], windows.tau[idx], s.dt, s.weight_decay,
                                    hold=s.hold)
+                _add_acceleration(terms, model, windows, idx, s)
                 loss = training_objective(terms, s)
                 bad = None if torch.isfinite(loss) else str(terms.as_floats())
             except FloatingPointError as exc:  # raised inside the dynamics (e.g. expm of NaN)

@@ -1,13 +1,18 @@
 from __future__ import annotations
 
-import numpy as np
-import pytest
-import torch
+import os
 
-from rolnn.config import pendulum_params
-from rolnn.systems import AugmentedPendulum
+# tiny problems gain nothing from threads, and oversubscribed OpenMP threads slow everything else down; numba
+# reads its thread count once, at import (an idle numba thread spins: see CONTRIBUTING, Threads)
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-# tiny problems gain nothing from threads, and oversubscribed OpenMP threads slow everything else down
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from rolnn.config import pendulum_params  # noqa: E402
+from rolnn.systems import AugmentedPendulum  # noqa: E402
+
 torch.set_num_threads(1)
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 from torch.func import jacrev, jvp
@@ -256,3 +257,61 @@ def test_latent_hold_is_close_to_force_hold(model, gen):
     assert 0 < diff < 1e-3 * float((zf - z[:, None]).abs().max())  # an O(dt) model change, not a bug
     with pytest.raises(ValueError, match="hold must be"):
         model.rollout(z, zd, tau, 1e-3, hold="stage")
+
+
+def test_encoder_jet_with_qdd_is_the_second_time_derivative_of_rho():
+    """d^2/dt^2 rho(q(t)) = d rho qdd + d2rho[qd, qd]: against central differences along a parabola, float64."""
+    torch.manual_seed(0)
+    model = ROLNN.from_config(ModelConfig(seed=3), dtype=torch.float64)
+    q0, v, a = (torch.randn(4, 15, dtype=torch.float64) for _ in range(3))
+    with torch.no_grad():
+        _, _, zd, zdd = model.ae.encode_jet(q0, v, jacobian=False, qdd=a)
+        h = 1e-4
+        curve = [model.encode(q0 + v * t + 0.5 * a * t * t) for t in (-h, 0.0, h)]
+    assert torch.allclose(zd, (curve[2] - curve[0]) / (2 * h), rtol=1e-6, atol=1e-7)
+    assert torch.allclose(zdd, (curve[2] - 2 * curve[1] + curve[0]) / h**2, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="qdd"):
+        model.ae.encode_jet(q0, None, qdd=a)
+
+
+def test_acceleration_loss_vanishes_on_the_models_own_lifted_dynamics():
+    """Known answer: lift latent states and the LNN's own accelerations under d phi^T tau through phi; since
+    rho o phi = id, the measured latent acceleration d rho qdd + d2rho[qd, qd] is the LNN's, and the loss is 0."""
+    torch.manual_seed(1)
+    model = ROLNN.from_config(ModelConfig(seed=4), dtype=torch.float64)
+    b, h = 3, 4
+    z = 0.3 * torch.randn(b * (h + 1), 3, dtype=torch.float64)
+    zd = torch.randn(b * (h + 1), 3, dtype=torch.float64)
+    tau = torch.randn(b, h, 15, dtype=torch.float64)
+    tau_all = torch.cat([tau, tau[:, -1:]], dim=1).reshape(-1, 15)  # the last sample is not scored
+    with torch.no_grad():
+        zdd = model.latent_acceleration(z, zd, tau_all, reference=True)
+        q, dphi, qd, d2phi = model.ae.decode_jet(z, zd)
+        qdd = (dphi @ zdd[..., None])[..., 0] + d2phi
+        shape = (b, h + 1, 15)
+        loss = model.acceleration_loss(q.reshape(shape), qd.reshape(shape), qdd.reshape(shape), tau)
+        wrong = model.acceleration_loss(q.reshape(shape), qd.reshape(shape), qdd.reshape(shape), 2 * tau)
+    assert float(loss) < 1e-16 and float(wrong) > 1e-3
+    with pytest.raises(ValueError, match="expected q, qd, qdd"):
+        model.acceleration_loss(q.reshape(shape), qd.reshape(shape), qdd.reshape(shape)[:, :-1], tau)
+
+
+def test_accel_weight_adds_the_logged_acceleration_term(tmp_path):
+    from rolnn.config import PendulumParams, train_set
+    from rolnn.data import generate_dataset
+    from rolnn.training import TrainSettings, make_windows, train
+
+    ds = generate_dataset(train_set(True), PendulumParams(), progress=False)
+    windows = make_windows(ds, 16, 3, 0)
+    cfg = ModelConfig(dims=(15, 6, 3), hidden=(8,))
+    s = TrainSettings(n_windows=16, horizon=3, epochs=1, batch_size=8, snapshots=(), accel_weight=1e-3)
+    _, log = train(windows, tmp_path / "acc", s, cfg, progress=False)
+    assert all(np.isfinite(e["acceleration"]) and e["acceleration"] > 0 for e in log)
+    _, plain = train(windows, tmp_path / "plain", TrainSettings(**{**s.to_dict(), "accel_weight": 0.0}), cfg,
+                     progress=False)
+    assert "acceleration" not in plain[-1] and plain[0]["total"] == log[0]["total"]  # the same start, the same l
+    no_qdd = type(windows)(windows.q, windows.qd, windows.tau)
+    with pytest.raises(ValueError, match="measured accelerations"):
+        train(no_qdd, tmp_path / "none", s, cfg, progress=False)
+    with pytest.raises(ValueError, match="accel_weight"):
+        TrainSettings(accel_weight=-1.0)

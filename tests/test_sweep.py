@@ -126,3 +126,40 @@ def test_summary_merges_side_by_side_sweeps_and_gathers_task_folders(tmp_path):
     (tmp_path / "runs" / "a" / "result.json").write_text(json.dumps({"task": {"name": "a"}, "y": 3}))
     (tmp_path / "runs" / "b").mkdir()  # unfinished: no result.json
     assert gather(tmp_path / "runs") == {"a": {"task": {"name": "a"}, "y": 3}}
+
+
+def test_gather_attaches_the_control_headline(tmp_path):
+    from rolnn.sweep import gather
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "result.json").write_text(json.dumps({"task": {"name": "a"}}))
+    (tmp_path / "a" / "control.json").write_text(json.dumps({"regulation": {"ratio_to_pd": {"paper_gains": 0.7}}}))
+    assert gather(tmp_path)["a"]["control"]["regulation"]["ratio_to_pd"]["paper_gains"] == 0.7
+
+
+def test_run_control_refuses_unnamed_couplings_and_untrained_tasks(tmp_path):
+    from rolnn.sweep import run_control
+
+    with pytest.raises(ValueError, match="not a named pendulum variant"):
+        run_control(SweepTask("c0.2_s0", coupling=0.2), tmp_path)
+    with pytest.raises(FileNotFoundError, match="train it first"):
+        run_control(SweepTask("c0_s0", coupling=0.0), tmp_path)
+
+
+@pytest.mark.slow
+def test_sweep_workers_are_single_threaded(tmp_path, monkeypatch):
+    """Numba reads NUMBA_NUM_THREADS at import: an idle pool of spinning OpenMP threads made each worker's steps
+    2.5-3.5x slower on two cores; the LocalCluster's workers must start with one thread everywhere."""
+    from rolnn.sweep import SINGLE_THREAD_ENV
+
+    def environment(task: SweepTask, root: str) -> dict:
+        import os
+
+        import numba
+
+        return {**{k: os.environ.get(k) for k in SINGLE_THREAD_ENV}, "numba": numba.config.NUMBA_NUM_THREADS}
+
+    for k in SINGLE_THREAD_ENV:  # not inherited from this process (conftest sets NUMBA_NUM_THREADS)
+        monkeypatch.delenv(k, raising=False)
+    out = run_sweep([SweepTask("env")], tmp_path, n_workers=1, fn=environment)
+    assert out["results"]["env"] == {**SINGLE_THREAD_ENV, "numba": 1}

@@ -45,6 +45,8 @@ CHANGES: dict[str, tuple[dict, str]] = {
               "an acceleration-level term (ROLNN.acceleration_loss): the LNN's latent acceleration under d phi^T tau "
               "against the measured d rho qdd + d2rho[qd, qd], weight 1e-3 (on the trained paper model the term "
               "is then as large as the whole eq. loss_RO_LNN)"),
+    "accel_x10": ({"accel_weight": 1e-2},
+                  "the acceleration-level term of `accel` with 10x its weight (1e-2): it dominates the loss"),
 }
 """Training changes that might carry the M signal into the fibres (DESIGN section 9): name -> (settings over the
 recipe, what it is). Each runs at the sweep's budget in epochs, except where its note says otherwise."""
@@ -293,6 +295,15 @@ def exact_angles(couplings: tuple[float, ...] = COUPLINGS, quick: bool = False, 
     return {"quick": quick, "n_samples": n_samples, "euclidean_residual_deg_by_coupling": out}
 
 
+def name_parts(name: str) -> tuple[bool, str | None]:
+    """(fine-tune?, change or None) of a task name ``[ft_][change_]c{coupling}_s{seed}``; the longest change
+    name that fits wins (``accel_x10_c0_s0`` is of ``accel_x10``, not ``accel``)."""
+    fine_tune = name.startswith("ft_")
+    bare = name[3:] if fine_tune else name
+    fits = [k for k in CHANGES if bare.startswith(f"{k}_c")]
+    return fine_tune, max(fits, key=len) if fits else None
+
+
 def task_rows(summary: dict, change: str | None = None, seeds: tuple[int, ...] = (0,), finetuned: bool = False
               ) -> list[dict]:
     """The finished tasks of ``results/orthogonality.json`` (``summary``) of the recipe (``change=None``) or of a
@@ -303,13 +314,9 @@ def task_rows(summary: dict, change: str | None = None, seeds: tuple[int, ...] =
     epochs of equal compute, epochs x H / 10, the same windows per epoch). ``finetuned``: the tasks
     that start from a committed model (``ft_...``) instead."""
     runs = summary.get("coupling_sweep", {}).get("results", {})
-    prefix = "" if change is None else f"{change}_"
     rows = []
     for name, r in runs.items():
-        fine_tune = name.startswith("ft_")
-        bare = name[3:] if fine_tune else name
-        of_a_change = any(bare.startswith(f"{k}_") for k in CHANGES)
-        if fine_tune != finetuned or not bare.startswith(prefix) or (change is None and of_a_change):
+        if name_parts(name) != (finetuned, change):
             continue
         if r["task"]["seed"] not in seeds:
             continue

@@ -99,7 +99,8 @@ def test_task_rows_separate_the_recipe_from_the_changes():
                 "training_seconds": 60.0, "regulation": {"ratio_to_pd": 0.5, "lift_floor_median": 0.2}}
 
     names = [("c0.4_s0", 0.4, 0), ("c0_s0", 0.0, 0), ("c0_s1", 0.0, 1), ("lnn_x10_c0_s0", 0.0, 0),
-             ("ft_c0.4_s0", 0.4, 0), ("ft_lnn_x10_c0.4_s0", 0.4, 0)]
+             ("ft_c0.4_s0", 0.4, 0), ("ft_lnn_x10_c0.4_s0", 0.4, 0), ("accel_c0_s0", 0.0, 0),
+             ("ft_accel_x10_c0.4_s0", 0.4, 0)]
     summary = {"coupling_sweep": {"results": {n: result(n, c, s) for n, c, s in names}}}
     rows = task_rows(summary)
     assert [r["name"] for r in rows] == ["c0_s0", "c0.4_s0"]
@@ -108,6 +109,10 @@ def test_task_rows_separate_the_recipe_from_the_changes():
     assert [r["name"] for r in task_rows(summary, change="lnn_x10")] == ["lnn_x10_c0_s0"]
     assert [r["name"] for r in task_rows(summary, finetuned=True)] == ["ft_c0.4_s0"]
     assert [r["name"] for r in task_rows(summary, change="lnn_x10", finetuned=True)] == ["ft_lnn_x10_c0.4_s0"]
+    # a change whose name begins with another's is told apart
+    assert [r["name"] for r in task_rows(summary, change="accel")] == ["accel_c0_s0"]
+    assert task_rows(summary, change="accel", finetuned=True) == []
+    assert [r["name"] for r in task_rows(summary, change="accel_x10", finetuned=True)] == ["ft_accel_x10_c0.4_s0"]
     assert task_rows({}) == []
 
 

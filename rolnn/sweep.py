@@ -431,9 +431,9 @@ def main(argv: list[str] | None = None) -> int:
         out = run_sweep(tasks, root, address=args.address, n_workers=args.workers, fn=control)
         for name, err in out["failures"].items():
             print(f"FAILED {name}: {err}")
-        found = gather(root)
+        found = gather(root)  # a failed control run is kept apart from the task's (finished) training result
         merge_into_summary(path, update={k: v for k, v in found.items() if k in out["results"]},
-                           failures=out["failures"])
+                           failures={f"control:{k}": v for k, v in out["failures"].items()})
     elif args.what == "gather":
         found = gather(root)
         merge_into_summary(path, update=found)

@@ -210,16 +210,21 @@ def control_headline(model: object, variant: str, q_train: np.ndarray, n_trials:
     """The headline control numbers of chapters 03 and 04 for one model of the pendulum ``variant`` (issue 15:
     their spread over training seeds): RO-LNN / PD median final regulation error and median time-averaged
     tracking error, each with the paper's and the designed latent gains, on the chapters' test problems
-    (``seed``); a ratio is inf where the RO-LNN median run diverged. ``q_train``: the training states (gain
-    design)."""
+    (``seed``); a ratio is inf where the RO-LNN median run diverged. Where no test problem can be drawn for the
+    model (e.g. no circle inside its latent box: a RuntimeError of the sampler), that task holds ``"error"``
+    instead of numbers. ``q_train``: the training states (gain design)."""
     out: dict = {"variant": variant, "n_trials": n_trials, "seed": seed, "quick": quick}
     runs = {
         "regulation": (run_regulation, REGULATION_GAINS, designed_regulation_gains(model, q_train), "final"),
         "tracking": (run_tracking, TRACKING_GAINS, designed_tracking_gains(model, q_train), "time_average"),
     }
     for task, (run, paper_gains, designed, measure) in runs.items():
-        res = run(n_trials, seed, quick=quick, controllers=("rolnn", "pd"), model=model, gains=paper_gains,
-                  progress=False, variant=variant)
+        try:
+            res = run(n_trials, seed, quick=quick, controllers=("rolnn", "pd"), model=model, gains=paper_gains,
+                      progress=False, variant=variant)
+        except RuntimeError as exc:  # no test problem fits the model (e.g. no circle inside its latent box)
+            out[task] = {"measure": measure, "error": f"{type(exc).__name__}: {exc}"}
+            continue
         res_d = run(n_trials, seed, quick=quick, controllers=("rolnn",), model=model, gains=designed,
                     progress=False, variant=variant)
         med = {name: error_statistics(e, res.t)[measure]["median"] for name, e in res.errors.items()}

@@ -168,3 +168,26 @@ def test_sweep_workers_are_single_threaded(tmp_path, monkeypatch):
         monkeypatch.delenv(k, raising=False)
     out = run_sweep([SweepTask("env")], tmp_path, n_workers=1, fn=environment)
     assert out["results"]["env"] == {**SINGLE_THREAD_ENV, "numba": 1}
+
+
+def test_control_headline_files_a_task_without_test_problems(monkeypatch):
+    """A model for which no circle can be drawn keeps its regulation numbers; tracking holds the sampler's error."""
+    import rolnn.experiments as ex
+
+    def no_circles(*args, **kwargs):
+        raise RuntimeError("no circle stayed inside the model's latent box in 400 draws")
+
+    class Result:  # two trials of a regulation run: RO-LNN error 1 -> 0.5, PD 1 -> 1
+        t = np.linspace(0.0, 1.0, 11)
+        errors = {"rolnn": np.tile(np.linspace(1.0, 0.5, 11), (2, 1)), "pd": np.ones((2, 11))}
+        diverged = {"rolnn": [], "pd": []}
+
+    monkeypatch.setattr(ex, "run_tracking", no_circles)
+    monkeypatch.setattr(ex, "run_regulation", lambda *a, **k: Result())
+    gains = ex.Gains((1.0,) * 3, (1.0,) * 3, (1.0,) * 15, (1.0,) * 15)
+    monkeypatch.setattr(ex, "designed_regulation_gains", lambda *a, **k: gains)
+    monkeypatch.setattr(ex, "designed_tracking_gains", lambda *a, **k: gains)
+    out = ex.control_headline(object(), "coupled", np.zeros((1, 15)), n_trials=2)
+    assert out["tracking"] == {"measure": "time_average", "error": "RuntimeError: no circle stayed inside the "
+                                                                    "model's latent box in 400 draws"}
+    assert out["regulation"]["ratio_to_pd"]["paper_gains"] == pytest.approx(0.6)  # the mean over t > 0.5 s

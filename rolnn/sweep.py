@@ -353,6 +353,8 @@ def merge_into_summary(path: Path, update: dict | None = None, failures: dict | 
             for name, res in (update or {}).items():
                 merged["results"][name] = res
                 merged["failures"].pop(name, None)
+                if "control" in res:  # a control headline that now exists supersedes its failed run
+                    merged["failures"].pop(f"control:{name}", None)
             for name, err in (failures or {}).items():
                 merged["failures"][name] = err
                 merged["results"].pop(name, None)

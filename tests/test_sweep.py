@@ -123,6 +123,9 @@ def test_summary_merges_side_by_side_sweeps_and_gathers_task_folders(tmp_path):
     merge_into_summary(path, exact={"quick": True})
     merge_into_summary(path, update={"c0_s0": {"x": 1}}, failures={"c0.4_s0": "boom"})
     merge_into_summary(path, update={"c0.4_s0": {"x": 2}})  # a second sweep: both kept, the failure superseded
+    merge_into_summary(path, failures={"control:c0_s0": "no circles"})  # a failed control run keeps the training
+    assert json.loads(path.read_text())["coupling_sweep"]["results"]["c0_s0"] == {"x": 1}
+    merge_into_summary(path, update={"c0_s0": {"x": 1, "control": {}}})  # and a later control supersedes it
     s = json.loads(path.read_text())
     assert s["exact"] == {"quick": True}
     assert set(s["coupling_sweep"]["results"]) == {"c0_s0", "c0.4_s0"} and not s["coupling_sweep"]["failures"]

@@ -179,30 +179,27 @@ def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = N
     return _run(problems, controllers, gains, model, system, duration, progress, settings)
 
 
-def designed_regulation_gains(model: object, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
-    """App. gains for regulation: latent Kd the diagonal of the median pullback of the paper's full-order
-    regulation Kd over ``n_samples`` evenly spaced training states q_train (..., n), Kp / Kd the ratio of the
-    paper's latent regulation gains; the full-order PD gains stay the paper's."""
+def _designed_gains(model: object, q_train: np.ndarray, n_samples: int, paper: Gains) -> Gains:
+    """App. gains: latent Kd the diagonal of the median pullback of ``paper``'s full-order Kd over ``n_samples``
+    evenly spaced training states q_train (..., n), Kp / Kd the ratio of ``paper``'s latent gains; the full-order
+    PD gains stay ``paper``'s."""
     from rolnn.analysis import design_latent_gains
 
     q = np.asarray(q_train).reshape(-1, np.asarray(q_train).shape[-1])
     sample = q[:: max(1, q.shape[0] // n_samples)]
-    ratio = config.REG_LATENT_KP[0] / config.REG_LATENT_KD[0]
-    kp, kd = design_latent_gains(model, sample, np.diag(config.REG_PD_KD), ratio)
-    return Gains(tuple(float(x) for x in kp), tuple(float(x) for x in kd), config.REG_PD_KP, config.REG_PD_KD)
+    ratio = paper.latent_kp[0] / paper.latent_kd[0]
+    kp, kd = design_latent_gains(model, sample, np.diag(paper.pd_kd), ratio)
+    return Gains(tuple(float(x) for x in kp), tuple(float(x) for x in kd), paper.pd_kp, paper.pd_kd)
+
+
+def designed_regulation_gains(model: object, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
+    """App. gains for regulation (:func:`_designed_gains` of the paper's regulation gains)."""
+    return _designed_gains(model, q_train, n_samples, REGULATION_GAINS)
 
 
 def designed_tracking_gains(model: object, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
-    """App. gains for tracking, as :func:`designed_regulation_gains`: the latent Kd from the pullback of the
-    paper's full-order tracking Kd over ``n_samples`` training states, Kp / Kd that of the paper's latent
-    tracking gains (10); the full-order PD gains stay the paper's."""
-    from rolnn.analysis import design_latent_gains
-
-    q = np.asarray(q_train).reshape(-1, np.asarray(q_train).shape[-1])
-    sample = q[:: max(1, q.shape[0] // n_samples)]
-    ratio = config.TRACK_LATENT_KP[0] / config.TRACK_LATENT_KD[0]
-    kp, kd = design_latent_gains(model, sample, np.diag(config.TRACK_PD_KD), ratio)
-    return Gains(tuple(float(x) for x in kp), tuple(float(x) for x in kd), config.TRACK_PD_KP, config.TRACK_PD_KD)
+    """App. gains for tracking (:func:`_designed_gains` of the paper's tracking gains; Kp / Kd = 10)."""
+    return _designed_gains(model, q_train, n_samples, TRACKING_GAINS)
 
 
 def control_headline(model: object, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,

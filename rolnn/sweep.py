@@ -109,7 +109,8 @@ measured December 2026)."""
 
 def _single_threaded() -> None:
     """Ask for one thread everywhere before torch or numba is imported in this process (a worker of a cluster the
-    sweep did not start); where numba is already imported, its thread count is set to one instead."""
+    sweep did not start). Where numba is already imported, NUMBA_NUM_THREADS is left alone: the kernels then run
+    on as many numba threads as torch has (``kernels.set_threads``), one here."""
     import sys
 
     for k, v in SINGLE_THREAD_ENV.items():

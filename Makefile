@@ -53,10 +53,10 @@ coupled: $(STAMP) ## the coupled stress test at paper scale: chapters 02-04 on v
 		notebooks/02_learning.ipynb notebooks/03_regulation.ipynb notebooks/04_tracking.ipynb
 
 train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/ (resumes; MINUTES=n stops after n min; SYSTEM=puppet)
-	$(BIN)/python -m rolnn.training --system $(or $(SYSTEM),pendulum) $(if $(MINUTES),--max-minutes $(MINUTES),)
+	$(BIN)/python -m rolnn train --system $(or $(SYSTEM),pendulum) $(if $(MINUTES),--max-minutes $(MINUTES),)
 
 sweep: $(STAMP) ## DESIGN section 9 through Dask: exact angles (results/orthogonality.json); SWEEP=coupling trains the sweep
-	$(BIN)/python -m rolnn.sweep $(or $(SWEEP),exact)
+	$(BIN)/python -m rolnn sweep $(or $(SWEEP),exact)
 
 lint: $(STAMP) ## ruff
 	$(BIN)/ruff check rolnn tests benchmarks tools

@@ -15,12 +15,14 @@ import mujoco
 import numpy as np
 import torch
 
-from rolnn import config
-from rolnn.control import PD, HybridLatentPD, LatentPDPlus, LinearIntrusive, PDPlus
-from rolnn.model import load_pretrained
+from rolnn.control import PD, HybridLatentPD, LatentPDPlus, PDPlus, TabulatedReference
+from rolnn.core.model import load_pretrained
+from rolnn.core.training import DT
 from rolnn.paths import results_dir
-from rolnn.references import TabulatedReference
-from rolnn.systems import AugmentedPendulum
+from rolnn.systems.pendulum.config import TRACK_LATENT_KD, TRACK_LATENT_KP, TRACK_PD_KD, TRACK_PD_KP
+from rolnn.systems.pendulum.controllers import LinearIntrusive
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+from rolnn.systems.puppet.config import PUPPET_PAPER_KD, PUPPET_PAPER_KP
 
 
 def latency(fn, n: int = 3000) -> tuple[float, float]:
@@ -35,15 +37,14 @@ def latency(fn, n: int = 3000) -> tuple[float, float]:
 
 
 def puppet_latency() -> dict:
-    from rolnn.control import UnderactuatedLatentPDPlus
-    from rolnn.puppet_experiments import Pulse
-    from rolnn.references import ConstantReference
-    from rolnn.systems import Puppet
+    from rolnn.control import ConstantReference, UnderactuatedLatentPDPlus
+    from rolnn.systems.puppet.experiments import Pulse
+    from rolnn.systems.puppet.scene import Puppet
 
     puppet = Puppet()
     model = load_pretrained("puppet", "best-available")
     tr = puppet.simulate(Pulse(np.array([0.6, 0.0, 0.8]), 0.6, 1.5), 2.0, record_every=100, record_qpos=True)
-    ctrl = UnderactuatedLatentPDPlus(model, np.diag(config.PUPPET_PAPER_KP), np.diag(config.PUPPET_PAPER_KD),
+    ctrl = UnderactuatedLatentPDPlus(model, np.diag(PUPPET_PAPER_KP), np.diag(PUPPET_PAPER_KD),
                                      ConstantReference(tr.q[-1]))
     m = puppet.mj_model
     d = mujoco.MjData(m)
@@ -72,17 +73,17 @@ def main() -> None:
     rng = np.random.default_rng(0)
     n = 100
     q_ref = system.h(np.r_[rng.uniform(-1, 1, 3), rng.uniform(-0.01, 0.01, 12)])
-    ref = TabulatedReference(config.DT, np.tile(q_ref, (n, 1)), np.zeros((n, 15)), np.zeros((n, 15)))
+    ref = TabulatedReference(DT, np.tile(q_ref, (n, 1)), np.zeros((n, 15)), np.zeros((n, 15)))
     q = system.h(np.r_[0.3, -0.2, 0.1, np.full(12, 0.004)])
     qd = rng.standard_normal(15) * 0.1
-    g = config.TRACK_PD_KP, config.TRACK_PD_KD
+    g = TRACK_PD_KP, TRACK_PD_KD
     ctrls = {
         "PD": PD(*g, ref),
         "PDPlus (exact model)": PDPlus(system, *g, ref),
         "LinearIntrusive": LinearIntrusive(system, g[0][:3], g[1][:3], ref),
-        "LatentPDPlus (torch reference)": LatentPDPlus(model, config.TRACK_LATENT_KP, config.TRACK_LATENT_KD, ref,
+        "LatentPDPlus (torch reference)": LatentPDPlus(model, TRACK_LATENT_KP, TRACK_LATENT_KD, ref,
                                                        backend="torch"),
-        "LatentPDPlus (fast path)": LatentPDPlus(model, config.TRACK_LATENT_KP, config.TRACK_LATENT_KD, ref),
+        "LatentPDPlus (fast path)": LatentPDPlus(model, TRACK_LATENT_KP, TRACK_LATENT_KD, ref),
         "HybridLatentPD (fast path)": HybridLatentPD(model, *g, ref),
     }
     d = mujoco.MjData(system.mj_model)
@@ -97,7 +98,7 @@ def main() -> None:
         print(f"{name:34s} p50 {p50:8.1f} us  p99 {p99:8.1f} us  ({p50 / p50_step:5.1f}x mj_step)")
     out["puppet"] = puppet_latency()
     if args.experiments:
-        from rolnn.experiments import run_regulation, run_tracking
+        from rolnn.systems.pendulum.experiments import run_regulation, run_tracking
 
         t0 = time.perf_counter()
         run_regulation(progress=False)

@@ -20,12 +20,11 @@ import mujoco
 import numpy as np
 from timing import best_of
 
-from rolnn.config import REG_PD_KD, REG_PD_KP, TRAIN_SET
-from rolnn.control import PD
-from rolnn.data import generate_dataset
+from rolnn.control import PD, ConstantReference
 from rolnn.paths import results_dir
-from rolnn.references import ConstantReference
-from rolnn.systems import AugmentedPendulum
+from rolnn.systems.pendulum.config import REG_PD_KD, REG_PD_KP, TRAIN_SET
+from rolnn.systems.pendulum.data import generate_dataset
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 
 def main() -> None:
@@ -41,8 +40,8 @@ def main() -> None:
 
     ctrl = PD(REG_PD_KP, REG_PD_KD, ConstantReference(np.zeros(15)))
     t_raw = best_of(raw)
-    t_unforced = best_of(lambda: system.simulate(q0, np.zeros(15), None, duration=n_steps * 1e-3))
-    t_pd = best_of(lambda: system.simulate(q0, np.zeros(15), ctrl, duration=n_steps * 1e-3))
+    t_unforced = best_of(lambda: system.simulate(None, duration=n_steps * 1e-3, initial=(q0, np.zeros(15))))
+    t_pd = best_of(lambda: system.simulate(ctrl, duration=n_steps * 1e-3, initial=(q0, np.zeros(15))))
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

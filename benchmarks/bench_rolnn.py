@@ -21,12 +21,12 @@ import torch
 from timing import best_of
 from torch.func import jacfwd, jvp, vmap
 
-from rolnn.config import TRAIN_SET
-from rolnn.data import generate_dataset
-from rolnn.geometry import vec_to_sym
-from rolnn.model import ROLNN, ModelConfig
+from rolnn.core.geometry import vec_to_sym
+from rolnn.core.model import ROLNN, ModelConfig
+from rolnn.core.training import TrainSettings, Windows, make_optimizer, make_windows
 from rolnn.paths import results_dir
-from rolnn.training import TrainSettings, Windows, make_optimizer, make_windows
+from rolnn.systems.pendulum.config import TRAIN_SET
+from rolnn.systems.pendulum.data import generate_dataset
 
 
 def epoch_times(windows: Windows, settings: TrainSettings, config: ModelConfig, batch: int, rounds: int,
@@ -66,8 +66,8 @@ def epoch_times(windows: Windows, settings: TrainSettings, config: ModelConfig, 
 
 def training(threads: int, rounds: int) -> dict:
     """Epoch times of both paths for the pendulum (batch 500 and 128) and the puppet at ``threads`` threads."""
-    from rolnn.data import generate_puppet_dataset
-    from rolnn.training import PUPPET_MODEL, PUPPET_SETTINGS, make_puppet_windows
+    from rolnn.systems.puppet.data import generate_puppet_dataset
+    from rolnn.systems.puppet.training import PUPPET_MODEL, PUPPET_SETTINGS, make_puppet_windows
 
     torch.set_num_threads(threads)
     s = TrainSettings()

@@ -55,7 +55,8 @@ def _example(p: Param) -> str:
 def check_parameters(namespace: dict, **spec: Param | type) -> None:
     """Check the notebook's parameters in ``namespace`` (its ``globals()``) against ``spec`` (name -> Param or a
     bare type). Raises ValueError for a missing, mistyped or out-of-range parameter, and for a data value that no
-    parameter declares (a misspelt ``-p`` name), listing the valid parameters."""
+    parameter declares (a misspelt ``-p`` name), listing the valid parameters. UPPER_CASE names are constants
+    imported from the library (e.g. ``PENDULUM_VARIANTS``), never parameters."""
     params = {k: (v if isinstance(v, Param) else Param(v)) for k, v in spec.items()}
     valid = ", ".join(f"{k} ({p.describe()})" for k, p in params.items())
     for name, p in params.items():
@@ -63,7 +64,7 @@ def check_parameters(namespace: dict, **spec: Param | type) -> None:
             raise ValueError(f"notebook parameter {name} is not defined; valid parameters: {valid}")
         p.check(name, namespace[name])
     unknown = sorted(k for k, v in namespace.items()
-                     if not k.startswith("_") and k not in params and k not in _IPYTHON_NAMES
+                     if not k.startswith("_") and not k.isupper() and k not in params and k not in _IPYTHON_NAMES
                      and isinstance(v, _DATA_TYPES) and not isinstance(v, types.ModuleType))
     if unknown:
         raise ValueError(f"unknown notebook parameter(s) {unknown}; valid parameters: {valid}")

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
+import zipfile
+import zlib
 from pathlib import Path
+
+CACHE_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError)
+"""What reading a damaged cache file can raise (a bit flip in a compressed array raises zlib.error)."""
 
 _PKG_ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,8 +67,6 @@ def write_results(name: str, data: dict, quick: bool = False) -> None:
     """Write a chapter's key numbers to ``f"{name}.json"`` in ``variant_results_dir(quick, data["variant"])``
     (numpy scalars as floats; no ``variant`` key: the paper variant's folder). Returns None, so that a notebook
     cell ending with it shows nothing."""
-    import json
-
     path = variant_results_dir(quick, data.get("variant", "paper")) / f"{name}.json"
     path.write_text(json.dumps(data, indent=2, default=float) + "\n")
 
@@ -71,8 +75,6 @@ def read_results(name: str, variant: str = "paper") -> dict:
     """The committed paper-scale key numbers of a chapter (``<root>/results/[<variant>/]<name>.json``, whatever
     ``$ROLNN_RESULTS`` says: they are artefacts of the repository, like the checkpoints), for the chapters that
     quote another's results (the stress tests, the orthogonality chapter); a clear error if they are missing."""
-    import json
-
     path = _variant_folder(project_root() / "results", variant) / f"{name}.json"
     if not path.is_file():
         hint = {"coupled": "make coupled", "paper": "make book"}.get(variant, "the chapter")

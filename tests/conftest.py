@@ -10,8 +10,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from rolnn.config import pendulum_params  # noqa: E402
-from rolnn.systems import AugmentedPendulum  # noqa: E402
+from rolnn.systems.pendulum.config import pendulum_params
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 torch.set_num_threads(1)
 

@@ -8,9 +8,12 @@ import torch
 from matplotlib.figure import Figure
 
 from rolnn import plotting
-from rolnn.analysis import energy_balance, mesh_floor_rmse, pca_reconstruction_rmse
-from rolnn.config import DataSettings
-from rolnn.data import generate_dataset
+from rolnn.evaluation import energy_balance, pca_reconstruction_rmse
+from rolnn.systems.pendulum import plots as pendulum_plots
+from rolnn.systems.pendulum.analysis import mesh_floor_rmse
+from rolnn.systems.pendulum.config import DataSettings
+from rolnn.systems.pendulum.data import generate_dataset
+from rolnn.systems.puppet import plots as puppet_plots
 
 
 def test_pca_rmse_known_answer(rng):
@@ -33,11 +36,11 @@ def test_plots_return_figures(pendulum, tmp_path):
     ds = generate_dataset(DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=0.05),
                           directory=tmp_path, progress=False, workers=1)
     figs = [
-        plotting.plot_pendulum_sketch(pendulum),
-        plotting.plot_trajectory(ds.trajectory(0)),
-        plotting.plot_energy_balance({"run": energy_balance(pendulum, ds.trajectory(1))}),
-        plotting.plot_amplitudes(ds.kind, ds.q_aug),
-        plotting.plot_dataset(pendulum, ds.kind, ds.q_aug),
+        pendulum_plots.plot_pendulum_sketch(pendulum),
+        pendulum_plots.plot_trajectory(ds.trajectory(0)),
+        pendulum_plots.plot_energy_balance({"run": energy_balance(pendulum, ds.trajectory(1))}),
+        pendulum_plots.plot_amplitudes(ds.kind, ds.q_aug),
+        pendulum_plots.plot_dataset(pendulum, ds.kind, ds.q_aug),
     ]
     assert all(isinstance(f, Figure) for f in figs)
     path = plotting.save_figure(figs[0], "sketch", directory=tmp_path)
@@ -53,8 +56,8 @@ def test_plots_return_figures(pendulum, tmp_path):
 def test_projection_identities_hold_and_can_fail(pendulum, rng):
     import torch
 
-    from rolnn.analysis import latent_structure_residuals, projection_identities
-    from rolnn.model import ROLNN, ModelConfig
+    from rolnn.core.model import ROLNN, ModelConfig
+    from rolnn.evaluation import latent_structure_residuals, projection_identities
 
     model = ROLNN.from_config(ModelConfig(seed=2), dtype=torch.float64)
     z, zd = 0.5 * rng.standard_normal((20, 3)), rng.standard_normal((20, 3))
@@ -72,8 +75,8 @@ def test_projection_identities_hold_and_can_fail(pendulum, rng):
 
 
 def test_latent_coverage_inside_and_outside_the_data(tmp_path):
-    from rolnn.analysis import latent_coverage
-    from rolnn.model import load_pretrained
+    from rolnn.core.model import load_pretrained
+    from rolnn.evaluation import latent_coverage
 
     model = load_pretrained("pendulum", "best-available")
     ds = generate_dataset(DataSettings(n_unforced=2, n_regulation=1, n_tracking=1, duration=1.0), directory=tmp_path,
@@ -91,9 +94,9 @@ def test_feedforward_error_at_a_set_point(pendulum):
     d rho^T d phi^T g(phi(rho(q_d))) computed here independently."""
     import torch
 
-    from rolnn.analysis import feedforward_error
-    from rolnn.model import load_pretrained
-    from rolnn.references import ConstantReference
+    from rolnn.control import ConstantReference
+    from rolnn.core.model import load_pretrained
+    from rolnn.evaluation import feedforward_error
 
     model = load_pretrained("pendulum", "best-available")
     q_d = pendulum.h(np.r_[0.4, -0.3, 0.2, np.full(12, 0.003)])
@@ -120,27 +123,27 @@ def test_puppet_plots_return_figures(rng):
     refs = rng.integers(0, 255, (2, 24, 20, 3), dtype=np.uint8)
     t = np.linspace(0, 1, 11)
     figs = [
-        plotting.plot_puppet_frames(frames, refs, [0.0, 0.5, 1.0], ["a", "b"]),
-        plotting.plot_puppet_keypoint_frames(rng.standard_normal((2, 3, 117, 3)), rng.standard_normal((2, 117, 3)),
+        puppet_plots.plot_puppet_frames(frames, refs, [0.0, 0.5, 1.0], ["a", "b"]),
+        puppet_plots.plot_puppet_keypoint_frames(rng.standard_normal((2, 3, 117, 3)), rng.standard_normal((2, 117, 3)),
                                              [0.0, 0.5, 1.0], ["a", "b"]),
-        plotting.plot_puppet_controls(t, [rng.standard_normal((11, 3))] * 2, ["a", "b"]),
-        plotting.plot_puppet_distances(t, {"rolnn": [np.abs(rng.standard_normal(11))] * 2,
+        puppet_plots.plot_puppet_controls(t, [rng.standard_normal((11, 3))] * 2, ["a", "b"]),
+        puppet_plots.plot_puppet_distances(t, {"rolnn": [np.abs(rng.standard_normal(11))] * 2,
                                            "other": [np.ones(11)] * 2}, {"rolnn": "RO-LNN"}, ["a", "b"]),
         plotting.plot_images([refs[0], refs[1]], ["x", "y"]),
-        plotting.plot_actuation_check(rng.uniform(-1, 1, (2, 6)), rng.uniform(0.1, 10, (2, 6)), ["a", "b"],
+        puppet_plots.plot_actuation_check(rng.uniform(-1, 1, (2, 6)), rng.uniform(0.1, 10, (2, 6)), ["a", "b"],
                                       list("uvwxyz"), 0.25),
-        plotting.plot_prediction_check(t, np.ones((2, 11)), 2 * np.ones((2, 11)), ["a", "b"]),
+        puppet_plots.plot_prediction_check(t, np.ones((2, 11)), 2 * np.ones((2, 11)), ["a", "b"]),
         plotting.plot_parameter_norms([{"epoch": e, "norm_potential": 1.0 / (e + 1), "norm_mass": 2.0}
                                        for e in range(5)]),
     ]
     assert all(isinstance(f, Figure) for f in figs)
     assert len(figs[0].axes) == 2 * 4  # 3 times + the reference column, per row
     with pytest.raises(ValueError, match="frames must be"):
-        plotting.plot_puppet_frames(frames[0], refs, [0.0], ["a"])
+        puppet_plots.plot_puppet_frames(frames[0], refs, [0.0], ["a"])
     with pytest.raises(ValueError, match="no norm_"):
         plotting.plot_parameter_norms([{"epoch": 0, "total": 1.0}])
     with pytest.raises(ValueError, match="cos and ratio"):
-        plotting.plot_actuation_check(np.zeros((2, 6)), np.ones((2, 5)), ["a", "b"], list("uvwxyz"), 0.25)
+        puppet_plots.plot_actuation_check(np.zeros((2, 6)), np.ones((2, 5)), ["a", "b"], list("uvwxyz"), 0.25)
 
 
 class _LinearDecoder:
@@ -161,7 +164,7 @@ class _LinearDecoder:
 def test_designed_latent_gains_follow_the_axes(rng):
     """Known answer: with d phi = diag(2, 1, 3) stacked on zeros and K = 10 I, the pullback is diag(40, 10, 90), and
     each latent axis keeps its own gain (sorted eigenvalues would give z1 10 instead of 40)."""
-    from rolnn.analysis import design_latent_gains, pullback_gains
+    from rolnn.control import design_latent_gains, pullback_gains
 
     a = np.zeros((5, 3))
     a[:3, :3] = np.diag([2.0, 1.0, 3.0])

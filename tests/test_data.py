@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from rolnn.config import DATA_GAINS, TRAIN_SET, DataSettings, PendulumParams, SamplingRanges
-from rolnn.data import cache_path, generate_dataset, plan, settings_hash
+from rolnn.systems.pendulum.config import DATA_GAINS, TRAIN_SET, DataSettings, PendulumParams, SamplingRanges
+from rolnn.systems.pendulum.data import cache_path, generate_dataset, plan, settings_hash
 
 SMALL = DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=0.2, seed=3)
 

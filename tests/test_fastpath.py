@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 import torch
 
-from rolnn import kernels
-from rolnn.model import ROLNN, ModelConfig, checkpoint_dir, load_pretrained
+from rolnn.core import kernels
+from rolnn.core.checkpoints import checkpoint_dir
+from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 
 F64 = torch.float64
 REL = 1e-8
@@ -182,9 +183,11 @@ def test_committed_models_loss_reproduced(run):
     """The committed, finished models are not retrained: on their committed training windows the fast path gives
     (float32) the loss that the training log recorded at epoch 0 (by the code of that time, i.e. the reference
     path), and the same loss as the reference path for the final model."""
-    from rolnn.config import TRAIN_SET, pendulum_params
-    from rolnn.data import generate_dataset, generate_puppet_dataset
-    from rolnn.training import PUPPET_SETTINGS, TrainSettings, evaluate, make_puppet_windows, make_windows
+    from rolnn.core.training import TrainSettings, evaluate, make_windows
+    from rolnn.systems.pendulum.config import TRAIN_SET, pendulum_params
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.puppet.data import generate_puppet_dataset
+    from rolnn.systems.puppet.training import PUPPET_SETTINGS, make_puppet_windows
 
     log = json.loads((checkpoint_dir() / run / "log.json").read_text())
     s = PUPPET_SETTINGS if run == "puppet" else TrainSettings()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from rolnn.geometry import (
+from rolnn.core.geometry import (
     BiorthogonalManifold,
     biorthogonal_init,
     expm_frechet,

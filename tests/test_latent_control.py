@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from rolnn.control import HybridLatentPD, LatentPDPlus, LinearIntrusive
-from rolnn.latent import FastLatent, LatentTerms, TorchLatent, encode_reference
-from rolnn.model import ROLNN, ModelConfig
-from rolnn.references import (
-    TabulatedReference,
+from rolnn.control import Diverged, HybridLatentPD, LatentPDPlus, TabulatedReference
+from rolnn.core.latent import FastLatent, LatentTerms, TorchLatent, encode_reference
+from rolnn.core.model import ROLNN, ModelConfig
+from rolnn.systems.pendulum.controllers import LinearIntrusive
+from rolnn.systems.pendulum.tasks import (
     circle,
     dls_ik,
     ik_posture,
@@ -18,7 +18,6 @@ from rolnn.references import (
     sine_block,
     task_space_to_joints,
 )
-from rolnn.systems.base import Diverged
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +52,7 @@ def test_latent_pd_plus_with_exact_model_regulates(pendulum):
 
     ctrl = LatentPDPlus(ROLNN.from_config(ModelConfig(), dtype=torch.float64), (100.0, 100.0, 100.0),
                         (20.0, 20.0, 20.0), ref, latent=exact, latent_reference=latent_ref)
-    traj = pendulum.simulate(pendulum.h(np.zeros(15)), np.zeros(15), ctrl, duration=4.0)
+    traj = pendulum.simulate(ctrl, duration=4.0, initial=(pendulum.h(np.zeros(15)), np.zeros(15)))
     latent_err = np.linalg.norm(traj.q_aug[:, :3] - a_d[:3], axis=1)
     assert latent_err[0] > 0.5
     assert latent_err[-1] < 1e-3
@@ -174,8 +173,8 @@ def test_posture_term_keeps_the_ik_consistent_and_cyclic(pendulum):
 
 
 def test_tracking_circles_are_redrawn_until_inside_the_data(pendulum):
-    from rolnn import config
-    from rolnn.experiments import JointBox, reference_sampling_summary, tracking_problems
+    from rolnn.systems.pendulum.config import CircleRanges
+    from rolnn.systems.pendulum.experiments import JointBox, reference_sampling_summary, tracking_problems
 
     box = JointBox(np.full(3, -2.5), np.full(3, 2.5), np.full(3, -4.0), np.full(3, 4.0))
     problems, circles = tracking_problems(4, 0, 400, pendulum, box=box)
@@ -200,7 +199,7 @@ def test_tracking_circles_are_redrawn_until_inside_the_data(pendulum):
     assert [c["rejected_latent"] for c in circles] == [1, 0] and summary["rejected_latent_box"] == 1
     assert summary["rejected"] == summary["rejected_joint_range"] + 1
     tight = JointBox(np.full(3, -0.01), np.full(3, 0.01), np.full(3, -0.01), np.full(3, 0.01))
-    ranges = config.CircleRanges(max_draws=3)
+    ranges = CircleRanges(max_draws=3)
     with pytest.raises(RuntimeError, match="max_draws"):
         tracking_problems(1, 0, 50, pendulum, box=tight, ranges=ranges)
 
@@ -224,7 +223,8 @@ def test_latent_controller_input_checks(model):
 
 @pytest.mark.slow
 def test_quick_regulation_and_tracking_smoke(model):
-    from rolnn.experiments import error_statistics, run_regulation, run_tracking
+    from rolnn.evaluation import error_statistics
+    from rolnn.systems.pendulum.experiments import run_regulation, run_tracking
 
     reg = run_regulation(n_trials=2, duration=0.3, model=model, progress=False)
     assert set(reg.errors) == {"rolnn", "linear_intrusive", "pd"}

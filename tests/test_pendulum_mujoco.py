@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from conftest import random_aug_state
-from rolnn.config import PendulumParams
-from rolnn.systems import AugmentedPendulum
+from rolnn.systems.pendulum.config import PendulumParams
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 # A single uniform rod of mass m and length l on a hinge, written by hand: a known-answer check of the
 # conventions the MJCF builder relies on (axis "0 -1 0", explicit inertial, gravity along -z).

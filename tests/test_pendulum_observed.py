@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from conftest import random_aug_state
-from rolnn.analysis import energy_balance
-from rolnn.config import PendulumParams
-from rolnn.control import PD, AugmentedPDPlus, PDPlus
-from rolnn.references import ConstantReference, ObservedReference, SineReference
-from rolnn.systems import AugmentedPendulum
+from rolnn.control import PD, ConstantReference, PDPlus, SineReference
+from rolnn.evaluation import energy_balance
+from rolnn.systems.pendulum.config import PendulumParams
+from rolnn.systems.pendulum.controllers import AugmentedPDPlus
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+from rolnn.systems.pendulum.tasks import ObservedReference
 
 EPS = 1e-6
 
@@ -93,7 +94,7 @@ def test_end_effector_jacobian(pendulum, rng):
 # ------------------------------------------------------------------ along simulated runs
 def test_mdot_minus_2c_is_skew_along_a_trajectory(pendulum, rng):
     a, ad = random_aug_state(rng)
-    traj = pendulum.simulate(*pendulum.from_aug(a, ad), None, duration=0.3)
+    traj = pendulum.simulate(None, duration=0.3, initial=pendulum.from_aug(a, ad))
     dt = traj.dt
     mm = pendulum.mass_matrix
     for k in (50, 150, 250):  # fourth-order central difference (the second-order one's O(dt^2) error is 1e-4)
@@ -108,7 +109,7 @@ def test_simulated_accelerations_match_analytic_model(pendulum, rng):
     a, ad = random_aug_state(rng)
     ref = ObservedReference(pendulum, ConstantReference(np.zeros(15)))
     ctrl = PD(np.full(15, 5.0), np.full(15, 0.5), ref)
-    traj = pendulum.simulate(*pendulum.from_aug(a, ad), ctrl, duration=0.2)
+    traj = pendulum.simulate(ctrl, duration=0.2, initial=pendulum.from_aug(a, ad))
     qdd = pendulum.forward_dynamics(traj.q, traj.qd, traj.tau)
     np.testing.assert_allclose(traj.qdd, qdd, atol=1e-8 * max(1.0, np.abs(qdd).max()))
     np.testing.assert_allclose(traj.q, pendulum.h(traj.q_aug), atol=1e-14)
@@ -116,7 +117,7 @@ def test_simulated_accelerations_match_analytic_model(pendulum, rng):
 
 def test_energy_balance_unforced(pendulum, rng):
     a, ad = random_aug_state(rng)
-    traj = pendulum.simulate(*pendulum.from_aug(a, ad), None, duration=2.0)
+    traj = pendulum.simulate(None, duration=2.0, initial=pendulum.from_aug(a, ad))
     bal = energy_balance(pendulum, traj)
     assert bal["dissipated"][-1] > 1e-2 * np.ptp(bal["energy"])  # damping visibly removes energy ...
     assert bal["defect"] < 1e-5  # ... and exactly the dissipated amount
@@ -126,7 +127,7 @@ def test_energy_balance_with_control(pendulum, rng):
     a, ad = random_aug_state(rng)
     ref = ObservedReference(pendulum, SineReference(np.full(15, 0.01), np.ones(15), np.zeros(15)))
     ctrl = PD(np.full(15, 10.0), np.full(15, 1.0), ref)
-    traj = pendulum.simulate(*pendulum.from_aug(a, ad), ctrl, duration=1.0)
+    traj = pendulum.simulate(ctrl, duration=1.0, initial=pendulum.from_aug(a, ad))
     bal = energy_balance(pendulum, traj)
     assert np.abs(bal["work"]).max() > 1e-2 * np.ptp(bal["energy"])
     assert bal["defect"] < 1e-5
@@ -151,7 +152,7 @@ def test_pd_plus_with_exact_model_tracks_sine(pendulum, rng):
     ctrl = PDPlus(pendulum, KP_TEST, KD_TEST, ref)
     a0, ad0, _ = aug_ref(0.0)
     a0 = a0 + np.concatenate([[0.05, -0.05, 0.05], np.zeros(12)])  # start off the reference
-    traj = pendulum.simulate(*pendulum.from_aug(a0, ad0), ctrl, duration=3.0)
+    traj = pendulum.simulate(ctrl, duration=3.0, initial=pendulum.from_aug(a0, ad0))
     err = np.linalg.norm(traj.q - np.stack([ref(t)[0] for t in traj.t]), axis=1)
     assert err[0] > 0.05
     assert err[traj.t > 2.0].max() < 1e-3
@@ -161,7 +162,7 @@ def test_augmented_pd_plus_tracks_sine(pendulum, rng):
     aug_ref = _sine(rng)
     ctrl = AugmentedPDPlus(pendulum, KP_TEST, KD_TEST, aug_ref)
     a0, ad0, _ = aug_ref(0.0)
-    traj = pendulum.simulate(*pendulum.from_aug(a0 + 0.02, ad0), ctrl, duration=3.0)
+    traj = pendulum.simulate(ctrl, duration=3.0, initial=pendulum.from_aug(a0 + 0.02, ad0))
     err = np.linalg.norm(traj.q_aug - np.stack([aug_ref(t)[0] for t in traj.t]), axis=1)
     assert err[traj.t > 2.0].max() < 1e-3
 
@@ -174,7 +175,7 @@ def test_pd_keeps_steady_state_error_under_gravity(pendulum):
     ref = ConstantReference(target)
     kp = np.diag((25.0, 15.0, 10.0) + (1.5,) * 12)
     ctrl = PD(kp, np.full(15, 5.0), ref)
-    traj = pendulum.simulate(pendulum.h(np.zeros(15)), np.zeros(15), ctrl, duration=25.0)  # settled to < 1e-5
+    traj = pendulum.simulate(ctrl, duration=25.0, initial=(pendulum.h(np.zeros(15)), np.zeros(15)))  # settled to < 1e-5
     q_star = fsolve(lambda q: kp @ (q - target) + pendulum.gravity(q), target, xtol=1e-12)
     assert np.linalg.norm(q_star - target) > 0.1  # a real steady-state error ...
     np.testing.assert_allclose(traj.q[-1], q_star, atol=1e-4)  # ... and PD reaches exactly it

@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from rolnn.systems.base import Diverged
-from rolnn.systems.puppet import DIRECTIONS, Puppet, command, speed_profile
+from rolnn.control import Diverged
+from rolnn.systems.puppet.scene import DIRECTIONS, Puppet, command, speed_profile
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,7 @@ def test_bad_commands_raise(puppet):
 
 
 def test_puppet_dataset_recording_and_interpolation(tmp_path):
-    from rolnn.data import generate_puppet_dataset
+    from rolnn.systems.puppet.data import generate_puppet_dataset
 
     ds = generate_puppet_dataset(duration=2.0, combos=[(0, 1), (2, 3)], directory=tmp_path, progress=False)
     assert ds.q_rec.shape == (2, 8, 351) and ds.u_rec.shape == (2, 8, 3)
@@ -75,8 +75,8 @@ def test_puppet_dataset_recording_and_interpolation(tmp_path):
 
 
 def test_puppet_training_windows(tmp_path):
-    from rolnn.data import generate_puppet_dataset
-    from rolnn.training import make_puppet_windows
+    from rolnn.systems.puppet.data import generate_puppet_dataset
+    from rolnn.systems.puppet.training import make_puppet_windows
 
     ds = generate_puppet_dataset(duration=2.0, combos=[(0, 1), (1, 4)], directory=tmp_path, progress=False)
     w = make_puppet_windows(ds, n_windows=20, horizon=5)

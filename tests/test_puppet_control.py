@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from rolnn import config
-from rolnn.analysis import displacement_agreement, latent_term_scales, open_loop_prediction
-from rolnn.control import UnderactuatedLatentPDPlus, numpy_mlp
-from rolnn.lagrangian import ActuationNet
-from rolnn.model import ROLNN, ModelConfig, load_pretrained
-from rolnn.puppet_experiments import (
+from rolnn.control import ConstantReference, UnderactuatedLatentPDPlus, numpy_mlp
+from rolnn.core.lagrangian import ActuationNet
+from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
+from rolnn.evaluation import displacement_agreement, latent_term_scales, open_loop_prediction
+from rolnn.systems.puppet.config import PUPPET_KP_OVER_KD, QUICK_PUPPET_REGULATION
+from rolnn.systems.puppet.experiments import (
     CONTROLLERS,
     STEP_LABELS,
     Pulse,
@@ -28,11 +28,10 @@ from rolnn.puppet_experiments import (
     step_commands,
     time_to_fraction,
 )
-from rolnn.references import ConstantReference
-from rolnn.render import render_states
-from rolnn.systems.puppet import Puppet
+from rolnn.systems.puppet.render import render_states
+from rolnn.systems.puppet.scene import Puppet
 
-TINY = dataclasses.replace(config.QUICK_PUPPET_REGULATION, n_candidates=2, settle=3.0, duration=0.6)
+TINY = dataclasses.replace(QUICK_PUPPET_REGULATION, n_candidates=2, settle=3.0, duration=0.6)
 
 
 @pytest.fixture(scope="module")
@@ -98,14 +97,14 @@ def test_exact_replay_reaches_the_reference_and_zero_input_stays(puppet, targets
 
 
 def test_latent_gains_are_positive_and_follow_the_axes(model):
-    from rolnn.analysis import pullback_gains
-    from rolnn.data import generate_puppet_dataset
+    from rolnn.control import pullback_gains
+    from rolnn.systems.puppet.data import generate_puppet_dataset
 
     q = generate_puppet_dataset(duration=2.0, combos=[(0, 1)], progress=False).q_rec.reshape(-1, 351)
     kp, kd = latent_gains(model, q, 1.0)
     assert kd.shape == (6,) and np.all(kd > 0)
     np.testing.assert_allclose(kd, np.diagonal(np.median(pullback_gains(model, q, np.eye(351)), axis=0)))
-    np.testing.assert_allclose(kp, config.PUPPET_KP_OVER_KD * kd)
+    np.testing.assert_allclose(kp, PUPPET_KP_OVER_KD * kd)
     kp2, kd2 = latent_gains(model, q, 2.0)
     np.testing.assert_allclose(kd2, 2 * kd, rtol=1e-12)  # linear in the full-order gain
     with pytest.raises(ValueError, match="positive"):
@@ -182,7 +181,7 @@ def test_physics_needs_no_gl():
     import subprocess
     import sys
 
-    code = ("import numpy as np\nfrom rolnn.systems.puppet import Puppet, command\n"
+    code = ("import numpy as np\nfrom rolnn.systems.puppet.scene import Puppet, command\n"
             "tr = Puppet().simulate(command(0, 1), 0.05)\nassert np.isfinite(tr.q).all() and tr.q.shape[1] == 351\n")
     env = {**os.environ, "MUJOCO_GL": "disable"}
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)

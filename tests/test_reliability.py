@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 import torch
 
-from rolnn.config import DataSettings, pendulum_params
-from rolnn.control import PD, validate_gain
-from rolnn.model import ROLNN, ModelConfig, checkpoint_dir, load_pretrained, verify_checkpoint
+from rolnn.control import PD, ConstantReference, Diverged, validate_gain
+from rolnn.core.checkpoints import checkpoint_dir, verify_checkpoint
+from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
+from rolnn.core.training import TrainSettings, Windows, train
 from rolnn.params import Param, check_parameters
-from rolnn.references import ConstantReference
-from rolnn.systems import AugmentedPendulum, Diverged
-from rolnn.training import TrainSettings, Windows, train
+from rolnn.systems.pendulum.config import DataSettings, pendulum_params
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 TINY = {"pendulum": ModelConfig(dims=(6, 4, 2), hidden=(8, 8)),
         "puppet": ModelConfig(dims=(9, 6, 3), hidden=(8, 8), n_inputs=2, actuation_hidden=(8, 8))}
@@ -79,7 +79,7 @@ def test_resume_refuses_a_checkpoint_without_its_record(tmp_path):
     torch.save(ck, ck_path)
     with pytest.raises(ValueError, match=r"corrupted or was modified"):  # the manifest catches the edit first
         run(tmp_path, "pendulum", 4)
-    from rolnn.model import record_in_manifest
+    from rolnn.core.checkpoints import record_in_manifest
     record_in_manifest(ck_path, tmp_path / "MANIFEST.json")  # even a consistently re-recorded one is refused
     with pytest.raises(ValueError, match="no record of its settings and model config"):
         run(tmp_path, "pendulum", 4)
@@ -129,7 +129,7 @@ def test_stale_log_is_refused(tmp_path):
     log = json.loads(log_path.read_text())
     log["epochs"] = log["epochs"][:3]  # ends at epoch 2, the checkpoint is at 4
     log_path.write_text(json.dumps(log))
-    from rolnn.model import record_in_manifest
+    from rolnn.core.checkpoints import record_in_manifest
     record_in_manifest(log_path, tmp_path / "MANIFEST.json")
     with pytest.raises(ValueError, match="does not cover the checkpoint's 4 epochs"):
         run(tmp_path, "pendulum", 6)
@@ -137,7 +137,7 @@ def test_stale_log_is_refused(tmp_path):
 
 # --------------------------------------------------------------------------- 5. corrupt caches are rebuilt
 def test_bit_flip_in_a_compressed_data_cache_is_rebuilt(tmp_path):
-    from rolnn.data import cache_path, generate_dataset
+    from rolnn.systems.pendulum.data import cache_path, generate_dataset
 
     settings = DataSettings(n_unforced=1, n_regulation=0, n_tracking=0, duration=0.05)
     params = pendulum_params("paper")
@@ -157,7 +157,7 @@ def test_bit_flip_in_a_compressed_data_cache_is_rebuilt(tmp_path):
 
 
 def test_cut_short_puppet_cache_is_rebuilt(tmp_path):
-    from rolnn.data import generate_puppet_dataset
+    from rolnn.systems.puppet.data import generate_puppet_dataset
 
     kw = {"duration": 0.5, "record_hz": 20.0, "combos": [(0, 0)], "directory": tmp_path, "progress": False}
     ds = generate_puppet_dataset(**kw)
@@ -173,13 +173,13 @@ def test_cut_short_puppet_cache_is_rebuilt(tmp_path):
 
 # --------------------------------------------------------------------------- 6. a broken controller is a bug
 def test_broken_controller_raises_and_divergence_is_recorded(pendulum, monkeypatch):
-    from rolnn import experiments
+    from rolnn.systems.pendulum import experiments
 
     q0, qd0 = pendulum.h(np.zeros(15)), np.zeros(15)
     with pytest.raises(ValueError, match=r"shape \(3,\).*shape \(15,\)"):
-        pendulum.simulate(q0, qd0, lambda t, q, qd: np.zeros(3), duration=0.01)
+        pendulum.simulate(lambda t, q, qd: np.zeros(3), duration=0.01, initial=(q0, qd0))
     with pytest.raises(Diverged, match="non-finite force"):
-        pendulum.simulate(q0, qd0, lambda t, q, qd: np.full(15, np.nan), duration=0.01)
+        pendulum.simulate(lambda t, q, qd: np.full(15, np.nan), duration=0.01, initial=(q0, qd0))
 
     class Broken:
         def __init__(self, *a, **k) -> None:
@@ -251,8 +251,8 @@ def test_run_notebooks_rejects_bad_parameters(capsys):
 
 # --------------------------------------------------------------------------- 9. smaller defects
 def test_durations_and_cli_arguments_are_checked():
-    from rolnn.experiments import run_tracking
-    from rolnn.training import main
+    from rolnn.__main__ import main
+    from rolnn.systems.pendulum.experiments import run_tracking
 
     model = ROLNN.from_config(ModelConfig(), dtype=torch.float64)
     for bad in (0.0, math.nan):
@@ -260,7 +260,7 @@ def test_durations_and_cli_arguments_are_checked():
             run_tracking(n_trials=1, duration=bad, model=model, progress=False)
     for argv in (["--epochs", "0"], ["--max-minutes", "nan"], ["--max-minutes", "-1"]):
         with pytest.raises(SystemExit):
-            main(argv)
+            main(["train", *argv])
 
 
 def test_load_finds_the_project_manifest_and_save_checks_first(tmp_path):
@@ -285,7 +285,7 @@ def test_invalid_manifest_is_reported(tmp_path):
 
 
 def test_puppet_simulate_inputs_are_checked():
-    from rolnn.systems import Puppet
+    from rolnn.systems.puppet.scene import Puppet
 
     puppet = Puppet()
     with pytest.raises(ValueError, match="at least one physics step|>= one physics step"):
@@ -306,7 +306,7 @@ def test_pendulum_variant_model_pairs_load():
 
 
 def test_diverged_medians_read_as_words():
-    from rolnn.experiments import fmt_value
+    from rolnn.evaluation import fmt_value
 
     assert fmt_value(0.123456) == "0.123"
     assert fmt_value(float("inf"), 7, 10) == "diverged (7 of 10)"

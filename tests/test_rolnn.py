@@ -11,10 +11,11 @@ import pytest
 import torch
 from torch.func import jacrev, jvp
 
-from rolnn.autoencoder import BiorthogonalAutoencoder, SmoothLeakyActivation
-from rolnn.lagrangian import LatentLNN
-from rolnn.model import ROLNN, ModelConfig, verify_checkpoint
-from rolnn.training import TrainSettings, Windows, train
+from rolnn.core.autoencoder import BiorthogonalAutoencoder, SmoothLeakyActivation
+from rolnn.core.checkpoints import verify_checkpoint
+from rolnn.core.lagrangian import LatentLNN
+from rolnn.core.model import ROLNN, ModelConfig
+from rolnn.core.training import TrainSettings, Windows, train
 
 F64 = torch.float64
 
@@ -297,9 +298,9 @@ def test_acceleration_loss_vanishes_on_the_models_own_lifted_dynamics():
 
 
 def test_accel_weight_adds_the_logged_acceleration_term(tmp_path):
-    from rolnn.config import PendulumParams, train_set
-    from rolnn.data import generate_dataset
-    from rolnn.training import TrainSettings, make_windows, train
+    from rolnn.core.training import TrainSettings, make_windows, train
+    from rolnn.systems.pendulum.config import PendulumParams, train_set
+    from rolnn.systems.pendulum.data import generate_dataset
 
     ds = generate_dataset(train_set(True), PendulumParams(), progress=False)
     windows = make_windows(ds, 16, 3, 0)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from rolnn.sweep import SweepTask, exact_angles, run_sweep
+from rolnn.systems.pendulum.sweep import SweepTask, exact_angles, run_sweep
 
 
 def test_exact_residual_angle_is_zero_at_coupling_0_and_grows_with_it():
@@ -63,8 +63,8 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
 def test_lnn_weight_scales_only_the_lnn_terms():
     import torch
 
-    from rolnn.model import LossTerms
-    from rolnn.training import TrainSettings, training_objective
+    from rolnn.core.model import LossTerms
+    from rolnn.core.training import TrainSettings, training_objective
 
     terms = LossTerms(torch.tensor(1.0), torch.tensor(2.0), torch.tensor(3.0), torch.tensor(0.5))
     assert float(training_objective(terms, TrainSettings())) == float(terms.total) == 6.5  # the paper's loss
@@ -74,7 +74,7 @@ def test_lnn_weight_scales_only_the_lnn_terms():
 
 
 def test_sweep_tasks_of_a_change_share_the_recipe_and_equal_compute():
-    from rolnn.sweep import CHANGES, RECIPE, sweep_tasks
+    from rolnn.systems.pendulum.sweep import CHANGES, RECIPE, sweep_tasks
 
     base = sweep_tasks((0.0, 0.4), (0, 1), 250, 50)
     assert [t.name for t in base] == ["c0_s0", "c0_s1", "c0.4_s0", "c0.4_s1"]
@@ -90,7 +90,7 @@ def test_sweep_tasks_of_a_change_share_the_recipe_and_equal_compute():
 
 
 def test_task_rows_separate_the_recipe_from_the_changes():
-    from rolnn.sweep import task_rows
+    from rolnn.systems.pendulum.sweep import task_rows
 
     def result(name, coupling, seed):
         return {"task": {"name": name, "coupling": coupling, "seed": seed}, "epochs": 250,
@@ -117,7 +117,7 @@ def test_task_rows_separate_the_recipe_from_the_changes():
 
 
 def test_summary_merges_side_by_side_sweeps_and_gathers_task_folders(tmp_path):
-    from rolnn.sweep import gather, merge_into_summary
+    from rolnn.systems.pendulum.sweep import gather, merge_into_summary
 
     path = tmp_path / "orthogonality.json"
     merge_into_summary(path, exact={"quick": True})
@@ -137,7 +137,7 @@ def test_summary_merges_side_by_side_sweeps_and_gathers_task_folders(tmp_path):
 
 
 def test_gather_attaches_the_control_headline(tmp_path):
-    from rolnn.sweep import gather
+    from rolnn.systems.pendulum.sweep import gather
 
     (tmp_path / "a").mkdir()
     (tmp_path / "a" / "result.json").write_text(json.dumps({"task": {"name": "a"}}))
@@ -146,7 +146,7 @@ def test_gather_attaches_the_control_headline(tmp_path):
 
 
 def test_run_control_refuses_unnamed_couplings_and_untrained_tasks(tmp_path):
-    from rolnn.sweep import run_control
+    from rolnn.systems.pendulum.sweep import run_control
 
     with pytest.raises(ValueError, match="not a named pendulum variant"):
         run_control(SweepTask("c0.2_s0", coupling=0.2), tmp_path)
@@ -158,7 +158,7 @@ def test_run_control_refuses_unnamed_couplings_and_untrained_tasks(tmp_path):
 def test_sweep_workers_are_single_threaded(tmp_path, monkeypatch):
     """Numba reads NUMBA_NUM_THREADS at import: an idle pool of spinning OpenMP threads made each worker's steps
     2.5-3.5x slower on two cores; the LocalCluster's workers must start with one thread everywhere."""
-    from rolnn.sweep import SINGLE_THREAD_ENV
+    from rolnn.systems.pendulum.sweep import SINGLE_THREAD_ENV
 
     def environment(task: SweepTask, root: str) -> dict:
         import os
@@ -175,7 +175,7 @@ def test_sweep_workers_are_single_threaded(tmp_path, monkeypatch):
 
 def test_control_headline_files_a_task_without_test_problems(monkeypatch):
     """A model for which no circle can be drawn keeps its regulation numbers; tracking holds the sampler's error."""
-    import rolnn.experiments as ex
+    import rolnn.systems.pendulum.experiments as ex
 
     def no_circles(*args, **kwargs):
         raise RuntimeError("no circle stayed inside the model's latent box in 400 draws")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from rolnn.symbolic import (
+from rolnn.core.symbolic import (
     LagrangianSystem,
     Reduction,
     christoffel_coriolis,

@@ -5,10 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rolnn.config import DataSettings, PendulumParams
-from rolnn.control import PD, PDPlus, validate_gain
-from rolnn.references import ConstantReference, SineReference
-from rolnn.systems.base import Diverged
+from rolnn.control import PD, ConstantReference, Diverged, PDPlus, SineReference, validate_gain
+from rolnn.systems.pendulum.config import DataSettings, PendulumParams
 
 
 @pytest.mark.parametrize(
@@ -20,11 +18,11 @@ from rolnn.systems.base import Diverged
         (lambda p: p.forward_dynamics(np.zeros(15), np.zeros(15), np.full(15, np.inf)), "tau contains NaN"),
         (lambda p: p.h_inv(np.zeros((2, 16))), "q must have shape"),
         (lambda p: p.d2h(np.zeros(15), np.zeros(12)), "v must have shape"),
-        (lambda p: p.simulate(np.zeros(3), np.zeros(15), None, 1.0), r"q0 must have shape \(15,\)"),
-        (lambda p: p.simulate(np.zeros((2, 15)), np.zeros(15), None, 1.0), r"q0 must have shape \(15,\)"),
-        (lambda p: p.simulate(np.zeros(15), np.full(15, np.nan), None, 1.0), "qd0 contains NaN"),
-        (lambda p: p.simulate(np.zeros(15), np.zeros(15), None, -1.0), "duration"),
-        (lambda p: p.simulate(np.zeros(15), np.zeros(15), None, 1.0, dt=0.5), "dt must lie"),
+        (lambda p: p.simulate(None, 1.0, initial=(np.zeros(3), np.zeros(15))), r"q0 must have shape \(15,\)"),
+        (lambda p: p.simulate(None, 1.0, initial=(np.zeros((2, 15)), np.zeros(15))), r"q0 must have shape \(15,\)"),
+        (lambda p: p.simulate(None, 1.0, initial=(np.zeros(15), np.full(15, np.nan))), "qd0 contains NaN"),
+        (lambda p: p.simulate(None, -1.0, initial=(np.zeros(15), np.zeros(15))), "duration"),
+        (lambda p: p.simulate(None, 1.0, dt=0.5, initial=(np.zeros(15), np.zeros(15))), "dt must lie"),
     ],
 )
 def test_bad_system_inputs(pendulum, call, match):
@@ -34,15 +32,15 @@ def test_bad_system_inputs(pendulum, call, match):
 
 def test_controller_returning_nan_is_reported(pendulum):
     with pytest.raises(Diverged, match=r"controller returned a non-finite force at t = 0.0000"):
-        pendulum.simulate(np.zeros(15), np.zeros(15), lambda t, q, qd: np.full(15, np.nan), 0.01)
+        pendulum.simulate(lambda t, q, qd: np.full(15, np.nan), 0.01, initial=(np.zeros(15), np.zeros(15)))
     with pytest.raises(ValueError, match=r"shape \(3,\)"):
-        pendulum.simulate(np.zeros(15), np.zeros(15), lambda t, q, qd: np.zeros(3), 0.01)
+        pendulum.simulate(lambda t, q, qd: np.zeros(3), 0.01, initial=(np.zeros(15), np.zeros(15)))
 
 
 def test_divergence_is_reported(pendulum):
     wild = PD(np.full(15, 1e9), np.full(15, 1e-9), ConstantReference(np.ones(15)))
     with pytest.raises((FloatingPointError, ValueError), match="NaN"):
-        pendulum.simulate(np.zeros(15), np.zeros(15), wild, 1.0)
+        pendulum.simulate(wild, 1.0, initial=(np.zeros(15), np.zeros(15)))
 
 
 @pytest.mark.parametrize(

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import random_aug_state
-from rolnn.config import PENDULUM_RUNS, PENDULUM_VARIANTS, TRAIN_SET, PendulumParams, pendulum_params
-from rolnn.data import settings_hash
-from rolnn.geometry import riemannian_angle
-from rolnn.systems import AugmentedPendulum
+from rolnn.core.geometry import riemannian_angle
+from rolnn.systems.pendulum.config import PENDULUM_RUNS, PENDULUM_VARIANTS, TRAIN_SET, PendulumParams, pendulum_params
+from rolnn.systems.pendulum.data import settings_hash
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 
 def _residual_angles_of_linear_embedding(system: AugmentedPendulum, rng: np.random.Generator, n: int = 200

@@ -1,21 +1,16 @@
-"""Shared types of the systems: trajectories, input checks."""
+"""What every mechanical system of the book provides: the :class:`System` protocol, the :class:`Trajectory` of a
+run, the :class:`Scale` of an experiment (paper scale or a quick check), and the checks of states and forces."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-
-class Diverged(FloatingPointError):
-    """A closed loop or simulation diverged (a NaN/Inf or runaway state or force): an outcome of the experiment
-    that a study records ("diverged, k of n"), unlike a malformed controller or reference, which raises
-    ValueError and stops the run."""
-
-
-Controller = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
-"""``controller(t, q, qd) -> tau``: a generalized force in observed q-coordinates."""
+from rolnn.control.base import Controller
+from rolnn.paths import results_dir
 
 
 @dataclass
@@ -45,31 +40,39 @@ class Trajectory:
         return float(self.t[1] - self.t[0]) if len(self) > 1 else float("nan")
 
 
-def as_state(x: object, n: int, name: str, *, batch: bool = True) -> np.ndarray:
-    """Return ``x`` as a float64 array of shape (..., n) (or (n,) if not ``batch``), finite.
+@runtime_checkable
+class System(Protocol):
+    """A simulated mechanical system: ``n`` observed coordinates q, ``m`` inputs (``m == n`` for a generalized force
+    on every coordinate; the puppet's m = 3 wrist velocities), a default initial state, and a simulator that runs a
+    controller ``controller(t, q, qd) -> tau`` (n,) or u (m,) from a state for ``duration`` seconds.
 
-    Raises ``ValueError`` naming ``name`` on a wrong shape or a NaN/Inf entry.
-    """
-    arr = np.asarray(x, dtype=np.float64)
-    if arr.ndim == 0 or arr.shape[-1] != n or (not batch and arr.ndim != 1):
-        want = f"({n},)" if not batch else f"(..., {n})"
-        raise ValueError(f"{name} must have shape {want}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains NaN or Inf: {arr}")
-    return arr
+    ``initial`` is a state as :meth:`initial_state` returns it (observed (q, qd) for the pendulum, the simulator's
+    (qpos, qvel) for the puppet, whose keypoints do not determine its state); ``None`` means the default."""
+
+    n: int
+    m: int
+
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def simulate(self, controller: Controller | None, duration: float,
+                 initial: tuple[np.ndarray, np.ndarray] | None = None) -> Trajectory: ...
 
 
-def controller_output(tau: object, n: int, t: float) -> np.ndarray:
-    """A controller's force as a float64 (n,) array: ValueError for a wrong shape or a complex/non-numeric value
-    (a defect of the controller), :class:`Diverged` for NaN/Inf (the loop blew up)."""
-    arr = np.asarray(tau)
-    if arr.dtype.kind not in "biuf":
-        raise ValueError(f"controller returned a {arr.dtype} value at t = {t:.4f} s; it must return a real array of "
-                         f"shape ({n},)")
-    arr = arr.astype(np.float64)
-    if arr.shape != (n,):
-        raise ValueError(f"controller returned tau of shape {arr.shape} at t = {t:.4f} s; it must return a real "
-                         f"array of shape ({n},)")
-    if not np.all(np.isfinite(arr)):
-        raise Diverged(f"controller returned a non-finite force at t = {t:.4f} s (the closed loop diverged): {arr}")
-    return arr
+@dataclass(frozen=True)
+class Scale:
+    """How large an experiment is, resolved once from a notebook's ``quick`` flag and passed down: ``name`` is
+    ``"paper"`` (the paper-scale run, whose key numbers are committed under results/) or a small check
+    (``"quick"``, CI's papermill smoke runs; tests build their own tiny scales). Systems subclass it with their
+    sizes (data sets, durations, trial counts)."""
+
+    name: str = "paper"
+
+    @property
+    def quick(self) -> bool:
+        """True for any scale but the paper's (its results go to results/quick/, never over the committed ones)."""
+        return self.name != "paper"
+
+    @property
+    def results(self) -> Path:
+        """Where this scale's key numbers go: results/ (paper) or results/quick/ (anything smaller)."""
+        return results_dir(self.quick)

@@ -17,7 +17,7 @@ import geoopt
 import torch
 from torch import nn
 
-from rolnn.geometry import BiorthogonalManifold, biorthogonal_init
+from rolnn.core.geometry import BiorthogonalManifold, biorthogonal_init
 
 
 class SmoothLeakyActivation:
@@ -92,7 +92,7 @@ class BiorthogonalAutoencoder(nn.Module):
     """Biorthogonal AE with dims (n, ..., d), e.g. (15, 12, 6, 3): outermost first, latent last.
 
     ``weights[i]`` is the stacked (Phi, Psi) pair of shape (2, dims[i], dims[i + 1]) on the
-    :class:`~rolnn.geometry.BiorthogonalManifold`; ``biases[i]`` has shape (dims[i],).
+    :class:`~rolnn.core.geometry.BiorthogonalManifold`; ``biases[i]`` has shape (dims[i],).
     """
 
     def __init__(self, dims: tuple[int, ...] = (15, 12, 6, 3), t: float = math.pi / 10, seed: int = 0,

@@ -3,7 +3,7 @@
 MuJoCo picks its GL platform from ``MUJOCO_GL`` when it is first imported, so the frames are drawn in a child
 process with ``MUJOCO_GL=egl`` (or ``osmesa`` as the fallback): the physics in this process never needs GL,
 and a machine without any GL gets ``None`` and a reason instead of a crash (the plots then fall back to the
-keypoints). ``python -m rolnn.render IN.npz OUT.npz`` is the child's entry point.
+keypoints). ``python -m rolnn.systems.puppet.render IN.npz OUT.npz`` is the child's entry point.
 """
 
 from __future__ import annotations
@@ -18,7 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rolnn.systems.puppet.scene import Puppet, PuppetParams
+
 BACKENDS = ("egl", "osmesa")
+
+
 CAMERA = {"lookat": (0.0, 0.0, 1.05), "distance": 1.35, "azimuth": 90.0, "elevation": -8.0}
 """The free camera of the book's frames: in front of the puppet (looking along +y), slightly above."""
 
@@ -33,8 +37,6 @@ def render_states(qpos: np.ndarray, width: int = 320, height: int = 360, camera:
                   params: object | None = None, backends: tuple[str, ...] = BACKENDS, timeout: float = 300.0
                   ) -> tuple[Frames | None, str]:
     """Render the puppet at MuJoCo states ``qpos`` (K, nq). Returns (Frames, "") or (None, why not)."""
-    from rolnn.systems.puppet import PuppetParams
-
     qpos = np.asarray(qpos, dtype=float)
     if qpos.ndim != 2:
         raise ValueError(f"qpos must have shape (K, nq), got {qpos.shape}")
@@ -50,8 +52,8 @@ def render_states(qpos: np.ndarray, width: int = 320, height: int = 360, camera:
             env = {**os.environ, "MUJOCO_GL": backend}
             env.pop("PYOPENGL_PLATFORM", None)
             try:
-                proc = subprocess.run([sys.executable, "-m", "rolnn.render", str(src), str(dst)], env=env,
-                                      capture_output=True, text=True, timeout=timeout, check=False)
+                proc = subprocess.run([sys.executable, "-m", "rolnn.systems.puppet.render", str(src), str(dst)],
+                                      env=env, capture_output=True, text=True, timeout=timeout, check=False)
             except subprocess.TimeoutExpired:
                 reasons.append(f"{backend}: timed out after {timeout:.0f} s")
                 continue
@@ -65,8 +67,6 @@ def render_states(qpos: np.ndarray, width: int = 320, height: int = 360, camera:
 
 def _child(src: str, dst: str) -> None:
     import mujoco
-
-    from rolnn.systems.puppet import Puppet, PuppetParams
 
     with np.load(src, allow_pickle=False) as f:
         qpos = f["qpos"]

@@ -16,7 +16,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm.auto import tqdm
 
-from rolnn.config import (
+from rolnn.control import ConstantReference, Diverged, UnderactuatedLatentPDPlus, design_latent_gains
+from rolnn.evaluation import displacement_agreement, open_loop_prediction
+from rolnn.systems.base import Trajectory
+from rolnn.systems.puppet.config import (
     PUPPET_KD_FULL,
     PUPPET_KP_OVER_KD,
     PUPPET_PAPER_KD,
@@ -27,9 +30,10 @@ from rolnn.config import (
     PUPPET_U_MAX,
     PuppetRegulationSettings,
 )
-from rolnn.systems.base import Diverged, Trajectory
 
 CONTROLLERS = ("rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibrated")
+
+
 LABELS = {"rolnn": "RO-LNN (designed gains)", "rolnn_paper_gains": "RO-LNN (paper gains)", "zero": "u = 0",
           "replay": "open-loop replay (exact)", "replay_miscalibrated": "open-loop replay (miscalibrated wrist)"}
 
@@ -102,8 +106,6 @@ def reachable_references(puppet: object, settings: PuppetRegulationSettings, see
 def latent_gains(model: object, q_data: np.ndarray, kd_full: float = PUPPET_KD_FULL,
                  kp_over_kd: float = PUPPET_KP_OVER_KD) -> tuple[np.ndarray, np.ndarray]:
     """App. gains for the puppet: diagonal latent Kp, Kd (d,) from the pullback of kd_full * I (351 x 351)."""
-    from rolnn.analysis import design_latent_gains
-
     if not (np.isfinite(kd_full) and kd_full > 0 and np.isfinite(kp_over_kd) and kp_over_kd > 0):
         raise ValueError(f"kd_full and kp_over_kd must be positive, got {kd_full}, {kp_over_kd}")
     return design_latent_gains(model, q_data, kd_full * np.eye(model.n), kp_over_kd)
@@ -111,9 +113,6 @@ def latent_gains(model: object, q_data: np.ndarray, kd_full: float = PUPPET_KD_F
 
 def make_puppet_controller(name: str, model: object, target: PuppetTarget, gains: tuple[np.ndarray, np.ndarray],
                            settings: PuppetRegulationSettings, u_max: float | None = PUPPET_U_MAX) -> object:
-    from rolnn.control import UnderactuatedLatentPDPlus
-    from rolnn.references import ConstantReference
-
     if name == "rolnn":
         return UnderactuatedLatentPDPlus(model, np.diag(gains[0]), np.diag(gains[1]), ConstantReference(target.q),
                                          u_max=u_max)
@@ -248,13 +247,11 @@ def actuation_agreement(model: object, runs: dict[str, np.ndarray], min_effect_m
     """The RO-LNN's response to each step command against the simulation (runs from :func:`step_response_runs`):
     the *input effect* at the end, the run under the command minus the run under u = 0 from the same start (which
     removes the drift of either, e.g. a rest state that is no equilibrium of the learned model), compared with
-    :func:`rolnn.analysis.displacement_agreement` in keypoint space (phi of the latent rollout against q; scale
+    :func:`rolnn.evaluation.displacement_agreement` in keypoint space (phi of the latent rollout against q; scale
     free) and in the latent space (the rollout against rho(q)). Returns cos, ratio, latent_cos, latent_ratio
     (starts, 6), the true input effect [mm] (starts, 6) and the model's drift under u = 0 against the true one
     [mm] (starts,). Where the true effect is below ``min_effect_mm`` (a command that does not move the puppet,
     e.g. a yaw of the bar while only the string on its axis is taut) the direction is undefined: NaN."""
-    from rolnn.analysis import displacement_agreement, open_loop_prediction
-
     s, c, k, n = runs["q"].shape
     pred = open_loop_prediction(model, runs["q"].reshape(s * c, k, n), runs["qd"].reshape(s * c, k, n),
                                 runs["u"].reshape(s * c, k, -1), runs["dt"])
@@ -308,8 +305,6 @@ def prediction_check(puppet: object, model: object, commands: list[object], dura
     simulated puppet has moved from its start, at each horizon <= ``duration`` (commands (C,), arrays (C, H)),
     and both as curves every 10 ms (``t`` (T,), ``*_curve_mm`` (C, T)). An error below the motion means the
     model predicts part of the response."""
-    from rolnn.analysis import open_loop_prediction
-
     dt = puppet.params.timestep
     horizons = tuple(h for h in horizons if h <= duration + 1e-12)
     if not commands or not horizons:

@@ -16,19 +16,45 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from rolnn import config
-from rolnn.control import PD, HybridLatentPD, LatentPDPlus, LinearIntrusive
-from rolnn.references import (
+from rolnn.control import (
+    PD,
+    Diverged,
+    HybridLatentPD,
+    LatentPDPlus,
     SineReference,
     TabulatedReference,
-    circle,
-    observed_from_aug,
-    sine_block,
-    task_space_to_joints,
+    design_latent_gains,
 )
-from rolnn.systems import AugmentedPendulum, Diverged, Trajectory
+from rolnn.core.latent import encode_reference
+from rolnn.core.model import load_pretrained
+from rolnn.core.training import DT
+from rolnn.evaluation import error_statistics, feedforward_error, latent_coverage, verdict
+from rolnn.paths import read_results
+from rolnn.systems.base import Trajectory
+from rolnn.systems.pendulum.config import (
+    CIRCLES,
+    PENDULUM_RUNS,
+    REG_LATENT_KD,
+    REG_LATENT_KP,
+    REG_PD_KD,
+    REG_PD_KP,
+    TRACK_LATENT_KD,
+    TRACK_LATENT_KP,
+    TRACK_PD_KD,
+    TRACK_PD_KP,
+    CircleRanges,
+    SamplingRanges,
+    pendulum_params,
+    train_set,
+)
+from rolnn.systems.pendulum.controllers import LinearIntrusive
+from rolnn.systems.pendulum.data import generate_dataset
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+from rolnn.systems.pendulum.tasks import circle, ik_posture, observed_from_aug, sine_block, task_space_to_joints
 
 REGULATION_CONTROLLERS = ("rolnn", "linear_intrusive", "pd")
+
+
 TRACKING_CONTROLLERS = ("rolnn", "hybrid", "linear_intrusive", "pd")
 
 
@@ -50,8 +76,10 @@ class Gains:
         return self.pd_kd[:3]
 
 
-REGULATION_GAINS = Gains(config.REG_LATENT_KP, config.REG_LATENT_KD, config.REG_PD_KP, config.REG_PD_KD)
-TRACKING_GAINS = Gains(config.TRACK_LATENT_KP, config.TRACK_LATENT_KD, config.TRACK_PD_KP, config.TRACK_PD_KD)
+REGULATION_GAINS = Gains(REG_LATENT_KP, REG_LATENT_KD, REG_PD_KP, REG_PD_KD)
+
+
+TRACKING_GAINS = Gains(TRACK_LATENT_KP, TRACK_LATENT_KD, TRACK_PD_KP, TRACK_PD_KD)
 
 
 @dataclass
@@ -96,8 +124,8 @@ def _run(problems: list[tuple[np.ndarray, np.ndarray, TabulatedReference]], cont
     unknown = [c for c in controllers if c not in TRACKING_CONTROLLERS]
     if unknown:
         raise ValueError(f"unknown controllers {unknown}; choose from {TRACKING_CONTROLLERS}")
-    n_steps = int(round(duration / config.DT))
-    t = np.arange(n_steps) * config.DT
+    n_steps = int(round(duration / DT))
+    t = np.arange(n_steps) * DT
     res = ExperimentResult(t=t, errors={}, latent_errors={}, manifold_errors={}, trajectories={},
                            references=[p[2] for p in problems], settings=settings)
     for name in controllers:
@@ -106,7 +134,7 @@ def _run(problems: list[tuple[np.ndarray, np.ndarray, TabulatedReference]], cont
         for i, (q0, qd0, ref) in enumerate(tqdm(problems, desc=name, disable=not progress, leave=False)):
             ctrl = make_controller(name, ref, gains, model, system)
             try:
-                traj = system.simulate(q0, qd0, ctrl, duration=duration)
+                traj = system.simulate(ctrl, duration=duration, initial=(q0, qd0))
             except Diverged:  # a malformed controller (ValueError) is a bug and propagates
                 bad.append(i)
                 nan = np.full(n_steps, np.nan)
@@ -141,18 +169,16 @@ def regulation_problems(n_trials: int, seed: int, n_steps: int, system: Augmente
         a_d = np.concatenate([rng.uniform(-np.pi, np.pi, 3), rng.uniform(-0.015, 0.015, 12)])
         q_d = np.broadcast_to(system.h(a_d), (n_steps, 15))
         zero = np.zeros((n_steps, 15))
-        out.append((system.h(a0), np.zeros(15), TabulatedReference(config.DT, q_d, zero, zero)))
+        out.append((system.h(a0), np.zeros(15), TabulatedReference(DT, q_d, zero, zero)))
     return out
 
 
 def pendulum_and_model(variant: str = "paper", model: object | None = None) -> tuple[AugmentedPendulum, object]:
-    """The augmented pendulum of a named variant (config.PENDULUM_VARIANTS) and, unless given, the committed
+    """The augmented pendulum of a named variant (PENDULUM_VARIANTS) and, unless given, the committed
     RO-LNN trained on it (its best available snapshot)."""
-    from rolnn.model import load_pretrained
-
-    system = AugmentedPendulum(config.pendulum_params(variant))
+    system = AugmentedPendulum(pendulum_params(variant))
     if model is None:
-        model = load_pretrained(config.PENDULUM_RUNS[variant], "best-available")
+        model = load_pretrained(PENDULUM_RUNS[variant], "best-available")
     return system, model
 
 
@@ -167,13 +193,13 @@ def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = N
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
     duration = duration if duration is not None else (1.5 if quick else 5.0)
-    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * config.DT):
-        raise ValueError(f"duration must be a finite number of seconds >= {2 * config.DT}, got {duration}")
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * DT):
+        raise ValueError(f"duration must be a finite number of seconds >= {2 * DT}, got {duration}")
     if system is None:
         system, model = pendulum_and_model(variant, model)
     elif model is None:
         raise ValueError("run_regulation(system=...) needs the model trained on that system")
-    problems = regulation_problems(n_trials, seed, int(round(duration / config.DT)), system)
+    problems = regulation_problems(n_trials, seed, int(round(duration / DT)), system)
     settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "gains": gains.__dict__,
                 "variant": system.variant}
     return _run(problems, controllers, gains, model, system, duration, progress, settings)
@@ -183,8 +209,6 @@ def _designed_gains(model: object, q_train: np.ndarray, n_samples: int, paper: G
     """App. gains: latent Kd the diagonal of the median pullback of ``paper``'s full-order Kd over ``n_samples``
     evenly spaced training states q_train (..., n), Kp / Kd the ratio of ``paper``'s latent gains; the full-order
     PD gains stay ``paper``'s."""
-    from rolnn.analysis import design_latent_gains
-
     q = np.asarray(q_train).reshape(-1, np.asarray(q_train).shape[-1])
     sample = q[:: max(1, q.shape[0] // n_samples)]
     ratio = paper.latent_kp[0] / paper.latent_kd[0]
@@ -242,8 +266,6 @@ def regulation_consequence(model: object, system: AugmentedPendulum, q_train: np
     """What a projection means for control (DESIGN section 9): RO-LNN (designed gains) and PD regulation on
     ``n_trials`` set points, their median final errors and ratio, and the lift floor of the holding force at the
     set points (the part of g(q_d) outside the range of d rho^T; median over set points)."""
-    from rolnn.analysis import feedforward_error
-
     gains = designed_regulation_gains(model, q_train)
     res = run_regulation(n_trials, seed, duration, controllers=("rolnn", "pd"), model=model, gains=gains,
                          progress=False, system=system)
@@ -258,9 +280,9 @@ def regulation_consequence(model: object, system: AugmentedPendulum, q_train: np
             "n_trials": n_trials, "seed": seed, "duration": duration}
 
 
-def sample_circle(rng: np.random.Generator, reach: float, ranges: config.CircleRanges = config.CIRCLES
+def sample_circle(rng: np.random.Generator, reach: float, ranges: CircleRanges = CIRCLES
                   ) -> tuple[np.ndarray, float, float]:
-    """A circle in the paper's ranges (``config.CIRCLES``: centre x in [0.5, 1] m, z in [-1, 1] m, radius
+    """A circle in the paper's ranges (``CIRCLES``: centre x in [0.5, 1] m, z in [-1, 1] m, radius
     [0.25, 0.8] m, 0.5-3 Hz), redrawn until it lies inside the workspace (|centre| + r <= margin * reach and
     |centre| - r >= 0.2 m; the paper's ranges reach beyond our arm). Returns centre (2,), radius, frequency."""
     for _ in range(10_000):
@@ -297,16 +319,14 @@ class JointBox:
 def training_joint_box(variant: str = "paper") -> JointBox:
     """The JointBox of the paper-scale training set of the pendulum ``variant`` (the data of its committed
     model; generated once and cached, about 17 s)."""
-    from rolnn.data import generate_dataset
-
-    ds = generate_dataset(config.train_set(False), config.pendulum_params(variant), progress=False)
+    ds = generate_dataset(train_set(False), pendulum_params(variant), progress=False)
     return JointBox.of(ds.q_aug[..., :3], ds.qd_aug[..., :3])
 
 
 @dataclass(frozen=True)
 class LatentBox:
     """The per-axis [0.5, 99.5] percentile box of a model's training latents z = rho(q) and the 99.5th
-    percentile of their speeds |d rho qd| (rolnn.analysis.latent_coverage): where the learned terms were fitted."""
+    percentile of their speeds |d rho qd| (rolnn.evaluation.latent_coverage): where the learned terms were fitted."""
 
     model: object
     q_train: np.ndarray
@@ -315,29 +335,23 @@ class LatentBox:
     @classmethod
     def of(cls, model: object, variant: str = "paper", n_per_run: int = 500) -> LatentBox:
         """The box of ``model`` over the paper-scale training set of ``variant`` (``n_per_run`` samples per run)."""
-        from rolnn.data import generate_dataset
-
-        ds = generate_dataset(config.train_set(False), config.pendulum_params(variant), progress=False)
+        ds = generate_dataset(train_set(False), pendulum_params(variant), progress=False)
         step = max(1, ds.q.shape[1] // n_per_run)
         return cls(model, ds.q[:, ::step].reshape(-1, ds.q.shape[-1]), ds.qd[:, ::step].reshape(-1, ds.q.shape[-1]))
 
     def fraction_outside(self, q: np.ndarray, qd: np.ndarray, every: int = 10) -> float:
         """The fraction of the states q, qd (T, n) (every ``every``-th) outside the latent box or faster than it."""
-        from rolnn.analysis import latent_coverage
-
         cov = latent_coverage(self.model, self.q_train, self.qd_train, q[::every], qd[::every])
         return 1.0 if cov["max_speed_over_train"] > 1.0 else cov["fraction_outside"]
 
 
 def draw_tracking_circle(rng: np.random.Generator, system: AugmentedPendulum, t: np.ndarray, box: JointBox,
-                         ranges: config.CircleRanges = config.CIRCLES) -> dict:
+                         ranges: CircleRanges = CIRCLES) -> dict:
     """A tracking circle of the paper's ranges whose joint-space reference stays inside the training data:
     circles (sample_circle) are mapped to joint space (IK from the posture nearest the hanging one, with the
     null-space posture term of ``ranges``) and redrawn while any reference state leaves ``box``.
     Returns centre, radius, frequency, the task path x (T, 2), the joint reference p, pd, pdd (T, 3) each and
     ``rejected``, the number of circles redrawn before this one."""
-    from rolnn.references import ik_posture
-
     reach = float(np.sum(system.link_lengths))
     for rejected in range(ranges.max_draws):
         centre, radius, freq = sample_circle(rng, reach, ranges)
@@ -348,11 +362,11 @@ def draw_tracking_circle(rng: np.random.Generator, system: AugmentedPendulum, t:
             return {"centre": centre.tolist(), "radius": radius, "frequency": freq, "task_path": x,
                     "joints": (p, pd, pdd), "rejected": rejected}
     raise RuntimeError(f"no circle of {ranges} stayed inside the training data in {ranges.max_draws} draws: widen "
-                       "the data (rolnn.config.TRAIN_SET) or raise CircleRanges.max_draws")
+                       "the data (rolnn.TRAIN_SET) or raise CircleRanges.max_draws")
 
 
 def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum, box: JointBox | None = None,
-                      ranges: config.CircleRanges = config.CIRCLES, latent_box: LatentBox | None = None
+                      ranges: CircleRanges = CIRCLES, latent_box: LatentBox | None = None
                       ) -> tuple[list[tuple[np.ndarray, np.ndarray, TabulatedReference]], list[dict]]:
     """Task-space circles for the pendulum tip (draw_tracking_circle: inside ``box``, by default the training
     data of the system's variant) and random sines on the mesh, in augmented coordinates, mapped to observed
@@ -360,8 +374,8 @@ def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedP
     ``ranges.max_latent_outside`` of its states leave the tracked model's latent box. The circle records keep
     their counts: ``rejected`` (joint range) and ``rejected_latent`` (latent box)."""
     rng = np.random.default_rng(seed)
-    r = config.SamplingRanges()
-    t = np.arange(n_steps) * config.DT
+    r = SamplingRanges()
+    t = np.arange(n_steps) * DT
     box = box if box is not None else training_joint_box(system.variant)
     out, circles = [], []
     for _ in range(n_trials):
@@ -384,7 +398,7 @@ def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedP
             if rejected + rejected_latent >= ranges.max_draws:
                 raise RuntimeError(f"no circle stayed inside the model's latent box in {ranges.max_draws} draws "
                                    "(raise CircleRanges.max_draws or max_latent_outside)")
-        ref = TabulatedReference(config.DT, q, qd, qdd)
+        ref = TabulatedReference(DT, q, qd, qdd)
         out.append((q[0].copy(), qd[0].copy(), ref))
         circles.append({**c, "rejected": rejected, "rejected_latent": rejected_latent, "latent_outside": outside})
     return out, circles
@@ -416,13 +430,13 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
     duration = duration if duration is not None else (1.5 if quick else 5.0)
-    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * config.DT):
-        raise ValueError(f"duration must be a finite number of seconds >= {2 * config.DT}, got {duration}")
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * DT):
+        raise ValueError(f"duration must be a finite number of seconds >= {2 * DT}, got {duration}")
     system, model = pendulum_and_model(variant, model)
-    n_steps = int(round(duration / config.DT))
-    key = (n_trials, seed, n_steps, system.variant, id(model), config.CIRCLES)
+    n_steps = int(round(duration / DT))
+    key = (n_trials, seed, n_steps, system.variant, id(model), CIRCLES)
     if key not in _TRACKING_PROBLEMS:  # drawing them takes ~10 s per circle at paper scale; the chapter asks 3 times
-        latent_box = LatentBox.of(model, system.variant) if config.CIRCLES.max_latent_outside < 1.0 else None
+        latent_box = LatentBox.of(model, system.variant) if CIRCLES.max_latent_outside < 1.0 else None
         _TRACKING_PROBLEMS.clear()
         _TRACKING_PROBLEMS[key] = (model, tracking_problems(n_trials, seed, n_steps, system, latent_box=latent_box))
     problems, circles = _TRACKING_PROBLEMS[key][1]
@@ -430,7 +444,7 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
     if projected:
         problems = [(q0, qd0, project_reference(model, ref)) for q0, qd0, ref in problems]
     settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "projected": projected,
-                "gains": gains.__dict__, "variant": system.variant, "circles": config.CIRCLES.__dict__}
+                "gains": gains.__dict__, "variant": system.variant, "circles": CIRCLES.__dict__}
     res = _run(problems, controllers, gains, model, system, duration, progress, settings)
     res.extra["circles"] = circles
     res.extra["reference_sampling"] = reference_sampling_summary(circles)
@@ -440,8 +454,6 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
 def project_reference(model: object, ref: TabulatedReference) -> TabulatedReference:
     """The reference projected onto the learned submanifold:
     (phi(rho(q_d)), d phi zd_d, d phi zdd_d + d2phi[zd_d, zd_d])."""
-    from rolnn.latent import encode_reference
-
     z, zd, zdd = encode_reference(model, ref.q, ref.qd, ref.qdd)
     with torch.no_grad():
         zt, zdt, zddt = (torch.as_tensor(x, dtype=torch.float64) for x in (z, zd, zdd))
@@ -450,79 +462,34 @@ def project_reference(model: object, ref: TabulatedReference) -> TabulatedRefere
     return TabulatedReference(ref.dt, q.numpy(), qd.numpy(), qdd.numpy())
 
 
-def error_statistics(errors: np.ndarray, t: np.ndarray, final_window: float = 0.5) -> dict[str, float]:
-    """Median and quartiles over trials of the final error (mean over the last ``final_window`` s) and of
-    the time-averaged error; NaN rows (diverged runs) count as infinitely bad."""
-    final = np.nanmean(errors[:, t >= t[-1] - final_window + 1e-12], axis=1)
-    avg = np.nanmean(errors, axis=1)
-    bad = ~np.isfinite(errors).all(axis=1)
-    final[bad], avg[bad] = np.inf, np.inf
-
-    def q(x: np.ndarray) -> dict[str, float]:
-        pct = np.percentile(x, [25, 50, 75], method="nearest")  # no interpolation between inf (diverged) rows
-        return {"median": float(pct[1]), "q25": float(pct[0]), "q75": float(pct[2])}
-
-    return {"final": q(final), "time_average": q(avg), "n_diverged": int(bad.sum())}
-
-
-def settling_time(errors: np.ndarray, t: np.ndarray, fraction: float = 0.1) -> np.ndarray:
-    """Per trial, the first time after which ||e|| stays below ``fraction`` of its initial value (inf if never)."""
-    out = np.full(errors.shape[0], np.inf)
-    for i, e in enumerate(errors):
-        if not np.all(np.isfinite(e)):
-            continue
-        above = np.flatnonzero(e > fraction * e[0])
-        if above.size == 0:
-            out[i] = 0.0
-        elif above[-1] < e.size - 1:
-            out[i] = t[above[-1] + 1]
-    return out
-
-
 def consecutive_regulation(model: object, controllers: tuple[str, ...] = REGULATION_CONTROLLERS, n_refs: int = 3,
                            segment: float = 3.0, seed: int = 1, gains: Gains = REGULATION_GAINS,
                            variant: str = "paper") -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Paper Fig. bd_pend:regulation_pend_dofs: one run through ``n_refs`` consecutive set points held for
     ``segment`` s each. Returns t (T,), the pendulum reference (T, 3) and each controller's pendulum DoFs
     (augmented, rad) up to its end (shorter if it diverged)."""
-    system = AugmentedPendulum(config.pendulum_params(variant))
+    system = AugmentedPendulum(pendulum_params(variant))
     rng = np.random.default_rng(seed)
-    n_seg = int(round(segment / config.DT))
+    n_seg = int(round(segment / DT))
     a_refs = [np.concatenate([rng.uniform(-np.pi / 2, np.pi / 2, 3), rng.uniform(-0.015, 0.015, 12)])
               for _ in range(n_refs)]
     a_d = np.concatenate([np.broadcast_to(a, (n_seg, 15)) for a in a_refs])
     zero = np.zeros_like(a_d)
-    ref = TabulatedReference(config.DT, system.h(a_d), zero, zero)
+    ref = TabulatedReference(DT, system.h(a_d), zero, zero)
     runs = {}
     for name in controllers:
         ctrl = make_controller(name, ref, gains, model, system)
         try:
-            traj = system.simulate(system.h(np.zeros(15)), np.zeros(15), ctrl, duration=n_refs * segment)
+            traj = system.simulate(ctrl, duration=n_refs * segment, initial=(system.h(np.zeros(15)), np.zeros(15)))
             runs[name] = traj.q_aug[:, :3]
         except Diverged:
             runs[name] = np.empty((0, 3))
-    return np.arange(a_d.shape[0]) * config.DT, a_d[:, :3], runs
-
-
-def fmt_value(x: float, n_diverged: int = 0, n_trials: int | None = None, unit: str = "") -> str:
-    """A median for a reader: 3 significant digits (and ``unit``), or, when it is infinite because most runs
-    diverged or never got there, "diverged (k of n)" / "not reached" instead of ``inf``."""
-    if np.isfinite(x):
-        return f"{x:.3g}{unit}"
-    if n_trials is not None and n_diverged * 2 >= n_trials:
-        return f"diverged ({n_diverged} of {n_trials})"
-    return "not reached" + (f" ({n_diverged} of {n_trials} diverged)" if n_diverged else "")
-
-
-def verdict(ok: bool) -> str:
-    return "reproduced" if ok else "not reproduced"
+    return np.arange(a_d.shape[0]) * DT, a_d[:, :3], runs
 
 
 def stress_test_claims(chapter: str) -> str:
     """A markdown table of a chapter's claims measured on the ``coupled`` stress-test variant, from its committed
     paper-scale results (``results/coupled/<chapter>.json``, written by ``make coupled``)."""
-    from rolnn.paths import read_results
-
     r = read_results(chapter, variant="coupled")
     if r.get("variant") != "coupled" or r.get("quick"):
         raise ValueError(f"results/coupled/{chapter}.json is not a paper-scale run of the coupled variant: "

@@ -16,7 +16,9 @@ from dataclasses import asdict, dataclass
 import mujoco
 import numpy as np
 
-from rolnn.systems.base import Diverged, Trajectory, controller_output
+from rolnn.control import Diverged
+from rolnn.control.base import controller_output
+from rolnn.systems.base import Trajectory
 
 
 @dataclass(frozen=True)

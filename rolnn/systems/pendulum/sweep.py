@@ -13,9 +13,9 @@ e.g. one started by dask-jobqueue on a SLURM cluster::
 
 A task that fails is reported in the returned ``failures`` (with its error), never dropped.
 
-``python -m rolnn.sweep exact`` writes the part that needs no training: the exact residual angle of the
+``python -m rolnn sweep exact`` writes the part that needs no training: the exact residual angle of the
 Euclidean-orthogonal projection onto the ideal manifold against the coupling (``results/orthogonality.json``).
-``python -m rolnn.sweep coupling`` trains the coupling sweep.
+``python -m rolnn sweep coupling`` trains the coupling sweep.
 """
 
 from __future__ import annotations
@@ -33,8 +33,10 @@ import numpy as np
 COUPLINGS = (0.0, 0.05, 0.1, 0.2, 0.4)
 """The coupling values of the sweep (the amplitude of the pendulum in the observed mesh coordinates)."""
 
+
 RECIPE = {"batch_size": 128, "amsgrad": True}
 """The recipe of every sweep task, that of the paper run (training.PAPER_PENDULUM_SETTINGS), over a shorter budget."""
+
 
 CHANGES: dict[str, tuple[dict, str]] = {
     "more_steps": ({"batch_size": 32, "lr_ae": 5e-2},
@@ -124,12 +126,13 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
     _single_threaded()
     import torch
 
-    from rolnn.analysis import ideal_projection_residual_angles, reconstruction_rmse, riemannian_angles
-    from rolnn.config import PendulumParams, test_set, train_set
-    from rolnn.data import generate_dataset
-    from rolnn.model import ROLNN, ModelConfig
-    from rolnn.systems import AugmentedPendulum
-    from rolnn.training import TrainSettings, make_windows, train
+    from rolnn.core.model import ROLNN, ModelConfig
+    from rolnn.core.training import TrainSettings, make_windows, train
+    from rolnn.evaluation import reconstruction_rmse, riemannian_angles
+    from rolnn.systems.pendulum.analysis import ideal_projection_residual_angles
+    from rolnn.systems.pendulum.config import PendulumParams, test_set, train_set
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
     torch.set_num_threads(1)  # one thread per worker: workers, not threads, use the cores
     out = Path(root) / task.name
@@ -161,7 +164,7 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
                        init=init, init_record=task.init or None)
     if log[-1]["epoch"] < s.epochs:
         raise RuntimeError(f"task {task.name} stopped at epoch {log[-1]['epoch']} of {s.epochs}")
-    from rolnn.experiments import regulation_consequence
+    from rolnn.systems.pendulum.experiments import regulation_consequence
 
     model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
     test = generate_dataset(test_set(task.quick_data), params, progress=False, workers=1)
@@ -201,10 +204,11 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
     _single_threaded()
     import torch
 
-    from rolnn.config import PendulumParams, train_set
-    from rolnn.data import generate_dataset
-    from rolnn.experiments import control_headline
-    from rolnn.model import ROLNN, sha256_file
+    from rolnn.core.checkpoints import sha256_file
+    from rolnn.core.model import ROLNN
+    from rolnn.systems.pendulum.config import PendulumParams, train_set
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.pendulum.experiments import control_headline
 
     torch.set_num_threads(1)
     out = Path(root) / task.name
@@ -214,7 +218,7 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
                          "headline needs its references drawn in a variant's training data (couplings 0 and 0.4)")
     final = out / "final.pt"
     if not final.is_file():
-        raise FileNotFoundError(f"task {task.name} has no final model {final}; train it first (python -m rolnn.sweep "
+        raise FileNotFoundError(f"task {task.name} has no final model {final}; train it first (python -m rolnn sweep "
                                 "coupling ...)")
     key = hashlib.sha256(json.dumps({"model": sha256_file(final), "n_trials": n_trials, "seed": seed,
                                      "quick": task.quick_data}).encode()).hexdigest()
@@ -280,10 +284,10 @@ def exact_angles(couplings: tuple[float, ...] = COUPLINGS, quick: bool = False, 
                  seed: int = 0) -> dict:
     """The no-training part of the sweep: median and quartiles of the exact residual angle of the
     Euclidean-orthogonal projection onto the ideal manifold, over test states, for each coupling."""
-    from rolnn.analysis import ideal_projection_residual_angles
-    from rolnn.config import PendulumParams, test_set
-    from rolnn.data import generate_dataset
-    from rolnn.systems import AugmentedPendulum
+    from rolnn.systems.pendulum.analysis import ideal_projection_residual_angles
+    from rolnn.systems.pendulum.config import PendulumParams, test_set
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
     out = {}
     for c in couplings:

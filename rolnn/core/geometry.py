@@ -209,7 +209,7 @@ def expm_frechet(s: torch.Tensor, e: torch.Tensor) -> tuple[torch.Tensor, torch.
     return big[..., :d, :d], big[..., :d, d:]
 
 
-def _divided_difference_exp(lam: np.ndarray) -> np.ndarray:
+def divided_difference_exp(lam: np.ndarray) -> np.ndarray:
     """F_ij = (e^li - e^lj) / (li - lj), = e^li on the diagonal, computed as e^lj expm1(x) / x with
     x = li - lj (series 1 + x/2 + x^2/6 for |x| < 1e-5): accurate when eigenvalues nearly coincide."""
     x = lam[..., :, None] - lam[..., None, :]
@@ -223,7 +223,7 @@ def expm_frechet_dk(s: np.ndarray, e: np.ndarray) -> np.ndarray:
     with S = U diag(l) U^T, L(S, E) = U (F o (U^T E U)) U^T, F the divided differences of exp."""
     lam, u = np.linalg.eigh(sym_np(s))
     ut = np.swapaxes(u, -1, -2)
-    return u @ (_divided_difference_exp(lam) * (ut @ e @ u)) @ ut
+    return u @ (divided_difference_exp(lam) * (ut @ e @ u)) @ ut
 
 
 def sym_np(a: np.ndarray) -> np.ndarray:
@@ -253,4 +253,3 @@ def riemannian_angle(p: np.ndarray, qd: np.ndarray, mass: np.ndarray) -> np.ndar
     nt = np.sqrt(np.einsum("...i,...ij,...j->...", qt, mass, qt))
     nn = np.sqrt(np.einsum("...i,...ij,...j->...", qn, mass, qn))
     return np.arccos(np.clip(ip / (nt * nn), 0.0, 1.0))
-

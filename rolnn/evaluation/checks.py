@@ -1,11 +1,13 @@
-"""Analysis of runs, data and learned models: energy balance, reducibility, Riemannian angles, rollouts."""
+"""Analysis of runs, data and learned models: energy balance, reducibility, Riemannian angles, rollouts.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from rolnn.geometry import riemannian_angle
+from rolnn.control import LatentPDPlus
+from rolnn.core.geometry import m_orthogonal_inverse, riemannian_angle
 from rolnn.systems.base import Trajectory
 
 
@@ -36,31 +38,6 @@ def pca_reconstruction_rmse(x: np.ndarray, k: int) -> float:
     xc = x - x.mean(axis=0)
     _, s, _ = np.linalg.svd(xc, full_matrices=False)
     return float(np.sqrt(np.sum(s[k:] ** 2) / xc.size))
-
-
-def mesh_floor_rmse(system: object, q_aug: np.ndarray) -> float:
-    """RMSE of reconstructing q = h(q_aug) from the pendulum DoFs alone, h(q_pend, 0): the error of
-    the ideal 3-D nonlinear reduction, set by the mesh motion (the 'noise' of the paper)."""
-    a = np.asarray(q_aug, dtype=float).reshape(-1, 15)
-    a0 = a.copy()
-    a0[:, 3:] = 0.0
-    return float(np.sqrt(np.mean((system.h(a) - system.h(a0)) ** 2)))
-
-
-def ideal_projection_residual_angles(system: object, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """DESIGN section 9: how far apart the Euclidean-orthogonal and the M-orthogonal fibres of the ideal 3-D
-    submanifold {h(q_pend, 0)} are, with no training. At the foot point a0 = (q_pend, 0) of each state q (N, n)
-    (q_pend from h^-1(q)), with T = dh(a0)[:, :3] its tangent, the Euclidean-orthogonal projection
-    P_E = T (T^T T)^-1 T^T and the true M(h(a0)): 90 deg - alpha (eq. riemannian_angle_between_image_and_nullspace)
-    of P_E for the velocities qd (N, n), in rad, (N,). 0 where the two kinds of fibre coincide (coupling 0)."""
-    a = system.h_inv(np.asarray(q, dtype=float).reshape(-1, system.n))
-    a0 = a.copy()
-    a0[:, 3:] = 0.0
-    t = system.dh(a0)[..., :3]
-    tt = np.swapaxes(t, -1, -2)
-    p = t @ np.linalg.solve(tt @ t, tt)
-    mass = system.mass_matrix(system.h(a0))
-    return np.pi / 2 - riemannian_angle(p, np.asarray(qd, dtype=float).reshape(-1, system.n), mass)
 
 
 # ----------------------------------------------------------------------------- learned models
@@ -120,29 +97,6 @@ def rollout_errors(model: object, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
             "t": np.arange(horizon + 1) * dt}
 
 
-def pullback_gains(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarray:
-    """App. gains: the pullbacks d phi^T K d phi (N, d, d) of a full-order gain K (n, n) at the latent points
-    rho(q) of the samples q (N, n)."""
-    with torch.no_grad():
-        z = model.encode(_t(q).reshape(-1, model.n))
-        dphi = model.decoder_jacobian(z).numpy()
-    return np.swapaxes(dphi, -1, -2) @ np.asarray(k_full) @ dphi
-
-
-def design_latent_gains(model: object, q: np.ndarray, kd_full: np.ndarray, kp_over_kd: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """App. gains: a constant diagonal latent Kd, the diagonal of the entry-wise median over the data of the
-    pullback d phi^T Kd d phi of a constant full-order Kd, and Kp = kp_over_kd * Kd. Returns the two diagonals (d,).
-
-    Each latent axis gets the gain that the full-order gain has along it. (Until December 2026 this took the
-    sorted median eigenvalues, which are not attached to axes: on the coupled model the median pullback's
-    diagonal was (7.5, 4.8, 9.6) and z1 got about 4x too little.)"""
-    kd = np.diagonal(np.median(pullback_gains(model, q, kd_full), axis=0)).copy()
-    if not np.all(np.isfinite(kd)) or np.any(kd <= 0):
-        raise ValueError(f"the median pullback gain has a non-positive diagonal {kd}; check the model and kd_full")
-    return kp_over_kd * kd, kd
-
-
 # ------------------------------------------------------------ identities (App. latent_convergence_bounds)
 def _sym_sqrt(m: np.ndarray) -> np.ndarray:
     lam, u = np.linalg.eigh(m)
@@ -166,8 +120,6 @@ def projection_identities(model: object, system: object, z: np.ndarray, zd: np.n
     """Numerical checks (float64) of the geometry of App. latent_convergence_bounds at the embedded states
     q = phi(z), qd = d phi zd of a learned RO-LNN, with the system's true M, C, D, g. Returns per-sample arrays:
     residuals that must vanish, the three terms of Delta_perp with their bounds, and the angles."""
-    from rolnn.geometry import m_orthogonal_inverse
-
     with torch.no_grad():
         zt, zdt = _t(z), _t(zd)
         q, dphi, qd, d2phi = model.ae.decode_jet(zt, zdt)
@@ -276,81 +228,6 @@ def nominal_latent_terms(model: object, system: object, z: np.ndarray, zd: np.nd
     return {"M": m_c, "C": c_c, "D": d_c, "g": g_c}
 
 
-def iss_measurement(model: object, system: object, traj: object, reference: object, kp: np.ndarray, kd: np.ndarray,
-                    stride: int = 10, xi: float = 0.5) -> dict:
-    """Thm. latentISS measured along one closed-loop run of the RO-LNN controller (every ``stride`` samples):
-    the latent error x = (e, ed), the disturbance Delta = Mc edd + (Cc + Dc + Kd) ed + Kp e (the residual of
-    eq. latent_closed_loop_dyns with the nominal pullback parameters), its part Delta_theta
-    (eq. delta_check_parameter_convergence_disturbance) and Delta_perp = Delta - Delta_theta; the constants of
-    Cor. latent_system_converges and Thm. latentISS on the visited states (epsilon = half its admissible
-    bound, the given xi), and the ISS tube c exp(-(1 - xi) lambda t) |x(0)| + gamma |Delta|_inf."""
-    from rolnn.latent import encode_reference
-
-    idx = np.arange(0, len(traj), stride)
-    q, qd, qdd = traj.q[idx], traj.qd[idx], traj.qdd[idx]
-    with torch.no_grad():
-        z, drho, zd, d2 = model.ae.encode_jet(_t(q), _t(qd))
-        zdd = ((drho @ _t(qdd)[..., None])[..., 0] + d2).numpy()
-        z, zd = z.numpy(), zd.numpy()
-        lnn = model.lnn
-        terms = lnn.terms(_t(z), _t(zd))
-        m_l, dm_l = lnn.mass_derivatives(_t(z))
-        c_l = lnn.coriolis(_t(z), _t(zd)).numpy()
-    z_d, zd_d, zdd_d = encode_reference(model, reference.q[idx], reference.qd[idx], reference.qdd[idx])
-    e, ed, edd = z - z_d, zd - zd_d, zdd - zdd_d
-    nom = nominal_latent_terms(model, system, z, zd)
-    mv = lambda a, b: (a @ b[..., None])[..., 0]  # noqa: E731
-    kp, kd = np.asarray(kp, dtype=float), np.asarray(kd, dtype=float)
-    delta = mv(nom["M"], edd) + mv(nom["C"] + nom["D"] + kd, ed) + mv(kp, e)
-    d_l = terms["D"].numpy()
-    delta_theta = (mv(m_l.numpy() - nom["M"], zdd_d) + mv(c_l - nom["C"] + d_l - nom["D"], zd_d)
-                   + terms["g"].numpy() - nom["g"])
-    x = np.concatenate([e, ed], axis=-1)
-    t = traj.t[idx]
-    # constants on the visited states; epsilon is scanned below its admissible bound for the largest rate
-    lam_m = np.linalg.eigvalsh(nom["M"])
-    eps_max = np.sqrt(np.linalg.eigvalsh(kp).min() / lam_m[:, -1].max())
-    dd = e.shape[-1]
-
-    def constants(eps: float) -> tuple[float, float, float]:
-        theta = np.block([[np.broadcast_to(kp, nom["M"].shape), eps * nom["M"]], [eps * nom["M"], nom["M"]]])
-        lam_t = np.linalg.eigvalsh(theta)
-        off = 0.5 * eps * (kd + nom["D"] - nom["C"])
-        hmat = np.block([[np.broadcast_to(eps * kp, nom["M"].shape), off],
-                         [np.swapaxes(off, -1, -2), kd + nom["D"] - eps * nom["M"]]])
-        lam_h = np.linalg.eigvalsh(0.5 * (hmat + np.swapaxes(hmat, -1, -2)))
-        return float(lam_t[:, 0].min()), float(lam_t[:, -1].max()), float(lam_h[:, 0].min())
-
-    best = None
-    for eps in eps_max * np.geomspace(1e-4, 0.99, 60):
-        v1, v2, v1p = constants(eps)
-        if v1 > 0 and v1p > 0 and (best is None or v1p / v2 > best[3] / best[2]):
-            best = (eps, v1, v2, v1p)
-    if best is None:
-        eps = 0.5 * eps_max
-        v1, v2, v1p = constants(eps)
-    else:
-        eps, v1, v2, v1p = best
-    out = {"t": t, "x_norm": np.linalg.norm(x, axis=-1), "delta": np.linalg.norm(delta, axis=-1),
-           "delta_theta": np.linalg.norm(delta_theta, axis=-1),
-           "delta_perp": np.linalg.norm(delta - delta_theta, axis=-1),
-           "constants": {"epsilon": float(eps), "xi": xi, "v1": v1, "v2": v2, "v1_prime": v1p, "d": dd}}
-    if v1p <= 0 or v1 <= 0:
-        out["constants"]["computable"] = False
-        return out
-    lam = 0.5 * v1p / v2
-    c = np.sqrt(v2 / v1)
-    eta = np.sqrt(1 + eps**2)
-    gamma = c * eta / (4 * xi * lam * v2) * np.sqrt(xi / (1 - xi))
-    tube = c * np.exp(-(1 - xi) * lam * (t - t[0])) * out["x_norm"][0] + gamma * out["delta"].max()
-    out["constants"].update({"computable": True, "lambda": float(lam), "c": float(c), "eta": float(eta),
-                             "gamma": float(gamma)})
-    out["tube"] = tube
-    out["held"] = bool(np.all(out["x_norm"] <= tube))
-    out["max_ratio"] = float(np.max(out["x_norm"] / tube))
-    return out
-
-
 def latent_coverage(model: object, q_train: np.ndarray, qd_train: np.ndarray, q: np.ndarray, qd: np.ndarray,
                     lo: float = 0.5, hi: float = 99.5) -> dict[str, float]:
     """Where a trajectory (q, qd (T, n)) lies relative to the training data, in the latent space: the fraction
@@ -388,8 +265,6 @@ def feedforward_error(model: object, system: object, reference: object, times: n
 
     Returns the median and 90th percentile of the relative error |learned - exact| / |exact|, the medians of
     |nominal - exact| / |exact| and of the floor, and the median |exact| (generalized force in q-coordinates)."""
-    from rolnn.control import LatentPDPlus
-
     ctrl = LatentPDPlus(model, np.eye(model.d), np.eye(model.d), reference)
     rel, rel_nom, floor, mag = [], [], [], []
     for t in np.asarray(times, dtype=float):

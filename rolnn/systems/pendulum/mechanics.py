@@ -42,11 +42,15 @@ import mujoco
 import numpy as np
 from tqdm import tqdm
 
-from rolnn.config import DT, MESH_EDGES, MESH_GRID, PendulumParams
-from rolnn.systems.base import Controller, Diverged, Trajectory, as_state
-from rolnn.systems.base import controller_output as _controller_output
+from rolnn.control import Diverged
+from rolnn.control.base import Controller, as_state
+from rolnn.control.base import controller_output as _controller_output
+from rolnn.systems.base import Trajectory
+from rolnn.systems.pendulum.config import DT, MESH_EDGES, MESH_GRID, PendulumParams
 
 _T = np.tril(np.ones((3, 3)))  # absolute link angles theta = T q_pend
+
+
 _S = np.eye(3, k=-1)  # shift: (S p)_i = p_{i-1}
 
 
@@ -72,10 +76,11 @@ def _mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:
 class AugmentedPendulum:
     """The augmented pendulum: analytic dynamics in both coordinates and a MuJoCo simulator.
 
-    ``params`` defaults to :class:`rolnn.config.PendulumParams`.
+    ``params`` defaults to :class:`rolnn.systems.pendulum.config.PendulumParams`.
     """
 
     n: int = 15
+    m: int = 15  # fully actuated: a generalized force on every observed coordinate
     n_pend: int = 3
     n_mesh: int = 12
 
@@ -437,21 +442,26 @@ class AugmentedPendulum:
         return jd_abs @ _T
 
     # ------------------------------------------------------------------ simulation
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hanging rest state (q, qd) = (h(0), 0), observed coordinates (15,) each."""
+        return self.h(np.zeros(self.n)), np.zeros(self.n)
+
     def simulate(
         self,
-        q0: np.ndarray,
-        qd0: np.ndarray,
         controller: Controller | None = None,
         duration: float = 5.0,
+        initial: tuple[np.ndarray, np.ndarray] | None = None,
         dt: float = DT,
         progress: bool = False,
     ) -> Trajectory:
-        """Simulate in MuJoCo (augmented coordinates, RK4) from observed (q0, qd0).
+        """Simulate in MuJoCo (augmented coordinates, RK4) from the observed state ``initial`` = (q0, qd0)
+        (default :meth:`initial_state`), the :class:`rolnn.systems.base.System` protocol.
 
         ``controller(t, q, qd) -> tau`` (q-coordinates, held over each step) is applied as dh^T tau;
         ``None`` means unforced. Returns ``round(duration / dt)`` samples, in q-coordinates, with the
         augmented run alongside.
         """
+        q0, qd0 = initial if initial is not None else self.initial_state()
         if not (math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive number of seconds, got {duration}")
         if not (math.isfinite(dt) and 0 < dt <= 0.01):

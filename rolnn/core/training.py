@@ -22,9 +22,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from rolnn.config import DT
-from rolnn.data import Dataset
-from rolnn.model import ROLNN, ModelConfig, read_manifest, record_in_manifest, verify_checkpoint
+from rolnn.core.checkpoints import read_manifest, record_in_manifest, verify_checkpoint
+from rolnn.core.model import ROLNN, ModelConfig
+from rolnn.systems.pendulum.config import DT
+from rolnn.systems.pendulum.data import Dataset
 
 
 @dataclass(frozen=True)
@@ -386,128 +387,3 @@ def train(
         model.save(out_dir / "final.pt", manifest=manifest, meta={"epoch": s.epochs})
         _write_log(out_dir, log, meta)
     return model, log
-
-
-PENDULUM_RUN = "pendulum"
-PAPER_PENDULUM_SETTINGS = TrainSettings(batch_size=128, amsgrad=True, epochs=3000,
-                                        snapshots=(0, 10, 100, 250, 500, 750, 1000, 1250, 1500, 1750, 2000, 2250,
-                                                   2500, 2750, 3000))
-"""The `paper` variant's run (issue: the paper's own benchmark): the paper's learning rates, windows and horizon;
-where the paper is silent, the authors' public code (train_ro_lnn.py): batch 128 and AMSGrad. Snapshots every 250
-epochs, to follow the residual angle, which converges far more slowly than the loss. The paper's 2000 epochs,
-continued by the convergence rule (continue while the loss falls by more than 5 % over the last 20 % of the
-epochs or the median residual angle by more than 1 deg per 250 epochs): at epoch 2000 the loss had fallen by
-9.6 % since epoch 1600 (the angle by 0.4 deg since 1750), at epoch 2500 by 9.7 % since 2000 (the angle by 0.3 deg
-since 2250): continued to 3000."""
-
-
-def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,
-                   quick_data: bool = False, resume: bool = True, max_seconds: float | None = None,
-                   progress: bool = True, variant: str = "paper", adopt_unrecorded: bool = False
-                   ) -> tuple[ROLNN, list[dict]]:
-    """The paper-scale training of App. datasets-models-pendulum on the training set of the pendulum ``variant``
-    (default output: the committed run of the variant, ``data/checkpoints/<config.PENDULUM_RUNS[variant]>/``,
-    manifest ``data/checkpoints/MANIFEST.json``; default settings: PAPER_PENDULUM_SETTINGS for ``paper``,
-    TrainSettings() (batch 500, Adam), those of the committed run, for ``coupled``)."""
-    from rolnn.config import PENDULUM_RUNS, pendulum_params, train_set
-    from rolnn.data import generate_dataset
-    from rolnn.model import checkpoint_dir
-
-    params = pendulum_params(variant)
-    s = settings or (PAPER_PENDULUM_SETTINGS if variant == "paper" else TrainSettings())
-    out = Path(out_dir) if out_dir is not None else checkpoint_dir() / PENDULUM_RUNS[variant]
-    ds = generate_dataset(train_set(quick_data), params, progress=progress)
-    windows = make_windows(ds, s.n_windows, s.horizon, s.seed)
-    manifest = out.parent / "MANIFEST.json"
-    return train(windows, out, s, resume=resume, max_seconds=max_seconds, manifest=manifest, progress=progress,
-                 system={"name": "pendulum", "variant": variant, "params": params.to_dict()},
-                 adopt_unrecorded=adopt_unrecorded)
-
-
-PUPPET_RUN = "puppet"
-PUPPET_SETTINGS = TrainSettings(n_windows=2000, epochs=4800, snapshots=(0, 10, 100, 500, 1000, 2000, 4800),
-                                hold="latent", weight_decay=0.0)
-"""App. datasets-models (puppet): 2000 windows, up to 4800 epochs; ours: the latent force held per step, and
-w = 0 in eq. loss_RO_LNN (the paper gives no value). With the pendulum's w = 1e-5 the puppet's potential network
-collapsed: on these 10 ms windows its data gradient (1e-4 at epoch 10, 6e-6 at epoch 500) is no larger than
-the decay gradient 2 w theta (2e-4, 2e-5), Adam follows the decay, and |theta_V| fell from 11.7 to 1.0 by
-epoch 500, leaving |g(z)| ~ 1e-8 at epoch 1000 and 1e-57 at 1786 (every state an equilibrium of the model)."""
-PUPPET_MODEL = ModelConfig(dims=(351, 128, 64, 32, 6), n_inputs=3)
-
-
-def train_puppet(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *, resume: bool = True,
-                 max_seconds: float | None = None, progress: bool = True, adopt_unrecorded: bool = False
-                 ) -> tuple[ROLNN, list[dict]]:
-    """The puppet RO-LNN with learned actuation (AE 351-128-64-32-6, latent LNN 2 x 32, B_theta 2 x 64) on
-    windows of the interpolated 4 Hz recording (default output: data/checkpoints/puppet/)."""
-    from rolnn.data import generate_puppet_dataset
-    from rolnn.model import checkpoint_dir
-
-    s = settings or PUPPET_SETTINGS
-    out = Path(out_dir) if out_dir is not None else checkpoint_dir() / PUPPET_RUN
-    windows = make_puppet_windows(generate_puppet_dataset(progress=progress), s.n_windows, s.horizon, s.dt, s.seed)
-    return train(windows, out, s, PUPPET_MODEL, resume=resume, max_seconds=max_seconds,
-                 manifest=out.parent / "MANIFEST.json", progress=progress, system={"name": "puppet"},
-                 adopt_unrecorded=adopt_unrecorded)
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(description="Train an RO-LNN at paper scale (resumes by default).")
-    ap.add_argument("--system", choices=("pendulum", "puppet"), default="pendulum")
-    ap.add_argument("--variant", choices=("paper", "coupled"), default="paper", help="pendulum variant")
-    ap.add_argument("--max-minutes", type=float, default=None, help="stop cleanly after this long")
-    ap.add_argument("--epochs", type=int, default=None, help="default: the paper's (2000 pendulum, 4800 puppet)")
-    ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
-    ap.add_argument("--adopt-unrecorded", action="store_true",
-                    help="resume, once, a checkpoint written before resume records existed (no data hash)")
-    args = ap.parse_args(argv)
-    if args.epochs is not None and args.epochs < 1:
-        ap.error(f"--epochs must be a positive number of epochs, got {args.epochs}")
-    if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
-        ap.error(f"--max-minutes must be a positive finite number, got {args.max_minutes}")
-    max_seconds = None if args.max_minutes is None else 60 * args.max_minutes
-    common = {"resume": not args.fresh, "max_seconds": max_seconds, "adopt_unrecorded": args.adopt_unrecorded}
-    if args.system == "pendulum":
-        base = PAPER_PENDULUM_SETTINGS if args.variant == "paper" else TrainSettings()
-        s = TrainSettings(**{**base.to_dict(), "epochs": args.epochs if args.epochs is not None else base.epochs})
-        _, log = train_pendulum(args.out, s, variant=args.variant, **common)
-    else:
-        epochs = args.epochs if args.epochs is not None else PUPPET_SETTINGS.epochs
-        s = TrainSettings(**{**PUPPET_SETTINGS.to_dict(), "epochs": epochs})
-        _, log = train_puppet(args.out, s, **common)
-    print(f"stopped at epoch {log[-1]['epoch']} of {s.epochs}: loss {log[-1]['total']:.4g}")
-    return 0
-
-
-
-def make_puppet_windows(ds: object, n_windows: int = 2000, horizon: int = 10, dt: float = DT, seed: int = 0,
-                        dtype: torch.dtype = torch.float32) -> Windows:
-    """Windows of the puppet data on the training grid (the 4 Hz recording interpolated to ``dt``,
-    App. datasets-models): q, qd (W, H + 1, 351) and the inputs u (W, H, 3) in the ``tau`` slot."""
-    rng = np.random.default_rng(seed)
-    n_runs = ds.q_rec.shape[0]
-    t_max = ds.t_rec[-1] - (horizon + 1) * dt
-    runs = rng.integers(0, n_runs, n_windows)
-    starts = rng.uniform(0.0, t_max, n_windows)
-    q = np.empty((n_windows, horizon + 1, ds.q_rec.shape[-1]))
-    qd = np.empty_like(q)
-    u = np.empty((n_windows, horizon, 3))
-    offsets = np.arange(horizon + 1) * dt
-    for r in range(n_runs):
-        sel = np.flatnonzero(runs == r)
-        if sel.size == 0:
-            continue
-        times = (starts[sel, None] + offsets).ravel()
-        qi, qdi, ui = ds.interpolate(times, runs=np.array([r]))
-        q[sel] = qi[0].reshape(sel.size, horizon + 1, -1)
-        qd[sel] = qdi[0].reshape(sel.size, horizon + 1, -1)
-        u[sel] = ui[0].reshape(sel.size, horizon + 1, 3)[:, :horizon]
-    return Windows(q=torch.tensor(q, dtype=dtype), qd=torch.tensor(qd, dtype=dtype), tau=torch.tensor(u, dtype=dtype),
-                   source=np.stack([runs, np.round(starts / dt).astype(int)], axis=1))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

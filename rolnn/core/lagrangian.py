@@ -1,7 +1,7 @@
 """The latent geometric Lagrangian network (paper Sec. background_learning_ro_lnn, DESIGN section 4).
 
 Mass and damping are SPD networks M(z) = Exp_I(sym(g_M(z))) = expm(S_M(z)), D(z) = expm(S_D(z))
-(evaluated by `rolnn.geometry.expm_taylor`), the potential V(z) an MLP; 2 hidden layers of 32
+(evaluated by `rolnn.core.geometry.expm_taylor`), the potential V(z) an MLP; 2 hidden layers of 32
 Softplus units each; Xavier-normal weights (gain sqrt 2) and biases 1 (App. datasets-models-pendulum;
 see ``SPD_OUTPUT_GAIN`` for our one change). The MLP Jacobians and the derivative of expm (block
 Frechet identity) are in closed form, so the Euler-Lagrange terms need no nested autograd.
@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from rolnn.geometry import expm_taylor, sym_index, vec_to_sym
+from rolnn.core.geometry import expm_taylor, sym_index, vec_to_sym
 
 SPD_OUTPUT_GAIN = 0.1
 
@@ -307,7 +307,7 @@ class LatentAccelerationNode(torch.autograd.Function):
 
     Forward: the mass net with its forward-mode Jacobian (S, dS/dz), the damping net (S_D) and the potential net
     with its gradient (g = dV/dz, one reverse sweep), without autograd; then the compiled per-state kernel
-    (:mod:`rolnn.kernels`, float64): S = U diag(l) U^T, M^-1 = U diag(e^-l) U^T, C zd = L(S, dS zd) zd -
+    (:mod:`rolnn.core.kernels`, float64): S = U diag(l) U^T, M^-1 = U diag(e^-l) U^T, C zd = L(S, dS zd) zd -
     1/2 grad_z(zd^T M zd) with the Frechet derivatives L by Daleckii-Krein, D zd likewise. Backward in closed
     form: the kernel's adjoint (first and second divided differences of exp: no derivative of the
     eigendecomposition, which is singular at repeated eigenvalues), then the networks' reverse sweeps.
@@ -318,7 +318,7 @@ class LatentAccelerationNode(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, d, n_layers, warm, z, zd, tau, *params):  # noqa: ANN001, ANN205
-        from rolnn import kernels
+        from rolnn.core import kernels
 
         k = 2 * n_layers
         p_m, p_d, p_v = list(params[:k]), list(params[k:2 * k]), list(params[2 * k:])
@@ -347,7 +347,7 @@ class LatentAccelerationNode(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, a_bar):  # noqa: ANN001, ANN205
-        from rolnn import kernels
+        from rolnn.core import kernels
 
         d, n_layers, has_tau = ctx.shape
         idx, jm, zd_, lam, u, lam_d, u_d, out = ctx.kernel_state

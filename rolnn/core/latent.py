@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from rolnn.geometry import _divided_difference_exp, sym_index
+from rolnn.core.geometry import divided_difference_exp, sym_index
 
 
 @dataclass
@@ -135,7 +135,7 @@ class FastLatent:
         ds = np.moveaxis(jac[idx], -1, 0)  # (d, d, d): ds[k] = dS/dz_k
         lam, u = np.linalg.eigh(s)
         m = (u * np.exp(lam)) @ u.T
-        dm = u @ (_divided_difference_exp(lam) * (u.T @ ds @ u)) @ u.T  # dm[k] = dM/dz_k
+        dm = u @ (divided_difference_exp(lam) * (u.T @ ds @ u)) @ u.T  # dm[k] = dM/dz_k
         t = dm @ zd  # t[k, i] = sum_j dM_ij/dz_k zd_j
         d = self.d
         cor = 0.5 * ((zd @ dm.reshape(d, d * d)).reshape(d, d) + t.T - t)  # Christoffel, sum over k first

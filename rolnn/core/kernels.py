@@ -4,8 +4,8 @@ outputs, forward and closed-form backward, one state at a time in float64.
 Per state, with S = U diag(l) U^T (cyclic Jacobi, accurate to round-off) and S_D likewise:
 M = expm(S), M^-1 = U diag(e^-l) U^T, Frechet derivatives L(S, E) = U (F o U^T E U) U^T with F the divided
 differences of exp (Daleckii-Krein), and the adjoint of the second derivative of expm by the second divided
-differences. Called by :class:`rolnn.lagrangian.LatentAccelerationNode`; the same formulas as
-:meth:`rolnn.lagrangian.LatentLNN.terms` and ``acceleration(reference=True)``, which the tests compare against.
+differences. Called by :class:`rolnn.core.lagrangian.LatentAccelerationNode`; the same formulas as
+:meth:`rolnn.core.lagrangian.LatentLNN.terms` and ``acceleration(reference=True)``, which the tests compare against.
 Compiled on first use and cached next to this file (``cache=True``).
 """
 

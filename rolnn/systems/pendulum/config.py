@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 DT: float = 1e-3
 """Simulation and data time step [s] (App. datasets-models-pendulum)."""
 
+
 GRAVITY: float = 9.81
 
 
@@ -86,6 +87,7 @@ PENDULUM_VARIANTS: dict[str, PendulumParams] = {
 text implies (the linear embedding (I_3 0)^T is M-orthogonal). ``coupled``: the pendulum also enters every
 observed mesh coordinate, our first benchmark, kept as a stress test."""
 
+
 PENDULUM_RUNS: dict[str, str] = {"paper": "pendulum", "coupled": "pendulum_coupled"}
 """The committed training run (folder of data/checkpoints/) of each variant."""
 
@@ -99,6 +101,8 @@ def pendulum_params(variant: str = "paper") -> PendulumParams:
 
 # Mesh topology: masses on a 2 x 3 grid, index = row * 3 + col.
 MESH_GRID: tuple[int, int] = (2, 3)
+
+
 MESH_EDGES: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (3, 4), (4, 5), (0, 3), (1, 4), (2, 5))
 
 
@@ -156,9 +160,15 @@ class DataSettings:
 
 TRAIN_SET = DataSettings()
 """The paper's training set: 10 unforced + 10 regulation + 10 sine-tracking runs of 5 s."""
+
+
 TEST_SET = DataSettings(n_unforced=4, n_regulation=3, n_tracking=3, seed=1)
 """Our held-out test set (10 trajectories, another seed) for evaluation and the angle histogram."""
+
+
 QUICK_TRAIN_SET = DataSettings(n_unforced=2, n_regulation=2, n_tracking=2, duration=2.0)
+
+
 QUICK_TEST_SET = DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=2.0, seed=1)
 
 
@@ -175,10 +185,10 @@ def test_set(quick: bool = False) -> DataSettings:
 class CircleRanges:
     """The paper's tracking circles (App. datasets-models-pendulum): centre x, z in the hinge frame [m], radius
     [m], frequency [Hz]; and ours: the workspace margin, the null-space posture gain of the IK (1/s; 0 is the
-    paper's min-norm J^+ xd, which drifts, see rolnn.references.task_space_to_joints), the largest fraction of a
-    reference's states allowed outside the tracked model's latent box (1 switches the test off; the goal of the
-    paper-benchmark issue: 95 % inside) and the number of draws allowed before giving up (circles whose joint
-    reference leaves the training data, or whose states leave the latent box, are drawn again)."""
+    paper's min-norm J^+ xd, which drifts, see rolnn.systems.pendulum.tasks.task_space_to_joints), the largest
+    fraction of a reference's states allowed outside the tracked model's latent box (1 switches the test off; the
+    goal of the paper-benchmark issue: 95 % inside) and the number of draws allowed before giving up (circles whose
+    joint reference leaves the training data, or whose states leave the latent box, are drawn again)."""
 
     centre_x: tuple[float, float] = (0.5, 1.0)
     centre_z: tuple[float, float] = (-1.0, 1.0)
@@ -196,10 +206,18 @@ CIRCLES = CircleRanges()
 # ----------------------------------------------------------------------------- gains
 # Model-free PD baseline, regulation (App. datasets-models-pendulum).
 REG_PD_KP: tuple[float, ...] = (25.0, 15.0, 10.0) + (1.5,) * 12
+
+
 REG_PD_KD: tuple[float, ...] = (2.0, 1.5, 1.0) + (0.15,) * 12
+
+
 # Model-free PD baseline and hybrid controller, tracking.
 TRACK_PD_KP: tuple[float, ...] = (150.0, 100.0, 50.0) + (1.5,) * 12
+
+
 TRACK_PD_KD: tuple[float, ...] = (6.0, 2.0, 2.0) + (0.1,) * 12
+
+
 # Gains of the PD+ law with the exact model that generates the controlled training runs: the paper does
 # not give them; we use its PD gains of the same scenario (regulation runs: regulation gains,
 # sine-tracking runs: tracking gains), applied on the physical (augmented) DoFs.
@@ -207,77 +225,16 @@ DATA_GAINS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
     "regulation": (REG_PD_KP, REG_PD_KD),
     "tracking": (TRACK_PD_KP, TRACK_PD_KD),
 }
+
+
 # Latent RO-LNN gains (for the control issue).
 REG_LATENT_KP: tuple[float, ...] = (400.0, 1800.0, 600.0)
+
+
 REG_LATENT_KD: tuple[float, ...] = (60.0, 270.0, 90.0)
+
+
 TRACK_LATENT_KP: tuple[float, ...] = (300.0, 800.0, 1500.0)
+
+
 TRACK_LATENT_KD: tuple[float, ...] = (30.0, 80.0, 150.0)
-
-
-# ----------------------------------------------------------------------------- puppet (Sec. experiments:monkey)
-PUPPET_PAPER_KP: tuple[float, ...] = (0.36, 0.036, 0.03, 0.24, 1.8, 0.024)
-PUPPET_PAPER_KD: tuple[float, ...] = (0.036, 0.0036, 0.003, 0.024, 0.18, 0.0024)
-# Our latent scaling differs from the authors', so the latent gains are designed as App. gains describes: the
-# median pullback d phi^T (k I) d phi of an isotropic keypoint-space damping k over the training data gives Kd
-# (its eigenvalues, ascending), and Kp = PUPPET_KP_OVER_KD * Kd, the ratio of the paper's puppet gains.
-PUPPET_KD_FULL: float = 1.0  # the default; the puppet chapter picks k from the grid on validation references
-PUPPET_KD_FULL_GRID: tuple[float, ...] = (0.03, 0.1, 0.3, 1.0, 3.0)
-PUPPET_KP_OVER_KD: float = 10.0
-PUPPET_U_MAX: float = 1.5
-"""Velocity limit of the robot's wrist [rad/s]: twice the command amplitude of the training data."""
-# Checks of the learned input model (rolnn.puppet_experiments.actuation_check / prediction_check): constant
-# step commands +-a e_i held for PUPPET_STEP_SECONDS from rest, and open-loop predictions of the reference
-# pulses, scored at these horizons [s].
-PUPPET_STEP_AMPLITUDE: float = 0.5
-PUPPET_STEP_SECONDS: float = 0.25
-PUPPET_PREDICTION_HORIZONS: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0)
-
-
-@dataclass(frozen=True)
-class PuppetRegulationSettings:
-    """The regulation experiment: references are the rest states reached by new (unseen) commands, smooth
-    pulses u(t) = a sin^2(pi t / T) v for t < T (random unit v, a, T), then u = 0 until ``settle`` s; the
-    ``n_references`` farthest (mean keypoint distance) from the initial pose out of ``n_candidates`` are kept.
-    ``validation_seed`` draws the references on which the gain scale is chosen. Each regulation run lasts
-    ``duration`` s (equal to ``settle``, so that the exact open-loop replay ends at its reference)."""
-
-    n_references: int = 3
-    n_candidates: int = 12
-    seed: int = 3
-    validation_seed: int = 11
-    amplitude: tuple[float, float] = (0.4, 0.8)
-    pulse_seconds: tuple[float, float] = (1.0, 3.0)
-    settle: float = 12.0
-    duration: float = 12.0
-    record_every: int = 10
-    miscalibration: float = 0.9
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.n_references, int) and 1 <= self.n_references <= self.n_candidates):
-            raise ValueError(f"need 1 <= n_references <= n_candidates, got {self.n_references}, {self.n_candidates}")
-        for name in ("settle", "duration"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"PuppetRegulationSettings.{name} must be > 0 s, got {v}")
-        for name in ("amplitude", "pulse_seconds"):
-            lo, hi = getattr(self, name)
-            if not (0 < lo <= hi):
-                raise ValueError(f"PuppetRegulationSettings.{name} must be a range 0 < lo <= hi, got {(lo, hi)}")
-        if self.pulse_seconds[1] > self.settle:
-            raise ValueError("the pulses must end before the settling time")
-        if not (isinstance(self.record_every, int) and self.record_every >= 1):
-            raise ValueError(f"record_every must be a positive int, got {self.record_every!r}")
-        if not (0 < self.miscalibration <= 2):
-            raise ValueError(f"miscalibration must lie in (0, 2], got {self.miscalibration}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-PUPPET_REGULATION = PuppetRegulationSettings()
-QUICK_PUPPET_REGULATION = PuppetRegulationSettings(n_references=1, n_candidates=2, pulse_seconds=(1.0, 2.0),
-                                                   duration=3.0, settle=3.0)
-
-
-def puppet_regulation(quick: bool = False) -> PuppetRegulationSettings:
-    return QUICK_PUPPET_REGULATION if quick else PUPPET_REGULATION

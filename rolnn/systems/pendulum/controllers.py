@@ -1,0 +1,90 @@
+"""Controllers. All share ``controller(t, q, qd) -> tau`` (a generalized force in q-coordinates).
+
+The model-free PD and the full-order PD+ law (eq. pd_ff_controllaw), the RO-LNN latent PD+ law and its
+hybrid (Sec. method_part1), the linear-intrusive baseline, and the underactuated lift with a learned actuation
+(Sec. method_part2; it returns the m inputs instead of a generalized force).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rolnn.control import Reference, TabulatedReference, check_state, reference_at, validate_gain
+
+
+class AugmentedPDPlus:
+    """PD+ (eq. pd_ff_controllaw) written in the simulator's augmented coordinates, returned as a
+    q-coordinate force tau = dh^-T tau_aug. Needs the full model and h: the data-generating oracle.
+
+    The diagonal gains act on the physical DoFs (pendulum angles, mesh displacements), so a fast
+    pendulum transient does not drag the light mesh along, as a PD+ with diagonal gains in the mixed
+    observed coordinates does. ``aug_reference(t)`` gives (a_d, ad_d, add_d) in augmented coordinates.
+    """
+
+    def __init__(self, system: object, Kp: object, Kd: object, aug_reference: Reference) -> None:
+        self.n = aug_reference.n
+        if getattr(system, "n", None) != self.n:
+            raise ValueError(f"system has n = {getattr(system, 'n', None)}, the reference n = {self.n}")
+        self.Kp = validate_gain(Kp, self.n, "Kp")
+        self.Kd = validate_gain(Kd, self.n, "Kd")
+        self.system = system
+        self.reference = aug_reference
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        q, qd = check_state(q, qd, self.n, t)
+        s = self.system
+        a = s.h_inv(q)
+        j = s.dh(a)
+        ad = np.linalg.solve(j, qd)
+        a_d, ad_d, add_d = self.reference(t)
+        tau_aug = (s.mass_matrix_aug(a) @ add_d + (s.coriolis_aug(a, ad) + s.damping_aug(a)) @ ad_d
+                   + s.gravity_aug(a) - self.Kp @ (a - a_d) - self.Kd @ (ad - ad_d))
+        return np.linalg.solve(j.T, tau_aug)
+
+
+class LinearIntrusive:
+    """The paper's linear-intrusive baseline: latent coordinates are the 3 pendulum DoFs of q_aug, i.e. the
+    linear embedding phi(z) = (I_3 0)^T z in augmented coordinates, with the analytic 3-link model:
+
+        tau_p = M_p zdd_d + (C_p + D_p) zd_d + g_p - Kp (z - z_d) - Kd (zd - zd_d),   tau = dh^-T (tau_p, 0).
+
+    It needs h^-1 and the pendulum's exact model, i.e. full knowledge of the system: it is not deployable."""
+
+    def __init__(self, system: object, Kp: object, Kd: object, reference: Reference) -> None:
+        self.n, self.system = system.n, system
+        if reference.n != self.n:
+            raise ValueError(f"reference has n = {reference.n}, the system n = {self.n}")
+        self.Kp = validate_gain(Kp, 3, "Kp")
+        self.Kd = validate_gain(Kd, 3, "Kd")
+        self.reference = reference
+        self.table = None
+        if isinstance(reference, TabulatedReference):
+            self.table = TabulatedReference(reference.dt, *self._aug_reference(reference.q, reference.qd,
+                                                                                reference.qdd))
+
+    def _aug_reference(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray):
+        s = self.system
+        a = s.h_inv(q)
+        j = s.dh(a)
+        ad = np.linalg.solve(j, qd[..., None])[..., 0]
+        add = np.linalg.solve(j, (qdd - s.d2h(a, ad))[..., None])[..., 0]
+        return a[..., :3], ad[..., :3], add[..., :3]
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        q, qd = check_state(q, qd, self.n, t)
+        s = self.system
+        if self.table is not None:
+            z_d, zd_d, zdd_d = self.table(t)
+        else:
+            z_d, zd_d, zdd_d = self._aug_reference(*reference_at(self.reference, t, self.n))
+        a = s.h_inv(q)
+        j = s.dh(a)
+        ad = np.linalg.solve(j, qd)
+        z, zd = a[:3], ad[:3]
+        m = s.mass_matrix_aug(a)[:3, :3]
+        c = s.coriolis_aug(a, ad)[:3, :3]
+        d = s.damping_aug(a)[:3, :3]
+        tau_p = m @ zdd_d + (c + d) @ zd_d + s.gravity_aug(a)[:3] - self.Kp @ (z - z_d) - self.Kd @ (zd - zd_d)
+        tau_aug = np.zeros(self.n)
+        tau_aug[:3] = tau_p
+        return np.linalg.solve(j.T, tau_aug)

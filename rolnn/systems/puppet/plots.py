@@ -1,0 +1,186 @@
+"""Figures of the book: one function per figure, each returns a matplotlib ``Figure``.
+
+No backend is chosen here; :func:`save_figure` is the one place that writes figures to disk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from rolnn.plotting import PEND_COLORS, colormap, finish_time_axes
+
+
+def plot_speed_profiles(t: np.ndarray, profiles: np.ndarray) -> Figure:
+    """Paper Fig. monkey:speed_profiles (our definitions): the six speed profiles s_j(t), (6, T)."""
+    fig = Figure(figsize=(10, 4))
+    axes = fig.subplots(2, 3, sharex=True, sharey=True).ravel()
+    for j, ax in enumerate(axes):
+        ax.plot(t, profiles[j], color="#8c564b")
+        ax.set_title(f"$s_{j + 1}(t)$", fontsize=9)
+        ax.axhline(0, color="0.7", lw=0.6)
+    for ax in axes[3:]:
+        ax.set_xlabel("t [s]")
+    axes[0].set_ylabel("[rad/s]")
+    axes[3].set_ylabel("[rad/s]")
+    fig.suptitle("speed profiles of the puppet commands u(t) = s_j(t) V_i")
+    fig.tight_layout()
+    return fig
+
+
+def plot_keypoints(frames: list[np.ndarray], labels: list[str]) -> Figure:
+    """The 117 tracked points (117, 3) of a few frames, front (x-z) and side (y-z) views."""
+    fig = Figure(figsize=(8, 4.2))
+    ax = fig.subplots(1, 2, sharey=True)
+    colors = colormap(len(frames))
+    for pts, lab, col in zip(frames, labels, colors, strict=True):
+        ax[0].scatter(pts[:, 0], pts[:, 2], s=6, color=col, label=lab)
+        ax[1].scatter(pts[:, 1], pts[:, 2], s=6, color=col)
+    ax[0].set_xlabel("x [m]")
+    ax[1].set_xlabel("y [m]")
+    ax[0].set_ylabel("z [m]")
+    for a in ax:
+        a.set_aspect("equal")
+    # below the axes: a legend inside would cover the keypoints
+    fig.legend(*ax[0].get_legend_handles_labels(), fontsize=8, loc="lower center", ncol=min(len(frames), 4),
+               frameon=False, markerscale=2)
+    ax[0].set_title("front view")
+    ax[1].set_title("side view")
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    return fig
+
+
+def plot_puppet_frames(frames: np.ndarray, reference: np.ndarray, times: list[float], row_labels: list[str],
+                       ghost: float = 0.4) -> Figure:
+    """Paper Fig. monkey:frames_regulation from rendered frames: ``frames`` (R, K, H, W, 3) uint8 of R runs at
+    K times, each blended with the rendered reference ``reference`` (R, H, W, 3) drawn as a ghost (weight
+    ``ghost``); the last column shows the reference alone."""
+    frames, reference = np.asarray(frames), np.asarray(reference)
+    if frames.ndim != 5 or reference.shape != (frames.shape[0], *frames.shape[2:]):
+        raise ValueError(f"frames must be (R, K, H, W, 3) and reference (R, H, W, 3); got {frames.shape}, "
+                         f"{reference.shape}")
+    n_rows, n_cols = frames.shape[:2]
+    fig = Figure(figsize=(1.9 * (n_cols + 1), 2.2 * n_rows + 0.3))
+    axes = np.atleast_2d(fig.subplots(n_rows, n_cols + 1, squeeze=False))
+    for r in range(n_rows):
+        ref = reference[r].astype(float)
+        for k in range(n_cols):
+            img = (1 - ghost) * frames[r, k].astype(float) + ghost * ref
+            axes[r, k].imshow(img.astype(np.uint8))
+            if r == 0:
+                axes[r, k].set_title(f"t = {times[k]:.1f} s", fontsize=9)
+        axes[r, -1].imshow(reference[r])
+        if r == 0:
+            axes[r, -1].set_title("reference", fontsize=9)
+        axes[r, 0].set_ylabel(row_labels[r], fontsize=9)
+    for a in axes.ravel():
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.tight_layout()
+    return fig
+
+
+def plot_puppet_keypoint_frames(frames: np.ndarray, reference: np.ndarray, times: list[float],
+                                row_labels: list[str]) -> Figure:
+    """The fallback of :func:`plot_puppet_frames` without OpenGL: keypoints (R, K, 117, 3) in the front (x-z)
+    view at K times, with the reference keypoints (R, 117, 3) in grey."""
+    frames, reference = np.asarray(frames), np.asarray(reference)
+    n_rows, n_cols = frames.shape[:2]
+    fig = Figure(figsize=(1.9 * n_cols, 2.3 * n_rows + 0.3))
+    axes = np.atleast_2d(fig.subplots(n_rows, n_cols, squeeze=False, sharex=True, sharey=True))
+    for r in range(n_rows):
+        for k in range(n_cols):
+            a = axes[r, k]
+            a.scatter(reference[r, :, 0], reference[r, :, 2], s=4, color="0.7", label="reference")
+            a.scatter(frames[r, k, :, 0], frames[r, k, :, 2], s=4, color="#1f77b4", label="puppet")
+            a.set_aspect("equal")
+            if r == 0:
+                a.set_title(f"t = {times[k]:.1f} s", fontsize=9)
+        axes[r, 0].set_ylabel(row_labels[r], fontsize=9)
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), fontsize=8, loc="lower center", ncol=2, frameon=False,
+               markerscale=2)  # outside the panels, which the points fill
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
+
+
+def plot_puppet_controls(t: np.ndarray, controls: list[np.ndarray], labels: list[str]) -> Figure:
+    """Paper Fig. monkey:control_signal_trajs: the commanded bar angular velocity u(t) = (r_x, r_y, r_z)
+    (T, 3) of each regulation run, one panel per run."""
+    fig = Figure(figsize=(9, 2.6))
+    axes = fig.subplots(1, len(controls), sharey=True, squeeze=False)[0]
+    for a, u, lab in zip(axes, controls, labels, strict=True):
+        for i, (c, name) in enumerate(zip(PEND_COLORS, ("$r_x$", "$r_y$", "$r_z$"), strict=True)):
+            a.plot(t[: len(u)], u[:, i], color=c, lw=1.2, label=name)
+        a.axhline(0.0, color="0.5", lw=0.6)
+        a.set_title(lab, fontsize=9)
+    axes[0].set_ylabel("u [rad/s]")
+    axes[0].legend(fontsize=7)
+    return finish_time_axes(fig, axes)
+
+
+def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]], labels: dict[str, str],
+                          ref_labels: list[str]) -> Figure:
+    """Mean keypoint distance to the reference [mm] over time, one panel per reference, one line per
+    controller (``distances[name]`` is a list of (T,) arrays, one per reference)."""
+    n = len(ref_labels)
+    fig = Figure(figsize=(9, 2.8))
+    axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
+    palette = {"rolnn": "#1f77b4", "rolnn_paper_gains": "#17becf", "zero": "#7f7f7f", "replay": "#2ca02c",
+               "replay_miscalibrated": "#ff7f0e"}
+    spare = iter(colormap(len(distances)))
+    colors = {name: palette.get(name) or next(spare) for name in distances}
+    for r, a in enumerate(axes):
+        for name, ds in distances.items():
+            a.plot(t[: len(ds[r])], ds[r], color=colors[name], lw=1.3, label=labels.get(name, name))
+        a.set_title(ref_labels[r], fontsize=9)
+        a.set_ylim(bottom=0)
+    axes[0].set_ylabel("mean keypoint distance [mm]")
+    axes[-1].legend(fontsize=6, loc="upper right")
+    return finish_time_axes(fig, axes)
+
+
+def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[str], command_labels: list[str],
+                         seconds: float) -> Figure:
+    """The learned input model against the simulation (rolnn.systems.puppet.experiments.actuation_check): per start
+    (rows) and step command (columns) the cosine between the predicted and the true input effect on the
+    keypoints after ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true
+    (log scale); NaN cells (commands that do not move the puppet) are marked "no effect"."""
+    cos, ratio = np.asarray(cos, dtype=float), np.asarray(ratio, dtype=float)
+    if cos.shape != ratio.shape or cos.shape != (len(start_labels), len(command_labels)):
+        raise ValueError(f"cos and ratio must be (starts, commands) = ({len(start_labels)}, {len(command_labels)}); "
+                         f"got {cos.shape}, {ratio.shape}")
+    fig = Figure(figsize=(9, 0.6 * len(start_labels) + 1.6))
+    axes = fig.subplots(1, 2)
+    panels = [(cos, "RdBu", -1.0, 1.0, "cosine (predicted, true)", "{:.2f}"),
+              (np.log10(np.maximum(ratio, 1e-12)), "PuOr", -1.5, 1.5, "log10 |predicted| / |true|", "{:.1f}")]
+    for a, (val, cmap, lo, hi, title, fmt) in zip(axes, panels, strict=True):
+        im = a.imshow(val, cmap=cmap, vmin=lo, vmax=hi, aspect="auto")
+        for (i, j), v in np.ndenumerate(val):
+            a.text(j, i, "no effect" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=7)
+        a.set_xticks(range(len(command_labels)), command_labels)
+        a.set_yticks(range(len(start_labels)), start_labels if a is axes[0] else [""] * len(start_labels))
+        a.set_title(title, fontsize=9)
+        a.set_xlabel(f"step command (held {seconds:g} s)")
+        fig.colorbar(im, ax=a, shrink=0.8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.ndarray, labels: list[str]) -> Figure:
+    """Open-loop prediction of new commands (rolnn.systems.puppet.experiments.prediction_check): the model's error and
+    the puppet's own motion from its start [mm] over time ``t`` (T,), one panel per command (arrays (C, T))."""
+    t = np.asarray(t, dtype=float)
+    error_mm, motion_mm = np.asarray(error_mm, dtype=float), np.asarray(motion_mm, dtype=float)
+    n = len(labels)
+    if error_mm.shape != motion_mm.shape or error_mm.shape != (n, t.size):
+        raise ValueError(f"error_mm and motion_mm must be (commands, times) = ({n}, {t.size})")
+    fig = Figure(figsize=(9, 2.6))
+    axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
+    for a, e, mo, lab in zip(axes, error_mm, motion_mm, labels, strict=True):
+        a.plot(t, e, color="#1f77b4", lw=1.4, label="RO-LNN open-loop prediction error")
+        a.plot(t, mo, "--", color="#7f7f7f", lw=1.2, label="motion of the puppet from its start")
+        a.set_title(lab, fontsize=9)
+        a.set_ylim(bottom=0)
+    axes[0].set_ylabel("mean keypoint distance [mm]")
+    axes[-1].legend(fontsize=6, loc="upper left")
+    return finish_time_axes(fig, axes)

@@ -193,11 +193,6 @@ def _expm_taylor_plain(a: torch.Tensor, degree: int) -> torch.Tensor:
     return x
 
 
-def expm_spd(s: torch.Tensor) -> torch.Tensor:
-    """Exponential map at the identity of the SPD manifold: Exp_I(S) = expm(S) for symmetric S."""
-    return torch.linalg.matrix_exp(sym(s))
-
-
 def expm_frechet(s: torch.Tensor, e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """(expm(S), L(S, E)) with L the Frechet derivative, by the block identity
     expm([[S, E], [0, S]]) = [[expm S, L(S, E)], [0, expm S]]. S (..., d, d), E (..., d, d)."""

@@ -63,10 +63,14 @@ def _variant_folder(base: Path, variant: str) -> Path:
     return base if variant == "paper" else base / variant
 
 
-def write_results(name: str, data: dict, quick: bool = False) -> None:
-    """Write a chapter's key numbers to ``f"{name}.json"`` in ``variant_results_dir(quick, data["variant"])``
-    (numpy scalars as floats; no ``variant`` key: the paper variant's folder). Returns None, so that a notebook
-    cell ending with it shows nothing."""
+def write_results(name: str, data: dict, scale: object) -> None:
+    """Write a chapter's key numbers to ``f"{name}.json"`` in ``variant_results_dir(scale.quick, data["variant"])``
+    (numpy scalars as floats; no ``variant`` key: the paper variant's folder). ``scale``: the chapter's
+    :class:`rolnn.systems.base.Scale` (a bare bool ``quick`` is accepted for the chapters without a system).
+    Returns None, so that a notebook cell ending with it shows nothing."""
+    quick = scale if isinstance(scale, bool) else getattr(scale, "quick", None)
+    if not isinstance(quick, bool):
+        raise TypeError(f"write_results needs the chapter's Scale (or a bool quick), got {type(scale).__name__}")
     path = variant_results_dir(quick, data.get("variant", "paper")) / f"{name}.json"
     path.write_text(json.dumps(data, indent=2, default=float) + "\n")
 

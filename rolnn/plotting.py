@@ -131,7 +131,17 @@ CONTROLLER_STYLE = {
     "pd": ("model-free PD", "#2ca02c"),
     "hybrid": ("hybrid RO-LNN", "#e377c2"),
     "rolnn_designed": ("RO-LNN, designed gains", "#17becf"),
+    "rolnn_paper_gains": ("RO-LNN, paper gains", "#17becf"),
+    "zero": ("u = 0", "#7f7f7f"),
+    "replay": ("open-loop replay (exact)", "#2ca02c"),
+    "replay_miscalibrated": ("open-loop replay (miscalibrated wrist)", "#ff7f0e"),
 }
+"""The one table of controller names -> (label, colour), for every system's figures and tables."""
+
+
+def controller_label(name: str) -> str:
+    """The reader's name of a controller of :data:`CONTROLLER_STYLE` (the name itself if it has none)."""
+    return CONTROLLER_STYLE.get(name, (name, None))[0]
 
 
 def plot_error_bands(t: np.ndarray, errors: dict[str, np.ndarray], title: str, ylabel: str = r"$\|q - q_d\|$",

@@ -128,7 +128,7 @@ def test_puppet_plots_return_figures(rng):
                                              [0.0, 0.5, 1.0], ["a", "b"]),
         puppet_plots.plot_puppet_controls(t, [rng.standard_normal((11, 3))] * 2, ["a", "b"]),
         puppet_plots.plot_puppet_distances(t, {"rolnn": [np.abs(rng.standard_normal(11))] * 2,
-                                           "other": [np.ones(11)] * 2}, {"rolnn": "RO-LNN"}, ["a", "b"]),
+                                           "other": [np.ones(11)] * 2}, ["a", "b"]),
         plotting.plot_images([refs[0], refs[1]], ["x", "y"]),
         puppet_plots.plot_actuation_check(rng.uniform(-1, 1, (2, 6)), rng.uniform(0.1, 10, (2, 6)), ["a", "b"],
                                       list("uvwxyz"), 0.25),

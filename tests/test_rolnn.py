@@ -299,10 +299,10 @@ def test_acceleration_loss_vanishes_on_the_models_own_lifted_dynamics():
 
 def test_accel_weight_adds_the_logged_acceleration_term(tmp_path):
     from rolnn.core.training import TrainSettings, make_windows, train
-    from rolnn.systems.pendulum.config import PendulumParams, train_set
+    from rolnn.systems.pendulum.config import QUICK_TRAIN_SET, PendulumParams
     from rolnn.systems.pendulum.data import generate_dataset
 
-    ds = generate_dataset(train_set(True), PendulumParams(), progress=False)
+    ds = generate_dataset(QUICK_TRAIN_SET, PendulumParams(), progress=False)
     windows = make_windows(ds, 16, 3, 0)
     cfg = ModelConfig(dims=(15, 6, 3), hidden=(8,))
     s = TrainSettings(n_windows=16, horizon=3, epochs=1, batch_size=8, snapshots=(), accel_weight=1e-3)

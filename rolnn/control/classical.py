@@ -16,6 +16,13 @@ from rolnn.control.references import Reference
 class PD:
     """Model-free PD: tau = -Kp (q - q_d) - Kd (qd - qd_d) (eq. pd_ff_controllaw without tau_FF)."""
 
+    gain_space = "full"
+
+    @classmethod
+    def build(cls, reference: Reference, kp: object, kd: object, **_: object) -> PD:
+        """The registry's constructor (:func:`rolnn.control.make_controller`): needs no model or system."""
+        return cls(kp, kd, reference)
+
     def __init__(self, Kp: object, Kd: object, reference: Reference) -> None:
         self.n = reference.n
         self.Kp = validate_gain(Kp, self.n, "Kp")
@@ -34,6 +41,14 @@ class PDPlus(PD):
     ``system`` must provide ``feedforward(q, qd, qd_d, qdd_d)``, e.g. the exact
     :class:`rolnn.systems.AugmentedPendulum`.
     """
+
+    @classmethod
+    def build(cls, reference: Reference, kp: object, kd: object, *, system: object | None = None,
+              **_: object) -> PDPlus:
+        """The registry's constructor: needs the ``system`` (its exact model)."""
+        if system is None:
+            raise ValueError("PDPlus needs the system (its exact model): make_controller(..., system=...)")
+        return cls(system, kp, kd, reference)
 
     def __init__(self, system: object, Kp: object, Kd: object, reference: Reference) -> None:
         super().__init__(Kp, Kd, reference)

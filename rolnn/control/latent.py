@@ -60,6 +60,18 @@ class LatentPDPlus:
     with the learned latent M, C, D, g. ``backend="fast"`` (closed-form numpy, default) or ``"torch"``
     (the reference implementation). Gains are latent (d, d)."""
 
+    gain_space = "latent"
+
+    @classmethod
+    def build(cls, reference: Reference, kp: object, kd: object, *, model: object | None = None,
+              **options: object) -> LatentPDPlus:
+        """The registry's constructor (:func:`rolnn.control.make_controller`): needs the learned ``model``;
+        ``options`` are the class's own keywords (e.g. ``backend``)."""
+        if model is None:
+            raise ValueError(f"{cls.__name__} needs the learned model: make_controller(..., model=...)")
+        options.pop("system", None)
+        return cls(model, kp, kd, reference, **options)
+
     def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
                  latent: object | None = None, latent_reference: object | None = None) -> None:
         self.n, self.d = model.n, model.d
@@ -93,6 +105,8 @@ class LatentPDPlus:
 class HybridLatentPD(LatentPDPlus):
     """Eq. fom_pd_lat_ff_controllaw: the RO-LNN feedforward lifted by d rho^T plus a full-order PD,
     tau = d rho(q)^T tau_FF - Kp (q - q_d) - Kd (qd - qd_d). Gains are full-order (n, n)."""
+
+    gain_space = "full"
 
     def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast") -> None:
         n, d = model.n, model.d

@@ -16,6 +16,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import geoopt
 import numpy as np
@@ -24,8 +25,18 @@ from tqdm import tqdm
 
 from rolnn.core.checkpoints import read_manifest, record_in_manifest, verify_checkpoint
 from rolnn.core.model import ROLNN, ModelConfig
-from rolnn.systems.pendulum.config import DT
-from rolnn.systems.pendulum.data import Dataset
+
+DT: float = 1e-3
+"""The training (and simulation) time step [s] of App. datasets-models-pendulum; the systems' data use it."""
+
+
+class RunArrays(Protocol):
+    """What :func:`make_windows` reads of a data set: runs ``q, qd, qdd, tau`` of shape (N, K, n)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -84,7 +95,7 @@ class Windows:
         return int(self.q.shape[0])
 
 
-def make_windows(ds: Dataset, n_windows: int, horizon: int, seed: int = 0,
+def make_windows(ds: RunArrays, n_windows: int, horizon: int, seed: int = 0,
                  dtype: torch.dtype = torch.float32) -> Windows:
     """Sample ``n_windows`` windows of ``horizon`` steps uniformly from the runs of a data set."""
     n_traj, k_len, _ = ds.q.shape

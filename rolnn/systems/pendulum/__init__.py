@@ -7,6 +7,8 @@ the linear-intrusive baseline), task-space references (:mod:`~.tasks`), the expe
 from __future__ import annotations
 
 from rolnn.systems.pendulum.config import PENDULUM_VARIANTS, PendulumParams, pendulum_params
+from rolnn.systems.pendulum.controllers import AugmentedPDPlus, LinearIntrusive  # registers them
 from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
-__all__ = ["PENDULUM_VARIANTS", "AugmentedPendulum", "PendulumParams", "pendulum_params"]
+__all__ = ["PENDULUM_VARIANTS", "AugmentedPDPlus", "AugmentedPendulum", "LinearIntrusive", "PendulumParams",
+           "pendulum_params"]

@@ -9,9 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
-DT: float = 1e-3
-"""Simulation and data time step [s] (App. datasets-models-pendulum)."""
-
+from rolnn.core.training import DT
+from rolnn.systems.base import Scale
 
 GRAVITY: float = 9.81
 
@@ -172,12 +171,38 @@ QUICK_TRAIN_SET = DataSettings(n_unforced=2, n_regulation=2, n_tracking=2, durat
 QUICK_TEST_SET = DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=2.0, seed=1)
 
 
-def train_set(quick: bool = False) -> DataSettings:
-    return QUICK_TRAIN_SET if quick else TRAIN_SET
+@dataclass(frozen=True)
+class PendulumScale(Scale):
+    """The size of the pendulum chapters (resolved once from a notebook's ``quick`` and passed down): the training
+    and test data sets, the durations [s] of the example run (ch. 01), of the control runs (ch. 03, 04), of each
+    consecutive set point (ch. 03) and of the ISS runs (ch. 05), caps on the chapters' trial counts (None: the
+    chapter's ``n_trials``), and ``demo_epochs`` > 0 for chapter 02 to train a small demo run instead of only
+    reading the committed one."""
+
+    train_set: DataSettings = TRAIN_SET
+    test_set: DataSettings = TEST_SET
+    example_duration: float = 5.0
+    control_duration: float = 5.0
+    segment: float = 3.0
+    iss_duration: float = 5.0
+    regulation_trials: int | None = None
+    tracking_trials: int | None = None
+    demo_epochs: int = 0
+
+    def trials(self, n_trials: int, task: str = "regulation") -> int:
+        """The trial count of a chapter asking for ``n_trials`` of ``task`` ("regulation" or "tracking")."""
+        cap = {"regulation": self.regulation_trials, "tracking": self.tracking_trials}[task]
+        return n_trials if cap is None else min(cap, n_trials)
 
 
-def test_set(quick: bool = False) -> DataSettings:
-    return QUICK_TEST_SET if quick else TEST_SET
+PAPER_SCALE = PendulumScale("paper")
+QUICK_SCALE = PendulumScale("quick", QUICK_TRAIN_SET, QUICK_TEST_SET, example_duration=2.0, control_duration=1.5,
+                            segment=1.0, iss_duration=1.0, regulation_trials=3, tracking_trials=2, demo_epochs=2)
+
+
+def pendulum_scale(quick: bool = False) -> PendulumScale:
+    """The pendulum chapters' scale from their ``quick`` parameter."""
+    return QUICK_SCALE if quick else PAPER_SCALE
 
 
 # ----------------------------------------------------------------------------- tracking references

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rolnn.control import Reference, TabulatedReference, check_state, reference_at, validate_gain
+from rolnn.control import Reference, TabulatedReference, check_state, reference_at, register, validate_gain
 
 
 class AugmentedPDPlus:
@@ -20,6 +20,16 @@ class AugmentedPDPlus:
     pendulum transient does not drag the light mesh along, as a PD+ with diagonal gains in the mixed
     observed coordinates does. ``aug_reference(t)`` gives (a_d, ad_d, add_d) in augmented coordinates.
     """
+
+    gain_space = "augmented"
+
+    @classmethod
+    def build(cls, reference: Reference, kp: object, kd: object, *, system: object | None = None,
+              **_: object) -> AugmentedPDPlus:
+        """The registry's constructor: ``reference`` in augmented coordinates, gains (15,) on the physical DoFs."""
+        if system is None:
+            raise ValueError("AugmentedPDPlus needs the pendulum: make_controller(..., system=...)")
+        return cls(system, kp, kd, reference)
 
     def __init__(self, system: object, Kp: object, Kd: object, aug_reference: Reference) -> None:
         self.n = aug_reference.n
@@ -49,6 +59,16 @@ class LinearIntrusive:
         tau_p = M_p zdd_d + (C_p + D_p) zd_d + g_p - Kp (z - z_d) - Kd (zd - zd_d),   tau = dh^-T (tau_p, 0).
 
     It needs h^-1 and the pendulum's exact model, i.e. full knowledge of the system: it is not deployable."""
+
+    gain_space = "pendulum"
+
+    @classmethod
+    def build(cls, reference: Reference, kp: object, kd: object, *, system: object | None = None,
+              **_: object) -> LinearIntrusive:
+        """The registry's constructor: needs the pendulum (h^-1 and its exact model); gains (3,) on its angles."""
+        if system is None:
+            raise ValueError("LinearIntrusive needs the pendulum: make_controller(..., system=...)")
+        return cls(system, kp, kd, reference)
 
     def __init__(self, system: object, Kp: object, Kd: object, reference: Reference) -> None:
         self.n, self.system = system.n, system
@@ -88,3 +108,7 @@ class LinearIntrusive:
         tau_aug = np.zeros(self.n)
         tau_aug[:3] = tau_p
         return np.linalg.solve(j.T, tau_aug)
+
+
+register("linear_intrusive", LinearIntrusive)
+register("augmented_pd_plus", AugmentedPDPlus)

@@ -16,11 +16,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from rolnn import control
 from rolnn.control import (
-    PD,
+    CONTROLLERS,
+    Controller,
     Diverged,
-    HybridLatentPD,
-    LatentPDPlus,
     SineReference,
     TabulatedReference,
     design_latent_gains,
@@ -33,6 +33,7 @@ from rolnn.paths import read_results
 from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum.config import (
     CIRCLES,
+    PAPER_SCALE,
     PENDULUM_RUNS,
     REG_LATENT_KD,
     REG_LATENT_KP,
@@ -42,12 +43,12 @@ from rolnn.systems.pendulum.config import (
     TRACK_LATENT_KP,
     TRACK_PD_KD,
     TRACK_PD_KP,
+    TRAIN_SET,
     CircleRanges,
+    PendulumScale,
     SamplingRanges,
     pendulum_params,
-    train_set,
 )
-from rolnn.systems.pendulum.controllers import LinearIntrusive
 from rolnn.systems.pendulum.data import generate_dataset
 from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 from rolnn.systems.pendulum.tasks import circle, ik_posture, observed_from_aug, sine_block, task_space_to_joints
@@ -75,6 +76,15 @@ class Gains:
     def intrusive_kd(self) -> tuple[float, ...]:
         return self.pd_kd[:3]
 
+    def for_space(self, space: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(Kp, Kd) for a controller whose gains live in ``space`` (its class's ``gain_space``): ``latent`` (d,),
+        ``full`` (n,) or ``pendulum`` (the 3 pendulum angles of the linear-intrusive baseline)."""
+        spaces = {"latent": (self.latent_kp, self.latent_kd), "full": (self.pd_kp, self.pd_kd),
+                  "pendulum": (self.intrusive_kp, self.intrusive_kd)}
+        if space not in spaces:
+            raise ValueError(f"no gains of space {space!r} in an experiment's Gains; spaces: {', '.join(spaces)}")
+        return spaces[space]
+
 
 REGULATION_GAINS = Gains(REG_LATENT_KP, REG_LATENT_KD, REG_PD_KP, REG_PD_KD)
 
@@ -97,16 +107,13 @@ class ExperimentResult:
 
 
 def make_controller(name: str, reference: TabulatedReference, gains: Gains, model: object,
-                    system: AugmentedPendulum, backend: str = "fast"):
-    if name == "rolnn":
-        return LatentPDPlus(model, gains.latent_kp, gains.latent_kd, reference, backend=backend)
-    if name == "hybrid":
-        return HybridLatentPD(model, gains.pd_kp, gains.pd_kd, reference, backend=backend)
-    if name == "linear_intrusive":
-        return LinearIntrusive(system, gains.intrusive_kp, gains.intrusive_kd, reference)
-    if name == "pd":
-        return PD(gains.pd_kp, gains.pd_kd, reference)
-    raise ValueError(f"unknown controller {name!r}; choose from rolnn, hybrid, linear_intrusive, pd")
+                    system: AugmentedPendulum, backend: str = "fast") -> Controller:
+    """The controller ``name`` of the registry (:data:`rolnn.control.CONTROLLERS`) with the gains of its space."""
+    if name not in TRACKING_CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; choose from {', '.join(TRACKING_CONTROLLERS)}")
+    kp, kd = gains.for_space(CONTROLLERS[name].gain_space)
+    options = {"backend": backend} if CONTROLLERS[name].gain_space == "latent" or name == "hybrid" else {}
+    return control.make_controller(name, reference, kp, kd, model=model, system=system, **options)
 
 
 def _latent_and_manifold(model: object, q: np.ndarray, q_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -183,7 +190,7 @@ def pendulum_and_model(variant: str = "paper", model: object | None = None) -> t
 
 
 def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = None,
-                   controllers: tuple[str, ...] = REGULATION_CONTROLLERS, quick: bool = False,
+                   controllers: tuple[str, ...] = REGULATION_CONTROLLERS, scale: PendulumScale = PAPER_SCALE,
                    model: object | None = None, gains: Gains = REGULATION_GAINS,
                    progress: bool = True, variant: str = "paper", system: AugmentedPendulum | None = None
                    ) -> ExperimentResult:
@@ -192,7 +199,7 @@ def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = N
     named variant, e.g. a pendulum of the coupling sweep."""
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
-    duration = duration if duration is not None else (1.5 if quick else 5.0)
+    duration = duration if duration is not None else scale.control_duration
     if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * DT):
         raise ValueError(f"duration must be a finite number of seconds >= {2 * DT}, got {duration}")
     if system is None:
@@ -200,7 +207,7 @@ def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = N
     elif model is None:
         raise ValueError("run_regulation(system=...) needs the model trained on that system")
     problems = regulation_problems(n_trials, seed, int(round(duration / DT)), system)
-    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "gains": gains.__dict__,
+    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": scale.quick, "gains": gains.__dict__,
                 "variant": system.variant}
     return _run(problems, controllers, gains, model, system, duration, progress, settings)
 
@@ -227,26 +234,26 @@ def designed_tracking_gains(model: object, q_train: np.ndarray, n_samples: int =
 
 
 def control_headline(model: object, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,
-                     quick: bool = False) -> dict:
+                     scale: PendulumScale = PAPER_SCALE) -> dict:
     """The headline control numbers of chapters 03 and 04 for one model of the pendulum ``variant`` (issue 15:
     their spread over training seeds): RO-LNN / PD median final regulation error and median time-averaged
     tracking error, each with the paper's and the designed latent gains, on the chapters' test problems
     (``seed``); a ratio is inf where the RO-LNN median run diverged. Where no test problem can be drawn for the
     model (e.g. no circle inside its latent box: a RuntimeError of the sampler), that task holds ``"error"``
     instead of numbers. ``q_train``: the training states (gain design)."""
-    out: dict = {"variant": variant, "n_trials": n_trials, "seed": seed, "quick": quick}
+    out: dict = {"variant": variant, "n_trials": n_trials, "seed": seed, "quick": scale.quick}
     runs = {
         "regulation": (run_regulation, REGULATION_GAINS, designed_regulation_gains(model, q_train), "final"),
         "tracking": (run_tracking, TRACKING_GAINS, designed_tracking_gains(model, q_train), "time_average"),
     }
     for task, (run, paper_gains, designed, measure) in runs.items():
         try:
-            res = run(n_trials, seed, quick=quick, controllers=("rolnn", "pd"), model=model, gains=paper_gains,
+            res = run(n_trials, seed, scale=scale, controllers=("rolnn", "pd"), model=model, gains=paper_gains,
                       progress=False, variant=variant)
         except RuntimeError as exc:  # no test problem fits the model (e.g. no circle inside its latent box)
             out[task] = {"measure": measure, "error": f"{type(exc).__name__}: {exc}"}
             continue
-        res_d = run(n_trials, seed, quick=quick, controllers=("rolnn",), model=model, gains=designed,
+        res_d = run(n_trials, seed, scale=scale, controllers=("rolnn",), model=model, gains=designed,
                     progress=False, variant=variant)
         med = {name: error_statistics(e, res.t)[measure]["median"] for name, e in res.errors.items()}
         med["rolnn_designed"] = error_statistics(res_d.errors["rolnn"], res.t)[measure]["median"]
@@ -319,7 +326,7 @@ class JointBox:
 def training_joint_box(variant: str = "paper") -> JointBox:
     """The JointBox of the paper-scale training set of the pendulum ``variant`` (the data of its committed
     model; generated once and cached, about 17 s)."""
-    ds = generate_dataset(train_set(False), pendulum_params(variant), progress=False)
+    ds = generate_dataset(TRAIN_SET, pendulum_params(variant), progress=False)
     return JointBox.of(ds.q_aug[..., :3], ds.qd_aug[..., :3])
 
 
@@ -335,7 +342,7 @@ class LatentBox:
     @classmethod
     def of(cls, model: object, variant: str = "paper", n_per_run: int = 500) -> LatentBox:
         """The box of ``model`` over the paper-scale training set of ``variant`` (``n_per_run`` samples per run)."""
-        ds = generate_dataset(train_set(False), pendulum_params(variant), progress=False)
+        ds = generate_dataset(TRAIN_SET, pendulum_params(variant), progress=False)
         step = max(1, ds.q.shape[1] // n_per_run)
         return cls(model, ds.q[:, ::step].reshape(-1, ds.q.shape[-1]), ds.qd[:, ::step].reshape(-1, ds.q.shape[-1]))
 
@@ -420,7 +427,8 @@ them so that its id cannot be reused by another object while the entry lives).""
 
 
 def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = None,
-                 controllers: tuple[str, ...] = TRACKING_CONTROLLERS, projected: bool = False, quick: bool = False,
+                 controllers: tuple[str, ...] = TRACKING_CONTROLLERS, projected: bool = False,
+                 scale: PendulumScale = PAPER_SCALE,
                  model: object | None = None, gains: Gains = TRACKING_GAINS, progress: bool = True,
                  variant: str = "paper") -> ExperimentResult:
     """Tracking of task-space circles (paper Figs. bd_pend:tracking_errors_median_over_time and following) on the
@@ -429,7 +437,7 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
     ``projected=True`` tracks the reference projected onto the learned submanifold, phi(rho(q_d))."""
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
-    duration = duration if duration is not None else (1.5 if quick else 5.0)
+    duration = duration if duration is not None else scale.control_duration
     if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * DT):
         raise ValueError(f"duration must be a finite number of seconds >= {2 * DT}, got {duration}")
     system, model = pendulum_and_model(variant, model)
@@ -443,7 +451,7 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
     circles = [dict(c) for c in circles]
     if projected:
         problems = [(q0, qd0, project_reference(model, ref)) for q0, qd0, ref in problems]
-    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": quick, "projected": projected,
+    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": scale.quick, "projected": projected,
                 "gains": gains.__dict__, "variant": system.variant, "circles": CIRCLES.__dict__}
     res = _run(problems, controllers, gains, model, system, duration, progress, settings)
     res.extra["circles"] = circles

@@ -45,8 +45,9 @@ from tqdm import tqdm
 from rolnn.control import Diverged
 from rolnn.control.base import Controller, as_state
 from rolnn.control.base import controller_output as _controller_output
+from rolnn.core.training import DT
 from rolnn.systems.base import Trajectory
-from rolnn.systems.pendulum.config import DT, MESH_EDGES, MESH_GRID, PendulumParams
+from rolnn.systems.pendulum.config import MESH_EDGES, MESH_GRID, PendulumParams
 
 _T = np.tril(np.ones((3, 3)))  # absolute link angles theta = T q_pend
 

@@ -130,7 +130,7 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
     from rolnn.core.training import TrainSettings, make_windows, train
     from rolnn.evaluation import reconstruction_rmse, riemannian_angles
     from rolnn.systems.pendulum.analysis import ideal_projection_residual_angles
-    from rolnn.systems.pendulum.config import PendulumParams, test_set, train_set
+    from rolnn.systems.pendulum.config import PendulumParams, pendulum_scale
     from rolnn.systems.pendulum.data import generate_dataset
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
@@ -147,7 +147,7 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
     t0 = time.perf_counter()
     params = PendulumParams(coupling=task.coupling)
     system = AugmentedPendulum(params)
-    ds = generate_dataset(train_set(task.quick_data), params, progress=False, workers=1)
+    ds = generate_dataset(pendulum_scale(task.quick_data).train_set, params, progress=False, workers=1)
     s = TrainSettings(**{**TrainSettings().to_dict(), "seed": task.seed, **task.settings})
     init = None
     if task.init:
@@ -167,7 +167,7 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
     from rolnn.systems.pendulum.experiments import regulation_consequence
 
     model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
-    test = generate_dataset(test_set(task.quick_data), params, progress=False, workers=1)
+    test = generate_dataset(pendulum_scale(task.quick_data).test_set, params, progress=False, workers=1)
     q, qd = test.q.reshape(-1, system.n), test.qd.reshape(-1, system.n)
     pick = np.random.default_rng(task.seed).choice(q.shape[0], size=min(task.n_angle_samples, q.shape[0]),
                                                    replace=False)
@@ -206,7 +206,7 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
 
     from rolnn.core.checkpoints import sha256_file
     from rolnn.core.model import ROLNN
-    from rolnn.systems.pendulum.config import PendulumParams, train_set
+    from rolnn.systems.pendulum.config import PendulumParams, pendulum_scale
     from rolnn.systems.pendulum.data import generate_dataset
     from rolnn.systems.pendulum.experiments import control_headline
 
@@ -232,9 +232,10 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
             pass
     t0 = time.perf_counter()
     model = ROLNN.load(final, manifest=out / "MANIFEST.json", dtype=torch.float64)
-    ds = generate_dataset(train_set(task.quick_data), params, progress=False, workers=1)
+    ds = generate_dataset(pendulum_scale(task.quick_data).train_set, params, progress=False, workers=1)
     res = {"control_key": key, "task": task.name, "epochs": json.loads(final.with_suffix(".json").read_text())["epoch"],
-           **control_headline(model, params.variant, ds.q, n_trials=n_trials, seed=seed, quick=task.quick_data)}
+           **control_headline(model, params.variant, ds.q, n_trials=n_trials, seed=seed,
+                              scale=pendulum_scale(task.quick_data))}
     res["seconds"] = time.perf_counter() - t0
     tmp = path.with_name("control.json.tmp")
     tmp.write_text(json.dumps(res, indent=2))
@@ -285,7 +286,7 @@ def exact_angles(couplings: tuple[float, ...] = COUPLINGS, quick: bool = False, 
     """The no-training part of the sweep: median and quartiles of the exact residual angle of the
     Euclidean-orthogonal projection onto the ideal manifold, over test states, for each coupling."""
     from rolnn.systems.pendulum.analysis import ideal_projection_residual_angles
-    from rolnn.systems.pendulum.config import PendulumParams, test_set
+    from rolnn.systems.pendulum.config import PendulumParams, pendulum_scale
     from rolnn.systems.pendulum.data import generate_dataset
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
@@ -293,7 +294,7 @@ def exact_angles(couplings: tuple[float, ...] = COUPLINGS, quick: bool = False, 
     for c in couplings:
         params = PendulumParams(coupling=c)
         system = AugmentedPendulum(params)
-        test = generate_dataset(test_set(quick), params, progress=False)
+        test = generate_dataset(pendulum_scale(quick).test_set, params, progress=False)
         q, qd = test.q.reshape(-1, system.n), test.qd.reshape(-1, system.n)
         pick = np.random.default_rng(seed).choice(q.shape[0], size=min(n_samples, q.shape[0]), replace=False)
         out[str(c)] = _stats_deg(ideal_projection_residual_angles(system, q[pick], qd[pick]))

@@ -14,7 +14,7 @@ from pathlib import Path
 from rolnn.core.checkpoints import checkpoint_dir
 from rolnn.core.model import ROLNN
 from rolnn.core.training import TrainSettings, make_windows, train
-from rolnn.systems.pendulum.config import PENDULUM_RUNS, pendulum_params, train_set
+from rolnn.systems.pendulum.config import PAPER_SCALE, PENDULUM_RUNS, PendulumScale, pendulum_params
 from rolnn.systems.pendulum.data import generate_dataset
 
 PENDULUM_RUN = "pendulum"
@@ -33,7 +33,7 @@ since 2250): continued to 3000."""
 
 
 def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | None = None, *,
-                   quick_data: bool = False, resume: bool = True, max_seconds: float | None = None,
+                   scale: PendulumScale = PAPER_SCALE, resume: bool = True, max_seconds: float | None = None,
                    progress: bool = True, variant: str = "paper", adopt_unrecorded: bool = False
                    ) -> tuple[ROLNN, list[dict]]:
     """The paper-scale training of App. datasets-models-pendulum on the training set of the pendulum ``variant``
@@ -43,7 +43,7 @@ def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | 
     params = pendulum_params(variant)
     s = settings or (PAPER_PENDULUM_SETTINGS if variant == "paper" else TrainSettings())
     out = Path(out_dir) if out_dir is not None else checkpoint_dir() / PENDULUM_RUNS[variant]
-    ds = generate_dataset(train_set(quick_data), params, progress=progress)
+    ds = generate_dataset(scale.train_set, params, progress=progress)
     windows = make_windows(ds, s.n_windows, s.horizon, s.seed)
     manifest = out.parent / "MANIFEST.json"
     return train(windows, out, s, resume=resume, max_seconds=max_seconds, manifest=manifest, progress=progress,

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+from rolnn.systems.base import Scale
+
 # ----------------------------------------------------------------------------- puppet (Sec. experiments:monkey)
 PUPPET_PAPER_KP: tuple[float, ...] = (0.36, 0.036, 0.03, 0.24, 1.8, 0.024)
 
@@ -94,3 +96,30 @@ QUICK_PUPPET_REGULATION = PuppetRegulationSettings(n_references=1, n_candidates=
 
 def puppet_regulation(quick: bool = False) -> PuppetRegulationSettings:
     return QUICK_PUPPET_REGULATION if quick else PUPPET_REGULATION
+
+
+PUPPET_REACHED_FRACTION: float = 0.2
+"""The regulation claim: the final mean keypoint distance below this fraction of the initial one."""
+PUPPET_U_AT_TARGET: float = 0.05
+"""The convergence claim: the final |u| below this [rad/s] (the command vanishes at a rest state)."""
+
+
+@dataclass(frozen=True)
+class PuppetScale(Scale):
+    """The size of the puppet chapter: the regulation settings, every ``combos_every``-th command run of the data
+    chapter, the validation grid of the gain scale k (empty: the default :data:`PUPPET_KD_FULL`) and whether the
+    step-response check is repeated on every committed snapshot of the run (``snapshot_scan``)."""
+
+    regulation: PuppetRegulationSettings = PUPPET_REGULATION
+    combos_every: int = 1
+    gain_grid: tuple[float, ...] = PUPPET_KD_FULL_GRID
+    snapshot_scan: bool = True
+
+
+PAPER_SCALE = PuppetScale("paper")
+QUICK_SCALE = PuppetScale("quick", QUICK_PUPPET_REGULATION, combos_every=6, gain_grid=(), snapshot_scan=False)
+
+
+def puppet_scale(quick: bool = False) -> PuppetScale:
+    """The chapter's scale from its ``quick`` parameter (resolved once, then passed down)."""
+    return QUICK_SCALE if quick else PAPER_SCALE

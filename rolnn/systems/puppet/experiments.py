@@ -14,10 +14,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 from tqdm.auto import tqdm
 
 from rolnn.control import ConstantReference, Diverged, UnderactuatedLatentPDPlus, design_latent_gains
-from rolnn.evaluation import displacement_agreement, open_loop_prediction
+from rolnn.core.checkpoints import available_snapshots, snapshot_epoch
+from rolnn.core.model import load_pretrained
+from rolnn.evaluation import Claim, displacement_agreement, latent_term_scales, open_loop_prediction
+from rolnn.plotting import controller_label
 from rolnn.systems.base import Trajectory
 from rolnn.systems.puppet.config import (
     PUPPET_KD_FULL,
@@ -25,17 +29,18 @@ from rolnn.systems.puppet.config import (
     PUPPET_PAPER_KD,
     PUPPET_PAPER_KP,
     PUPPET_PREDICTION_HORIZONS,
+    PUPPET_REACHED_FRACTION,
     PUPPET_STEP_AMPLITUDE,
     PUPPET_STEP_SECONDS,
+    PUPPET_U_AT_TARGET,
     PUPPET_U_MAX,
     PuppetRegulationSettings,
 )
+from rolnn.systems.puppet.data import PuppetDataset
+from rolnn.systems.puppet.scene import Puppet
 
 CONTROLLERS = ("rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibrated")
 
-
-LABELS = {"rolnn": "RO-LNN (designed gains)", "rolnn_paper_gains": "RO-LNN (paper gains)", "zero": "u = 0",
-          "replay": "open-loop replay (exact)", "replay_miscalibrated": "open-loop replay (miscalibrated wrist)"}
 
 
 @dataclass
@@ -280,9 +285,10 @@ def actuation_check(puppet: object, model: object, starts: list[tuple[np.ndarray
                     ) -> dict[str, np.ndarray]:
     """Does the learned model know what the wrist does? :func:`step_response_runs` then
     :func:`actuation_agreement`. The underactuated lift relies on this input-to-state map: a cosine near 0 or
-    below means the model expects a command to move the puppet in an unrelated or the opposite direction."""
+    below means the model expects a command to move the puppet in an unrelated or the opposite direction. The
+    simulated step runs are returned under ``runs`` (to score other models on the same runs)."""
     runs = step_response_runs(puppet, starts, amplitude, seconds)
-    return {**actuation_agreement(model, runs), "commands": runs["commands"]}
+    return {**actuation_agreement(model, runs), "commands": runs["commands"], "runs": runs}
 
 
 def actuation_summary(check: dict[str, np.ndarray]) -> dict[str, float | int]:
@@ -319,3 +325,228 @@ def prediction_check(puppet: object, model: object, commands: list[object], dura
     return {"horizons_s": np.asarray(horizons), "error_mm": err[:, idx], "motion_mm": motion[:, idx],
             "initial_error_mm": err[:, 0], "t": runs[0].t[::every], "error_curve_mm": err[:, ::every],
             "motion_curve_mm": motion[:, ::every]}
+
+
+# ----------------------------------------------------------------------------- the chapter's procedure (06_puppet)
+def data_summary(puppet: Puppet, data: PuppetDataset) -> dict:
+    """The command runs of the data chapter: the largest mean keypoint distance from the start [mm] (and the run
+    and sample where it occurs), the PCA components for 99 % of the motion's variance, and the error [mm] of the
+    4 Hz recording interpolated to the training rate against the 100 Hz simulation (mean, 99th percentile, max)."""
+    q_native = data.q_native.astype(float)
+    n_runs, k = q_native.shape[:2]
+    dist = mean_keypoint_distance(q_native, q_native[:1, :1])  # (runs, T) from the common settled start
+    r_far, k_far = np.unravel_index(np.argmax(dist), dist.shape)
+    t_fine = data.t_native[data.t_native <= data.t_rec[-1]]
+    q_int, _, _ = data.interpolate(t_fine)
+    diff = (q_int - q_native[:, : t_fine.size]).reshape(n_runs, t_fine.size, -1, 3)
+    interp_err = 1e3 * np.linalg.norm(diff, axis=3)
+    flat = q_native.reshape(-1, puppet.n)
+    sv = np.linalg.svd(flat - flat.mean(axis=0), compute_uv=False)
+    explained = np.cumsum(sv**2) / np.sum(sv**2)
+    return {"n_runs": int(n_runs), "simulation_seconds": data.meta["simulation_seconds"],
+            "max_mean_keypoint_distance_mm": float(dist.max()),
+            "pca_components_99": int(np.searchsorted(explained, 0.99) + 1),
+            "interpolation_error_mm": {"mean": float(interp_err.mean()), "p99": float(np.percentile(interp_err, 99)),
+                                       "max": float(interp_err.max())},
+            "nq": int(puppet.mj_model.nq), "nv": int(puppet.mj_model.nv), "n_observed": puppet.n,
+            "farthest": {"run": int(r_far), "sample": int(k_far), "combo": [int(x) for x in data.combos[r_far]]}}
+
+
+def model_summary(model: object, data: PuppetDataset, log: list[dict]) -> dict:
+    """The trained model over the data: training hours (the log up to the model's epoch), its final loss terms,
+    the median learned latent forces over the recorded data (every 4th sample), and the reconstruction [mm] of the
+    100 Hz simulation (every 10th sample; mean and 95th percentile) against the motion from the initial pose."""
+    q_native = data.q_native.astype(float)
+    n = q_native.shape[-1]
+    scales = latent_term_scales(model, data.q_rec[:, ::4], data.qd_rec[:, ::4])
+    qs = torch.tensor(q_native[:, ::10].reshape(-1, n))
+    qds = torch.tensor(data.qd_native[:, ::10].reshape(-1, n).astype(float))
+    with torch.no_grad():
+        q_rec, _ = model.project(qs, qds)
+    rec_mm = mean_keypoint_distance(q_rec.numpy(), qs.numpy())
+    motion_mm = mean_keypoint_distance(q_native[:, ::10], q_native[:, :1]).ravel()
+    final = log[-1]
+    return {"training_hours": sum(e["seconds"] for e in log) / 3600,
+            "final_loss": {k: final[k] for k in ("total", "ae", "lnn_latent", "lnn_full", "weight_decay")},
+            "reconstruction_mm": {"mean": float(rec_mm.mean()), "p95": float(np.percentile(rec_mm, 95))},
+            "motion_mm_mean": float(motion_mm.mean()), "latent_term_scales": scales}
+
+
+def choose_gain_scale(puppet: Puppet, model: object, q_train: np.ndarray, settings: PuppetRegulationSettings,
+                      grid: tuple[float, ...], progress: bool = False) -> tuple[float, dict]:
+    """App. gains on validation data only: regulate to the references of ``settings.validation_seed`` with the
+    designed gains of each scale k of ``grid`` and pick the k of the lowest median final distance (a diverged run
+    disqualifies its k). An empty grid (or none that converges) gives the default :data:`PUPPET_KD_FULL`. Returns
+    k and the sweep, k -> final distances [mm] (None: diverged) and their median."""
+    sweep: dict[float, dict] = {}
+    if grid:
+        targets = reachable_references(puppet, settings, seed=settings.validation_seed)
+        for k in grid:
+            res = run_puppet_regulation(puppet, model, targets, latent_gains(model, q_train, k), settings,
+                                        controllers=("rolnn",), progress=progress)
+            finals = [e["controllers"]["rolnn"]["final_mm"] for e in regulation_summary(res)]
+            sweep[k] = {"final_mm": finals, "median_final_mm": None if None in finals else float(np.median(finals))}
+    scored = {k: v["median_final_mm"] for k, v in sweep.items() if v["median_final_mm"] is not None}
+    return (min(scored, key=scored.get) if scored else PUPPET_KD_FULL), sweep
+
+
+def chosen_on_validation(kd_full: float, sweep: dict) -> bool:
+    """Whether :func:`choose_gain_scale` picked ``kd_full`` from its validation sweep (not the default)."""
+    return kd_full in sweep and sweep[kd_full]["median_final_mm"] is not None
+
+
+def frame_states(run: PuppetRun, times: list[float], timestep: float, record_every: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The MuJoCo states (len(times), nq) and keypoints (len(times), n) of a regulation run at ``times`` [s]."""
+    qpos = run.traj.meta["qpos"]
+    idx = [min(len(qpos) - 1, int(round(tt / (timestep * record_every)))) for tt in times]
+    return qpos[idx], run.traj.q[[min(len(run.traj.q) - 1, i) for i in idx]]
+
+
+def _nan_to_none(a: np.ndarray) -> list[list[float | None]]:
+    return [[None if np.isnan(v) else float(v) for v in row] for row in np.asarray(a)]
+
+
+def model_checks(puppet: Puppet, model: object, targets: list[PuppetTarget], settings: PuppetRegulationSettings
+                 ) -> tuple[dict, dict, dict]:
+    """The checks of the learned input model from the initial pose and each reference's rest state: the step
+    responses (:func:`actuation_check`) and the open-loop prediction of the references' pulses
+    (:func:`prediction_check`, up to the longest horizon within ``settle``). Returns the JSON record, the
+    actuation check (with its simulated ``runs``, for :func:`snapshot_scan`) and the prediction check."""
+    starts = [puppet.initial_state()] + [(x.qpos, x.qvel) for x in targets]
+    start_labels = ["initial pose"] + [f"reference {i + 1}" for i in range(len(targets))]
+    act = actuation_check(puppet, model, starts)
+    seconds = min(settings.settle, max(PUPPET_PREDICTION_HORIZONS))
+    pred = prediction_check(puppet, model, [x.command for x in targets], seconds)
+    record = {
+        "actuation": {"amplitude": PUPPET_STEP_AMPLITUDE, "seconds": PUPPET_STEP_SECONDS,
+                      "start_labels": start_labels, "command_labels": list(STEP_LABELS),
+                      "cos": _nan_to_none(act["cos"]), "ratio": _nan_to_none(act["ratio"]),
+                      "latent_cos": _nan_to_none(act["latent_cos"]), "effect_mm": act["effect_mm"].tolist(),
+                      "model_drift_mm": act["model_drift_mm"].tolist(), "true_drift_mm": act["true_drift_mm"].tolist(),
+                      **actuation_summary(act)},
+        "prediction": {"seconds": seconds, "horizons_s": pred["horizons_s"].tolist(),
+                       "error_mm": pred["error_mm"].tolist(), "motion_mm": pred["motion_mm"].tolist(),
+                       "initial_error_mm": pred["initial_error_mm"].tolist()},
+    }
+    return record, act, pred
+
+
+def snapshot_scan(run: str, snapshot: str, epoch: int, model: object, step_runs: dict, data: PuppetDataset,
+                  snapshots: list[str] | None = None) -> list[dict]:
+    """The step-response check along a training run: for each committed snapshot of ``run`` up to the chosen
+    ``snapshot`` (at ``epoch``; ``snapshots``: a subset, default all), the median learned potential force over the
+    data and :func:`actuation_summary` on the same simulated ``step_runs`` (a snapshot whose rollout blows up is
+    recorded as diverged). Sorted by epoch."""
+    out = []
+    for s in snapshots if snapshots is not None else available_snapshots(run):
+        e_s = snapshot_epoch(run, s)
+        if e_s > epoch or (s != snapshot and e_s == epoch):
+            continue
+        m_s = model if s == snapshot else load_pretrained(run, s)
+        g_s = latent_term_scales(m_s, data.q_rec[:, ::4], data.qd_rec[:, ::4])["potential"]
+        try:
+            row = {"median_potential_force": g_s, **actuation_summary(actuation_agreement(m_s, step_runs))}
+        except FloatingPointError as exc:
+            row = {"median_potential_force": g_s, "diverged": str(exc)}
+        out.append({"snapshot": s, "epoch": e_s, **row})
+    return sorted(out, key=lambda e: e["epoch"])
+
+
+def regulation_claims(summary: list[dict], source: str = "executed/06_puppet") -> list[Claim]:
+    """The paper's puppet claims on the regulation summary (:func:`regulation_summary`): the lift reaches every
+    reference (final distance below :data:`PUPPET_REACHED_FRACTION` of the initial), the command vanishes there
+    (final |u| below :data:`PUPPET_U_AT_TARGET`), and (ours) it beats the open-loop replay through the
+    miscalibrated wrist."""
+    ro = [e["controllers"]["rolnn"] for e in summary]
+    mis = [e["controllers"]["replay_miscalibrated"] for e in summary]
+
+    def fin(c: dict) -> str:
+        return "diverged" if c["diverged"] else f"{c['final_mm']:.1f}"
+
+    reached = [not c["diverged"] and c["final_mm"] <= PUPPET_REACHED_FRACTION * c["initial_mm"] for c in ro]
+    converged = [not c["diverged"] and c["final_abs_u"] < PUPPET_U_AT_TARGET for c in ro]
+    better = [not c["diverged"] and (m["diverged"] or c["final_mm"] < m["final_mm"])
+              for c, m in zip(ro, mis, strict=True)]
+    pct = round(100 * PUPPET_REACHED_FRACTION)
+    return [
+        Claim(f"the RO-LNN underactuated lift regulates the (simulated) puppet to {len(ro)} unseen references "
+              f"(final distance below {pct} % of the initial)", bool(all(reached)),
+              "; ".join(f"{c['initial_mm']:.0f} -> {fin(c)} mm" for c in ro), source),
+        Claim(f"the command u converges to 0 at the target (final ‖u‖ < {PUPPET_U_AT_TARGET} rad/s)",
+              bool(all(converged)),
+              "; ".join("diverged" if c["diverged"] else f"{c['final_abs_u']:.3f}" for c in ro), source),
+        Claim("closed loop beats the open-loop replay through a 10 % miscalibrated wrist (ours, not the paper's)",
+              bool(all(better)), "; ".join(f"{fin(c)} vs {fin(m)} mm" for c, m in zip(ro, mis, strict=True)), source),
+    ]
+
+
+# ----------------------------------------------------------------------------- the chapter's tables (markdown)
+def gain_sweep_table(sweep: dict) -> str:
+    """Markdown: final distance per validation reference for each gain scale k of :func:`choose_gain_scale`."""
+    n = len(next(iter(sweep.values()))["final_mm"]) if sweep else 0
+    rows = "\n".join(f"| {k} | {', '.join('diverged' if f is None else f'{f:.1f}' for f in v['final_mm'])} |"
+                     for k, v in sweep.items())
+    return f"| k | final distance on the {n} validation references [mm] |\n|---|---|\n{rows}"
+
+
+def regulation_table(summary: list[dict]) -> str:
+    """Markdown: per reference and controller the initial and final distance, the time to 20 %, the final |u|
+    and the saturated fraction (:func:`regulation_summary`)."""
+    rows = []
+    for i, e in enumerate(summary):
+        for name, c in e["controllers"].items():
+            fin = "diverged" if c["diverged"] else f"{c['final_mm']:.1f}"
+            t20 = "-" if c["time_to_20pct_s"] is None else f"{c['time_to_20pct_s']:.2f}"
+            u = "-" if c["final_abs_u"] is None else f"{c['final_abs_u']:.3f}"
+            sat = "-" if c["saturated_fraction"] is None else f"{100 * c['saturated_fraction']:.0f} %"
+            rows.append(f"| {i + 1} | {controller_label(name)} | {c['initial_mm']:.1f} | {fin} | {t20} | {u} | {sat} |")
+    head = "| ref | controller | initial [mm] | final [mm] | first time at 20 % [s] | final ‖u‖ [rad/s] | saturated |"
+    return head + "\n|---|---|---|---|---|---|---|\n" + "\n".join(rows)
+
+
+def snapshot_table(rows: list[dict]) -> str:
+    """Markdown: the step-response check per snapshot (:func:`snapshot_scan`)."""
+    body = "\n".join(
+        f"| {e['snapshot']} | {e['epoch']} | diverged | | | {e['median_potential_force']:.1e} |" if "diverged" in e else
+        f"| {e['snapshot']} | {e['epoch']} | {e['median_cos']:.2f} | {100 * e['fraction_cos_above_0.5']:.0f} % | "
+        f"{e['median_latent_cos']:.2f} | {e['median_potential_force']:.1e} |" for e in rows)
+    return ("| snapshot | epoch | median cosine (keypoints) | cosines > 0.5 | median cosine (latent) | "
+            "median potential force |g| |\n|---|---|---|---|---|---|\n" + body)
+
+
+def model_checks_text(checks: dict) -> str:
+    """Markdown: one paragraph with the numbers of :func:`model_checks`."""
+    a, p = checks["actuation"], checks["prediction"]
+    last = p["horizons_s"][-1]
+    return (
+        f"Step responses ({a['n_scored']} commands that move the puppet): median cosine {a['median_cos']:.2f} on the "
+        f"keypoints ({a['median_latent_cos']:.2f} in the latent space), {100 * a['fraction_cos_above_0.5']:.0f} % of "
+        f"the cosines above 0.5, median length ratio {a['median_ratio']:.2f}; under u = 0 over the same "
+        f"{a['seconds']:g} s the model drifts by {', '.join(f'{d:.1f}' for d in a['model_drift_mm'])} mm from its "
+        f"start (the simulation: {', '.join(f'{d:.2f}' for d in a['true_drift_mm'])} mm). "
+        f"Open-loop prediction after {last:g} s: error "
+        f"{', '.join(f'{row[-1]:.0f}' for row in p['error_mm'])} mm against a motion of "
+        f"{', '.join(f'{row[-1]:.0f}' for row in p['motion_mm'])} mm (per reference pulse; at the start the error "
+        f"is the reconstruction of the initial pose, {p['initial_error_mm'][0]:.1f} mm).")
+
+
+def data_summary_text(s: dict) -> str:
+    """Two lines with the numbers of :func:`data_summary`."""
+    e = s["interpolation_error_mm"]
+    return (f"{s['n_runs']} runs of 10 s simulated in {s['simulation_seconds']} s; largest mean keypoint distance from "
+            f"the start {s['max_mean_keypoint_distance_mm']:.0f} mm; PCA of the motion: {s['pca_components_99']} "
+            f"components for 99 % of the variance\n4 Hz recording interpolated to the training rate vs the simulation: "
+            f"mean keypoint error {e['mean']:.2f} mm, 99th percentile {e['p99']:.1f} mm, max {e['max']:.1f} mm")
+
+
+def model_summary_text(s: dict, snapshot: str, epoch: int, epochs: int) -> str:
+    """Three lines with the numbers of :func:`model_summary`."""
+    f, r = s["final_loss"], s["reconstruction_mm"]
+    forces = ", ".join(f"{k} {v:.2e}" for k, v in s["latent_term_scales"].items())
+    return (f"model {snapshot}.pt: epoch {epoch} of {epochs}, {s['training_hours']:.2f} h of training on a 2-core CPU; "
+            f"loss {f['total']:.4f} (AE {f['ae']:.4f}, LNN,d {f['lnn_latent']:.2e}, LNN,n {f['lnn_full']:.4f})\n"
+            f"median learned latent forces over the data: {forces} (input: per rad/s of command, the largest singular "
+            f"value of d phi^T B_theta)\nreconstruction of the simulated keypoints: mean {r['mean']:.2f} mm, 95th "
+            f"percentile {r['p95']:.2f} mm (the motion itself: mean {s['motion_mm_mean']:.1f} mm from the initial "
+            "pose)")

@@ -8,7 +8,9 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from rolnn.plotting import PEND_COLORS, colormap, finish_time_axes
+from rolnn.plotting import CONTROLLER_STYLE, PEND_COLORS, colormap, controller_label, finish_time_axes
+from rolnn.systems.puppet.experiments import frame_states
+from rolnn.systems.puppet.render import render_states
 
 
 def plot_speed_profiles(t: np.ndarray, profiles: np.ndarray) -> Figure:
@@ -118,20 +120,18 @@ def plot_puppet_controls(t: np.ndarray, controls: list[np.ndarray], labels: list
     return finish_time_axes(fig, axes)
 
 
-def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]], labels: dict[str, str],
-                          ref_labels: list[str]) -> Figure:
+def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]], ref_labels: list[str]) -> Figure:
     """Mean keypoint distance to the reference [mm] over time, one panel per reference, one line per
-    controller (``distances[name]`` is a list of (T,) arrays, one per reference)."""
+    controller (``distances[name]`` is a list of (T,) arrays, one per reference; labels and colours from
+    :data:`rolnn.plotting.CONTROLLER_STYLE`)."""
     n = len(ref_labels)
     fig = Figure(figsize=(9, 2.8))
     axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
-    palette = {"rolnn": "#1f77b4", "rolnn_paper_gains": "#17becf", "zero": "#7f7f7f", "replay": "#2ca02c",
-               "replay_miscalibrated": "#ff7f0e"}
     spare = iter(colormap(len(distances)))
-    colors = {name: palette.get(name) or next(spare) for name in distances}
+    colors = {name: CONTROLLER_STYLE.get(name, (None, None))[1] or next(spare) for name in distances}
     for r, a in enumerate(axes):
         for name, ds in distances.items():
-            a.plot(t[: len(ds[r])], ds[r], color=colors[name], lw=1.3, label=labels.get(name, name))
+            a.plot(t[: len(ds[r])], ds[r], color=colors[name], lw=1.3, label=controller_label(name))
         a.set_title(ref_labels[r], fontsize=9)
         a.set_ylim(bottom=0)
     axes[0].set_ylabel("mean keypoint distance [mm]")
@@ -184,3 +184,20 @@ def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.nda
     axes[0].set_ylabel("mean keypoint distance [mm]")
     axes[-1].legend(fontsize=6, loc="upper left")
     return finish_time_axes(fig, axes)
+
+
+def plot_regulation_frames(puppet: object, runs: list, targets: list, times: list[float], record_every: int,
+                           ref_labels: list[str], render: bool = True) -> Figure:
+    """Paper Fig. monkey:frames_regulation: frames of the regulation ``runs`` (PuppetRun, one per reference) at
+    ``times`` [s] next to each reference, rendered offscreen (``render`` and every run finished), else drawn as
+    keypoints (no OpenGL on the machine)."""
+    frames = [frame_states(r, times, puppet.params.timestep, record_every) for r in runs]
+    if render and all(r.error is None for r in runs):
+        rendered, _ = render_states(np.concatenate([f[0] for f in frames] + [np.stack([x.qpos for x in targets])]))
+        if rendered is not None:
+            k = len(times)
+            imgs = rendered.images[: k * len(runs)].reshape(len(runs), k, *rendered.images.shape[1:])
+            return plot_puppet_frames(imgs, rendered.images[k * len(runs):], times, ref_labels)
+    kps = np.stack([f[1].reshape(len(times), puppet.n_points, 3) for f in frames])
+    return plot_puppet_keypoint_frames(kps, np.stack([x.q.reshape(puppet.n_points, 3) for x in targets]), times,
+                                       ref_labels)

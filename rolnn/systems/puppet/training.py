@@ -16,8 +16,7 @@ import torch
 
 from rolnn.core.checkpoints import checkpoint_dir
 from rolnn.core.model import ROLNN, ModelConfig
-from rolnn.core.training import TrainSettings, Windows, train
-from rolnn.systems.pendulum.config import DT
+from rolnn.core.training import DT, TrainSettings, Windows, train
 from rolnn.systems.puppet.data import generate_puppet_dataset
 
 PUPPET_RUN = "puppet"

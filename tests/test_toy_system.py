@@ -11,8 +11,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from toy_system import ToyDataset, ToyPendulum, ToyScale, generate_dataset
-from toy_system.training import TOY_MODEL, toy_settings, train_cli
 
 import rolnn.__main__
 from rolnn import systems
@@ -22,6 +20,8 @@ from rolnn.core.model import ROLNN
 from rolnn.core.training import TrainSettings, make_windows, train
 from rolnn.evaluation import energy_balance
 from rolnn.systems.base import System, Trajectory
+from toy_system import ToyDataset, ToyPendulum, ToyScale, generate_dataset
+from toy_system.training import TOY_MODEL, toy_settings, train_cli
 
 EPS = 1e-6
 SCALE = ToyScale()
@@ -185,13 +185,15 @@ def test_learned_latent_controller_in_closed_loop(toy: ToyPendulum, trained: tup
 
 
 # ----------------------------------------------------------------------------- the command line
-def test_registered_training_entry(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
-                                   capsys: pytest.CaptureFixture[str]) -> None:
-    """rolnn.systems.register makes the toy a ``python -m rolnn train --system toy`` system (registered in a copy
-    of the registry, so that no other test sees it)."""
-    monkeypatch.setattr(systems, "_EXTERNAL", dict(systems._EXTERNAL))
+def test_registered_training_entry(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """rolnn.systems.register makes the toy a ``python -m rolnn train --system toy`` system (unregistered after,
+    so that no other test sees it)."""
     systems.register("toy", train_cli)
-    assert "toy" in systems.names() and systems.train_entry("toy") is train_cli
-    assert rolnn.__main__.main(["train", "--system", "toy", "--out", str(tmp_path), "--epochs", "1"]) == 0
-    assert "stopped at epoch 1 of 1" in capsys.readouterr().out
-    assert (tmp_path / "final.pt").is_file()
+    try:
+        assert "toy" in systems.names() and systems.train_entry("toy") is train_cli
+        assert rolnn.__main__.main(["train", "--system", "toy", "--out", str(tmp_path), "--epochs", "1"]) == 0
+        assert "stopped at epoch 1 of 1" in capsys.readouterr().out
+        assert (tmp_path / "final.pt").is_file()
+    finally:
+        systems.unregister("toy")
+    assert "toy" not in systems.names()

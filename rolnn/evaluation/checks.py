@@ -12,7 +12,8 @@ from rolnn.systems.base import Trajectory
 
 
 def energy_balance(system: object, traj: Trajectory) -> dict[str, np.ndarray | float]:
-    """Energy bookkeeping of a simulated run of the augmented pendulum, all (T,) arrays.
+    """Energy bookkeeping of a simulated run of any system with ``energy(q, qd)`` (the augmented pendulum, the toy
+    system of the tests), all (T,) arrays.
 
     ``energy`` E(t); ``work`` the cumulative work of the applied force (MuJoCo holds the augmented
     force dh(q_aug,k)^T tau_k over each step, so its work is exact); ``dissipated`` the cumulative

@@ -9,6 +9,7 @@ line to add. A system outside the package registers itself with :func:`register`
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import pkgutil
 from collections.abc import Callable
 
@@ -18,13 +19,22 @@ _EXTERNAL: dict[str, Callable] = {}
 
 
 def register(name: str, train_cli: Callable) -> None:
-    """Make ``train_cli(args) -> log`` the training entry point of the system ``name`` (one outside rolnn)."""
+    """Make ``train_cli(args) -> (epochs, log)`` the training entry point of the system ``name`` (one outside rolnn,
+    registered by the code that imports it: ``python -m rolnn`` finds only the systems of this package)."""
+    if name in _EXTERNAL and _EXTERNAL[name] is not train_cli:
+        raise ValueError(f"system name {name!r} is already registered")
     _EXTERNAL[name] = train_cli
+
+
+def unregister(name: str) -> None:
+    """Remove a system added with :func:`register` (a KeyError for one that was not)."""
+    del _EXTERNAL[name]
 
 
 def names() -> list[str]:
     """The systems: each subpackage of rolnn.systems with a training module, and the registered ones."""
-    here = [m.name for m in pkgutil.iter_modules(__path__) if m.ispkg]
+    here = [m.name for m in pkgutil.iter_modules(__path__) if m.ispkg
+            and importlib.util.find_spec(f"rolnn.systems.{m.name}.training") is not None]
     return sorted(set(here) | set(_EXTERNAL))
 
 
@@ -37,4 +47,4 @@ def train_entry(name: str) -> Callable:
     return importlib.import_module(f"rolnn.systems.{name}.training").train_cli
 
 
-__all__ = ["Scale", "System", "Trajectory", "names", "register", "train_entry"]
+__all__ = ["Scale", "System", "Trajectory", "names", "register", "train_entry", "unregister"]

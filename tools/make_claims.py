@@ -1,5 +1,6 @@
 """Write book/claims.md (the status of every claim of the paper) and book/performance.md from results/*.json
-(never hand-typed).
+(never hand-typed). The claims page only formats the :class:`rolnn.evaluation.Claim` records the chapters wrote
+(``claims`` and ``diagnoses`` of each results file): the thresholds that decide them live in the library.
 
 A paper-scale build (``make book``) reads the committed results/*.json, a quick build (``make book QUICK=1``,
 ``--quick``) the results/quick/*.json of its own chapters: a chapter and the claims page never disagree.
@@ -10,7 +11,8 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from statistics import median
+
+from rolnn.evaluation import Claim
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,159 +35,22 @@ def load(name: str) -> tuple[dict | None, str]:
     return None, "missing"
 
 
+CHAPTERS = ("augmented_pendulum", "training", "orthogonality_claims", "regulation", "tracking", "identities",
+            "pullback_geometry", "puppet", "iss")
+"""The results whose Claim records the claims page lists, in this order (each chapter writes its own)."""
+
+
 def main() -> int:
     rows = []
-    pend, src = load("augmented_pendulum")
-    if pend:
-        ok = pend["mesh_peak_m"]["median"] < 0.05
-        flat = pend.get("variant") == "paper"  # block-diagonal h: the 3-D submanifold is flat, PCA reaches the floor
-        rows.append(
-            (
-                "the system is approximately reducible to 3 DoFs (the mesh moves little)",
-                "reproduced on our definition" if ok else "not reproduced",
-                f"median peak mesh {1e3 * pend['mesh_peak_m']['median']:.1f} mm vs pendulum "
-                f"{pend['pend_peak_rad']['median']:.2f} rad; 3-D PCA RMSE {pend['pca_rmse']['3']:.4f} = "
-                f"{pend['pca3_over_floor']:.2f}x the nonlinear floor "
-                + ("(flat submanifold: a linear reduction suffices)" if flat else "(the coupling bends it)"),
-                src,
-                "executed/01_augmented_pendulum",
-            )
-        )
-    tr, src = load("training")
-    if tr:
-        res = tr["residual_angle_deg"]
-        first, last = res[min(res, key=int)], res[max(res, key=int)]
-        done = tr["epochs_reached"] >= tr["epochs_planned"]
-        if last["median_deg"] < 5.0:  # the paper: alpha -> pi/2
-            status = "reproduced"
-        elif last["median_deg"] < 0.5 * first["median_deg"]:
-            status = "not reproduced: the residual shrinks but stays far from 0"
-        else:
-            status = "not reproduced"
-        if not done:
-            status += f" (training at epoch {tr['epochs_reached']} of {tr['epochs_planned']})"
-        rows.append(
-            (
-                "alpha -> pi/2 after training (median residual angle 90 deg - alpha below 5 deg)",
-                status,
-                f"median residual {first['median_deg']:.1f} deg at epoch {min(res, key=int)} -> "
-                f"{last['median_deg']:.1f} deg at epoch {max(res, key=int)}",
-                src,
-                "executed/02_learning",
-            )
-        )
-    orth, src = load("orthogonality_claims")
-    if orth:
-        for c in orth["claims"]:
-            rows.append((c["claim"], "holds" if c["reproduced"] else "does not hold",
-                         c["numbers"], src, "executed/02b_orthogonality"))
-    control = {name: load(name) for name in ("regulation", "tracking")}
-    for name, page in (("regulation", "executed/03_regulation"), ("tracking", "executed/04_tracking")):
-        r, src = control[name]
-        if r:
-            note = "" if r.get("model_epoch", 0) >= 2000 else f" (model at epoch {r.get('model_epoch')})"
-            for c in r["claims"]:
-                rows.append(
-                    (
-                        c["claim"],
-                        ("reproduced" if c["reproduced"] else "not reproduced") + note,
-                        c["numbers"],
-                        src,
-                        page,
-                    )
-                )
-    reg, src = control["regulation"]
-    if reg and "holding_force_relative_error" in reg:
-        h = reg["holding_force_relative_error"]
-        rows.append((
-            "diagnosis (ours): the lifted RO-LNN holding force d rho^T g at the regulation set points",
-            "measured",
-            f"median error {100 * h['median']:.0f} % of ‖g‖ (learned), {100 * h['nominal_median']:.0f} % with the true "
-            f"system pulled back through the learned embedding, {100 * h.get('floor_median', float('nan')):.0f} % "
-            f"floor of any lift d rho^T tau ({100 * h.get('ideal_chart_floor_median', float('nan')):.0f} % for the "
-            "ideal chart)",
-            src, "executed/03_regulation"))
-    trk, src = control["tracking"]
-    if trk and "coverage" in trk:
-        cov = trk["coverage"]
-        rows.append((
-            "diagnosis (ours): the tracking references against the training data",
-            "measured",
-            (f"{trk['reference_sampling']['rejected']} of {trk['reference_sampling']['rejected'] + len(cov)} circles "
-             f"drawn were drawn again ({trk['reference_sampling'].get('rejected_joint_range', '?')} outside the "
-             f"training data's joint range, {trk['reference_sampling'].get('rejected_latent_box', '?')} outside the "
-             "latent box); "
-             f"{100 * trk['reference_sampling']['inside_latent_box']:.0f} % of the reference states inside the "
-             "training latent box (goal 95 %); " if "reference_sampling" in trk else "")
-            + f"{sum(c['fraction_outside'] > 0.5 for c in cov)} of {len(cov)} circles lie mostly outside the training "
-            f"latent box; lifted feedforward error, median over circles: "
-            f"{100 * median(c['feedforward_error']['median_relative'] for c in cov):.0f} % (learned), "
-            f"{100 * median(c['feedforward_error']['nominal_median_relative'] for c in cov):.0f} % (nominal), "
-            f"{100 * median(c['feedforward_error'].get('floor_median_relative', float('nan')) for c in cov):.0f} % "
-            "(floor of any lift)",
-            src, "executed/04_tracking"))
-    ids, src = load("identities")
-    if ids:
-        worst = max(v for k, v in ids["max_residuals"].items() if "finite differences" not in k)
-        rows.append(
-            (
-                "the AE is a projection and Delta_perp = 0 for an M-orthogonal reduction "
-                "(App. latent_convergence_bounds)",
-                "reproduced" if worst < 1e-10 else "not reproduced",
-                f"largest residual {worst:.1e} over {ids['n_samples']} states",
-                src,
-                "executed/00b_identities",
-            )
-        )
-    geo, src = load("pullback_geometry")
-    if geo:
-        n = sum("exactly_zero" in v for v in geo["checks"].values())
-        rows.append(
-            (
-                "the pullback identities (eqs. pullback_coriolis, app_simplification_d2_rho, "
-                "lyapunov_derivative_simple)",
-                "reproduced (exact)" if geo["all_identities_exact"] else "not reproduced",
-                f"{n} identities simplify to 0 in SymPy",
-                src,
-                "executed/00_pullback_geometry",
-            )
-        )
-    pup, src = load("puppet")
-    if pup:
-        note = "" if pup["model_epoch"] >= pup["epochs_planned"] else (
-            f" (model at epoch {pup['model_epoch']} of {pup['epochs_planned']})")
-        for c in pup["claims"]:
-            rows.append((c["claim"], ("reproduced" if c["reproduced"] else "not reproduced") + note, c["numbers"],
-                         src, "executed/06_puppet"))
-        chk = pup.get("model_checks")
-        if chk:
-            a, p = chk["actuation"], chk["prediction"]
-            rows.append((
-                "diagnosis (ours): the learned actuation against the simulated wrist",
-                "measured" + note,
-                f"step responses ({a['seconds']:g} s, {a['n_scored']} commands from {len(a['start_labels'])} rest "
-                f"states): median cosine (predicted, true effect on the keypoints) {a['median_cos']:.2f}, "
-                f"{100 * a['fraction_cos_above_0.5']:.0f} % above 0.5; open-loop prediction of the reference pulses "
-                f"after {p['horizons_s'][-1]:g} s: error {', '.join(f'{e[-1]:.0f}' for e in p['error_mm'])} mm vs "
-                f"motion {', '.join(f'{m[-1]:.0f}' for m in p['motion_mm'])} mm"
-                + ("; median learned latent forces over the data: " + ", ".join(
-                    f"{k} {v:.1e}" for k, v in pup["latent_term_scales"].items())
-                   if "latent_term_scales" in pup else ""),
-                src, "executed/06_puppet"))
-    iss, src = load("iss")
-    if iss:
-        rows.append(
-            (
-                "Thm. latentISS: the latent error stays in the ISS tube (measured, beyond the paper)",
-                f"held on {iss['n_held']} of {iss['n_computable']} runs with computable constants",
-                f"{iss['n_diverged']} of {iss['n_runs']} runs diverged; median max ‖x‖ / bound "
-                f"{iss['median_tightness']:.1e}"
-                if iss["median_tightness"] is not None
-                else "no computable run",
-                src,
-                "executed/05_iss",
-            )
-        )
+    for name in CHAPTERS:
+        data, src = load(name)
+        if data is None:
+            continue
+        for c in data.get("claims", []) + data.get("diagnoses", []):
+            claim = Claim.from_dict(c)
+            if not claim.source:
+                raise ValueError(f"results {name}.json: the claim {claim.claim!r} names no source chapter; rerun it")
+            rows.append((claim.claim, claim.verdict, claim.numbers, src, claim.source))
     lines = [
         "# Claim status",
         "",

@@ -7,7 +7,11 @@ module and of the systems' experiment modules, next to the measurement), writes 
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
+from statistics import median
+
+from rolnn.evaluation.statistics import fmt_value
 
 
 def verdict(ok: bool | None) -> str:
@@ -52,3 +56,190 @@ def claims_table(claims: list[Claim]) -> str:
     """A markdown table (claim | status | numbers) of ``claims``."""
     rows = "\n".join(f"| {c.claim} | {c.verdict} | {c.numbers} |" for c in claims)
     return f"| claim | status | numbers |\n|---|---|---|\n{rows}"
+
+
+def with_note(claims: list[Claim], note: str) -> list[Claim]:
+    """``claims`` with ``note`` (e.g. " (model at epoch 1200 of 3000)") appended to each status; unchanged if empty."""
+    if not note:
+        return list(claims)
+    return [Claim(c.claim, c.reproduced, c.numbers, c.source, c.verdict + note) for c in claims]
+
+
+def training_note(epoch: int, planned: int) -> str:
+    """The note of a claim measured on a model that has not finished its planned training ("" if it has)."""
+    return "" if epoch >= planned else f" (model at epoch {epoch} of {planned})"
+
+
+# ----------------------------------------------------------------------------- the chapters' claims and thresholds
+MESH_PEAK_M = 0.05
+"""Chapter 01: "approximately reducible to 3 DoFs" read as a median peak mesh displacement below 5 cm."""
+RESIDUAL_TARGET_DEG = 5.0
+"""Chapter 02: alpha -> pi/2 read as a median residual angle 90 deg - alpha below 5 deg."""
+IDENTITY_TOL = 1e-10
+"""Chapter 00b: the largest residual of an exact identity (float64) counted as zero."""
+PROJECTED_WITHIN = 2.0
+"""Chapter 04: "similar" tracking errors of the original and the projected reference: within this factor."""
+
+
+def reducibility_claim(pend: dict) -> Claim:
+    """Chapter 01 (Sec. experiments:pendulum): the augmented pendulum is approximately reducible to 3 DoFs."""
+    ok = pend["mesh_peak_m"]["median"] < MESH_PEAK_M
+    flat = pend.get("variant") == "paper"  # block-diagonal h: the 3-D submanifold is flat, PCA reaches the floor
+    return Claim(
+        "the system is approximately reducible to 3 DoFs (the mesh moves little)", ok,
+        f"median peak mesh {1e3 * pend['mesh_peak_m']['median']:.1f} mm vs pendulum "
+        f"{pend['pend_peak_rad']['median']:.2f} rad; 3-D PCA RMSE {pend['pca_rmse']['3']:.4f} = "
+        f"{pend['pca3_over_floor']:.2f}x the nonlinear floor "
+        + ("(flat submanifold: a linear reduction suffices)" if flat else "(the coupling bends it)"),
+        "executed/01_augmented_pendulum", "reproduced on our definition" if ok else None)
+
+
+def residual_angle_claim(tr: dict) -> Claim:
+    """Chapter 02 (eq. riemannian_angle_between_image_and_nullspace): alpha -> pi/2 after training."""
+    res = tr["residual_angle_deg"]
+    first, last = res[min(res, key=int)], res[max(res, key=int)]
+    ok = last["median_deg"] < RESIDUAL_TARGET_DEG
+    status = None if ok else ("not reproduced: the residual shrinks but stays far from 0"
+                              if last["median_deg"] < 0.5 * first["median_deg"] else None)
+    claim = Claim("alpha -> pi/2 after training (median residual angle 90 deg - alpha below "
+                  f"{RESIDUAL_TARGET_DEG:g} deg)", ok,
+                  f"median residual {first['median_deg']:.1f} deg at epoch {min(res, key=int)} -> "
+                  f"{last['median_deg']:.1f} deg at epoch {max(res, key=int)}", "executed/02_learning", status)
+    note = training_note(tr["epochs_reached"], tr["epochs_planned"]).replace("model at", "training at")
+    return with_note([claim], note)[0]
+
+
+def identities_claim(ids: dict) -> Claim:
+    """Chapter 00b (App. latent_convergence_bounds): the AE is a projection and Delta_perp = 0 when M-orthogonal."""
+    worst = max(v for k, v in ids["max_residuals"].items() if "finite differences" not in k)
+    return Claim("the AE is a projection and Delta_perp = 0 for an M-orthogonal reduction "
+                 "(App. latent_convergence_bounds)", worst < IDENTITY_TOL,
+                 f"largest residual {worst:.1e} over {ids['n_samples']} states", "executed/00b_identities")
+
+
+def pullback_claim(geo: dict) -> Claim:
+    """Chapter 00: the pullback identities hold exactly in SymPy."""
+    n = sum("exactly_zero" in v for v in geo["checks"].values())
+    ok = bool(geo["all_identities_exact"])
+    return Claim("the pullback identities (eqs. pullback_coriolis, app_simplification_d2_rho, "
+                 "lyapunov_derivative_simple)", ok, f"{n} identities simplify to 0 in SymPy",
+                 "executed/00_pullback_geometry", "reproduced (exact)" if ok else None)
+
+
+def iss_claim(iss: dict) -> Claim:
+    """Chapter 05 (Thm. latentISS): the latent error stays in the ISS tube, measured (beyond the paper)."""
+    numbers = (f"{iss['n_diverged']} of {iss['n_runs']} runs diverged; median max ‖x‖ / bound "
+               f"{iss['median_tightness']:.1e}" if iss["median_tightness"] is not None else "no computable run")
+    return Claim("Thm. latentISS: the latent error stays in the ISS tube (measured, beyond the paper)",
+                 iss["n_held"] == iss["n_computable"] and iss["n_computable"] > 0, numbers, "executed/05_iss",
+                 f"held on {iss['n_held']} of {iss['n_computable']} runs with computable constants")
+
+
+def regulation_claims(med: dict[str, float], settle: dict[str, float], fmt: object) -> list[Claim]:
+    """Chapter 03 (Fig. bd_pend:regulation_errors_median_over_time): per controller its median final error
+    ``med`` and median settling time ``settle``; ``fmt(name, x, unit="")`` prints a value ("diverged (k of n)")."""
+    src = "executed/03_regulation"
+    out = [Claim(f"RO-LNN ({label}) converges more accurately than PD (median final error)",
+                 bool(med[name] < med["pd"]), f"{fmt(name, med[name])} vs PD {fmt('pd', med['pd'])}", src)
+           for name, label in (("rolnn", "paper gains"), ("rolnn_designed", "designed gains"))]
+    out.append(Claim("linear-intrusive below PD (median final error)", bool(med["linear_intrusive"] < med["pd"]),
+                     f"{fmt('linear_intrusive', med['linear_intrusive'])} vs PD {fmt('pd', med['pd'])}", src))
+    li = settle["linear_intrusive"]
+    out.append(Claim("linear-intrusive converges fastest (median time to 10 % of the initial error)",
+                     bool(math.isfinite(li) and li <= min(settle.values())),
+                     ", ".join(f"{k} {fmt(k, v, ' s')}" for k, v in settle.items()), src))
+    return out
+
+
+def holding_force_diagnosis(h: dict) -> Claim:
+    """Chapter 03, ours: how well the lifted RO-LNN holding force d rho^T g matches g at the set points."""
+    return Claim(
+        "diagnosis (ours): the lifted RO-LNN holding force d rho^T g at the regulation set points", None,
+        f"median error {100 * h['median']:.0f} % of ‖g‖ (learned), {100 * h['nominal_median']:.0f} % with the true "
+        f"system pulled back through the learned embedding, {100 * h.get('floor_median', float('nan')):.0f} % "
+        f"floor of any lift d rho^T tau ({100 * h.get('ideal_chart_floor_median', float('nan')):.0f} % for the "
+        "ideal chart)", "executed/03_regulation", "measured")
+
+
+def tracking_claims(avg: dict[str, float], projected: float, n_div_projected: int, trials: int,
+                    fmt: object) -> list[Claim]:
+    """Chapter 04 (Figs. bd_pend:tracking_errors_median_over_time and following): per controller its median
+    time-averaged error ``avg``, and that of the RO-LNN on the projected reference (``projected``)."""
+    src = "executed/04_tracking"
+    out = [Claim(f"RO-LNN ({label}) tracks better than PD (median time-averaged error)", bool(avg[name] < avg["pd"]),
+                 f"{fmt(name, avg[name])} vs PD {fmt('pd', avg['pd'])}", src)
+           for name, label in (("rolnn", "paper gains"), ("rolnn_designed", "designed gains"))]
+    out.append(Claim("the hybrid controller has the lowest tracking error", bool(avg["hybrid"] <= min(avg.values())),
+                     ", ".join(f"{k} {fmt(k, v)}" for k, v in avg.items()), src))
+    w = PROJECTED_WITHIN
+    ok = bool(math.isfinite(avg["rolnn"]) and 1 / w <= projected / avg["rolnn"] <= w)
+    out.append(Claim(f"errors are similar for the original and the projected reference (within {w:g}x)", ok,
+                     f"{fmt_value(projected, n_div_projected, trials)} vs {fmt('rolnn', avg['rolnn'])}", src))
+    return out
+
+
+def tracking_diagnosis(trk: dict) -> Claim:
+    """Chapter 04, ours: the tracking references against the training data (sampling, latent box, feedforward)."""
+    cov, s = trk["coverage"], trk.get("reference_sampling")
+    text = ""
+    if s is not None:
+        text = (f"{s['rejected']} of {s['rejected'] + len(cov)} circles drawn were drawn again "
+                f"({s.get('rejected_joint_range', '?')} outside the training data's joint range, "
+                f"{s.get('rejected_latent_box', '?')} outside the latent box); {100 * s['inside_latent_box']:.0f} % of "
+                "the reference states inside the training latent box (goal 95 %); ")
+    ff = [c["feedforward_error"] for c in cov]
+    text += (f"{sum(c['fraction_outside'] > 0.5 for c in cov)} of {len(cov)} circles lie mostly outside the training "
+             f"latent box; lifted feedforward error, median over circles: "
+             f"{100 * median(f['median_relative'] for f in ff):.0f} % (learned), "
+             f"{100 * median(f['nominal_median_relative'] for f in ff):.0f} % (nominal), "
+             f"{100 * median(f.get('floor_median_relative', float('nan')) for f in ff):.0f} % (floor of any lift)")
+    return Claim("diagnosis (ours): the tracking references against the training data", None, text,
+                 "executed/04_tracking", "measured")
+
+
+def puppet_diagnosis(checks: dict, scales: dict | None) -> Claim:
+    """Chapter 06, ours: the learned actuation against the simulated wrist (step responses, open-loop prediction)."""
+    a, p = checks["actuation"], checks["prediction"]
+    text = (f"step responses ({a['seconds']:g} s, {a['n_scored']} commands from {len(a['start_labels'])} rest "
+            f"states): median cosine (predicted, true effect on the keypoints) {a['median_cos']:.2f}, "
+            f"{100 * a['fraction_cos_above_0.5']:.0f} % above 0.5; open-loop prediction of the reference pulses "
+            f"after {p['horizons_s'][-1]:g} s: error {', '.join(f'{e[-1]:.0f}' for e in p['error_mm'])} mm vs "
+            f"motion {', '.join(f'{m[-1]:.0f}' for m in p['motion_mm'])} mm")
+    if scales:
+        text += "; median learned latent forces over the data: " + ", ".join(f"{k} {v:.1e}" for k, v in scales.items())
+    return Claim("diagnosis (ours): the learned actuation against the simulated wrist", None, text,
+                 "executed/06_puppet", "measured")
+
+
+PUPPET_REACHED_FRACTION = 0.2
+"""Chapter 06: the regulation claim, a final mean keypoint distance below this fraction of the initial one."""
+PUPPET_U_AT_TARGET = 0.05
+"""Chapter 06: the convergence claim, a final |u| below this [rad/s] (the command vanishes at a rest state)."""
+
+
+def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_puppet") -> list[Claim]:
+    """The paper's puppet claims on the regulation summary (:func:`regulation_summary`): the lift reaches every
+    reference (final distance below :data:`PUPPET_REACHED_FRACTION` of the initial), the command vanishes there
+    (final |u| below :data:`PUPPET_U_AT_TARGET`), and (ours) it beats the open-loop replay through the
+    miscalibrated wrist."""
+    ro = [e["controllers"]["rolnn"] for e in summary]
+    mis = [e["controllers"]["replay_miscalibrated"] for e in summary]
+
+    def fin(c: dict) -> str:
+        return "diverged" if c["diverged"] else f"{c['final_mm']:.1f}"
+
+    reached = [not c["diverged"] and c["final_mm"] <= PUPPET_REACHED_FRACTION * c["initial_mm"] for c in ro]
+    converged = [not c["diverged"] and c["final_abs_u"] < PUPPET_U_AT_TARGET for c in ro]
+    better = [not c["diverged"] and (m["diverged"] or c["final_mm"] < m["final_mm"])
+              for c, m in zip(ro, mis, strict=True)]
+    pct = round(100 * PUPPET_REACHED_FRACTION)
+    return [
+        Claim(f"the RO-LNN underactuated lift regulates the (simulated) puppet to {len(ro)} unseen references "
+              f"(final distance below {pct} % of the initial)", bool(all(reached)),
+              "; ".join(f"{c['initial_mm']:.0f} -> {fin(c)} mm" for c in ro), source),
+        Claim(f"the command u converges to 0 at the target (final ‖u‖ < {PUPPET_U_AT_TARGET} rad/s)",
+              bool(all(converged)),
+              "; ".join("diverged" if c["diverged"] else f"{c['final_abs_u']:.3f}" for c in ro), source),
+        Claim("closed loop beats the open-loop replay through a 10 % miscalibrated wrist (ours, not the paper's)",
+              bool(all(better)), "; ".join(f"{fin(c)} vs {fin(m)} mm" for c, m in zip(ro, mis, strict=True)), source),
+    ]

@@ -98,12 +98,6 @@ def puppet_regulation(quick: bool = False) -> PuppetRegulationSettings:
     return QUICK_PUPPET_REGULATION if quick else PUPPET_REGULATION
 
 
-PUPPET_REACHED_FRACTION: float = 0.2
-"""The regulation claim: the final mean keypoint distance below this fraction of the initial one."""
-PUPPET_U_AT_TARGET: float = 0.05
-"""The convergence claim: the final |u| below this [rad/s] (the command vanishes at a rest state)."""
-
-
 @dataclass(frozen=True)
 class PuppetScale(Scale):
     """The size of the puppet chapter: the regulation settings, every ``combos_every``-th command run of the data

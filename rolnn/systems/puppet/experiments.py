@@ -20,7 +20,7 @@ from tqdm.auto import tqdm
 from rolnn.control import ConstantReference, Diverged, UnderactuatedLatentPDPlus, design_latent_gains
 from rolnn.core.checkpoints import available_snapshots, snapshot_epoch
 from rolnn.core.model import load_pretrained
-from rolnn.evaluation import Claim, displacement_agreement, latent_term_scales, open_loop_prediction
+from rolnn.evaluation import displacement_agreement, latent_term_scales, open_loop_prediction
 from rolnn.plotting import controller_label
 from rolnn.systems.base import Trajectory
 from rolnn.systems.puppet.config import (
@@ -29,10 +29,8 @@ from rolnn.systems.puppet.config import (
     PUPPET_PAPER_KD,
     PUPPET_PAPER_KP,
     PUPPET_PREDICTION_HORIZONS,
-    PUPPET_REACHED_FRACTION,
     PUPPET_STEP_AMPLITUDE,
     PUPPET_STEP_SECONDS,
-    PUPPET_U_AT_TARGET,
     PUPPET_U_MAX,
     PuppetRegulationSettings,
 )
@@ -451,34 +449,6 @@ def snapshot_scan(run: str, snapshot: str, epoch: int, model: object, step_runs:
             row = {"median_potential_force": g_s, "diverged": str(exc)}
         out.append({"snapshot": s, "epoch": e_s, **row})
     return sorted(out, key=lambda e: e["epoch"])
-
-
-def regulation_claims(summary: list[dict], source: str = "executed/06_puppet") -> list[Claim]:
-    """The paper's puppet claims on the regulation summary (:func:`regulation_summary`): the lift reaches every
-    reference (final distance below :data:`PUPPET_REACHED_FRACTION` of the initial), the command vanishes there
-    (final |u| below :data:`PUPPET_U_AT_TARGET`), and (ours) it beats the open-loop replay through the
-    miscalibrated wrist."""
-    ro = [e["controllers"]["rolnn"] for e in summary]
-    mis = [e["controllers"]["replay_miscalibrated"] for e in summary]
-
-    def fin(c: dict) -> str:
-        return "diverged" if c["diverged"] else f"{c['final_mm']:.1f}"
-
-    reached = [not c["diverged"] and c["final_mm"] <= PUPPET_REACHED_FRACTION * c["initial_mm"] for c in ro]
-    converged = [not c["diverged"] and c["final_abs_u"] < PUPPET_U_AT_TARGET for c in ro]
-    better = [not c["diverged"] and (m["diverged"] or c["final_mm"] < m["final_mm"])
-              for c, m in zip(ro, mis, strict=True)]
-    pct = round(100 * PUPPET_REACHED_FRACTION)
-    return [
-        Claim(f"the RO-LNN underactuated lift regulates the (simulated) puppet to {len(ro)} unseen references "
-              f"(final distance below {pct} % of the initial)", bool(all(reached)),
-              "; ".join(f"{c['initial_mm']:.0f} -> {fin(c)} mm" for c in ro), source),
-        Claim(f"the command u converges to 0 at the target (final ‖u‖ < {PUPPET_U_AT_TARGET} rad/s)",
-              bool(all(converged)),
-              "; ".join("diverged" if c["diverged"] else f"{c['final_abs_u']:.3f}" for c in ro), source),
-        Claim("closed loop beats the open-loop replay through a 10 % miscalibrated wrist (ours, not the paper's)",
-              bool(all(better)), "; ".join(f"{fin(c)} vs {fin(m)} mm" for c, m in zip(ro, mis, strict=True)), source),
-    ]
 
 
 # ----------------------------------------------------------------------------- the chapter's tables (markdown)

@@ -58,8 +58,8 @@ train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/ (resumes; 
 sweep: $(STAMP) ## DESIGN section 9 through Dask: exact angles (results/orthogonality.json); SWEEP=coupling trains the sweep
 	$(BIN)/python -m rolnn sweep $(or $(SWEEP),exact)
 
-lint: $(STAMP) ## ruff
-	$(BIN)/ruff check rolnn tests benchmarks tools
+lint: $(STAMP) ## ruff on the library, tests, benchmarks, tools and notebooks
+	$(BIN)/ruff check rolnn tests benchmarks tools notebooks
 
 clean: ## remove the built book and executed notebooks (keeps .venv and the data cache)
 	rm -rf book/_build book/executed

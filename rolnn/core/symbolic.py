@@ -7,7 +7,8 @@ Matrices are ``sympy.Matrix``; vectors are column matrices.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import sympy as sp
 
@@ -87,6 +88,15 @@ class Reduction:
     def on_manifold(self, expr: sp.Matrix, q: sp.Matrix) -> sp.Matrix:
         return expr.subs(dict(zip(list(q), list(self.phi), strict=True)))
 
+    def tangent_maps(self, q: sp.Matrix, qd: sp.Matrix) -> tuple[sp.Matrix, sp.Matrix]:
+        """d rho and d2rho[qd, qd] on the embedded submanifold, q = phi(z), with qd = d phi zd (its tangent
+        velocities): the maps of eqs. projectionproperty and app_simplification_d2_rho."""
+        qd_on = self.dphi() * self.zd
+        drho = self.on_manifold(jacobian(self.rho, q), q)
+        d2rho = self.on_manifold(second_derivative(self.rho, q, qd), q).subs(dict(zip(list(qd), list(qd_on),
+                                                                                     strict=True)))
+        return drho, d2rho
+
 
 def pullback(system: LagrangianSystem, red: Reduction) -> dict[str, sp.Matrix | sp.Expr]:
     """Eqs. pullback_dynamic_parameters and pullback_dissipation: Mcheck = dphi^T M dphi, Dcheck likewise,
@@ -148,3 +158,24 @@ def lyapunov_derivative(m_c: sp.Matrix, c_c: sp.Matrix, d_c: sp.Matrix, kp: sp.M
     mdot = time_derivative(m_c, z, zd)
     vdot = (ed.T * m_c * edd)[0] + sp.Rational(1, 2) * (ed.T * mdot * ed)[0] + (ed.T * kp * e)[0]
     return vdot, -(ed.T * (d_c + kd) * ed)[0]
+
+
+@dataclass
+class IdentityChecks:
+    """A record of symbolic identity checks: ``checks(name, expr)`` simplifies ``expr`` (:func:`is_zero`), prints
+    the verdict and the time it took, and records ``{"exactly_zero", "seconds"}`` under ``name`` in ``record``
+    (which also takes other entries, e.g. values at a sample point); returns whether it simplified to 0."""
+
+    record: dict = field(default_factory=dict)
+
+    def __call__(self, name: str, expr: sp.Matrix | sp.Expr) -> bool:
+        t0 = time.perf_counter()
+        ok = is_zero(expr)
+        self.record[name] = {"exactly_zero": bool(ok), "seconds": round(time.perf_counter() - t0, 2)}
+        print(f"{name}: {'simplifies to 0' if ok else 'NOT ZERO'} ({self.record[name]['seconds']} s)")
+        return ok
+
+    @property
+    def all_exact(self) -> bool:
+        """Every recorded check simplified to 0."""
+        return all(c.get("exactly_zero", True) for c in self.record.values())

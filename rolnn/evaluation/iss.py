@@ -85,3 +85,41 @@ def iss_measurement(model: object, system: object, traj: object, reference: obje
     out["held"] = bool(np.all(out["x_norm"] <= tube))
     out["max_ratio"] = float(np.max(out["x_norm"] / tube))
     return out
+
+
+def iss_records(model: object, system: object, runs: dict, kp: np.ndarray, kd: np.ndarray
+                ) -> tuple[list[dict], tuple | None]:
+    """Thm. latentISS measured on closed-loop runs: ``runs`` maps a task name to an experiment result whose
+    ``trajectories["rolnn"]`` and ``references`` are the RO-LNN runs (None: diverged). Per run a record (bound held,
+    tightness, constants, the largest disturbances, |x| at the start and the end), and the first run with a tube
+    (task, trial, measurement) for the figure (None if none)."""
+    records, example = [], None
+    for task, res in runs.items():
+        for i, traj in enumerate(res.trajectories["rolnn"]):
+            if traj is None:
+                records.append({"task": task, "trial": i, "diverged": True})
+                continue
+            meas = iss_measurement(model, system, traj, res.references[i], np.diag(kp), np.diag(kd))
+            records.append({"task": task, "trial": i, "diverged": False,
+                            **{k: meas[k] for k in ("held", "max_ratio") if k in meas},
+                            "constants": meas["constants"], "delta_max": float(meas["delta"].max()),
+                            "delta_theta_max": float(meas["delta_theta"].max()),
+                            "delta_perp_max": float(meas["delta_perp"].max()),
+                            "x0": float(meas["x_norm"][0]), "x_final": float(meas["x_norm"][-1])})
+            if example is None and "tube" in meas:
+                example = (task, i, meas)
+    return records, example
+
+
+def iss_table(records: list[dict]) -> str:
+    """Markdown: one row per finished run of :func:`iss_records`."""
+    def tail(r: dict) -> str:
+        c = r["constants"]
+        if not c.get("computable"):
+            return "H not SPD | - | - | - |"
+        return f"{c['lambda']:.2e} | {c['gamma']:.3g} | {'yes' if r['held'] else 'NO'} | {r['max_ratio']:.1e} |"
+
+    rows = "\n".join(f"| {r['task']} {r['trial']} | {r['x0']:.2f} -> {r['x_final']:.2f} | {r['delta_theta_max']:.3g} | "
+                     f"{r['delta_perp_max']:.3g} | " + tail(r) for r in records if not r["diverged"])
+    return ("| run | \\|x\\| start -> end | max \\|Delta_theta\\| | max \\|Delta_perp\\| | lambda | gamma | "
+            "bound held | max \\|x\\| / bound |\n|---|---|---|---|---|---|---|---|\n" + rows)

@@ -24,11 +24,12 @@ from rolnn.control import (
     SineReference,
     TabulatedReference,
     design_latent_gains,
+    pullback_gains,
 )
 from rolnn.core.latent import encode_reference
 from rolnn.core.model import load_pretrained
 from rolnn.core.training import DT
-from rolnn.evaluation import error_statistics, feedforward_error, latent_coverage, verdict
+from rolnn.evaluation import error_statistics, feedforward_error, fmt_value, latent_coverage, lift_floor, verdict
 from rolnn.paths import read_results
 from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum.config import (
@@ -505,3 +506,145 @@ def stress_test_claims(chapter: str) -> str:
     rows = "\n".join(f"| {c['claim']} | {verdict(c['reproduced'])} | {c['numbers']} |" for c in r["claims"])
     return (f"Coupled variant, model `{r['model']}.pt` (epoch {r['model_epoch']}), {r['n_trials']} trials "
             f"(`results/coupled/{chapter}.json`):\n\n| claim | status | numbers |\n|---|---|---|\n{rows}")
+
+
+# ----------------------------------------------------------------------------- the chapters' analyses (03, 04)
+PAPER_EPOCHS = 2000
+"""The paper's training budget: a chapter's claims carry a note when its model has trained fewer epochs."""
+
+
+def with_designed(res: ExperimentResult, res_d: ExperimentResult) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+    """The errors of ``res`` plus those of the RO-LNN run with the designed gains (``res_d``) as ``rolnn_designed``,
+    and the number of diverged runs of each controller."""
+    errors = {**res.errors, "rolnn_designed": res_d.errors["rolnn"]}
+    n_div = {**{k: len(v) for k, v in res.diverged.items()}, "rolnn_designed": len(res_d.diverged["rolnn"])}
+    return errors, n_div
+
+
+def value_formatter(n_div: dict[str, int], n_trials: int):  # noqa: ANN201 - returns fmt(name, x, unit="")
+    """``fmt(name, x, unit="")``: a controller's median for a reader, "diverged (k of n)" instead of inf."""
+
+    def fmt(name: str, x: float, unit: str = "") -> str:
+        return fmt_value(x, n_div.get(name, 0), n_trials, unit)
+
+    return fmt
+
+
+def gains_table(paper: tuple[tuple[float, ...], tuple[float, ...]], designed: Gains, digits: int = 2) -> str:
+    """Markdown: the paper's and the designed latent Kp, Kd."""
+    kp, kd = designed.latent_kp, designed.latent_kd
+    return ("| gains | latent Kp | latent Kd |\n|---|---|---|\n"
+            f"| paper | {paper[0]} | {paper[1]} |\n"
+            f"| designed (App. gains) | {tuple(round(x, digits) for x in kp)} | "
+            f"{tuple(round(x, digits) for x in kd)} |")
+
+
+def pullback_gain_diagonals(model: object, q_train: np.ndarray, kd_full: tuple[float, ...], n_samples: int = 2000
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """App. gains: the diagonals (S, d) of the pullback of the full-order Kd over ~``n_samples`` evenly spaced
+    training states, and each latent axis's spread (95th / 5th percentile) (d,)."""
+    q = np.asarray(q_train).reshape(-1, np.asarray(q_train).shape[-1])
+    sample = q[:: max(1, q.shape[0] // n_samples)]
+    diag = np.diagonal(pullback_gains(model, sample, np.diag(kd_full)), axis1=1, axis2=2)
+    return diag, np.percentile(diag, 95, axis=0) / np.percentile(diag, 5, axis=0)
+
+
+def holding_force(model: object, system: AugmentedPendulum, references: list[TabulatedReference]) -> tuple[dict, str]:
+    """Chapter 03's diagnosis: the relative error of the lifted holding force d rho^T g at each set point, for the
+    learned model, for the true system pulled back through the learned embedding (nominal) and the floor of any
+    lift d rho^T tau, and that floor for the ideal chart (the pendulum angles of h^-1: d rho = (dh^-1)[:3]).
+    Returns the summary (medians and the learned model's range) and a text for the chapter."""
+    hold = [feedforward_error(model, system, ref, np.array([0.0])) for ref in references]
+    rel, rel_nom, rel_floor = (np.array([h[k] for h in hold]) for k in
+                               ("median_relative", "nominal_median_relative", "floor_median_relative"))
+    ideal = []
+    for ref in references:
+        q_d = ref(0.0)[0]
+        ideal.append(lift_floor(np.linalg.inv(system.dh(system.h_inv(q_d)))[:3],
+                                system.dynamics_terms(q_d, np.zeros(system.n))[2]))
+    ideal = np.array(ideal)
+    summary = {"median": float(np.median(rel)), "min": float(rel.min()), "max": float(rel.max()),
+               "nominal_median": float(np.median(rel_nom)), "floor_median": float(np.median(rel_floor)),
+               "ideal_chart_floor_median": float(np.median(ideal))}
+
+    def line(label: str, x: np.ndarray, extra: str = "") -> str:
+        rng = f"{100 * x.min():.0f}-{100 * x.max():.0f}"
+        return f"  {label:<29}median {100 * np.median(x):.0f} %, range {rng} %{extra}\n"
+
+    text = (f"relative error of the lifted holding force at the {len(hold)} set points (exact |g| median "
+            f"{np.median([h['median_exact_norm'] for h in hold]):.1f}):\n"
+            + line("learned latent model:", rel) + line("true system pulled back (*):", rel_nom)
+            + line("best possible lift (**):", rel_floor)
+            + line("best lift, ideal chart:", ideal, " (the mesh forces a 3-D chart drops)")
+            + "(*) a perfect latent model on the learned embedding: d rho^T d phi^T g(phi(rho(q_d))) against g(q_d)\n"
+            "(**) min over tau of |d rho^T tau - g| / |g|: the part of g outside the range of d rho^T, which no latent "
+            "model can lift")
+    return summary, text
+
+
+def tracking_example(model: object, system: AugmentedPendulum, res: ExperimentResult, i: int = 0) -> dict:
+    """The arguments of :func:`rolnn.systems.pendulum.plots.plot_task_space_tracking` for the ``i``-th circle of a
+    tracking run: the task-space reference and its projection on the learned submanifold, the controllers' tip
+    paths, and the first mesh coordinate of the reference, its projection and the runs (augmented)."""
+    ref = res.references[i]
+    a_ref, a_proj = system.h_inv(ref.q), system.h_inv(project_reference(model, ref).q)
+    runs = res.trajectories
+    paths = {name: system.end_effector(runs[name][i].q_aug[:, :3])
+             for name in ("rolnn", "hybrid", "pd") if runs[name][i] is not None}
+    mesh = {"reference": a_ref[:, 3], "projected reference": a_proj[:, 3]}
+    if runs["rolnn"][i] is not None:
+        mesh["rolnn"] = runs["rolnn"][i].q_aug[:, 3]
+        with torch.no_grad():
+            on_man = model.decode(model.encode(torch.tensor(runs["rolnn"][i].q))).numpy()
+        mesh["RO-LNN on the submanifold"] = system.h_inv(on_man)[:, 3]
+    if runs["linear_intrusive"][i] is not None:
+        mesh["linear_intrusive"] = runs["linear_intrusive"][i].q_aug[:, 3]
+    return {"reference": system.end_effector(a_ref[:, :3]), "projected": system.end_effector(a_proj[:, :3]),
+            "paths": paths, "t": res.t, "mesh": mesh}
+
+
+def tracking_coverage(model: object, system: AugmentedPendulum, res: ExperimentResult, res_d: ExperimentResult,
+                      variant: str) -> list[dict]:
+    """Chapter 04's diagnosis, per circle: the reference against the training data's latent box
+    (:func:`rolnn.evaluation.latent_coverage`, every 10th state), the lifted feedforward error (every 50th), and
+    which controllers diverged on it."""
+    box = LatentBox.of(model, variant)  # the paper-scale training data, as the reference sampler uses
+    out = []
+    for i, (ref, c) in enumerate(zip(res.references, res.extra["circles"], strict=True)):
+        n = res.t.size
+        cov = latent_coverage(model, box.q_train, box.qd_train, ref.q[:n:10], ref.qd[:n:10])
+        ff = feedforward_error(model, system, ref, res.t[::50])
+        out.append({**cov, "feedforward_error": ff, "frequency": c["frequency"], "radius": c["radius"],
+                    "diverged": {"rolnn": i in res.diverged["rolnn"], "rolnn_designed": i in res_d.diverged["rolnn"],
+                                 "hybrid": i in res.diverged["hybrid"]}})
+    return out
+
+
+def coverage_table(coverage: list[dict]) -> str:
+    """Markdown: :func:`tracking_coverage` per circle."""
+    def ok(c: dict, name: str) -> str:
+        return "diverged" if c["diverged"][name] else "ok"
+
+    rows = "\n".join(
+        f"| {i + 1} | {c['frequency']:.2f} | {c['radius']:.2f} | {100 * c['fraction_outside']:.0f} % | "
+        f"{c['max_speed_over_train']:.1f} | {100 * c['feedforward_error']['median_relative']:.0f} % | "
+        f"{100 * c['feedforward_error']['nominal_median_relative']:.0f} % | "
+        f"{100 * c['feedforward_error']['floor_median_relative']:.0f} % | {ok(c, 'rolnn')} | "
+        f"{ok(c, 'rolnn_designed')} | {ok(c, 'hybrid')} |" for i, c in enumerate(coverage))
+    return ("| circle | f [Hz] | r [m] | outside the training box | max latent speed / training p99.5 | feedforward "
+            "error | nominal | floor | RO-LNN (paper gains) | RO-LNN (designed) | hybrid |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n" + rows)
+
+
+def sampling_text(sampling: dict, max_latent_outside: float) -> str:
+    """One sentence: how many circles were drawn and why some were drawn again."""
+    return (f"Circles drawn: {sampling['accepted'] + sampling['rejected']}; drawn again: "
+            f"{sampling['rejected_joint_range']} whose joint reference left the training data's range, "
+            f"{sampling['rejected_latent_box']} with more than {100 * max_latent_outside:.0f} % of their states "
+            f"outside the model's latent box (rejection rate {100 * sampling['rejection_rate']:.0f} %).")
+
+
+def diverged_text(diverged: dict[str, list[int]], n_trials: int) -> str:
+    """One sentence: the diverged runs of each controller."""
+    return (f"Diverged runs (of {n_trials}): " + ", ".join(
+        f"{k} {len(v)}" + (f" (runs {', '.join(map(str, v))})" if v else "") for k, v in diverged.items()) + ".")

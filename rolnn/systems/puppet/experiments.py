@@ -393,6 +393,15 @@ def chosen_on_validation(kd_full: float, sweep: dict) -> bool:
     return kd_full in sweep and sweep[kd_full]["median_final_mm"] is not None
 
 
+def gains_record(kd_full: float, sweep: dict, kp: np.ndarray, kd: np.ndarray) -> dict:
+    """The chapter's gains for results/puppet.json: the designed ones (k, whether chosen on validation, Kp, Kd),
+    the paper's, the wrist's velocity limit and the validation sweep."""
+    return {"designed": {"kd_full": kd_full, "chosen_on_validation": chosen_on_validation(kd_full, sweep),
+                         "Kp": kp.tolist(), "Kd": kd.tolist()},
+            "paper": {"Kp": list(PUPPET_PAPER_KP), "Kd": list(PUPPET_PAPER_KD)},
+            "u_max": PUPPET_U_MAX, "sweep": {str(k): v for k, v in sweep.items()}}
+
+
 def frame_states(run: PuppetRun, times: list[float], timestep: float, record_every: int
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The MuJoCo states (len(times), nq) and keypoints (len(times), n) of a regulation run at ``times`` [s]."""
@@ -452,6 +461,13 @@ def snapshot_scan(run: str, snapshot: str, epoch: int, model: object, step_runs:
 
 
 # ----------------------------------------------------------------------------- the chapter's tables (markdown)
+def regulation_table_note(settings: PuppetRegulationSettings) -> str:
+    """What the columns of :func:`regulation_table` mean."""
+    return (f"final: mean over the last 1 s of the {settings.duration:.0f} s run; first time at 20 %: the first time "
+            f"the distance falls to 20 % of its initial value; saturated: steps at the velocity limit "
+            f"({PUPPET_U_MAX} rad/s); the miscalibrated replay scales the commands by {settings.miscalibration}")
+
+
 def gain_sweep_table(sweep: dict) -> str:
     """Markdown: final distance per validation reference for each gain scale k of :func:`choose_gain_scale`."""
     n = len(next(iter(sweep.values()))["final_mm"]) if sweep else 0

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from rolnn.plotting import CONTROLLER_STYLE, PEND_COLORS, colormap, controller_label, finish_time_axes
+from rolnn.plotting import CONTROLLER_STYLE, PEND_COLORS, colormap, controller_label, finish_time_axes, plot_images
 from rolnn.systems.puppet.experiments import frame_states
 from rolnn.systems.puppet.render import render_states
 
@@ -201,3 +201,14 @@ def plot_regulation_frames(puppet: object, runs: list, targets: list, times: lis
     kps = np.stack([f[1].reshape(len(times), puppet.n_points, 3) for f in frames])
     return plot_puppet_keypoint_frames(kps, np.stack([x.q.reshape(puppet.n_points, 3) for x in targets]), times,
                                        ref_labels)
+
+
+def plot_setting(puppet: object) -> tuple[Figure | None, str | None, str | None]:
+    """Paper Fig. monkey_setting: the settled puppet from the front and the side, rendered offscreen. Returns the
+    figure, the GL backend that drew it and, where no OpenGL works on this machine, (None, None, the reason)."""
+    qpos0, _ = puppet.initial_state()
+    scene, why = render_states(np.stack([qpos0, qpos0]), camera=None)
+    if scene is None:
+        return None, None, why
+    side, _ = render_states(qpos0[None], camera={"azimuth": 0.0})
+    return plot_images([scene.images[0], side.images[0]], ["front", "side"]), scene.backend, None

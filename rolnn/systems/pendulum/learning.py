@@ -1,0 +1,125 @@
+"""The learning chapter (02): the committed training run, the model's quality on the test set and the residual
+angle of eq. riemannian_angle_between_image_and_nullspace over the snapshots.
+
+The tables are markdown strings; the numbers go to ``results/training.json`` through the chapter.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from rolnn.core.checkpoints import available_snapshots, checkpoint_dir, snapshot_epoch
+from rolnn.core.model import load_pretrained
+from rolnn.core.training import DT, TrainSettings, make_windows, train
+from rolnn.evaluation import reconstruction_rmse, riemannian_angles, rollout_errors
+from rolnn.systems.pendulum.config import PendulumParams, PendulumScale
+from rolnn.systems.pendulum.data import Dataset, generate_dataset
+from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+
+
+def settings_table(settings: TrainSettings) -> str:
+    """Markdown: every training setting of a run."""
+    return "| setting | value |\n|---|---|\n" + "\n".join(f"| `{k}` | {v} |" for k, v in settings.to_dict().items())
+
+
+def demo_training(scale: PendulumScale, params: PendulumParams) -> list[dict]:
+    """A demonstration run of ``scale.demo_epochs`` epochs on 200 windows of the scale's training set, in a
+    temporary folder (a quick build shows the training loop work without touching the committed run)."""
+    demo = TrainSettings(n_windows=200, epochs=scale.demo_epochs, snapshots=(), checkpoint_every=1)
+    tmp = Path(tempfile.mkdtemp())
+    windows = make_windows(generate_dataset(scale.train_set, params, progress=False), demo.n_windows, demo.horizon)
+    return train(windows, tmp, demo, manifest=tmp / "MANIFEST.json", progress=False)[1]
+
+
+def committed_run(run: str) -> tuple[list[dict], str, int, float]:
+    """The committed run ``run``: its log up to the model the chapter evaluates (``final``, else ``latest``), that
+    model's name and epoch, and the training seconds up to it."""
+    log = json.loads((checkpoint_dir() / run / "log.json").read_text())["epochs"]
+    best = "final" if "final" in available_snapshots(run) else "latest"
+    reached = snapshot_epoch(run, best)
+    log = [e for e in log if e["epoch"] <= reached]
+    return log, best, reached, sum(e["seconds"] for e in log)
+
+
+def model_quality(model: object, test: Dataset, n_rollouts: int, seed: int) -> dict:
+    """The model on the test set: reconstruction RMSE of q, qd, and the rollout RMSE after 10 steps and after
+    1 s (or the longest window the runs allow) from ``n_rollouts`` test states."""
+    rec_q, rec_qd = reconstruction_rmse(model, test.q, test.qd)
+    roll10 = rollout_errors(model, test.q, test.qd, test.tau, DT, 10, n_starts=n_rollouts, seed=seed)
+    horizon = min(1000, test.q.shape[1] - 1)
+    roll1s = rollout_errors(model, test.q, test.qd, test.tau, DT, horizon, n_starts=n_rollouts, seed=seed)
+    return {"rec_q": rec_q, "rec_qd": rec_qd, "roll10": roll10, "roll1s": roll1s, "horizon_1s": horizon}
+
+
+def quality_table(qual: dict, pend: dict | None) -> str:
+    """Markdown: :func:`model_quality`, and the PCA and nonlinear floor of the system chapter (``pend``) if given."""
+    r10, r1 = qual["roll10"], qual["roll1s"]
+    rows = [("reconstruction RMSE of q", f"{qual['rec_q']:.4f}"),
+            ("reconstruction RMSE of qd", f"{qual['rec_qd']:.4f}"),
+            ("rollout RMSE of q / qd after 10 steps", f"{r10['final_rmse_q']:.2e} / {r10['final_rmse_qd']:.2e}"),
+            (f"rollout RMSE of q / qd after {qual['horizon_1s']} steps",
+             f"{r1['final_rmse_q']:.3f} / {r1['final_rmse_qd']:.3f}")]
+    if pend is not None:
+        rows += [("3-D PCA reconstruction RMSE of q (previous chapter)", f"{pend['pca_rmse']['3']:.4f}"),
+                 ("nonlinear floor h(q_pend, 0) (previous chapter)", f"{pend['nonlinear_floor_rmse']:.4f}")]
+    return "| quantity | value |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
+
+
+def angle_sample(test: Dataset, n_samples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n_samples`` test states (q, qd) drawn without replacement (seeded)."""
+    n = test.q.shape[-1]
+    flat_q, flat_qd = test.q.reshape(-1, n), test.qd.reshape(-1, n)
+    pick = np.random.default_rng(seed).choice(flat_q.shape[0], size=min(n_samples, flat_q.shape[0]), replace=False)
+    return flat_q[pick], flat_qd[pick]
+
+
+def angles_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum, q: np.ndarray, qd: np.ndarray
+                    ) -> dict[int, np.ndarray]:
+    """The Riemannian angles (rad) at the states q, qd of every snapshot of ``run`` up to epoch ``reached`` and of
+    the evaluated model ``best``, by epoch."""
+    angles = {}
+    for name in [s for s in available_snapshots(run) if s.startswith("epoch_")] + [best]:
+        epoch = snapshot_epoch(run, name)
+        if epoch <= reached:
+            angles[epoch] = riemannian_angles(load_pretrained(run, name), system, q, qd)
+    return angles
+
+
+def residual_statistics(angles: dict[int, np.ndarray]) -> dict[int, dict[str, float]]:
+    """Per epoch the median and quartiles of the residual 90 deg - alpha [deg]."""
+    def stats(a: np.ndarray) -> dict[str, float]:
+        r = 90 - np.degrees(a)
+        return {"median_deg": float(np.median(r)), "q25_deg": float(np.percentile(r, 25)),
+                "q75_deg": float(np.percentile(r, 75))}
+
+    return {e: stats(a) for e, a in sorted(angles.items())}
+
+
+def residual_table(stats: dict[int, dict[str, float]]) -> str:
+    """Markdown: :func:`residual_statistics` per epoch."""
+    return ("| epoch | median residual 90 deg - alpha | quartiles |\n|---|---|---|\n" + "\n".join(
+        f"| {e} | {s['median_deg']:.2f} deg | {s['q25_deg']:.2f} - {s['q75_deg']:.2f} deg |" for e, s in stats.items()))
+
+
+def results_table(summary: dict) -> str:
+    """Markdown: the chapter's headline numbers."""
+    rows = (("epochs reached", summary["epochs_reached"]), ("final loss", summary["final_loss"]["total"]),
+            ("rollout RMSE of qd, 10 steps", summary["rollout_rmse_h10"]["qd"]),
+            ("rollout RMSE of qd, 1 s", summary["rollout_rmse_1s"]["qd"]))
+    return "| result | value |\n|---|---|\n" + "\n".join(f"| {k} | {v:.4g} |" for k, v in rows)
+
+
+def stress_test_table(variant: str, coupling: float, reached: int, median_deg: float, c_coupling: float,
+                      c_epoch: int, c_median_deg: float, exact: dict) -> str:
+    """Markdown: the residual of this chapter's model and of the coupled stress test against the exact
+    Euclidean-orthogonal projection's at their couplings (results/orthogonality.json)."""
+    return ("| model | learned: median residual angle | exact Euclidean-orthogonal projection: median |\n"
+            "|---|---|---|\n"
+            f"| {variant} (coupling {coupling:g}), epoch {reached} | {median_deg:.2f} deg | "
+            f"{exact[str(float(coupling))]['median']:.2f} deg |\n"
+            f"| coupled (coupling {c_coupling:g}), epoch {c_epoch} | {c_median_deg:.2f} deg | "
+            f"{exact[str(float(c_coupling))]['median']:.2f} deg |")

@@ -164,16 +164,16 @@ def lyapunov_derivative(m_c: sp.Matrix, c_c: sp.Matrix, d_c: sp.Matrix, kp: sp.M
 class IdentityChecks:
     """A record of symbolic identity checks: ``checks(name, expr)`` simplifies ``expr`` (:func:`is_zero`), prints
     the verdict and the time it took, and records ``{"exactly_zero", "seconds"}`` under ``name`` in ``record``
-    (which also takes other entries, e.g. values at a sample point); returns whether it simplified to 0."""
+    (which also takes other entries, e.g. values at a sample point). Returns None (a notebook cell ending with a
+    check shows only its printed verdict)."""
 
     record: dict = field(default_factory=dict)
 
-    def __call__(self, name: str, expr: sp.Matrix | sp.Expr) -> bool:
+    def __call__(self, name: str, expr: sp.Matrix | sp.Expr) -> None:
         t0 = time.perf_counter()
         ok = is_zero(expr)
         self.record[name] = {"exactly_zero": bool(ok), "seconds": round(time.perf_counter() - t0, 2)}
         print(f"{name}: {'simplifies to 0' if ok else 'NOT ZERO'} ({self.record[name]['seconds']} s)")
-        return ok
 
     @property
     def all_exact(self) -> bool:

@@ -48,34 +48,14 @@ from rolnn.control.base import controller_output as _controller_output
 from rolnn.core.training import DT
 from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum.config import MESH_EDGES, MESH_GRID, PendulumParams
+from rolnn.systems.pendulum.observation import ObservationMap, mv, transpose
 
 _T = np.tril(np.ones((3, 3)))  # absolute link angles theta = T q_pend
 
 
-_S = np.eye(3, k=-1)  # shift: (S p)_i = p_{i-1}
-
-
-def _random_rotation(rng: np.random.Generator, n: int) -> np.ndarray:
-    """A Haar-random element of SO(n)."""
-    a = rng.standard_normal((n, n))
-    qm, r = np.linalg.qr(a)
-    qm = qm * np.sign(np.diag(r))
-    if np.linalg.det(qm) < 0:
-        qm[:, 0] = -qm[:, 0]
-    return qm
-
-
-def _mT(a: np.ndarray) -> np.ndarray:
-    return np.swapaxes(a, -1, -2)
-
-
-def _mv(a: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Batched matrix-vector product (..., n, m) x (..., m) -> (..., n)."""
-    return (a @ v[..., None])[..., 0]
-
-
-class AugmentedPendulum:
-    """The augmented pendulum: analytic dynamics in both coordinates and a MuJoCo simulator.
+class AugmentedPendulum(ObservationMap):
+    """The augmented pendulum: analytic dynamics in both coordinates and a MuJoCo simulator; the observation map
+    q = h(q_aug) and its derivatives are those of :class:`~rolnn.systems.pendulum.observation.ObservationMap`.
 
     ``params`` defaults to :class:`rolnn.systems.pendulum.config.PendulumParams`.
     """
@@ -119,17 +99,8 @@ class AugmentedPendulum:
         self._M_mesh = p.mesh_mass * np.eye(self.n_mesh)
         self._D = np.diag([p.pend_damping] * 3 + [p.mesh_damping] * self.n_mesh)
 
-        rng = np.random.default_rng(p.map_seed)
-        self.W = rng.standard_normal((self.n_mesh, 3)) / math.sqrt(3.0)
-        if p.full_rotation:
-            self.R = _random_rotation(rng, self.n)
-        else:
-            self.R = np.eye(self.n)
-            self.R[3:, 3:] = _random_rotation(rng, self.n_mesh)
-        self.eps = float(p.eps)
-        self.coupling = float(p.coupling)
+        ObservationMap.__init__(self, p)
         self.variant = p.variant
-        self._eye_mesh = np.eye(self.n_mesh)
 
         self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf(DT))
         self._models: dict[float, mujoco.MjModel] = {DT: self.mj_model}
@@ -188,9 +159,6 @@ class AugmentedPendulum:
         return self._models[dt]
 
     # ------------------------------------------------------------------ augmented dynamics
-    def _check_aug(self, q_aug: object, name: str = "q_aug") -> np.ndarray:
-        return as_state(q_aug, self.n, name)
-
     def mass_matrix_aug(self, q_aug: np.ndarray) -> np.ndarray:
         """M_aug(q_aug), (..., 15) -> (..., 15, 15)."""
         a = self._check_aug(q_aug)
@@ -249,87 +217,8 @@ class AugmentedPendulum:
         ad = self._check_aug(qd_aug, "qd_aug")
         tau = self._check_aug(tau_aug, "tau_aug")
         m = self.mass_matrix_aug(q_aug)
-        rhs = tau - _mv(self.coriolis_aug(q_aug, ad) + self._D, ad) - self.gravity_aug(q_aug)
+        rhs = tau - mv(self.coriolis_aug(q_aug, ad) + self._D, ad) - self.gravity_aug(q_aug)
         return np.linalg.solve(m, rhs[..., None])[..., 0]
-
-    # ------------------------------------------------------------------ observation map
-    def h(self, q_aug: np.ndarray) -> np.ndarray:
-        """Observation map q = h(q_aug), (..., 15) -> (..., 15)."""
-        a = self._check_aug(q_aug)
-        return self._h(a)
-
-    def _h(self, a: np.ndarray) -> np.ndarray:
-        p = a[..., :3]
-        y_p = p + 0.5 * self.eps * np.sin(3.0 * (p @ _S.T))
-        y_ms = a[..., 3:] + self.coupling * np.tanh(p @ self.W.T)
-        return np.concatenate([y_p, y_ms], axis=-1) @ self.R.T
-
-    def h_inv(self, q: np.ndarray) -> np.ndarray:
-        """Closed-form inverse q_aug = h^-1(q), (..., 15) -> (..., 15)."""
-        y = as_state(q, self.n, "q") @ self.R
-        half = 0.5 * self.eps
-        p1 = y[..., 0]
-        p2 = y[..., 1] - half * np.sin(3.0 * p1)
-        p3 = y[..., 2] - half * np.sin(3.0 * p2)
-        p = np.stack([p1, p2, p3], axis=-1)
-        m = y[..., 3:] - self.coupling * np.tanh(p @ self.W.T)
-        return np.concatenate([p, m], axis=-1)
-
-    def dh(self, q_aug: np.ndarray) -> np.ndarray:
-        """Jacobian dh/dq_aug, (..., 15) -> (..., 15, 15)."""
-        a = self._check_aug(q_aug)
-        return self._dh(a)
-
-    def _dh(self, a: np.ndarray) -> np.ndarray:
-        return self._h_dh(a)[1]
-
-    def _h_dh(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """h(a) and dh(a) sharing their intermediate terms (the simulation hot path)."""
-        eps = self.eps
-        p = a[..., :3]
-        th = np.tanh(p @ self.W.T)
-        sp = 3.0 * (p @ _S.T)
-        y = np.concatenate([p + 0.5 * eps * np.sin(sp), a[..., 3:] + self.coupling * th], axis=-1)
-        jy = np.zeros(a.shape[:-1] + (self.n, self.n))
-        jy[..., :3, :3] = np.eye(3) + (1.5 * eps * np.cos(sp))[..., :, None] * _S
-        jy[..., 3:, :3] = self.coupling * (1.0 - th**2)[..., :, None] * self.W
-        jy[..., 3:, 3:] = self._eye_mesh
-        return y @ self.R.T, self.R @ jy
-
-    def d2h(self, q_aug: np.ndarray, v: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
-        """Second derivative d2h[v, w] (default w = v), (..., 15) -> (..., 15); symmetric bilinear."""
-        a = self._check_aug(q_aug)
-        v = as_state(v, self.n, "v")
-        w = v if w is None else as_state(w, self.n, "w")
-        return self._d2h(a, v, w)
-
-    def _d2h(self, a: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
-        eps = self.eps
-        p = a[..., :3]
-        th = np.tanh(p @ self.W.T)
-        d2ym = self.coupling * (-2.0 * th * (1.0 - th**2)) * (v[..., :3] @ self.W.T) * (w[..., :3] @ self.W.T)
-        d2yp = -4.5 * eps * np.sin(3.0 * (p @ _S.T)) * (v[..., :3] @ _S.T) * (w[..., :3] @ _S.T)
-        shape = np.broadcast_shapes(d2yp.shape[:-1], d2ym.shape[:-1])
-        y2 = np.concatenate([np.broadcast_to(d2yp, shape + (3,)), np.broadcast_to(d2ym, shape + (12,))], axis=-1)
-        return y2 @ self.R.T
-
-    def dh_dot(self, q_aug: np.ndarray, qd_aug: np.ndarray) -> np.ndarray:
-        """Time derivative of dh along qd_aug: dh_dot[:, j] = d2h[qd_aug, e_j], (..., 15, 15)."""
-        a = self._check_aug(q_aug)
-        ad = self._check_aug(qd_aug, "qd_aug")
-        return _mT(self._d2h(a[..., None, :], ad[..., None, :], np.eye(self.n)))
-
-    def to_aug(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(q, qd) -> (q_aug, qd_aug) with qd_aug = dh^-1 qd."""
-        a = self.h_inv(q)
-        ad = np.linalg.solve(self._dh(a), as_state(qd, self.n, "qd")[..., None])[..., 0]
-        return a, ad
-
-    def from_aug(self, q_aug: np.ndarray, qd_aug: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(q_aug, qd_aug) -> (q, qd) with qd = dh qd_aug."""
-        a = self._check_aug(q_aug)
-        ad = self._check_aug(qd_aug, "qd_aug")
-        return self._h(a), _mv(self._dh(a), ad)
 
     # ------------------------------------------------------------------ observed dynamics
     def dynamics_terms(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -338,13 +227,13 @@ class AugmentedPendulum:
         qd = as_state(qd, self.n, "qd")
         a = self.h_inv(q)
         jinv = np.linalg.inv(self._dh(a))
-        ad = _mv(jinv, qd)
+        ad = mv(jinv, qd)
         m_aug = self.mass_matrix_aug(a)
-        jinv_t = _mT(jinv)
+        jinv_t = transpose(jinv)
         mass = jinv_t @ m_aug @ jinv
-        jdot = _mT(self._d2h(a[..., None, :], ad[..., None, :], np.eye(self.n)))
+        jdot = transpose(self._d2h(a[..., None, :], ad[..., None, :], np.eye(self.n)))
         cor = jinv_t @ (self.coriolis_aug(a, ad) - m_aug @ jinv @ jdot) @ jinv
-        grav = _mv(jinv_t, self.gravity_aug(a))
+        grav = mv(jinv_t, self.gravity_aug(a))
         damp = jinv_t @ self._D @ jinv
         return mass, cor, grav, damp
 
@@ -360,17 +249,17 @@ class AugmentedPendulum:
         qdd_d = as_state(qdd_d, self.n, "qdd_d")
         a = self.h_inv(q)
         jinv = np.linalg.inv(self._dh(a))
-        ad = _mv(jinv, qd)
-        v = _mv(jinv, qd_d)
-        acc = _mv(jinv, qdd_d - self._d2h(a, ad, v))
-        rhs = _mv(self.mass_matrix_aug(a), acc) + _mv(self.coriolis_aug(a, ad) + self._D, v) + self.gravity_aug(a)
-        return _mv(_mT(jinv), rhs)
+        ad = mv(jinv, qd)
+        v = mv(jinv, qd_d)
+        acc = mv(jinv, qdd_d - self._d2h(a, ad, v))
+        rhs = mv(self.mass_matrix_aug(a), acc) + mv(self.coriolis_aug(a, ad) + self._D, v) + self.gravity_aug(a)
+        return mv(transpose(jinv), rhs)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """M(q) = dh^-T M_aug dh^-1 in observed coordinates, (..., 15) -> (..., 15, 15)."""
         a = self.h_inv(q)
         jinv = np.linalg.inv(self._dh(a))
-        return _mT(jinv) @ self.mass_matrix_aug(a) @ jinv
+        return transpose(jinv) @ self.mass_matrix_aug(a) @ jinv
 
     def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Christoffel Coriolis matrix C(q, qd) in observed coordinates, (..., 15, 15)."""
@@ -380,13 +269,13 @@ class AugmentedPendulum:
         """Potential forces g(q) = dV/dq = dh^-T g_aug in observed coordinates, (..., 15)."""
         a = self.h_inv(q)
         jinv = np.linalg.inv(self._dh(a))
-        return _mv(_mT(jinv), self.gravity_aug(a))
+        return mv(transpose(jinv), self.gravity_aug(a))
 
     def damping(self, q: np.ndarray) -> np.ndarray:
         """Damping D(q) = dh^-T D_aug dh^-1 in observed coordinates, (..., 15, 15)."""
         a = self.h_inv(q)
         jinv = np.linalg.inv(self._dh(a))
-        return _mT(jinv) @ self._D @ jinv
+        return transpose(jinv) @ self._D @ jinv
 
     def potential(self, q: np.ndarray) -> np.ndarray:
         """V(q) = V_aug(h^-1(q)), (...,)."""
@@ -404,14 +293,14 @@ class AugmentedPendulum:
         tau = as_state(tau, self.n, "tau")
         a, ad = self.to_aug(q, qd)
         j = self._dh(a)
-        add = self.forward_dynamics_aug(a, ad, _mv(_mT(j), tau))
-        return _mv(j, add) + self._d2h(a, ad, ad)
+        add = self.forward_dynamics_aug(a, ad, mv(transpose(j), tau))
+        return mv(j, add) + self._d2h(a, ad, ad)
 
     def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """tau = M qdd + (C + D) qd + g in observed coordinates, (..., 15)."""
         qdd = as_state(qdd, self.n, "qdd")
         mass, cor, grav, damp = self.dynamics_terms(q, qd)
-        return _mv(mass, qdd) + _mv(cor + damp, np.asarray(qd, dtype=float)) + grav
+        return mv(mass, qdd) + mv(cor + damp, np.asarray(qd, dtype=float)) + grav
 
     # ------------------------------------------------------------------ kinematics
     def joint_positions(self, q_pend: np.ndarray) -> np.ndarray:
@@ -503,7 +392,7 @@ class AugmentedPendulum:
         j_all = self._dh(aa)
         if controller is None:
             qs = self._h(aa)
-            qds = _mv(j_all, aad)
-        qdd = _mv(j_all, aadd) + self._d2h(aa, aad, aad)
+            qds = mv(j_all, aad)
+        qdd = mv(j_all, aadd) + self._d2h(aa, aad, aad)
         t = np.arange(n_steps) * dt
         return Trajectory(t=t, q=qs, qd=qds, qdd=qdd, tau=taus, q_aug=aa, qd_aug=aad, qdd_aug=aadd)

@@ -198,3 +198,18 @@ def test_model_checks_and_snapshot_scan(puppet, puppet_model):
     assert [r["epoch"] for r in rows] == sorted(snapshot_epoch("puppet", s) for s in early)
     assert all("median_cos" in r or "diverged" in r for r in rows)
     assert "| snapshot |" in ex.snapshot_table(rows)
+
+
+def test_pendulum_training_entry_runs_and_resumes_at_a_tiny_scale(tmp_path):
+    """train_pendulum (the chapter's continue_training branch, ``make train``) on the quick data set: a fresh run,
+    then a resume to more epochs that continues the same log."""
+    from rolnn.core.training import TrainSettings
+    from rolnn.systems.pendulum.training import train_pendulum
+
+    s = TrainSettings(n_windows=40, epochs=2, snapshots=(), checkpoint_every=1, batch_size=20)
+    _, log = train_pendulum(tmp_path / "run", s, scale=QUICK_SCALE, progress=False)
+    assert [e["epoch"] for e in log] == [0, 1, 2] and (tmp_path / "run" / "final.pt").is_file()
+    _, log3 = train_pendulum(tmp_path / "run", dataclasses.replace(s, epochs=3), scale=QUICK_SCALE, progress=False)
+    assert [e["epoch"] for e in log3] == [0, 1, 2, 3] and log3[:3] == log
+    with pytest.raises(ValueError, match="other settings"):
+        train_pendulum(tmp_path / "run", dataclasses.replace(s, lr_ae=1e-3), scale=QUICK_SCALE, progress=False)

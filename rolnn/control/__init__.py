@@ -44,7 +44,7 @@ def register(name: str, cls: type) -> type:
     return cls
 
 
-def make_controller(name: str, reference: Reference, kp: object, kd: object, *, model: object | None = None,
+def make_controller(name: str, reference: Reference, kp: object, kd: object, *, model: LatentModel | None = None,
                     system: object | None = None, **options: object) -> Controller:
     """Build the controller ``name`` of :data:`CONTROLLERS` for ``reference`` with gains ``kp``, ``kd`` (in its
     ``gain_space``), the learned ``model`` and/or the ``system`` where it needs them, and its own ``options``."""

@@ -31,11 +31,15 @@ class Controller(Protocol):
 @runtime_checkable
 class LatentModel(Protocol):
     """A learned reduced model as the latent controllers use it: dimensions ``n`` (observed) and ``d`` (latent),
-    the encoder ``encode`` (..., n) -> (..., d), its jet (Eq. torque_reconstruction needs d rho), the latent
-    Lagrangian network ``lnn`` and the autoencoder ``ae`` (read by the fast closed-form path)."""
+    the encoder ``encode`` (..., n) -> (..., d), the autoencoder ``ae`` (its jets give d rho, Eq.
+    torque_reconstruction), the latent Lagrangian network ``lnn`` (M, C, D, g), and the learned actuation
+    ``actuation`` (None without one). :class:`rolnn.core.model.ROLNN` is one."""
 
     n: int
     d: int
+    ae: torch.nn.Module
+    lnn: torch.nn.Module
+    actuation: torch.nn.Module | None
 
     def encode(self, q: torch.Tensor) -> torch.Tensor: ...
 

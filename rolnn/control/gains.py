@@ -6,12 +6,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from rolnn.control.base import LatentModel
+
 
 def _t(x: np.ndarray) -> torch.Tensor:
     return torch.tensor(np.asarray(x, dtype=np.float64))
 
 
-def pullback_gains(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarray:
+def pullback_gains(model: LatentModel, q: np.ndarray, k_full: np.ndarray) -> np.ndarray:
     """App. gains: the pullbacks d phi^T K d phi (N, d, d) of a full-order gain K (n, n) at the latent points
     rho(q) of the samples q (N, n)."""
     with torch.no_grad():
@@ -20,7 +22,7 @@ def pullback_gains(model: object, q: np.ndarray, k_full: np.ndarray) -> np.ndarr
     return np.swapaxes(dphi, -1, -2) @ np.asarray(k_full) @ dphi
 
 
-def design_latent_gains(model: object, q: np.ndarray, kd_full: np.ndarray, kp_over_kd: float
+def design_latent_gains(model: LatentModel, q: np.ndarray, kd_full: np.ndarray, kp_over_kd: float
                         ) -> tuple[np.ndarray, np.ndarray]:
     """App. gains: a constant diagonal latent Kd, the diagonal of the entry-wise median over the data of the
     pullback d phi^T Kd d phi of a constant full-order Kd, and Kp = kp_over_kd * Kd. Returns the two diagonals (d,).

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from rolnn.control.base import Diverged, check_state, reference_at, validate_gain
+from rolnn.control.base import Diverged, LatentModel, check_state, reference_at, validate_gain
 from rolnn.control.references import ConstantReference, Reference, TabulatedReference
 from rolnn.core.latent import FastLatent, TorchLatent, encode_reference
 
@@ -21,7 +21,7 @@ class _LatentReference:
     """The latent reference of an observed one: z_d = rho(q_d), zd_d = d rho qd_d,
     zdd_d = d rho qdd_d + d2rho[qd_d, qd_d]; tabulated references are encoded once, in batch."""
 
-    def __init__(self, model: object, reference: Reference) -> None:
+    def __init__(self, model: LatentModel, reference: Reference) -> None:
         self.model, self.reference = model, reference
         self._encode = encode_reference
         self.table = None
@@ -44,7 +44,7 @@ class _LatentReference:
         return z[0], zd[0], zdd[0]
 
 
-def _latent_backend(model: object, backend: str):
+def _latent_backend(model: LatentModel, backend: str):
     if backend == "fast":
         return FastLatent(model)
     if backend == "torch":
@@ -63,7 +63,7 @@ class LatentPDPlus:
     gain_space = "latent"
 
     @classmethod
-    def build(cls, reference: Reference, kp: object, kd: object, *, model: object | None = None,
+    def build(cls, reference: Reference, kp: object, kd: object, *, model: LatentModel | None = None,
               **options: object) -> LatentPDPlus:
         """The registry's constructor (:func:`rolnn.control.make_controller`): needs the learned ``model``;
         ``options`` are the class's own keywords (e.g. ``backend``)."""
@@ -72,7 +72,7 @@ class LatentPDPlus:
         options.pop("system", None)
         return cls(model, kp, kd, reference, **options)
 
-    def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
+    def __init__(self, model: LatentModel, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
                  latent: object | None = None, latent_reference: object | None = None) -> None:
         self.n, self.d = model.n, model.d
         if reference.n != self.n:
@@ -108,7 +108,7 @@ class HybridLatentPD(LatentPDPlus):
 
     gain_space = "full"
 
-    def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast") -> None:
+    def __init__(self, model: LatentModel, Kp: object, Kd: object, reference: Reference, backend: str = "fast") -> None:
         n, d = model.n, model.d
         super().__init__(model, np.eye(d), np.eye(d), reference, backend)
         self.Kp = validate_gain(Kp, n, "Kp")
@@ -143,7 +143,7 @@ class UnderactuatedLatentPDPlus(LatentPDPlus):
     ``u_max`` (optional) scales u down to that Euclidean norm, as a robot's velocity limit would; the
     number of saturated steps is counted in ``self.saturated``."""
 
-    def __init__(self, model: object, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
+    def __init__(self, model: LatentModel, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
                  actuation: object | None = None, u_max: float | None = None) -> None:
         super().__init__(model, Kp, Kd, reference, backend)
         if actuation is None:

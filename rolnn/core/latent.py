@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from rolnn.core.geometry import divided_difference_exp, sym_index
+from rolnn.core.model import ROLNN
 
 
 @dataclass
@@ -30,7 +31,7 @@ class LatentTerms:
 class TorchLatent:
     """Reference implementation through the torch model (float64)."""
 
-    def __init__(self, model: object) -> None:
+    def __init__(self, model: ROLNN) -> None:
         if next(model.parameters()).dtype != torch.float64:
             raise ValueError("TorchLatent needs a float64 model: load it with ROLNN.load(..., dtype=torch.float64)")
         self.model = model
@@ -71,7 +72,7 @@ class FastLatent:
     potential networks stacked into one block-diagonal MLP whose Jacobian gives dS_M/dz and g = dV/dz at
     once; the SPD exponential and its derivatives by eigen-decomposition and Daleckii-Krein."""
 
-    def __init__(self, model: object) -> None:
+    def __init__(self, model: ROLNN) -> None:
         ae, lnn = model.ae, model.lnn
         self.n, self.d = model.n, model.d
         act = ae.act
@@ -148,7 +149,7 @@ class FastLatent:
         return LatentTerms(z, drho, zd, m, cor, damp, g)
 
 
-def encode_reference(model: object, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
+def encode_reference(model: ROLNN, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Latent reference (Sec. method_part1_control): z_d = rho(q_d), zd_d = d rho qd_d,
     zdd_d = d rho qdd_d + d2rho[qd_d, qd_d]; batched (T, n) -> (T, d) each."""

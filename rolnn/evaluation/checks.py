@@ -8,6 +8,7 @@ import torch
 
 from rolnn.control import LatentPDPlus
 from rolnn.core.geometry import m_orthogonal_inverse, riemannian_angle
+from rolnn.core.model import ROLNN
 from rolnn.systems.base import Trajectory
 
 
@@ -46,7 +47,7 @@ def _t(x: np.ndarray) -> torch.Tensor:
     return torch.tensor(np.asarray(x, dtype=np.float64))
 
 
-def projection_matrices(model: object, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def projection_matrices(model: ROLNN, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """d rho(q) (N, d, n), d phi(rho(q)) (N, n, d) and P = d phi d rho (N, n, n) of a float64 RO-LNN."""
     with torch.no_grad():
         qt = _t(q).reshape(-1, model.n)
@@ -56,7 +57,7 @@ def projection_matrices(model: object, q: np.ndarray) -> tuple[np.ndarray, np.nd
     return drho, dphi, dphi @ drho
 
 
-def riemannian_angles(model: object, system: object, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+def riemannian_angles(model: ROLNN, system: object, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """Eq. riemannian_angle_between_image_and_nullspace with the system's true M(q): alpha (N,) in [0, pi/2]."""
 
     q = np.asarray(q, dtype=float).reshape(-1, model.n)
@@ -65,7 +66,7 @@ def riemannian_angles(model: object, system: object, q: np.ndarray, qd: np.ndarr
     return riemannian_angle(p, qd, system.mass_matrix(q))
 
 
-def reconstruction_rmse(model: object, q: np.ndarray, qd: np.ndarray) -> tuple[float, float]:
+def reconstruction_rmse(model: ROLNN, q: np.ndarray, qd: np.ndarray) -> tuple[float, float]:
     """RMSE per coordinate of the lifted AE projection Pi_AE(q, qd) against (q, qd)."""
     with torch.no_grad():
         qt, qdt = _t(q).reshape(-1, model.n), _t(qd).reshape(-1, model.n)
@@ -73,7 +74,7 @@ def reconstruction_rmse(model: object, q: np.ndarray, qd: np.ndarray) -> tuple[f
     return float(torch.sqrt(((qr - qt) ** 2).mean())), float(torch.sqrt(((qdr - qdt) ** 2).mean()))
 
 
-def rollout_errors(model: object, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: float, horizon: int,
+def rollout_errors(model: ROLNN, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: float, horizon: int,
                    n_starts: int = 20, seed: int = 0) -> dict[str, np.ndarray | float]:
     """Decoded latent RK4 rollouts over ``horizon`` steps from ``n_starts`` random states of runs
     q, qd, tau (N, K, n), driven by the recorded forces. Returns the per-step RMSE of q and qd (H + 1,),
@@ -117,7 +118,7 @@ def min_m_angle(dphi: np.ndarray, drho: np.ndarray, mass: np.ndarray) -> np.ndar
     return out
 
 
-def projection_identities(model: object, system: object, z: np.ndarray, zd: np.ndarray) -> dict[str, np.ndarray]:
+def projection_identities(model: ROLNN, system: object, z: np.ndarray, zd: np.ndarray) -> dict[str, np.ndarray]:
     """Numerical checks (float64) of the geometry of App. latent_convergence_bounds at the embedded states
     q = phi(z), qd = d phi zd of a learned RO-LNN, with the system's true M, C, D, g. Returns per-sample arrays:
     residuals that must vanish, the three terms of Delta_perp with their bounds, and the angles."""
@@ -179,7 +180,7 @@ def projection_identities(model: object, system: object, z: np.ndarray, zd: np.n
     }
 
 
-def latent_structure_residuals(model: object, z: np.ndarray, zd: np.ndarray, seed: int = 0) -> dict[str, np.ndarray]:
+def latent_structure_residuals(model: ROLNN, z: np.ndarray, zd: np.ndarray, seed: int = 0) -> dict[str, np.ndarray]:
     """The learned LNN's Lagrangian structure at (z, zd): |Mdot - 2C + (Mdot - 2C)^T| (skew-symmetry) relative to
     |Mdot|, and the Lyapunov identity of Cor. latent_system_converges, Vdot + ed^T (D + Kd) ed = 0 for the nominal
     closed loop with unit gains and random errors (relative)."""
@@ -204,7 +205,7 @@ def latent_structure_residuals(model: object, z: np.ndarray, zd: np.ndarray, see
 
 
 # ------------------------------------------------------------ ISS measured (Thm. latentISS)
-def nominal_latent_terms(model: object, system: object, z: np.ndarray, zd: np.ndarray, h: float = 1e-6
+def nominal_latent_terms(model: ROLNN, system: object, z: np.ndarray, zd: np.ndarray, h: float = 1e-6
                          ) -> dict[str, np.ndarray]:
     """Nominal (pullback) latent parameters through the learned embedding and the true system
     (eqs. pullback_dynamic_parameters, pullback_dissipation): Mc(z) = dphi^T M(phi(z)) dphi, Dc, gc, and the
@@ -229,7 +230,7 @@ def nominal_latent_terms(model: object, system: object, z: np.ndarray, zd: np.nd
     return {"M": m_c, "C": c_c, "D": d_c, "g": g_c}
 
 
-def latent_coverage(model: object, q_train: np.ndarray, qd_train: np.ndarray, q: np.ndarray, qd: np.ndarray,
+def latent_coverage(model: ROLNN, q_train: np.ndarray, qd_train: np.ndarray, q: np.ndarray, qd: np.ndarray,
                     lo: float = 0.5, hi: float = 99.5) -> dict[str, float]:
     """Where a trajectory (q, qd (T, n)) lies relative to the training data, in the latent space: the fraction
     of its samples whose z = rho(q) leaves the per-axis [lo, hi] percentile box of the training latents, and its
@@ -253,7 +254,7 @@ def lift_floor(drho: np.ndarray, force: np.ndarray) -> float:
     return float(np.linalg.norm(drho.T @ best - force) / max(np.linalg.norm(force), 1e-12))
 
 
-def feedforward_error(model: object, system: object, reference: object, times: np.ndarray) -> dict[str, float]:
+def feedforward_error(model: ROLNN, system: object, reference: object, times: np.ndarray) -> dict[str, float]:
     """How well the learned model knows the force a reference needs: at the reference states (q_d, qd_d, qdd_d)
     at ``times``, the RO-LNN feedforward lifted by the encoder pullback, d rho^T [M zdd_d + (C + D) zd_d + g]
     (eqs. reduced_pd_ff_controllaw and torque_reconstruction without feedback), against the exact full-order
@@ -286,7 +287,7 @@ def feedforward_error(model: object, system: object, reference: object, times: n
             "median_exact_norm": float(np.median(mag))}
 
 
-def open_loop_prediction(model: object, q: np.ndarray, qd: np.ndarray, u: np.ndarray, dt: float,
+def open_loop_prediction(model: ROLNN, q: np.ndarray, qd: np.ndarray, u: np.ndarray, dt: float,
                          hold: str = "latent") -> dict[str, np.ndarray]:
     """Open-loop prediction of recorded runs by an RO-LNN: the latent RK4 rollout from the encoded first state
     rho(q[:, 0], qd[:, 0]) under the recorded inputs (u[:, k] acts on [t_k, t_k + dt)), decoded by phi.
@@ -336,7 +337,7 @@ def displacement_agreement(d_true: np.ndarray, d_pred: np.ndarray) -> dict[str, 
     return {"cos": np.clip(cos, -1.0, 1.0), "ratio": ratio}
 
 
-def latent_term_scales(model: object, q: np.ndarray, qd: np.ndarray) -> dict[str, float]:
+def latent_term_scales(model: ROLNN, q: np.ndarray, qd: np.ndarray) -> dict[str, float]:
     """Median sizes of the learned latent forces over states q, qd (N, n) (eq. reducedequationsofmotion): the
     potential force |g(z)|, the damping force |D(z) zd|, the Coriolis force |C(z, zd) zd| and, for a model with
     learned actuation, the input force per unit input: the largest singular value of the latent actuation

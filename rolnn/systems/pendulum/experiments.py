@@ -27,7 +27,7 @@ from rolnn.control import (
     pullback_gains,
 )
 from rolnn.core.latent import encode_reference
-from rolnn.core.model import load_pretrained
+from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.core.training import DT
 from rolnn.evaluation import error_statistics, feedforward_error, fmt_value, latent_coverage, lift_floor, verdict
 from rolnn.paths import read_results
@@ -107,7 +107,7 @@ class ExperimentResult:
     extra: dict = field(default_factory=dict)
 
 
-def make_controller(name: str, reference: TabulatedReference, gains: Gains, model: object,
+def make_controller(name: str, reference: TabulatedReference, gains: Gains, model: ROLNN,
                     system: AugmentedPendulum, backend: str = "fast") -> Controller:
     """The controller ``name`` of the registry (:data:`rolnn.control.CONTROLLERS`) with the gains of its space."""
     if name not in TRACKING_CONTROLLERS:
@@ -117,7 +117,7 @@ def make_controller(name: str, reference: TabulatedReference, gains: Gains, mode
     return control.make_controller(name, reference, kp, kd, model=model, system=system, **options)
 
 
-def _latent_and_manifold(model: object, q: np.ndarray, q_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _latent_and_manifold(model: ROLNN, q: np.ndarray, q_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     with torch.no_grad():
         zt = model.encode(torch.tensor(q, dtype=torch.float64))
         zdt = model.encode(torch.tensor(q_d, dtype=torch.float64))
@@ -127,7 +127,7 @@ def _latent_and_manifold(model: object, q: np.ndarray, q_d: np.ndarray) -> tuple
 
 
 def _run(problems: list[tuple[np.ndarray, np.ndarray, TabulatedReference]], controllers: tuple[str, ...],
-         gains: Gains, model: object, system: AugmentedPendulum, duration: float, progress: bool,
+         gains: Gains, model: ROLNN, system: AugmentedPendulum, duration: float, progress: bool,
          settings: dict) -> ExperimentResult:
     unknown = [c for c in controllers if c not in TRACKING_CONTROLLERS]
     if unknown:
@@ -181,7 +181,7 @@ def regulation_problems(n_trials: int, seed: int, n_steps: int, system: Augmente
     return out
 
 
-def pendulum_and_model(variant: str = "paper", model: object | None = None) -> tuple[AugmentedPendulum, object]:
+def pendulum_and_model(variant: str = "paper", model: ROLNN | None = None) -> tuple[AugmentedPendulum, object]:
     """The augmented pendulum of a named variant (PENDULUM_VARIANTS) and, unless given, the committed
     RO-LNN trained on it (its best available snapshot)."""
     system = AugmentedPendulum(pendulum_params(variant))
@@ -192,7 +192,7 @@ def pendulum_and_model(variant: str = "paper", model: object | None = None) -> t
 
 def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = None,
                    controllers: tuple[str, ...] = REGULATION_CONTROLLERS, scale: PendulumScale = PAPER_SCALE,
-                   model: object | None = None, gains: Gains = REGULATION_GAINS,
+                   model: ROLNN | None = None, gains: Gains = REGULATION_GAINS,
                    progress: bool = True, variant: str = "paper", system: AugmentedPendulum | None = None
                    ) -> ExperimentResult:
     """Regulation to random set points (paper Fig. bd_pend:regulation_errors_median_over_time) on the pendulum
@@ -213,7 +213,7 @@ def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = N
     return _run(problems, controllers, gains, model, system, duration, progress, settings)
 
 
-def _designed_gains(model: object, q_train: np.ndarray, n_samples: int, paper: Gains) -> Gains:
+def _designed_gains(model: ROLNN, q_train: np.ndarray, n_samples: int, paper: Gains) -> Gains:
     """App. gains: latent Kd the diagonal of the median pullback of ``paper``'s full-order Kd over ``n_samples``
     evenly spaced training states q_train (..., n), Kp / Kd the ratio of ``paper``'s latent gains; the full-order
     PD gains stay ``paper``'s."""
@@ -224,17 +224,17 @@ def _designed_gains(model: object, q_train: np.ndarray, n_samples: int, paper: G
     return Gains(tuple(float(x) for x in kp), tuple(float(x) for x in kd), paper.pd_kp, paper.pd_kd)
 
 
-def designed_regulation_gains(model: object, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
+def designed_regulation_gains(model: ROLNN, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
     """App. gains for regulation (:func:`_designed_gains` of the paper's regulation gains)."""
     return _designed_gains(model, q_train, n_samples, REGULATION_GAINS)
 
 
-def designed_tracking_gains(model: object, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
+def designed_tracking_gains(model: ROLNN, q_train: np.ndarray, n_samples: int = 2000) -> Gains:
     """App. gains for tracking (:func:`_designed_gains` of the paper's tracking gains; Kp / Kd = 10)."""
     return _designed_gains(model, q_train, n_samples, TRACKING_GAINS)
 
 
-def control_headline(model: object, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,
+def control_headline(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,
                      scale: PendulumScale = PAPER_SCALE) -> dict:
     """The headline control numbers of chapters 03 and 04 for one model of the pendulum ``variant`` (issue 15:
     their spread over training seeds): RO-LNN / PD median final regulation error and median time-averaged
@@ -269,7 +269,7 @@ def control_headline(model: object, variant: str, q_train: np.ndarray, n_trials:
     return out
 
 
-def regulation_consequence(model: object, system: AugmentedPendulum, q_train: np.ndarray, n_trials: int = 10,
+def regulation_consequence(model: ROLNN, system: AugmentedPendulum, q_train: np.ndarray, n_trials: int = 10,
                            seed: int = 0, duration: float = 5.0) -> dict:
     """What a projection means for control (DESIGN section 9): RO-LNN (designed gains) and PD regulation on
     ``n_trials`` set points, their median final errors and ratio, and the lift floor of the holding force at the
@@ -336,12 +336,12 @@ class LatentBox:
     """The per-axis [0.5, 99.5] percentile box of a model's training latents z = rho(q) and the 99.5th
     percentile of their speeds |d rho qd| (rolnn.evaluation.latent_coverage): where the learned terms were fitted."""
 
-    model: object
+    model: ROLNN
     q_train: np.ndarray
     qd_train: np.ndarray
 
     @classmethod
-    def of(cls, model: object, variant: str = "paper", n_per_run: int = 500) -> LatentBox:
+    def of(cls, model: ROLNN, variant: str = "paper", n_per_run: int = 500) -> LatentBox:
         """The box of ``model`` over the paper-scale training set of ``variant`` (``n_per_run`` samples per run)."""
         ds = generate_dataset(TRAIN_SET, pendulum_params(variant), progress=False)
         step = max(1, ds.q.shape[1] // n_per_run)
@@ -430,7 +430,7 @@ them so that its id cannot be reused by another object while the entry lives).""
 def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = None,
                  controllers: tuple[str, ...] = TRACKING_CONTROLLERS, projected: bool = False,
                  scale: PendulumScale = PAPER_SCALE,
-                 model: object | None = None, gains: Gains = TRACKING_GAINS, progress: bool = True,
+                 model: ROLNN | None = None, gains: Gains = TRACKING_GAINS, progress: bool = True,
                  variant: str = "paper") -> ExperimentResult:
     """Tracking of task-space circles (paper Figs. bd_pend:tracking_errors_median_over_time and following) on the
     pendulum ``variant``, with the model trained on it unless ``model`` is given.
@@ -460,7 +460,7 @@ def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = Non
     return res
 
 
-def project_reference(model: object, ref: TabulatedReference) -> TabulatedReference:
+def project_reference(model: ROLNN, ref: TabulatedReference) -> TabulatedReference:
     """The reference projected onto the learned submanifold:
     (phi(rho(q_d)), d phi zd_d, d phi zdd_d + d2phi[zd_d, zd_d])."""
     z, zd, zdd = encode_reference(model, ref.q, ref.qd, ref.qdd)
@@ -471,7 +471,7 @@ def project_reference(model: object, ref: TabulatedReference) -> TabulatedRefere
     return TabulatedReference(ref.dt, q.numpy(), qd.numpy(), qdd.numpy())
 
 
-def consecutive_regulation(model: object, controllers: tuple[str, ...] = REGULATION_CONTROLLERS, n_refs: int = 3,
+def consecutive_regulation(model: ROLNN, controllers: tuple[str, ...] = REGULATION_CONTROLLERS, n_refs: int = 3,
                            segment: float = 3.0, seed: int = 1, gains: Gains = REGULATION_GAINS,
                            variant: str = "paper") -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Paper Fig. bd_pend:regulation_pend_dofs: one run through ``n_refs`` consecutive set points held for
@@ -539,7 +539,7 @@ def gains_table(paper: tuple[tuple[float, ...], tuple[float, ...]], designed: Ga
             f"{tuple(round(x, digits) for x in kd)} |")
 
 
-def pullback_gain_diagonals(model: object, q_train: np.ndarray, kd_full: tuple[float, ...], n_samples: int = 2000
+def pullback_gain_diagonals(model: ROLNN, q_train: np.ndarray, kd_full: tuple[float, ...], n_samples: int = 2000
                             ) -> tuple[np.ndarray, np.ndarray]:
     """App. gains: the diagonals (S, d) of the pullback of the full-order Kd over ~``n_samples`` evenly spaced
     training states, and each latent axis's spread (95th / 5th percentile) (d,)."""
@@ -549,7 +549,7 @@ def pullback_gain_diagonals(model: object, q_train: np.ndarray, kd_full: tuple[f
     return diag, np.percentile(diag, 95, axis=0) / np.percentile(diag, 5, axis=0)
 
 
-def holding_force(model: object, system: AugmentedPendulum, references: list[TabulatedReference]) -> tuple[dict, str]:
+def holding_force(model: ROLNN, system: AugmentedPendulum, references: list[TabulatedReference]) -> tuple[dict, str]:
     """Chapter 03's diagnosis: the relative error of the lifted holding force d rho^T g at each set point, for the
     learned model, for the true system pulled back through the learned embedding (nominal) and the floor of any
     lift d rho^T tau, and that floor for the ideal chart (the pendulum angles of h^-1: d rho = (dh^-1)[:3]).
@@ -582,7 +582,7 @@ def holding_force(model: object, system: AugmentedPendulum, references: list[Tab
     return summary, text
 
 
-def tracking_example(model: object, system: AugmentedPendulum, res: ExperimentResult, i: int = 0) -> dict:
+def tracking_example(model: ROLNN, system: AugmentedPendulum, res: ExperimentResult, i: int = 0) -> dict:
     """The arguments of :func:`rolnn.systems.pendulum.plots.plot_task_space_tracking` for the ``i``-th circle of a
     tracking run: the task-space reference and its projection on the learned submanifold, the controllers' tip
     paths, and the first mesh coordinate of the reference, its projection and the runs (augmented)."""
@@ -603,7 +603,7 @@ def tracking_example(model: object, system: AugmentedPendulum, res: ExperimentRe
             "paths": paths, "t": res.t, "mesh": mesh}
 
 
-def tracking_coverage(model: object, system: AugmentedPendulum, res: ExperimentResult, res_d: ExperimentResult,
+def tracking_coverage(model: ROLNN, system: AugmentedPendulum, res: ExperimentResult, res_d: ExperimentResult,
                       variant: str) -> list[dict]:
     """Chapter 04's diagnosis, per circle: the reference against the training data's latent box
     (:func:`rolnn.evaluation.latent_coverage`, every 10th state), the lifted feedforward error (every 50th), and

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from rolnn.core.checkpoints import available_snapshots, checkpoint_dir, snapshot_epoch
-from rolnn.core.model import load_pretrained
+from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.core.training import DT, TrainSettings, make_windows, train
 from rolnn.evaluation import reconstruction_rmse, riemannian_angles, rollout_errors
 from rolnn.systems.pendulum.config import PendulumParams, PendulumScale
@@ -45,7 +45,7 @@ def committed_run(run: str) -> tuple[list[dict], str, int, float]:
     return log, best, reached, sum(e["seconds"] for e in log)
 
 
-def model_quality(model: object, test: Dataset, n_rollouts: int, seed: int) -> dict:
+def model_quality(model: ROLNN, test: Dataset, n_rollouts: int, seed: int) -> dict:
     """The model on the test set: reconstruction RMSE of q, qd, and the rollout RMSE after 10 steps and after
     1 s (or the longest window the runs allow) from ``n_rollouts`` test states."""
     rec_q, rec_qd = reconstruction_rmse(model, test.q, test.qd)

@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from rolnn.control import ConstantReference, Diverged, UnderactuatedLatentPDPlus, design_latent_gains
 from rolnn.core.checkpoints import available_snapshots, snapshot_epoch
-from rolnn.core.model import load_pretrained
+from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.evaluation import displacement_agreement, latent_term_scales, open_loop_prediction
 from rolnn.plotting import controller_label
 from rolnn.systems.base import Trajectory
@@ -106,7 +106,7 @@ def reachable_references(puppet: object, settings: PuppetRegulationSettings, see
     return targets[:settings.n_references]
 
 
-def latent_gains(model: object, q_data: np.ndarray, kd_full: float = PUPPET_KD_FULL,
+def latent_gains(model: ROLNN, q_data: np.ndarray, kd_full: float = PUPPET_KD_FULL,
                  kp_over_kd: float = PUPPET_KP_OVER_KD) -> tuple[np.ndarray, np.ndarray]:
     """App. gains for the puppet: diagonal latent Kp, Kd (d,) from the pullback of kd_full * I (351 x 351)."""
     if not (np.isfinite(kd_full) and kd_full > 0 and np.isfinite(kp_over_kd) and kp_over_kd > 0):
@@ -114,7 +114,7 @@ def latent_gains(model: object, q_data: np.ndarray, kd_full: float = PUPPET_KD_F
     return design_latent_gains(model, q_data, kd_full * np.eye(model.n), kp_over_kd)
 
 
-def make_puppet_controller(name: str, model: object, target: PuppetTarget, gains: tuple[np.ndarray, np.ndarray],
+def make_puppet_controller(name: str, model: ROLNN, target: PuppetTarget, gains: tuple[np.ndarray, np.ndarray],
                            settings: PuppetRegulationSettings, u_max: float | None = PUPPET_U_MAX) -> object:
     if name == "rolnn":
         return UnderactuatedLatentPDPlus(model, np.diag(gains[0]), np.diag(gains[1]), ConstantReference(target.q),
@@ -150,7 +150,7 @@ class PuppetRegulation:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def run_puppet_regulation(puppet: object, model: object, targets: list[PuppetTarget],
+def run_puppet_regulation(puppet: object, model: ROLNN, targets: list[PuppetTarget],
                           gains: tuple[np.ndarray, np.ndarray], settings: PuppetRegulationSettings,
                           controllers: tuple[str, ...] = CONTROLLERS, u_max: float | None = PUPPET_U_MAX,
                           progress: bool = True) -> PuppetRegulation:
@@ -245,7 +245,7 @@ def step_response_runs(puppet: object, starts: list[tuple[np.ndarray, np.ndarray
             "dt": dt, "seconds": seconds}
 
 
-def actuation_agreement(model: object, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01
+def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01
                         ) -> dict[str, np.ndarray]:
     """The RO-LNN's response to each step command against the simulation (runs from :func:`step_response_runs`):
     the *input effect* at the end, the run under the command minus the run under u = 0 from the same start (which
@@ -278,7 +278,7 @@ def actuation_agreement(model: object, runs: dict[str, np.ndarray], min_effect_m
             "true_drift_mm": mean_keypoint_distance(q_true[:, 0], runs["q"][:, 0, 0])}
 
 
-def actuation_check(puppet: object, model: object, starts: list[tuple[np.ndarray, np.ndarray]],
+def actuation_check(puppet: object, model: ROLNN, starts: list[tuple[np.ndarray, np.ndarray]],
                     amplitude: float = PUPPET_STEP_AMPLITUDE, seconds: float = PUPPET_STEP_SECONDS
                     ) -> dict[str, np.ndarray]:
     """Does the learned model know what the wrist does? :func:`step_response_runs` then
@@ -302,7 +302,7 @@ def actuation_summary(check: dict[str, np.ndarray]) -> dict[str, float | int]:
             "median_ratio": float(np.median(check["ratio"][ok]))}
 
 
-def prediction_check(puppet: object, model: object, commands: list[object], duration: float,
+def prediction_check(puppet: object, model: ROLNN, commands: list[object], duration: float,
                      horizons: tuple[float, ...] = PUPPET_PREDICTION_HORIZONS) -> dict[str, np.ndarray]:
     """Open-loop prediction of new commands (e.g. the pulses that made the references) from the initial pose:
     the mean keypoint distance [mm] between the decoded RO-LNN rollout and the simulation, and how far the
@@ -350,7 +350,7 @@ def data_summary(puppet: Puppet, data: PuppetDataset) -> dict:
             "farthest": {"run": int(r_far), "sample": int(k_far), "combo": [int(x) for x in data.combos[r_far]]}}
 
 
-def model_summary(model: object, data: PuppetDataset, log: list[dict]) -> dict:
+def model_summary(model: ROLNN, data: PuppetDataset, log: list[dict]) -> dict:
     """The trained model over the data: training hours (the log up to the model's epoch), its final loss terms,
     the median learned latent forces over the recorded data (every 4th sample), and the reconstruction [mm] of the
     100 Hz simulation (every 10th sample; mean and 95th percentile) against the motion from the initial pose."""
@@ -370,7 +370,7 @@ def model_summary(model: object, data: PuppetDataset, log: list[dict]) -> dict:
             "motion_mm_mean": float(motion_mm.mean()), "latent_term_scales": scales}
 
 
-def choose_gain_scale(puppet: Puppet, model: object, q_train: np.ndarray, settings: PuppetRegulationSettings,
+def choose_gain_scale(puppet: Puppet, model: ROLNN, q_train: np.ndarray, settings: PuppetRegulationSettings,
                       grid: tuple[float, ...], progress: bool = False) -> tuple[float, dict]:
     """App. gains on validation data only: regulate to the references of ``settings.validation_seed`` with the
     designed gains of each scale k of ``grid`` and pick the k of the lowest median final distance (a diverged run
@@ -414,7 +414,7 @@ def _nan_to_none(a: np.ndarray) -> list[list[float | None]]:
     return [[None if np.isnan(v) else float(v) for v in row] for row in np.asarray(a)]
 
 
-def model_checks(puppet: Puppet, model: object, targets: list[PuppetTarget], settings: PuppetRegulationSettings
+def model_checks(puppet: Puppet, model: ROLNN, targets: list[PuppetTarget], settings: PuppetRegulationSettings
                  ) -> tuple[dict, dict, dict]:
     """The checks of the learned input model from the initial pose and each reference's rest state: the step
     responses (:func:`actuation_check`) and the open-loop prediction of the references' pulses
@@ -439,7 +439,7 @@ def model_checks(puppet: Puppet, model: object, targets: list[PuppetTarget], set
     return record, act, pred
 
 
-def snapshot_scan(run: str, snapshot: str, epoch: int, model: object, step_runs: dict, data: PuppetDataset,
+def snapshot_scan(run: str, snapshot: str, epoch: int, model: ROLNN, step_runs: dict, data: PuppetDataset,
                   snapshots: list[str] | None = None) -> list[dict]:
     """The step-response check along a training run: for each committed snapshot of ``run`` up to the chosen
     ``snapshot`` (at ``epoch``; ``snapshots``: a subset, default all), the median learned potential force over the

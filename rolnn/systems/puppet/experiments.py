@@ -101,7 +101,8 @@ def reachable_references(puppet: object, settings: PuppetRegulationSettings, see
         qpos, qvel = tr.meta["qpos"][-1], tr.meta["qvel"][-1]
         q, qd = puppet.observe_state(qpos, qvel)
         speed = 1e3 * float(np.linalg.norm(qd.reshape(-1, 3), axis=1).mean())
-        targets.append(PuppetTarget(pulse, qpos, qvel, q, float(mean_keypoint_distance(q, q0)), speed))
+        nb = puppet.n_body
+        targets.append(PuppetTarget(pulse, qpos, qvel, q, float(mean_keypoint_distance(q[:nb], q0[:nb])), speed))
     targets.sort(key=lambda x: -x.distance_mm)
     return targets[:settings.n_references]
 
@@ -175,7 +176,8 @@ def run_puppet_regulation(puppet: object, model: ROLNN, targets: list[PuppetTarg
                               qdd=nan, tau=np.full((n, 3), np.nan), meta={})
         seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t0
         sat = getattr(ctrl, "saturated", None)
-        runs[k][name] = PuppetRun(name, traj, mean_keypoint_distance(traj.q, target.q),
+        nb = puppet.n_body
+        runs[k][name] = PuppetRun(name, traj, mean_keypoint_distance(traj.q[:, :nb], target.q[:nb]),
                                   None if sat is None else sat / steps, error)
     return PuppetRegulation(targets, runs, gains, settings, seconds)
 
@@ -242,7 +244,7 @@ def step_response_runs(puppet: object, starts: list[tuple[np.ndarray, np.ndarray
         for key, attr in (("q", "q"), ("qd", "qd"), ("u", "tau")):
             out[key].append(np.stack([getattr(r, attr) for r in runs]))
     return {"q": np.stack(out["q"]), "qd": np.stack(out["qd"]), "u": np.stack(out["u"]), "commands": cmds,
-            "dt": dt, "seconds": seconds}
+            "dt": dt, "seconds": seconds, "n_body": puppet.n_body}
 
 
 def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01
@@ -254,13 +256,16 @@ def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm
     free) and in the latent space (the rollout against rho(q)). Returns cos, ratio, latent_cos, latent_ratio
     (starts, 6), the true input effect [mm] (starts, 6) and the model's drift under u = 0 against the true one
     [mm] (starts,). Where the true effect is below ``min_effect_mm`` (a command that does not move the puppet,
-    e.g. a yaw of the bar while only the string on its axis is taut) the direction is undefined: NaN."""
+    e.g. a yaw of the bar while only the string on its axis is taut) the direction is undefined: NaN. Everything
+    is scored on the puppet's body (the first ``runs["n_body"]`` coordinates; the bar points, where observed, are
+    left out: they move with the command whatever the model knows of the strings)."""
     s, c, k, n = runs["q"].shape
+    nb = int(runs.get("n_body", n))
     pred = open_loop_prediction(model, runs["q"].reshape(s * c, k, n), runs["qd"].reshape(s * c, k, n),
                                 runs["u"].reshape(s * c, k, -1), runs["dt"])
-    q_pred = pred["q_pred"][:, -1].reshape(s, c, n)
+    q_pred = pred["q_pred"][:, -1].reshape(s, c, n)[..., :nb]
     z_pred, z_true = pred["z_pred"][:, -1].reshape(s, c, -1), pred["z_true"][:, -1].reshape(s, c, -1)
-    q_true = runs["q"][:, :, -1]
+    q_true = runs["q"][:, :, -1, :nb]
     flat = lambda x: x.reshape(s * (c - 1), -1)  # noqa: E731
     kp = displacement_agreement(flat(q_true[:, 1:] - q_true[:, :1]), flat(q_pred[:, 1:] - q_pred[:, :1]))
     lat = displacement_agreement(flat(z_true[:, 1:] - z_true[:, :1]), flat(z_pred[:, 1:] - z_pred[:, :1]))
@@ -270,12 +275,12 @@ def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm
     for d in (kp, lat):
         for key in d:
             d[key] = np.where(moved, d[key], np.nan)
-    q0_pred = pred["q_pred"][:, 0].reshape(s, c, n)[:, 0]
+    q0_pred = pred["q_pred"][:, 0].reshape(s, c, n)[:, 0, :nb]
     return {"cos": kp["cos"].reshape(shape), "ratio": kp["ratio"].reshape(shape),
             "latent_cos": lat["cos"].reshape(shape), "latent_ratio": lat["ratio"].reshape(shape),
             "effect_mm": effect,
             "model_drift_mm": mean_keypoint_distance(q_pred[:, 0], q0_pred),
-            "true_drift_mm": mean_keypoint_distance(q_true[:, 0], runs["q"][:, 0, 0])}
+            "true_drift_mm": mean_keypoint_distance(q_true[:, 0], runs["q"][:, 0, 0, :nb])}
 
 
 def actuation_check(puppet: object, model: ROLNN, starts: list[tuple[np.ndarray, np.ndarray]],
@@ -317,8 +322,9 @@ def prediction_check(puppet: object, model: ROLNN, commands: list[object], durat
     q, qd, u = (np.stack([getattr(r, k) for r in runs]) for k in ("q", "qd", "tau"))
     pred = open_loop_prediction(model, q, qd, u, dt)
     idx = [min(q.shape[1] - 1, int(round(h / dt))) for h in horizons]
-    err = mean_keypoint_distance(pred["q_pred"], q)
-    motion = mean_keypoint_distance(q, q[:, :1])
+    nb = puppet.n_body
+    err = mean_keypoint_distance(pred["q_pred"][..., :nb], q[..., :nb])
+    motion = mean_keypoint_distance(q[..., :nb], q[:, :1, :nb])
     every = max(1, int(round(0.01 / dt)))
     return {"horizons_s": np.asarray(horizons), "error_mm": err[:, idx], "motion_mm": motion[:, idx],
             "initial_error_mm": err[:, 0], "t": runs[0].t[::every], "error_curve_mm": err[:, ::every],

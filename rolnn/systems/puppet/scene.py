@@ -69,17 +69,24 @@ def _capsule_points(n: int, p0: np.ndarray, p1: np.ndarray, radius: float) -> np
 
 
 class Puppet:
-    """The simulated puppet: ``n`` = 351 observed DoFs (117 points x 3), ``m`` = 3 inputs."""
+    """The simulated puppet: ``n`` = 351 observed DoFs (117 points x 3; ``n_body``), ``m`` = 3 inputs; with
+    ``observe_bar`` 3 points on the control bar follow (``n`` = 360), a deviation from the paper, which observes
+    the puppet only."""
 
     m: int = 3
 
-    def __init__(self, params: PuppetParams | None = None) -> None:
+    BAR_SITES = ("bar_lhand", "bar_rhand", "bar_back")
+    """The bar's points appended to q by ``observe_bar=True`` (issue H1: the model sees the wrist's pose)."""
+
+    def __init__(self, params: PuppetParams | None = None, observe_bar: bool = False) -> None:
         self.params = params if params is not None else PuppetParams()
         self.n_points = self.params.n_keypoints
-        self.n = 3 * self.n_points
+        self.n_body = 3 * self.n_points
+        self.observe_bar = bool(observe_bar)
+        self.n = self.n_body + (3 * len(self.BAR_SITES) if self.observe_bar else 0)
         self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf())
-        self._site_ids = np.array([mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_SITE, f"kp{i}")
-                                   for i in range(self.n_points)])
+        sites = [f"kp{i}" for i in range(self.n_points)] + (list(self.BAR_SITES) if self.observe_bar else [])
+        self._site_ids = np.array([mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_SITE, s) for s in sites])
         self._initial: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ scene
@@ -190,7 +197,8 @@ class Puppet:
         return self._initial[0].copy(), self._initial[1].copy()
 
     def observe(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-        """q (351,) = the 117 keypoints, qd (351,) their velocities (world frame)."""
+        """q (n,) = the 117 keypoints (351 coordinates; with ``observe_bar`` then the 3 bar points, 360), qd (n,)
+        their velocities (world frame)."""
         q = data.site_xpos[self._site_ids].reshape(-1).copy()
         qd = np.empty(self.n)
         res = np.empty(6)
@@ -208,8 +216,8 @@ class Puppet:
         return self.observe(d)
 
     def keypoints(self, data: mujoco.MjData) -> np.ndarray:
-        """The 117 tracked points, (117, 3)."""
-        return data.site_xpos[self._site_ids].copy()
+        """The 117 tracked points of the puppet's body, (117, 3)."""
+        return data.site_xpos[self._site_ids[: self.n_points]].copy()
 
     # ------------------------------------------------------------------ simulation
     def simulate(self, controller, duration: float, record_every: int = 1,

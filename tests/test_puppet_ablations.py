@@ -1,0 +1,55 @@
+"""The puppet ablations (H1: the bar observed; H2: longer windows; the recording rate) at tiny settings."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from rolnn.systems.puppet import ablations as ab
+from rolnn.systems.puppet.config import QUICK_PUPPET_REGULATION
+from rolnn.systems.puppet.scene import Puppet
+
+
+def test_ablations_share_the_budget_and_differ_in_one_property():
+    base = ab.ABLATIONS["baseline"]
+    assert base.settings().epochs == 1000 and base.settings().horizon == 10
+    for a in ab.ABLATIONS.values():
+        s = a.settings()
+        assert s.epochs * s.horizon == ab.BUDGET and s.n_windows == base.n_windows
+        assert 0 in s.snapshots and s.epochs in s.snapshots
+        assert {k for k, v in dataclasses.asdict(a).items() if v != dataclasses.asdict(base)[k]} <= {
+            "name", "record_hz", "horizon", "observe_bar"}
+    assert ab.ABLATIONS["bar_observed"].model_config().dims[0] == 360
+    assert len({a.key() for a in ab.ABLATIONS.values()}) == len(ab.ABLATIONS)
+    with pytest.raises(ValueError, match="identifier"):
+        ab.Ablation("two words")
+
+
+def test_bar_observed_puppet_appends_the_bar_and_keeps_the_body():
+    plain, bar = Puppet(), Puppet(observe_bar=True)
+    assert (plain.n, plain.n_body, bar.n, bar.n_body) == (351, 351, 360, 351)
+    qpos, qvel = plain.initial_state()
+    q, qd = plain.observe_state(qpos, qvel)
+    qb, qdb = bar.observe_state(qpos, qvel)
+    np.testing.assert_array_equal(qb[:351], q)
+    np.testing.assert_array_equal(qdb[:351], qd)
+    bar_z = qb[351:].reshape(3, 3)[:, 2]
+    assert np.allclose(bar_z, bar.params.bar_height - 0.015, atol=0.02)  # the bar's points, at its height
+    tr = bar.simulate(lambda t, q, qd: np.array([0.0, 0.0, 0.5]), 0.05)
+    assert tr.q.shape[1] == 360 and np.all(np.isfinite(tr.q))
+
+
+def test_a_tiny_ablation_trains_resumes_and_is_scored(tmp_path):
+    tiny = ab.Ablation("tiny", horizon=3, epochs=2, n_windows=8)
+    settings = dataclasses.replace(QUICK_PUPPET_REGULATION, n_candidates=1, pulse_seconds=(0.3, 0.5), settle=0.6,
+                                   duration=0.6)
+    stopped = ab.run_task(tiny, tmp_path, max_seconds=1e-9, settings=settings, grid=(1.0,))
+    assert stopped == {"stopped": 1, "of": 2}  # out of time after one epoch: a checkpoint to resume
+    r = ab.run_task(tiny, tmp_path, settings=settings, grid=(1.0,))
+    assert r["epochs"] == 2 and r["key"] == tiny.key() and isinstance(r["predictive"], bool)
+    assert -1 <= r["actuation"]["median_cos"] <= 1 and r["regulation"]["kd_full"] == 1.0
+    assert json.loads((tmp_path / "tiny" / "result.json").read_text())["epochs"] == 2
+    assert set(ab.gather(tmp_path)) == {"tiny"} and "| tiny | 2 |" in ab.table(ab.gather(tmp_path))

@@ -24,7 +24,10 @@ PUPPET_PAPER_KD: tuple[float, ...] = (0.036, 0.0036, 0.003, 0.024, 0.18, 0.0024)
 PUPPET_KD_FULL: float = 1.0  # the default; the puppet chapter picks k from the grid on validation references
 
 
-PUPPET_KD_FULL_GRID: tuple[float, ...] = (0.03, 0.1, 0.3, 1.0, 3.0)
+PUPPET_KD_FULL_GRID: tuple[float, ...] = (0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
+"""The validation grid of the gain scale k. Until December 15 it was 0.03-3, and the chapter chose an edge of it
+(3 with the eigenvalue design, 0.03 with the per-axis one): extended by a decade on each side so that a choice can
+be interior (if an edge is chosen again, the chapter says so: rolnn.systems.puppet.experiments.at_grid_edge)."""
 
 
 PUPPET_KP_OVER_KD: float = 10.0

@@ -403,7 +403,7 @@ def gains_record(kd_full: float, sweep: dict, kp: np.ndarray, kd: np.ndarray) ->
     """The chapter's gains for results/puppet.json: the designed ones (k, whether chosen on validation, Kp, Kd),
     the paper's, the wrist's velocity limit and the validation sweep."""
     return {"designed": {"kd_full": kd_full, "chosen_on_validation": chosen_on_validation(kd_full, sweep),
-                         "Kp": kp.tolist(), "Kd": kd.tolist()},
+                         "at_grid_edge": at_grid_edge(kd_full, sweep), "Kp": kp.tolist(), "Kd": kd.tolist()},
             "paper": {"Kp": list(PUPPET_PAPER_KP), "Kd": list(PUPPET_PAPER_KD)},
             "u_max": PUPPET_U_MAX, "sweep": {str(k): v for k, v in sweep.items()}}
 
@@ -474,12 +474,24 @@ def regulation_table_note(settings: PuppetRegulationSettings) -> str:
             f"({PUPPET_U_MAX} rad/s); the miscalibrated replay scales the commands by {settings.miscalibration}")
 
 
-def gain_sweep_table(sweep: dict) -> str:
-    """Markdown: final distance per validation reference for each gain scale k of :func:`choose_gain_scale`."""
+def gain_sweep_table(sweep: dict, chosen: float | None = None) -> str:
+    """Markdown: final distance per validation reference for each gain scale k of :func:`choose_gain_scale`; with
+    the ``chosen`` k, a sentence saying so, and whether it lies at an edge of the grid (a choice there means the
+    grid should be extended)."""
     n = len(next(iter(sweep.values()))["final_mm"]) if sweep else 0
     rows = "\n".join(f"| {k} | {', '.join('diverged' if f is None else f'{f:.1f}' for f in v['final_mm'])} |"
                      for k, v in sweep.items())
-    return f"| k | final distance on the {n} validation references [mm] |\n|---|---|\n{rows}"
+    out = f"| k | final distance on the {n} validation references [mm] |\n|---|---|\n{rows}"
+    if chosen is not None and sweep:
+        edge = at_grid_edge(chosen, sweep)
+        out += (f"\n\nChosen on these validation references: k = {chosen}"
+                + (", an edge of the grid: the best k may lie beyond it." if edge else ", inside the grid."))
+    return out
+
+
+def at_grid_edge(k: float, sweep: dict) -> bool:
+    """Whether ``k`` is the smallest or the largest scale of the validation sweep."""
+    return bool(sweep) and k in (min(sweep), max(sweep))
 
 
 def regulation_table(summary: list[dict]) -> str:

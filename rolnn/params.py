@@ -8,6 +8,7 @@ wrong type (``-p quick no`` is the string "no"), an out-of-range value (``-p n_s
 from __future__ import annotations
 
 import math
+import sys
 import types
 from dataclasses import dataclass
 
@@ -52,11 +53,19 @@ def _example(p: Param) -> str:
     return {bool: "True", int: "3", float: "0.5", str: "text"}.get(p.kind, "...")
 
 
+def _library_constant(name: str, value: object) -> bool:
+    """Whether ``name`` is an UPPER_CASE constant imported from a rolnn module (the same object)."""
+    if not name.isupper():
+        return False
+    return any(getattr(m, name, None) is value for k, m in list(sys.modules.items())
+               if m is not None and (k == "rolnn" or k.startswith("rolnn.")))
+
+
 def check_parameters(namespace: dict, **spec: Param | type) -> None:
     """Check the notebook's parameters in ``namespace`` (its ``globals()``) against ``spec`` (name -> Param or a
     bare type). Raises ValueError for a missing, mistyped or out-of-range parameter, and for a data value that no
-    parameter declares (a misspelt ``-p`` name), listing the valid parameters. UPPER_CASE names are constants
-    imported from the library (e.g. ``PENDULUM_VARIANTS``), never parameters."""
+    parameter declares (a misspelt ``-p`` name), listing the valid parameters. A constant imported from the library
+    (an UPPER_CASE name bound to the very object of a rolnn module, e.g. ``PENDULUM_VARIANTS``) is no parameter."""
     params = {k: (v if isinstance(v, Param) else Param(v)) for k, v in spec.items()}
     valid = ", ".join(f"{k} ({p.describe()})" for k, p in params.items())
     for name, p in params.items():
@@ -64,7 +73,8 @@ def check_parameters(namespace: dict, **spec: Param | type) -> None:
             raise ValueError(f"notebook parameter {name} is not defined; valid parameters: {valid}")
         p.check(name, namespace[name])
     unknown = sorted(k for k, v in namespace.items()
-                     if not k.startswith("_") and not k.isupper() and k not in params and k not in _IPYTHON_NAMES
-                     and isinstance(v, _DATA_TYPES) and not isinstance(v, types.ModuleType))
+                     if not k.startswith("_") and k not in params and k not in _IPYTHON_NAMES
+                     and isinstance(v, _DATA_TYPES) and not isinstance(v, types.ModuleType)
+                     and not _library_constant(k, v))
     if unknown:
         raise ValueError(f"unknown notebook parameter(s) {unknown}; valid parameters: {valid}")

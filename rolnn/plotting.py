@@ -139,8 +139,12 @@ CONTROLLER_STYLE = {
 """The one table of controller names -> (label, colour), for every system's figures and tables."""
 
 
-def controller_label(name: str) -> str:
-    """The reader's name of a controller of :data:`CONTROLLER_STYLE` (the name itself if it has none)."""
+def controller_label(name: str, overrides: dict[str, str] | None = None) -> str:
+    """The reader's name of a controller of :data:`CONTROLLER_STYLE` (the name itself if it has none); a chapter's
+    ``overrides`` say more where a name means something particular there (the puppet's ``rolnn`` uses the
+    designed gains)."""
+    if overrides and name in overrides:
+        return overrides[name]
     return CONTROLLER_STYLE.get(name, (name, None))[0]
 
 

@@ -52,4 +52,7 @@ def test_a_tiny_ablation_trains_resumes_and_is_scored(tmp_path):
     assert r["epochs"] == 2 and r["key"] == tiny.key() and isinstance(r["predictive"], bool)
     assert -1 <= r["actuation"]["median_cos"] <= 1 and r["regulation"]["kd_full"] == 1.0
     assert json.loads((tmp_path / "tiny" / "result.json").read_text())["epochs"] == 2
+    assert r["grid"] == [1.0] and r["regulation"]["at_grid_edge"]  # a one-point grid: its only k is an edge
     assert set(ab.gather(tmp_path)) == {"tiny"} and "| tiny | 2 |" in ab.table(ab.gather(tmp_path))
+    assert ab.run_task(tiny, tmp_path, settings=settings, grid=(1.0,)) == r  # scored once: the stored result
+    assert ab.ABLATIONS["baseline"] == ab.Ablation("baseline") != ab.Ablation("baseline", seed=1)

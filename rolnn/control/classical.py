@@ -39,7 +39,7 @@ class PDPlus(PD):
     """PD+ with a model (eq. pd_ff_controllaw): tau = M qdd_d + (C + D) qd_d + g - Kp e - Kd e_dot.
 
     ``system`` must provide ``feedforward(q, qd, qd_d, qdd_d)``, e.g. the exact
-    :class:`rolnn.systems.AugmentedPendulum`.
+    :class:`rolnn.systems.pendulum.AugmentedPendulum`.
     """
 
     @classmethod

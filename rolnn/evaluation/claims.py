@@ -77,6 +77,14 @@ RESIDUAL_TARGET_DEG = 5.0
 """Chapter 02: alpha -> pi/2 read as a median residual angle 90 deg - alpha below 5 deg."""
 IDENTITY_TOL = 1e-10
 """Chapter 00b: the largest residual of an exact identity (float64) counted as zero."""
+EUCLIDEAN_SHARE = 0.75
+"""Chapter 02b: the learned fibres "stay Euclidean-orthogonal" where their residual is at least this share of the
+exact Euclidean-orthogonal one."""
+MOVE_DEG = 1.0
+"""Chapter 02b: a training change "moves the fibres" where it lowers the median residual by at least this."""
+PREDICTIVE_COS = 0.5
+"""Chapter 06 (the ablations): the learned input counts as predictive where the median step-response cosine
+exceeds this."""
 PROJECTED_WITHIN = 2.0
 """Chapter 04: "similar" tracking errors of the original and the projected reference: within this factor."""
 

@@ -370,7 +370,7 @@ def draw_tracking_circle(rng: np.random.Generator, system: AugmentedPendulum, t:
             return {"centre": centre.tolist(), "radius": radius, "frequency": freq, "task_path": x,
                     "joints": (p, pd, pdd), "rejected": rejected}
     raise RuntimeError(f"no circle of {ranges} stayed inside the training data in {ranges.max_draws} draws: widen "
-                       "the data (rolnn.TRAIN_SET) or raise CircleRanges.max_draws")
+                       "the data (rolnn.systems.pendulum.config.TRAIN_SET) or raise CircleRanges.max_draws")
 
 
 def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum, box: JointBox | None = None,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from rolnn.evaluation import Claim
+from rolnn.evaluation.claims import EUCLIDEAN_SHARE, MOVE_DEG, RESIDUAL_TARGET_DEG
 from rolnn.systems.pendulum.sweep import CHANGES, RECIPE, task_rows
 
 SEEDS = (0, 1, 2, 3, 4)
@@ -19,12 +20,6 @@ HEADLINE = (("regulation", "paper_gains"), ("regulation", "designed_gains"), ("t
 """The control headline numbers of each task (rolnn.systems.pendulum.experiments.control_headline)."""
 SOURCE = "executed/02b_orthogonality"
 
-RESIDUAL_TARGET_DEG = 5.0
-"""The paper's alpha -> pi/2, read as a median residual angle 90 deg - alpha below this."""
-EUCLIDEAN_SHARE = 0.75
-"""The learned fibres "stay Euclidean-orthogonal" where their residual is at least this share of the exact one."""
-MOVE_DEG = 1.0
-"""A training change "moves the fibres" where it lowers the median residual by at least this much."""
 
 
 def overview(summary: dict) -> tuple[list[dict], int, list[int], str]:

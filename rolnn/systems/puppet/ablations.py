@@ -27,6 +27,7 @@ from pathlib import Path
 
 from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 from rolnn.core.training import TrainSettings, train
+from rolnn.evaluation.claims import PREDICTIVE_COS
 from rolnn.paths import project_root
 from rolnn.systems.puppet.config import (
     PUPPET_KD_FULL_GRID,
@@ -38,6 +39,7 @@ from rolnn.systems.puppet.data import generate_puppet_dataset
 from rolnn.systems.puppet.experiments import (
     actuation_check,
     actuation_summary,
+    at_grid_edge,
     choose_gain_scale,
     latent_gains,
     prediction_check,
@@ -50,8 +52,6 @@ from rolnn.systems.puppet.training import PUPPET_MODEL, PUPPET_SETTINGS, make_pu
 
 BUDGET = 1000 * 10
 """The training budget of every ablation, in epochs x window steps (the baseline: 1000 epochs of H = 10)."""
-PREDICTIVE_COS = 0.5
-"""The learned input counts as predictive where the median step-response cosine exceeds this."""
 
 
 @dataclass(frozen=True)
@@ -131,27 +131,36 @@ def score(model: ROLNN, ab: Ablation, settings: PuppetRegulationSettings = PUPPE
           grid: tuple[float, ...] = PUPPET_KD_FULL_GRID) -> dict:
     """The checks of the learned input on validation data: step responses from the initial pose and the validation
     references' rest states (:func:`actuation_summary`), the open-loop prediction error of the validation pulses at
-    each horizon against the motion, and the validation regulation (median final distance [mm]) at the gain scale
-    chosen on the same references from ``grid``."""
+    each horizon against the motion, and the validation regulation (final distances [mm]) at the gain scale chosen
+    on the same references from ``grid``. The gains of every ablation are designed over the same states, the 4 Hz
+    recording (with the bar points where the model observes them). A check whose rollout blows up is recorded as
+    ``{"diverged": message}`` (and the input is then not predictive)."""
     puppet = Puppet(observe_bar=ab.observe_bar)
     targets = validation_targets(puppet, settings)
     starts = [puppet.initial_state()] + [(x.qpos, x.qvel) for x in targets]
-    act = actuation_check(puppet, model, starts)
-    seconds = min(settings.settle, max(PUPPET_PREDICTION_HORIZONS))
-    pred = prediction_check(puppet, model, [x.command for x in targets], seconds)
-    q_train = data_for(ab).q_rec.reshape(-1, puppet.n)
-    k, sweep = choose_gain_scale(puppet, model, q_train, settings, grid)
+    out: dict = {"grid": list(grid)}
+    try:
+        out["actuation"] = actuation_summary(actuation_check(puppet, model, starts))
+    except FloatingPointError as exc:
+        out["actuation"] = {"diverged": str(exc)}
+    try:
+        seconds = min(settings.settle, max(PUPPET_PREDICTION_HORIZONS))
+        pred = prediction_check(puppet, model, [x.command for x in targets], seconds)
+        out["prediction"] = {"horizons_s": pred["horizons_s"].tolist(), "error_mm": pred["error_mm"].tolist(),
+                             "motion_mm": pred["motion_mm"].tolist()}
+    except FloatingPointError as exc:
+        out["prediction"] = {"diverged": str(exc)}
+    q_train = generate_puppet_dataset(observe_bar=ab.observe_bar, progress=False).q_rec.reshape(-1, puppet.n)
+    k, sweep = choose_gain_scale(puppet, model, q_train, settings, grid, targets=targets)
     res = run_puppet_regulation(puppet, model, targets, latent_gains(model, q_train, k), settings,
                                 controllers=("rolnn",), progress=False)
     finals = [e["controllers"]["rolnn"] for e in regulation_summary(res)]
-    return {"actuation": actuation_summary(act),
-            "prediction": {"horizons_s": pred["horizons_s"].tolist(), "error_mm": pred["error_mm"].tolist(),
-                           "motion_mm": pred["motion_mm"].tolist()},
-            "regulation": {"kd_full": k, "sweep": {str(kk): v for kk, v in sweep.items()},
-                           "initial_mm": [c["initial_mm"] for c in finals],
-                           "final_mm": [c["final_mm"] for c in finals],
-                           "final_abs_u": [c["final_abs_u"] for c in finals]},
-            "predictive": bool(actuation_summary(act)["median_cos"] > PREDICTIVE_COS)}
+    out["regulation"] = {"kd_full": k, "at_grid_edge": at_grid_edge(k, sweep),
+                         "sweep": {str(kk): v for kk, v in sweep.items()},
+                         "initial_mm": [c["initial_mm"] for c in finals], "final_mm": [c["final_mm"] for c in finals],
+                         "final_abs_u": [c["final_abs_u"] for c in finals]}
+    out["predictive"] = bool(out["actuation"].get("median_cos", float("-inf")) > PREDICTIVE_COS)
+    return out
 
 
 def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
@@ -161,7 +170,12 @@ def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
     instead), score it, and write ``root/<name>/result.json``. Returns the result, or ``{"stopped": epoch}`` when
     ``max_seconds`` ran out first (rerun to continue). ``settings``, ``grid``: those of :func:`score`."""
     t0 = time.perf_counter()
-    if ab.name == "baseline" and ab.observe_bar is False and ab.horizon == 10 and ab.record_hz == 4.0:
+    done = Path(root) / ab.name / "result.json"
+    if done.is_file():  # scored before with the same task and grid: nothing to do
+        old = json.loads(done.read_text())
+        if old.get("key") == ab.key() and old.get("grid") == list(grid):
+            return old
+    if ab == ABLATIONS["baseline"]:  # the committed run, which trained with exactly these settings
         model = load_pretrained("puppet", f"epoch_{ab.n_epochs:04d}")
         log_seconds = None
     else:
@@ -191,15 +205,23 @@ def table(results: dict[str, dict]) -> str:
     """Markdown: per ablation the median step-response cosine, the prediction error after the longest horizon
     against the motion, and the validation regulation."""
     rows = []
+    horizon = None
     for name, r in results.items():
         a, p, g = r["actuation"], r["prediction"], r["regulation"]
         fin = ", ".join("diverged" if f is None else f"{f:.1f}" for f in g["final_mm"])
-        err = ", ".join(f"{e[-1]:.0f}" for e in p["error_mm"])
-        motion = ", ".join(f"{m[-1]:.0f}" for m in p["motion_mm"])
         initial = ", ".join(f"{i:.0f}" for i in g["initial_mm"])
-        rows.append(f"| {name} | {r['epochs']} | {a['median_cos']:.2f} ({100 * a['fraction_cos_above_0.5']:.0f} % "
-                    f"> 0.5) | {err} vs {motion} | k = {g['kd_full']}: {initial} -> {fin} |")
-    return ("| ablation | epochs | step-response median cosine | prediction error vs motion after 3 s [mm] | "
+        cos = ("diverged" if "diverged" in a else
+               f"{a['median_cos']:.2f} ({100 * a['fraction_cos_above_0.5']:.0f} % > 0.5)")
+        if "diverged" in p:
+            pred = "diverged"
+        else:
+            horizon = p["horizons_s"][-1]
+            pred = (", ".join(f"{e[-1]:.0f}" for e in p["error_mm"]) + " vs "
+                    + ", ".join(f"{m[-1]:.0f}" for m in p["motion_mm"]))
+        edge = " (grid edge)" if g.get("at_grid_edge") else ""
+        rows.append(f"| {name} | {r['epochs']} | {cos} | {pred} | k = {g['kd_full']}{edge}: {initial} -> {fin} |")
+    after = f"after {horizon:g} s " if horizon is not None else ""
+    return (f"| ablation | epochs | step-response median cosine | prediction error vs motion {after}[mm] | "
             "validation regulation [mm] |\n|---|---|---|---|---|\n" + "\n".join(rows))
 
 

@@ -1,10 +1,6 @@
-"""Training and test data of the augmented pendulum (App. datasets-models-pendulum).
-
-A data set is a set of unforced, regulation and sine-tracking runs from random initial states,
-with torques from the PD+ law (eq. pd_ff_controllaw) with the exact analytic model. It is fully
-determined by a :class:`rolnn.systems.pendulum.config.DataSettings` and the system parameters, and cached as a
-compressed ``.npz`` (plus a JSON of metadata) under ``data/generated/`` keyed by a hash of both.
-A cache file that fails to load or does not match its hash is regenerated, never used.
+"""The command runs of the simulated puppet (App. datasets-models): 3 directions x 6 speed profiles from the settled
+pose, recorded at the camera's 4 Hz (or another rate) with a 100 Hz copy for comparison, and interpolated to the
+training grid. Cached under ``data/generated/`` by a hash of the settings; a damaged cache file is regenerated.
 """
 
 from __future__ import annotations
@@ -45,7 +41,8 @@ def _hermite(t_src: np.ndarray, y: np.ndarray, yd: np.ndarray, t_dst: np.ndarray
 @dataclass
 class PuppetDataset:
     """The command runs (3 directions x 6 speed profiles) of the simulated puppet, as the camera would record
-    them (``t_rec`` (K,), ``q_rec``, ``qd_rec`` (N, K, 351), ``u_rec`` (N, K, 3) at ``record_hz``) and a
+    them (``t_rec`` (K,), ``q_rec``, ``qd_rec`` (N, K, n) with n = 351, or 360 with the bar points, ``u_rec``
+    (N, K, 3) at ``record_hz``) and a
     100 Hz float32 copy of the simulation for comparison (``*_native``). :meth:`interpolate` gives the
     training-rate signal (App. datasets-models: the 4 Hz data interpolated to dt = 1e-3)."""
 
@@ -61,7 +58,7 @@ class PuppetDataset:
     meta: dict = field(default_factory=dict)
 
     def interpolate(self, t: np.ndarray, runs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """q, qd (R, T, 351) by cubic Hermite interpolation of the recording, and u (R, T, 3) from the commands
+        """q, qd (R, T, n) by cubic Hermite interpolation of the recording, and u (R, T, 3) from the commands
         (known exactly: they are ours), at times t (T,)."""
         runs = np.arange(self.q_rec.shape[0]) if runs is None else np.asarray(runs)
         t = np.asarray(t, dtype=float)
@@ -135,6 +132,7 @@ def generate_puppet_dataset(duration: float = 10.0, record_hz: float = 4.0,
         u_native=np.stack([r.tau for r in runs]).astype(np.float32), combos=np.asarray(combos),
         meta={"hash": key, "simulation_seconds": round(seconds, 2), "record_hz": record_hz, "duration": duration,
               "native_hz": 1.0 / (params.timestep * NATIVE_STRIDE), "params": params.to_dict(),
+              "observe_bar": bool(observe_bar),
               "rolnn_version": __version__})
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)

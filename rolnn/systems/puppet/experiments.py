@@ -41,6 +41,10 @@ CONTROLLERS = ("rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibr
 
 
 
+LABELS = {"rolnn": "RO-LNN, designed gains"}
+"""The puppet's names that say more than rolnn.plotting.CONTROLLER_STYLE (its ``rolnn`` uses the designed gains)."""
+
+
 @dataclass
 class Pulse:
     """u(t) = a sin^2(pi t / T) v for t < T, else 0 (v a unit vector in the bar frame) [rad/s]."""
@@ -69,6 +73,11 @@ class PuppetTarget:
     q: np.ndarray
     distance_mm: float
     residual_speed_mm_s: float
+
+
+def _n_body(puppet: object) -> int:
+    """The coordinates of the puppet's body in q (all of q for a system without ``n_body``, e.g. a test stand-in)."""
+    return int(getattr(puppet, "n_body", puppet.n))
 
 
 def mean_keypoint_distance(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
@@ -101,7 +110,7 @@ def reachable_references(puppet: object, settings: PuppetRegulationSettings, see
         qpos, qvel = tr.meta["qpos"][-1], tr.meta["qvel"][-1]
         q, qd = puppet.observe_state(qpos, qvel)
         speed = 1e3 * float(np.linalg.norm(qd.reshape(-1, 3), axis=1).mean())
-        nb = puppet.n_body
+        nb = _n_body(puppet)
         targets.append(PuppetTarget(pulse, qpos, qvel, q, float(mean_keypoint_distance(q[:nb], q0[:nb])), speed))
     targets.sort(key=lambda x: -x.distance_mm)
     return targets[:settings.n_references]
@@ -176,7 +185,7 @@ def run_puppet_regulation(puppet: object, model: ROLNN, targets: list[PuppetTarg
                               qdd=nan, tau=np.full((n, 3), np.nan), meta={})
         seconds[name] = seconds.get(name, 0.0) + time.perf_counter() - t0
         sat = getattr(ctrl, "saturated", None)
-        nb = puppet.n_body
+        nb = _n_body(puppet)
         runs[k][name] = PuppetRun(name, traj, mean_keypoint_distance(traj.q[:, :nb], target.q[:nb]),
                                   None if sat is None else sat / steps, error)
     return PuppetRegulation(targets, runs, gains, settings, seconds)
@@ -243,8 +252,9 @@ def step_response_runs(puppet: object, starts: list[tuple[np.ndarray, np.ndarray
                 for c in np.vstack([np.zeros(3), cmds])]
         for key, attr in (("q", "q"), ("qd", "qd"), ("u", "tau")):
             out[key].append(np.stack([getattr(r, attr) for r in runs]))
-    return {"q": np.stack(out["q"]), "qd": np.stack(out["qd"]), "u": np.stack(out["u"]), "commands": cmds,
-            "dt": dt, "seconds": seconds, "n_body": puppet.n_body}
+    q = np.stack(out["q"])
+    return {"q": q, "qd": np.stack(out["qd"]), "u": np.stack(out["u"]), "commands": cmds,
+            "dt": dt, "seconds": seconds, "n_body": int(getattr(puppet, "n_body", q.shape[-1]))}
 
 
 def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01
@@ -322,7 +332,7 @@ def prediction_check(puppet: object, model: ROLNN, commands: list[object], durat
     q, qd, u = (np.stack([getattr(r, k) for r in runs]) for k in ("q", "qd", "tau"))
     pred = open_loop_prediction(model, q, qd, u, dt)
     idx = [min(q.shape[1] - 1, int(round(h / dt))) for h in horizons]
-    nb = puppet.n_body
+    nb = _n_body(puppet)
     err = mean_keypoint_distance(pred["q_pred"][..., :nb], q[..., :nb])
     motion = mean_keypoint_distance(q[..., :nb], q[:, :1, :nb])
     every = max(1, int(round(0.01 / dt)))
@@ -377,14 +387,17 @@ def model_summary(model: ROLNN, data: PuppetDataset, log: list[dict]) -> dict:
 
 
 def choose_gain_scale(puppet: Puppet, model: ROLNN, q_train: np.ndarray, settings: PuppetRegulationSettings,
-                      grid: tuple[float, ...], progress: bool = False) -> tuple[float, dict]:
+                      grid: tuple[float, ...], progress: bool = False, targets: list | None = None
+                      ) -> tuple[float, dict]:
     """App. gains on validation data only: regulate to the references of ``settings.validation_seed`` with the
     designed gains of each scale k of ``grid`` and pick the k of the lowest median final distance (a diverged run
     disqualifies its k). An empty grid (or none that converges) gives the default :data:`PUPPET_KD_FULL`. Returns
-    k and the sweep, k -> final distances [mm] (None: diverged) and their median."""
+    k and the sweep, k -> final distances [mm] (None: diverged) and their median. ``targets``: the validation
+    references, where already drawn."""
     sweep: dict[float, dict] = {}
     if grid:
-        targets = reachable_references(puppet, settings, seed=settings.validation_seed)
+        if targets is None:
+            targets = reachable_references(puppet, settings, seed=settings.validation_seed)
         for k in grid:
             res = run_puppet_regulation(puppet, model, targets, latent_gains(model, q_train, k), settings,
                                         controllers=("rolnn",), progress=progress)
@@ -504,7 +517,8 @@ def regulation_table(summary: list[dict]) -> str:
             t20 = "-" if c["time_to_20pct_s"] is None else f"{c['time_to_20pct_s']:.2f}"
             u = "-" if c["final_abs_u"] is None else f"{c['final_abs_u']:.3f}"
             sat = "-" if c["saturated_fraction"] is None else f"{100 * c['saturated_fraction']:.0f} %"
-            rows.append(f"| {i + 1} | {controller_label(name)} | {c['initial_mm']:.1f} | {fin} | {t20} | {u} | {sat} |")
+            label = controller_label(name, LABELS)
+            rows.append(f"| {i + 1} | {label} | {c['initial_mm']:.1f} | {fin} | {t20} | {u} | {sat} |")
     head = "| ref | controller | initial [mm] | final [mm] | first time at 20 % [s] | final ‖u‖ [rad/s] | saturated |"
     return head + "\n|---|---|---|---|---|---|---|\n" + "\n".join(rows)
 

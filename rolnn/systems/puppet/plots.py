@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from rolnn.plotting import CONTROLLER_STYLE, PEND_COLORS, colormap, controller_label, finish_time_axes, plot_images
-from rolnn.systems.puppet.experiments import frame_states
+from rolnn.systems.puppet.experiments import LABELS, frame_states
 from rolnn.systems.puppet.render import render_states
 
 
@@ -131,7 +131,7 @@ def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]],
     colors = {name: CONTROLLER_STYLE.get(name, (None, None))[1] or next(spare) for name in distances}
     for r, a in enumerate(axes):
         for name, ds in distances.items():
-            a.plot(t[: len(ds[r])], ds[r], color=colors[name], lw=1.3, label=controller_label(name))
+            a.plot(t[: len(ds[r])], ds[r], color=colors[name], lw=1.3, label=controller_label(name, LABELS))
         a.set_title(ref_labels[r], fontsize=9)
         a.set_ylim(bottom=0)
     axes[0].set_ylabel("mean keypoint distance [mm]")
@@ -198,8 +198,9 @@ def plot_regulation_frames(puppet: object, runs: list, targets: list, times: lis
             k = len(times)
             imgs = rendered.images[: k * len(runs)].reshape(len(runs), k, *rendered.images.shape[1:])
             return plot_puppet_frames(imgs, rendered.images[k * len(runs):], times, ref_labels)
-    kps = np.stack([f[1].reshape(len(times), puppet.n_points, 3) for f in frames])
-    return plot_puppet_keypoint_frames(kps, np.stack([x.q.reshape(puppet.n_points, 3) for x in targets]), times,
+    nb = puppet.n_body
+    kps = np.stack([f[1][:, :nb].reshape(len(times), puppet.n_points, 3) for f in frames])
+    return plot_puppet_keypoint_frames(kps, np.stack([x.q[:nb].reshape(puppet.n_points, 3) for x in targets]), times,
                                        ref_labels)
 
 

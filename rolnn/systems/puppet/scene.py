@@ -208,7 +208,7 @@ class Puppet:
         return q, qd
 
     def observe_state(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """q, qd (351,) of a MuJoCo state (qpos (nq,), qvel (nv,), default at rest)."""
+        """q, qd (n,) of a MuJoCo state (qpos (nq,), qvel (nv,), default at rest)."""
         d = mujoco.MjData(self.mj_model)
         d.qpos[:] = qpos
         d.qvel[:] = 0.0 if qvel is None else qvel

@@ -13,6 +13,7 @@ from rolnn.control.base import (
     Controller,
     Diverged,
     LatentModel,
+    SystemController,
     as_state,
     check_state,
     controller_output,
@@ -55,7 +56,7 @@ def make_controller(name: str, reference: Reference, kp: object, kd: object, *, 
 
 __all__ = [
     "CONTROLLERS", "PD", "ConstantReference", "Controller", "Diverged", "HybridLatentPD", "LatentModel",
-    "LatentPDPlus", "PDPlus", "RefSample", "Reference", "SineReference", "TabulatedReference",
+    "LatentPDPlus", "PDPlus", "RefSample", "SystemController", "Reference", "SineReference", "TabulatedReference",
     "UnderactuatedLatentPDPlus", "as_state", "check_state", "controller_output", "design_latent_gains",
     "make_controller", "numpy_mlp", "pullback_gains", "reference_at", "register", "validate_gain",
 ]

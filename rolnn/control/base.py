@@ -46,6 +46,21 @@ class LatentModel(Protocol):
     def decode(self, z: torch.Tensor) -> torch.Tensor: ...
 
 
+class SystemController:
+    """A controller built from a system's exact model: ``cls(system, Kp, Kd, reference)``. One registry
+    constructor for all of them, which says what is missing (``needs``) when no system is given."""
+
+    needs = "the system (its exact model)"
+
+    @classmethod
+    def build(cls, reference: object, kp: object, kd: object, *, system: object | None = None,
+              **_: object) -> Controller:
+        """The registry's constructor (:func:`rolnn.control.make_controller`)."""
+        if system is None:
+            raise ValueError(f"{cls.__name__} needs {cls.needs}: make_controller(..., system=...)")
+        return cls(system, kp, kd, reference)
+
+
 def as_state(x: object, n: int, name: str, *, batch: bool = True) -> np.ndarray:
     """Return ``x`` as a float64 array of shape (..., n) (or (n,) if not ``batch``), finite.
 

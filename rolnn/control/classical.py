@@ -1,15 +1,12 @@
-"""Controllers. All share ``controller(t, q, qd) -> tau`` (a generalized force in q-coordinates).
-
-The model-free PD and the full-order PD+ law (eq. pd_ff_controllaw), the RO-LNN latent PD+ law and its
-hybrid (Sec. method_part1), the linear-intrusive baseline, and the underactuated lift with a learned actuation
-(Sec. method_part2; it returns the m inputs instead of a generalized force).
+"""The classical laws, no learned model: the model-free PD and the full-order PD+ law (eq. pd_ff_controllaw) with
+a system's exact model. Both are ``controller(t, q, qd) -> tau`` (a generalized force in q-coordinates).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from rolnn.control.base import check_state, reference_at, validate_gain
+from rolnn.control.base import SystemController, check_state, reference_at, validate_gain
 from rolnn.control.references import Reference
 
 
@@ -35,20 +32,12 @@ class PD:
         return -self.Kp @ (q - q_d) - self.Kd @ (qd - qd_d)
 
 
-class PDPlus(PD):
+class PDPlus(SystemController, PD):
     """PD+ with a model (eq. pd_ff_controllaw): tau = M qdd_d + (C + D) qd_d + g - Kp e - Kd e_dot.
 
     ``system`` must provide ``feedforward(q, qd, qd_d, qdd_d)``, e.g. the exact
     :class:`rolnn.systems.pendulum.AugmentedPendulum`.
     """
-
-    @classmethod
-    def build(cls, reference: Reference, kp: object, kd: object, *, system: object | None = None,
-              **_: object) -> PDPlus:
-        """The registry's constructor: needs the ``system`` (its exact model)."""
-        if system is None:
-            raise ValueError("PDPlus needs the system (its exact model): make_controller(..., system=...)")
-        return cls(system, kp, kd, reference)
 
     def __init__(self, system: object, Kp: object, Kd: object, reference: Reference) -> None:
         super().__init__(Kp, Kd, reference)

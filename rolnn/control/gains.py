@@ -1,5 +1,4 @@
-"""Analysis of runs, data and learned models: energy balance, reducibility, Riemannian angles, rollouts.
-"""
+"""App. gains: latent gains from a full-order gain, by the pullback d phi^T K d phi over the training data."""
 
 from __future__ import annotations
 

@@ -1,8 +1,6 @@
-"""Controllers. All share ``controller(t, q, qd) -> tau`` (a generalized force in q-coordinates).
-
-The model-free PD and the full-order PD+ law (eq. pd_ff_controllaw), the RO-LNN latent PD+ law and its
-hybrid (Sec. method_part1), the linear-intrusive baseline, and the underactuated lift with a learned actuation
-(Sec. method_part2; it returns the m inputs instead of a generalized force).
+"""The RO-LNN latent laws (Sec. method_part1, method_part2): the latent PD+ law lifted by the encoder pullback, its
+hybrid with a full-order PD, and the underactuated lift with a learned actuation (it returns the m inputs instead
+of a generalized force).
 """
 
 from __future__ import annotations

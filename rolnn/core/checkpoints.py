@@ -1,8 +1,5 @@
-"""The RO-LNN: biorthogonal autoencoder + latent geometric LNN (paper Sec. background_learning_ro_lnn).
-
-Batched torch tensors throughout: q, qd, tau (B, n); z, zd (B, d).
-Checkpoints are a state_dict of plain tensors (``<name>.pt``, loaded with ``weights_only=True``) and
-a JSON of the config (``<name>.json``); ``data/checkpoints/MANIFEST.json`` records their sha256.
+"""Where checkpoints live and how they are trusted: the sha256 manifest (``MANIFEST.json``) that every save records
+and every load verifies, and the committed snapshots of a run (names, epochs, the best available).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Analysis of runs, data and learned models: energy balance, reducibility, Riemannian angles, rollouts.
+"""Thm. latentISS measured on closed-loop runs: the latent error against the ISS tube of the theorem, with the
+disturbances Delta_theta and Delta_perp along the run.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Analysis of runs, data and learned models: energy balance, reducibility, Riemannian angles, rollouts.
+"""Analyses that need the augmented pendulum's exact model: the floor of a 3-D reduction of its data and the residual
+angle of the exact Euclidean-orthogonal projection (DESIGN section 9).
 """
 
 from __future__ import annotations

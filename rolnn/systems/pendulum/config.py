@@ -1,7 +1,6 @@
-"""Every setting of the paper (and every decision we took where it is silent), in one place.
-
-Notebooks, tests and benchmarks import from here; nothing is copied elsewhere.
-Paper references are to ``shared/paper`` (labels as in the LaTeX source).
+"""The augmented pendulum's settings (DESIGN section 3, App. datasets-models-pendulum): parameters and named
+variants, data sets, tracking circles, gains and the chapters' scale; every decision we took where the paper is
+silent is marked. Paper references are to ``shared/paper`` (labels as in the LaTeX source).
 """
 
 from __future__ import annotations

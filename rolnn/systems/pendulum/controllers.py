@@ -1,18 +1,23 @@
-"""Controllers. All share ``controller(t, q, qd) -> tau`` (a generalized force in q-coordinates).
-
-The model-free PD and the full-order PD+ law (eq. pd_ff_controllaw), the RO-LNN latent PD+ law and its
-hybrid (Sec. method_part1), the linear-intrusive baseline, and the underactuated lift with a learned actuation
-(Sec. method_part2; it returns the m inputs instead of a generalized force).
+"""The pendulum's own controllers, which need its exact model and h^-1: the data-generating PD+ law in augmented
+coordinates and the paper's linear-intrusive baseline. Both register themselves in rolnn.control.CONTROLLERS.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from rolnn.control import Reference, TabulatedReference, check_state, reference_at, register, validate_gain
+from rolnn.control import (
+    Reference,
+    SystemController,
+    TabulatedReference,
+    check_state,
+    reference_at,
+    register,
+    validate_gain,
+)
 
 
-class AugmentedPDPlus:
+class AugmentedPDPlus(SystemController):
     """PD+ (eq. pd_ff_controllaw) written in the simulator's augmented coordinates, returned as a
     q-coordinate force tau = dh^-T tau_aug. Needs the full model and h: the data-generating oracle.
 
@@ -21,15 +26,8 @@ class AugmentedPDPlus:
     observed coordinates does. ``aug_reference(t)`` gives (a_d, ad_d, add_d) in augmented coordinates.
     """
 
-    gain_space = "augmented"
-
-    @classmethod
-    def build(cls, reference: Reference, kp: object, kd: object, *, system: object | None = None,
-              **_: object) -> AugmentedPDPlus:
-        """The registry's constructor: ``reference`` in augmented coordinates, gains (15,) on the physical DoFs."""
-        if system is None:
-            raise ValueError("AugmentedPDPlus needs the pendulum: make_controller(..., system=...)")
-        return cls(system, kp, kd, reference)
+    gain_space = "augmented"  # ``reference`` in augmented coordinates, gains (15,) on the physical DoFs
+    needs = "the pendulum"
 
     def __init__(self, system: object, Kp: object, Kd: object, aug_reference: Reference) -> None:
         self.n = aug_reference.n
@@ -52,7 +50,7 @@ class AugmentedPDPlus:
         return np.linalg.solve(j.T, tau_aug)
 
 
-class LinearIntrusive:
+class LinearIntrusive(SystemController):
     """The paper's linear-intrusive baseline: latent coordinates are the 3 pendulum DoFs of q_aug, i.e. the
     linear embedding phi(z) = (I_3 0)^T z in augmented coordinates, with the analytic 3-link model:
 
@@ -60,15 +58,8 @@ class LinearIntrusive:
 
     It needs h^-1 and the pendulum's exact model, i.e. full knowledge of the system: it is not deployable."""
 
-    gain_space = "pendulum"
-
-    @classmethod
-    def build(cls, reference: Reference, kp: object, kd: object, *, system: object | None = None,
-              **_: object) -> LinearIntrusive:
-        """The registry's constructor: needs the pendulum (h^-1 and its exact model); gains (3,) on its angles."""
-        if system is None:
-            raise ValueError("LinearIntrusive needs the pendulum: make_controller(..., system=...)")
-        return cls(system, kp, kd, reference)
+    gain_space = "pendulum"  # gains (3,) on its angles
+    needs = "the pendulum (h^-1 and its exact model)"
 
     def __init__(self, system: object, Kp: object, Kd: object, reference: Reference) -> None:
         self.n, self.system = system.n, system

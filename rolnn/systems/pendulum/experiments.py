@@ -513,19 +513,18 @@ PAPER_EPOCHS = 2000
 """The paper's training budget: a chapter's claims carry a note when its model has trained fewer epochs."""
 
 
-def with_designed(res: ExperimentResult, res_d: ExperimentResult) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+def with_designed(res: ExperimentResult, res_d: ExperimentResult) -> tuple[dict[str, np.ndarray], dict[str, list[int]]]:
     """The errors of ``res`` plus those of the RO-LNN run with the designed gains (``res_d``) as ``rolnn_designed``,
-    and the number of diverged runs of each controller."""
+    and the diverged runs of each controller (their indices)."""
     errors = {**res.errors, "rolnn_designed": res_d.errors["rolnn"]}
-    n_div = {**{k: len(v) for k, v in res.diverged.items()}, "rolnn_designed": len(res_d.diverged["rolnn"])}
-    return errors, n_div
+    return errors, {**res.diverged, "rolnn_designed": res_d.diverged["rolnn"]}
 
 
-def value_formatter(n_div: dict[str, int], n_trials: int):  # noqa: ANN201 - returns fmt(name, x, unit="")
+def value_formatter(diverged: dict[str, list[int]], n_trials: int):  # noqa: ANN201 - returns fmt(name, x, unit="")
     """``fmt(name, x, unit="")``: a controller's median for a reader, "diverged (k of n)" instead of inf."""
 
     def fmt(name: str, x: float, unit: str = "") -> str:
-        return fmt_value(x, n_div.get(name, 0), n_trials, unit)
+        return fmt_value(x, len(diverged.get(name, ())), n_trials, unit)
 
     return fmt
 

@@ -1,7 +1,4 @@
-"""Figures of the book: one function per figure, each returns a matplotlib ``Figure``.
-
-No backend is chosen here; :func:`save_figure` is the one place that writes figures to disk.
-"""
+"""The pendulum chapters' figures: one function per figure, each returns a matplotlib ``Figure``."""
 
 from __future__ import annotations
 

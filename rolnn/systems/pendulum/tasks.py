@@ -1,7 +1,6 @@
-"""References: ``reference(t) -> (q_d, qd_d, qdd_d)``, each of shape (n,).
-
-Sine references per joint (App. datasets-models-pendulum) are defined in augmented coordinates and
-mapped to observed coordinates by :class:`ObservedReference` with h, dh and d2h.
+"""Task-space references of the pendulum (App. datasets-models-pendulum): circles for the tip mapped to joint space
+by damped least-squares IK, sine blocks in augmented coordinates, and their observed counterparts through h, dh,
+d2h (:class:`ObservedReference`, :func:`observed_from_aug`).
 """
 
 from __future__ import annotations

@@ -1,10 +1,5 @@
-"""Training of the RO-LNN (App. datasets-models-pendulum): windows of H steps, RK4, Riemannian Adam.
-
-A run writes into ``out_dir``: ``checkpoint.pt`` (model, optimizer, epoch; every ``checkpoint_every``
-epochs, atomically), ``log.json`` (per-epoch loss terms), and model snapshots ``epoch_XXXX.pt`` at the
-epochs of the angle histogram plus ``final.pt``. ``resume=True`` continues from ``checkpoint.pt``:
-an interrupted run loses at most ``checkpoint_every`` epochs. Non-finite losses stop the run with an
-error and leave the last good checkpoint in place.
+"""The committed RO-LNN runs of the augmented pendulum (App. datasets-models-pendulum): their settings and the
+training entry point (``python -m rolnn train --system pendulum [--variant coupled]``).
 """
 
 from __future__ import annotations

@@ -1,7 +1,5 @@
-"""Every setting of the paper (and every decision we took where it is silent), in one place.
-
-Notebooks, tests and benchmarks import from here; nothing is copied elsewhere.
-Paper references are to ``shared/paper`` (labels as in the LaTeX source).
+"""The puppet's settings (Sec. experiments:monkey): the paper's gains and our gain design, the checks of the learned
+input, the regulation experiment and the chapter's scale. Paper references are to ``shared/paper``.
 """
 
 from __future__ import annotations

@@ -75,9 +75,10 @@ class PuppetTarget:
     residual_speed_mm_s: float
 
 
-def _n_body(puppet: object) -> int:
-    """The coordinates of the puppet's body in q (all of q for a system without ``n_body``, e.g. a test stand-in)."""
-    return int(getattr(puppet, "n_body", puppet.n))
+def _n_body(puppet: object, n: int | None = None) -> int:
+    """The coordinates of the puppet's body in q: ``puppet.n_body``, else all of q (``n``, default ``puppet.n``) for
+    a system without one (e.g. a test stand-in)."""
+    return int(getattr(puppet, "n_body", puppet.n if n is None else n))
 
 
 def mean_keypoint_distance(q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
@@ -254,7 +255,7 @@ def step_response_runs(puppet: object, starts: list[tuple[np.ndarray, np.ndarray
             out[key].append(np.stack([getattr(r, attr) for r in runs]))
     q = np.stack(out["q"])
     return {"q": q, "qd": np.stack(out["qd"]), "u": np.stack(out["u"]), "commands": cmds,
-            "dt": dt, "seconds": seconds, "n_body": int(getattr(puppet, "n_body", q.shape[-1]))}
+            "dt": dt, "seconds": seconds, "n_body": _n_body(puppet, q.shape[-1])}
 
 
 def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01

@@ -141,6 +141,33 @@ def check_puppet(r: dict) -> None:
     assert len(pred["initial_error_mm"]) == r["settings"]["n_references"]
     for e in r["model_checks"]["by_snapshot"]:
         assert -1 <= e["median_cos"] <= 1 and 0 <= e["epoch"] <= r["model_epoch"]
+    ad = r["adopted"]
+    if ad is not None:  # the adopted ablation on the same test references; replays shared with the baseline
+        assert len(ad["references"]) == len(r["references"]) and ad["epoch"] > 0
+        for own, base in zip(ad["references"], r["references"], strict=True):
+            assert own["controllers"]["replay"] == base["controllers"]["replay"]
+            assert own["distance_from_initial_mm"] == pytest.approx(base["distance_from_initial_mm"], rel=1e-9)
+        assert len(r["claims"]) == 6 and all("adopted set-up" in c["claim"] for c in r["claims"][3:])
+    else:
+        assert len(r["claims"]) == 3
+
+
+def check_puppet_ablations(r: dict) -> None:
+    from rolnn.systems.puppet.ablations import ABLATIONS, BUDGET
+
+    assert r["budget_epochs_x_horizon"] == BUDGET and set(r["ablations"]) | set(r["missing"]) == set(ABLATIONS)
+    assert not set(r["ablations"]) & set(r["missing"])
+    for name, a in r["ablations"].items():
+        assert a["ablation"]["name"] == name and a["epochs"] * a["ablation"]["horizon"] == BUDGET
+        cos = a["actuation"].get("median_cos")
+        assert a["predictive"] == (cos is not None and cos > r["predictive_cos"])
+        assert cos is None or -1 <= cos <= 1
+        g = a["regulation"]
+        assert len(g["final_mm"]) == len(g["initial_mm"]) >= 1 and a["validation_ratio"] >= 0
+        assert str(g["kd_full"]) in g["sweep"] and float(g["kd_full"]) in a["grid"]
+    assert r["adopted"] is None or r["adopted"] in r["ablations"]
+    (diag,) = r["diagnoses"]
+    assert diag["numbers"] and diag["source"]
 
 
 # results/<name>.json written by each notebook, and the sanity checks of its numbers
@@ -155,6 +182,10 @@ RESULT_CHECKS = {
     "05_iss.ipynb": ("iss.json", check_iss),
     "06_puppet.ipynb": ("puppet.json", check_puppet),
 }
+
+
+EXTRA_RESULTS = {"06_puppet.ipynb": (("puppet_ablations.json", check_puppet_ablations),)}
+"""Further results a notebook writes, and their checks."""
 
 
 def test_there_are_notebooks():
@@ -189,3 +220,5 @@ def test_notebook_runs_under_papermill(path, tmp_path, monkeypatch):
     assert not errors
     name, check = RESULT_CHECKS[path.name]
     check(json.loads((tmp_path / "results" / "quick" / name).read_text()))
+    for name, check in EXTRA_RESULTS.get(path.name, ()):
+        check(json.loads((tmp_path / "results" / "quick" / name).read_text()))

@@ -56,3 +56,56 @@ def test_a_tiny_ablation_trains_resumes_and_is_scored(tmp_path):
     assert set(ab.gather(tmp_path)) == {"tiny"} and "| tiny | 2 |" in ab.table(ab.gather(tmp_path))
     assert ab.run_task(tiny, tmp_path, settings=settings, grid=(1.0,)) == r  # scored once: the stored result
     assert ab.ABLATIONS["baseline"] == ab.Ablation("baseline") != ab.Ablation("baseline", seed=1)
+
+
+def _result(cos: float | None, finals: list[float | None], initial: float = 50.0) -> dict:
+    act = {"diverged": "blew up"} if cos is None else {"median_cos": cos, "fraction_cos_above_0.5": 0.0}
+    return {"ablation": {}, "epochs": 10, "training_seconds": 1.0, "actuation": act,
+            "prediction": {"horizons_s": [1.0], "error_mm": [[5.0]], "motion_mm": [[9.0]]},
+            "regulation": {"kd_full": 1.0, "final_mm": finals, "initial_mm": [initial] * len(finals),
+                           "final_abs_u": [0.0] * len(finals)},
+            "predictive": cos is not None and cos > ab.PREDICTIVE_COS}
+
+
+def test_adoption_is_by_validation_regulation_then_cosine_and_the_record_says_why():
+    results = {"a": _result(0.9, [40.0, 45.0, 30.0]), "b": _result(0.1, [5.0, 45.0, 10.0]),
+               "c": _result(None, [None, None, None]), "d": _result(0.6, [5.0, 10.0, 45.0])}
+    assert ab.validation_ratio(results["b"]) == pytest.approx(0.2)  # the median of 0.1, 0.9, 0.2
+    assert ab.validation_ratio(results["c"]) == float("inf")
+    assert ab.adopt(results) == "d"  # b and d tie on the median ratio 0.2; d's input is the more predictive
+    rec = ab.record(results)
+    assert rec["adopted"] == "d" and rec["ablations"]["c"]["validation_ratio"] == float("inf")
+    diag = ab.predictive_diagnosis(results)
+    assert diag.reproduced is True and "c diverged" in diag.numbers and "a 0.90" in diag.numbers
+    assert ab.predictive_diagnosis({"b": results["b"]}).reproduced is False
+    with pytest.raises(ValueError, match="no scored ablation"):
+        ab.adopt({})
+
+
+def test_the_ablation_figure_draws_every_ablation():
+    from rolnn.systems.puppet.plots import plot_ablations
+
+    rec = ab.record({"a": _result(0.3, [40.0, None]), "b": _result(None, [10.0, 20.0])})
+    fig = plot_ablations(rec, 0.2, 0.5)
+    left, right = fig.axes
+    assert [t.get_text() for t in left.get_xticklabels()] == ["a", "b"] and len(left.patches) == 2
+    assert sum(len(c.get_offsets()) for c in right.collections) == 4
+
+
+def test_an_adopted_ablation_continues_into_its_own_run_as_one_uninterrupted_training(tmp_path):
+    import torch
+
+    tiny = ab.Ablation("tiny", horizon=3, epochs=2, n_windows=8)
+    ab.train_task(tiny, tmp_path / "abl")
+    with pytest.raises(ValueError, match="continue to more"):
+        ab.continue_adopted(tiny, 2, tmp_path / "abl", tmp_path / "ck")
+    with pytest.raises(ValueError, match="train the ablation to its budget first"):
+        ab.continue_adopted(ab.Ablation("other", horizon=3, epochs=2, n_windows=8), 4, tmp_path / "abl",
+                            tmp_path / "ck")
+    cont, log = ab.continue_adopted(tiny, 4, tmp_path / "abl", tmp_path / "ck")
+    assert [e["epoch"] for e in log] == list(range(5)) and (tmp_path / "ck" / "puppet_tiny" / "final.pt").is_file()
+    meta = json.loads((tmp_path / "ck" / "puppet_tiny" / "log.json").read_text())["meta"]
+    assert meta["system"]["continued_from"] == "abl/tiny epoch 2"
+    whole, _ = ab.train_task(dataclasses.replace(tiny, epochs=4), tmp_path / "whole")
+    for (k, a), b in zip(cont.state_dict().items(), whole.state_dict().values(), strict=True):
+        assert torch.equal(a, b), k

@@ -101,6 +101,42 @@ def test_resume_of_an_unrecorded_checkpoint_needs_adoption(tmp_path):
     assert "windows_sha256" in torch.load(ck_path, weights_only=True)["meta"]
 
 
+def test_resume_accepts_windows_regenerated_with_round_off_and_records_it(tmp_path):
+    """The same data regenerated on another machine differ in the last bits (the sha256 changes): the resume goes on
+    when the fingerprints agree within round-off, records it in the log, and still refuses other data."""
+    w = tiny_windows("pendulum")
+    run(tmp_path, "pendulum", 2, windows=w)
+    g = torch.Generator().manual_seed(5)
+    bumped = Windows(q=w.q * (1 + 1e-7 * torch.randn(w.q.shape, generator=g)), qd=w.qd, tau=w.tau)
+    assert not torch.equal(bumped.q, w.q)
+    _, log = run(tmp_path, "pendulum", 4, windows=bumped)
+    assert log[-1]["epoch"] == 4
+    meta = json.loads((tmp_path / "run" / "log.json").read_text())["meta"]
+    (entry,) = meta["resumed_on_regenerated_windows"]
+    assert entry["epoch"] == 2 and entry["fingerprint_checked"] and entry["sha256_before"] != entry["sha256_after"]
+    scaled = Windows(q=w.q * 1.001, qd=w.qd, tau=w.tau)  # a real change of the data, however small
+    with pytest.raises(ValueError, match="fingerprints differ beyond round-off"):
+        run(tmp_path, "pendulum", 6, windows=scaled)
+
+
+def test_a_checkpoint_without_fingerprint_on_changed_windows_needs_adoption(tmp_path):
+    w = tiny_windows("pendulum")
+    run(tmp_path, "pendulum", 2, windows=w)
+    ck_path = tmp_path / "run" / "checkpoint.pt"
+    ck = torch.load(ck_path, weights_only=True)
+    del ck["meta"]["windows_fingerprint"]  # as written before the fingerprint existed
+    torch.save(ck, ck_path)
+    from rolnn.core.checkpoints import record_in_manifest
+    record_in_manifest(ck_path, tmp_path / "MANIFEST.json")
+    bumped = Windows(q=w.q * (1 + 1e-7), qd=w.qd, tau=w.tau)
+    with pytest.raises(ValueError, match="no round-off-tolerant fingerprint.*adopt_unrecorded=True"):
+        run(tmp_path, "pendulum", 4, windows=bumped)
+    _, log = run(tmp_path, "pendulum", 4, windows=bumped, adopt_unrecorded=True)
+    meta = json.loads((tmp_path / "run" / "log.json").read_text())["meta"]
+    assert log[-1]["epoch"] == 4 and meta["resumed_on_regenerated_windows"][0]["fingerprint_checked"] is False
+    assert "windows_fingerprint" in meta
+
+
 # --------------------------------------------------------------------------- 3. bitwise resume
 @pytest.mark.parametrize("system", ["pendulum", "puppet"])
 def test_interrupted_and_resumed_equals_uninterrupted_bitwise(tmp_path, system):

@@ -36,7 +36,7 @@ def load(name: str) -> tuple[dict | None, str]:
 
 
 CHAPTERS = ("augmented_pendulum", "training", "orthogonality_claims", "regulation", "tracking", "identities",
-            "pullback_geometry", "puppet", "iss")
+            "pullback_geometry", "puppet", "puppet_ablations", "iss")
 """The results whose Claim records the claims page lists, in this order (each chapter writes its own)."""
 
 

@@ -197,6 +197,41 @@ def windows_sha256(windows: Windows) -> str:
     return h.hexdigest()
 
 
+WINDOWS_RTOL = 1e-6
+"""How far (relative) the fingerprint of a resumed run's windows may be from the checkpoint's: the same data
+regenerated on another machine differ in the last bits (MuJoCo and numpy on another CPU: about 1e-14 relative),
+which changes the sha256 of the float32 windows but not the fingerprint beyond 1e-9; another seed, variant or
+window count changes it at order 1."""
+
+
+def windows_fingerprint(windows: Windows) -> list[float]:
+    """A round-off-tolerant summary of the training windows: for q, qd and tau, 4 fixed random projections of all
+    their values (float64; the projection is seeded, so the same windows give the same numbers anywhere). Two
+    windows agree within :data:`WINDOWS_RTOL` only if their data agree to about that precision."""
+    out: list[float] = []
+    for i, x in enumerate((windows.q, windows.qd, windows.tau)):
+        flat = x.detach().reshape(x.shape[0], -1)
+        g = torch.Generator().manual_seed(1000 + i)
+        r_feat = torch.randn(flat.shape[1], 4, generator=g, dtype=torch.float64)
+        r_win = torch.randn(flat.shape[0], generator=g, dtype=torch.float64)
+        proj, total = torch.zeros(4, dtype=torch.float64), 0.0
+        for j in range(0, flat.shape[0], 256):  # in chunks: no float64 copy of all windows at once
+            chunk = flat[j:j + 256].to(torch.float64)
+            proj += r_win[j:j + 256] @ (chunk @ r_feat)
+            total += float(chunk.abs().sum())
+        out += [*proj.tolist(), total]
+    return out
+
+
+def fingerprints_agree(a: list[float], b: list[float], rtol: float = WINDOWS_RTOL) -> bool:
+    """Whether two :func:`windows_fingerprint` s agree within ``rtol`` of the larger entry of each array's group."""
+    if len(a) != len(b):
+        return False
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    scale = np.maximum(np.abs(x), np.abs(y)).reshape(-1, 5).max(axis=1, keepdims=True)
+    return bool(np.all(np.abs(x - y).reshape(-1, 5) <= rtol * np.maximum(scale, 1e-300)))
+
+
 def _read_checkpoint(path: Path, manifest: str | Path | None, adopt_unrecorded: bool) -> dict:
     if manifest is not None:
         listed = Path(path).resolve().relative_to(Path(manifest).resolve().parent).as_posix() in (
@@ -238,14 +273,28 @@ def _check_resume_record(path: Path, saved: dict, meta: dict, s: TrainSettings, 
         diff = sorted(k for k, v in _as_json(meta["model_config"]).items() if saved["model_config"].get(k) != v)
         raise ValueError(f"{path} was made with another model config (differs in {', '.join(diff)}); use another "
                          "out_dir, or resume=False (--fresh) to start afresh")
+    if saved.get("resumed_on_regenerated_windows"):  # the record of earlier resumes is kept
+        meta["resumed_on_regenerated_windows"] = list(saved["resumed_on_regenerated_windows"])
     if "windows_sha256" not in saved:
         if not adopt_unrecorded:
             raise ValueError(f"{path} records no hash of its training windows, so a resume cannot check the data; "
                              "resume once with adopt_unrecorded=True (--adopt-unrecorded) if the data are unchanged")
     elif saved["windows_sha256"] != meta["windows_sha256"]:
-        raise ValueError(f"{path} was trained on other windows (sha256 {saved['windows_sha256'][:12]}... there, "
-                         f"{meta['windows_sha256'][:12]}... now: another data seed, system variant or window count); "
-                         "use another out_dir, or resume=False (--fresh) to start afresh")
+        other = (f"{path} was trained on other windows (sha256 {saved['windows_sha256'][:12]}... there, "
+                 f"{meta['windows_sha256'][:12]}... now")
+        if "windows_fingerprint" in saved:
+            if not fingerprints_agree(saved["windows_fingerprint"], meta["windows_fingerprint"]):
+                raise ValueError(f"{other}, and their fingerprints differ beyond round-off: another data seed, system "
+                                 "variant or window count); use another out_dir, or resume=False (--fresh) to start "
+                                 "afresh")
+        elif not adopt_unrecorded:
+            raise ValueError(f"{other}; the checkpoint records no round-off-tolerant fingerprint, so data regenerated "
+                             "on another machine (last-bit differences) cannot be told from other data); resume once "
+                             "with adopt_unrecorded=True (--adopt-unrecorded) if the data are those of the run, or "
+                             "use another out_dir / resume=False (--fresh)")
+        meta["resumed_on_regenerated_windows"] = [*meta.get("resumed_on_regenerated_windows", []), {
+            "sha256_before": saved["windows_sha256"], "sha256_after": meta["windows_sha256"],
+            "fingerprint_checked": "windows_fingerprint" in saved}]
 
 
 def _restore_integer_steps(opt: torch.optim.Optimizer) -> None:
@@ -294,9 +343,12 @@ def train(
 
     A resume checks, and refuses with a message on a mismatch: the checkpoint's sha256 (with a ``manifest``), its
     record of the settings (only ``RESUMABLE_CHANGES`` may differ), of the model config and of the training
-    windows (sha256), and that ``log.json`` covers every epoch up to the checkpoint. ``adopt_unrecorded=True``
-    accepts, once, a checkpoint written before these records existed (no windows hash, not in the manifest);
-    the records are written from then on. A resumed run is bitwise the uninterrupted one.
+    windows (sha256; where that differs, e.g. the data regenerated on another machine, their round-off-tolerant
+    :func:`windows_fingerprint` must agree within :data:`WINDOWS_RTOL`, and the resume is recorded in the log's
+    ``resumed_on_regenerated_windows``), and that ``log.json`` covers every epoch up to the checkpoint.
+    ``adopt_unrecorded=True`` accepts, once, a checkpoint written before these records existed (no windows hash or
+    fingerprint, not in the manifest); the records are written from then on. A resumed run on the same windows is
+    bitwise the uninterrupted one.
 
     ``init``: a model of the same config whose weights a fresh run starts from (a fine-tune; the optimiser starts
     afresh), described by ``init_record`` in the run's record; a resume continues its own checkpoint instead.
@@ -316,6 +368,7 @@ def train(
         meta["system"] = system
 
     meta["windows_sha256"] = windows_sha256(windows)
+    meta["windows_fingerprint"] = windows_fingerprint(windows)
     if init is not None:
         if init.config.to_dict() != cfg.to_dict():
             raise ValueError("train(init=...) needs a model of the run's model config; pass model_config=init.config")
@@ -330,6 +383,8 @@ def train(
             model.load_state_dict(ck["model"])
             opt.load_state_dict(ck["optimizer"])
             start_epoch = int(ck["epoch"])
+            for entry in meta.get("resumed_on_regenerated_windows", []):
+                entry.setdefault("epoch", start_epoch)
         except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
             raise ValueError(f"cannot resume from {ckpt_path} ({exc}); delete it to start afresh "
                              "or restore it from git") from exc

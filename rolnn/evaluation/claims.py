@@ -225,11 +225,12 @@ PUPPET_U_AT_TARGET = 0.05
 """Chapter 06: the convergence claim, a final |u| below this [rad/s] (the command vanishes at a rest state)."""
 
 
-def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_puppet") -> list[Claim]:
+def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_puppet", qualifier: str = ""
+                             ) -> list[Claim]:
     """The paper's puppet claims on the regulation summary (:func:`regulation_summary`): the lift reaches every
     reference (final distance below :data:`PUPPET_REACHED_FRACTION` of the initial), the command vanishes there
     (final |u| below :data:`PUPPET_U_AT_TARGET`), and (ours) it beats the open-loop replay through the
-    miscalibrated wrist."""
+    miscalibrated wrist. ``qualifier`` (e.g. " [adopted set-up: bar_observed]") ends each claim's sentence."""
     ro = [e["controllers"]["rolnn"] for e in summary]
     mis = [e["controllers"]["replay_miscalibrated"] for e in summary]
 
@@ -241,13 +242,14 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
     better = [not c["diverged"] and (m["diverged"] or c["final_mm"] < m["final_mm"])
               for c, m in zip(ro, mis, strict=True)]
     pct = round(100 * PUPPET_REACHED_FRACTION)
+    q = qualifier
     return [
         Claim(f"the RO-LNN underactuated lift regulates the (simulated) puppet to {len(ro)} unseen references "
-              f"(final distance below {pct} % of the initial)", bool(all(reached)),
+              f"(final distance below {pct} % of the initial){q}", bool(all(reached)),
               "; ".join(f"{c['initial_mm']:.0f} -> {fin(c)} mm" for c in ro), source),
-        Claim(f"the command u converges to 0 at the target (final ‖u‖ < {PUPPET_U_AT_TARGET} rad/s)",
+        Claim(f"the command u converges to 0 at the target (final ‖u‖ < {PUPPET_U_AT_TARGET} rad/s){q}",
               bool(all(converged)),
               "; ".join("diverged" if c["diverged"] else f"{c['final_abs_u']:.3f}" for c in ro), source),
-        Claim("closed loop beats the open-loop replay through a 10 % miscalibrated wrist (ours, not the paper's)",
+        Claim(f"closed loop beats the open-loop replay through a 10 % miscalibrated wrist (ours, not the paper's){q}",
               bool(all(better)), "; ".join(f"{fin(c)} vs {fin(m)} mm" for c, m in zip(ro, mis, strict=True)), source),
     ]

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 from rolnn.core.training import TrainSettings, train
-from rolnn.evaluation.claims import PREDICTIVE_COS
+from rolnn.evaluation.claims import PREDICTIVE_COS, Claim
 from rolnn.paths import project_root
 from rolnn.systems.puppet.config import (
     PUPPET_KD_FULL_GRID,
@@ -112,14 +112,16 @@ def data_for(ab: Ablation, progress: bool = False) -> object:
     return generate_puppet_dataset(record_hz=ab.record_hz, observe_bar=ab.observe_bar, progress=progress)
 
 
-def train_task(ab: Ablation, root: str | Path, max_seconds: float | None = None, progress: bool = False
-               ) -> tuple[ROLNN, list[dict]]:
-    """Train (or resume) an ablation into ``root/<name>/`` (manifest ``root/MANIFEST.json``)."""
+def train_task(ab: Ablation, root: str | Path, max_seconds: float | None = None, progress: bool = False,
+               adopt_unrecorded: bool = False) -> tuple[ROLNN, list[dict]]:
+    """Train (or resume) an ablation into ``root/<name>/`` (manifest ``root/MANIFEST.json``); ``adopt_unrecorded``:
+    that of :func:`~rolnn.core.training.train`."""
     s = ab.settings()
     out = Path(root) / ab.name
     windows = make_puppet_windows(data_for(ab), s.n_windows, s.horizon, s.dt, s.seed)
     return train(windows, out, s, ab.model_config(), max_seconds=max_seconds, manifest=Path(root) / "MANIFEST.json",
-                 progress=progress, system={"name": "puppet", "ablation": dataclasses.asdict(ab)})
+                 progress=progress, system={"name": "puppet", "ablation": dataclasses.asdict(ab)},
+                 adopt_unrecorded=adopt_unrecorded)
 
 
 def validation_targets(puppet: Puppet, settings: PuppetRegulationSettings = PUPPET_REGULATION) -> list:
@@ -164,8 +166,8 @@ def score(model: ROLNN, ab: Ablation, settings: PuppetRegulationSettings = PUPPE
 
 
 def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
-             settings: PuppetRegulationSettings = PUPPET_REGULATION, grid: tuple[float, ...] = PUPPET_KD_FULL_GRID
-             ) -> dict:
+             settings: PuppetRegulationSettings = PUPPET_REGULATION, grid: tuple[float, ...] = PUPPET_KD_FULL_GRID,
+             adopt_unrecorded: bool = False) -> dict:
     """Train an ablation to its budget (resumable; the baseline reads the committed run's snapshot at the budget
     instead), score it, and write ``root/<name>/result.json``. Returns the result, or ``{"stopped": epoch}`` when
     ``max_seconds`` ran out first (rerun to continue). ``settings``, ``grid``: those of :func:`score`."""
@@ -179,7 +181,7 @@ def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
         model = load_pretrained("puppet", f"epoch_{ab.n_epochs:04d}")
         log_seconds = None
     else:
-        _, log = train_task(ab, root, max_seconds=max_seconds)
+        _, log = train_task(ab, root, max_seconds=max_seconds, adopt_unrecorded=adopt_unrecorded)
         if log[-1]["epoch"] < ab.n_epochs:
             return {"stopped": int(log[-1]["epoch"]), "of": ab.n_epochs}
         model = ROLNN.load(Path(root) / ab.name / "final.pt", manifest=Path(root) / "MANIFEST.json")  # float64
@@ -219,10 +221,166 @@ def table(results: dict[str, dict]) -> str:
             pred = (", ".join(f"{e[-1]:.0f}" for e in p["error_mm"]) + " vs "
                     + ", ".join(f"{m[-1]:.0f}" for m in p["motion_mm"]))
         edge = " (grid edge)" if g.get("at_grid_edge") else ""
-        rows.append(f"| {name} | {r['epochs']} | {cos} | {pred} | k = {g['kd_full']}{edge}: {initial} -> {fin} |")
+        rows.append(f"| {name} | {r['epochs']} | {cos} | {pred} | k = {g['kd_full']}{edge}: {initial} -> {fin} "
+                    f"(median ratio {validation_ratio(r):.2f}) |")
     after = f"after {horizon:g} s " if horizon is not None else ""
     return (f"| ablation | epochs | step-response median cosine | prediction error vs motion {after}[mm] | "
             "validation regulation [mm] |\n|---|---|---|---|---|\n" + "\n".join(rows))
+
+
+CONVERGED_EPOCHS = 4800
+"""The epochs of the adopted ablation's long run: the committed baseline's (PUPPET_SETTINGS.epochs)."""
+
+
+def run_name(ab: Ablation) -> str:
+    """The committed run of an adopted ablation trained on: ``data/checkpoints/puppet_<name>/``."""
+    return f"puppet_{ab.name}"
+
+
+def continue_adopted(ab: Ablation, epochs: int = CONVERGED_EPOCHS, root: str | Path | None = None,
+                     out_root: str | Path | None = None, max_seconds: float | None = None, progress: bool = False
+                     ) -> tuple[ROLNN, list[dict]]:
+    """Train an adopted ablation on past its budget, to ``epochs``: the first call copies its budget run
+    (``root/<name>/checkpoint.pt`` and ``log.json``, verified against ``root/MANIFEST.json``) into
+    ``out_root/puppet_<name>/`` (default ``data/checkpoints/``, manifest ``out_root/MANIFEST.json``), then the run
+    resumes there, resumably, with only the epochs and the snapshots changed (a resume allows them): the same
+    run as an uninterrupted one of ``epochs`` epochs, as no schedule depends on the planned epochs."""
+    import shutil
+
+    from rolnn.core.checkpoints import checkpoint_dir, record_in_manifest, verify_checkpoint
+
+    root = Path(root) if root is not None else default_root()
+    out_root = Path(out_root) if out_root is not None else checkpoint_dir()
+    src, out = root / ab.name, out_root / run_name(ab)
+    if ab.n_epochs >= epochs:
+        raise ValueError(f"ablation {ab.name} already trains {ab.n_epochs} epochs; continue to more than that")
+    if not (out / "checkpoint.pt").is_file():
+        for f in ("checkpoint.pt", "log.json"):
+            if not (src / f).is_file():
+                raise ValueError(f"{src / f} is missing: train the ablation to its budget first "
+                                 f"(python -m rolnn.systems.puppet.ablations {ab.name})")
+            verify_checkpoint(src / f, root / "MANIFEST.json")
+        out.mkdir(parents=True, exist_ok=True)
+        for f in ("checkpoint.pt", "log.json"):
+            shutil.copy2(src / f, out / f)
+            record_in_manifest(out / f, out_root / "MANIFEST.json")
+    s = dataclasses.replace(ab.settings(), epochs=epochs,
+                            snapshots=tuple(sorted(e for e in {*ab.settings().snapshots, 2000, 3000, epochs} if e <= epochs)))
+    windows = make_puppet_windows(data_for(ab), s.n_windows, s.horizon, s.dt, s.seed)
+    return train(windows, out, s, ab.model_config(), max_seconds=max_seconds, manifest=out_root / "MANIFEST.json",
+                 progress=progress, system={"name": "puppet", "ablation": dataclasses.asdict(ab),
+                                            "continued_from": f"{root.name}/{ab.name} epoch {ab.n_epochs}"})
+
+
+def adopted_model(ab: Ablation, root: str | Path | None = None) -> tuple[ROLNN, int, str]:
+    """The adopted ablation's model (float64), its epoch and where it comes from: the best snapshot of its long run
+    ``data/checkpoints/puppet_<name>/`` (:func:`continue_adopted`) where one is committed, else its budget run's
+    final model (``root/<name>/final.pt``)."""
+    from rolnn.core.checkpoints import available_snapshots, best_snapshot, checkpoint_dir
+
+    if ab == ABLATIONS["baseline"]:
+        raise ValueError("the baseline is the chapter's own model (data/checkpoints/puppet), not an adopted run")
+    if (checkpoint_dir() / run_name(ab)).is_dir() and available_snapshots(run_name(ab)):
+        snap, epoch = best_snapshot(run_name(ab))
+        return load_pretrained(run_name(ab), snap), epoch, f"data/checkpoints/{run_name(ab)}/{snap}.pt"
+    root = Path(root) if root is not None else default_root()
+    path = root / ab.name / "final.pt"
+    if not path.is_file():
+        raise ValueError(f"{path} is missing: train the ablation first (python -m rolnn.systems.puppet.ablations "
+                         f"{ab.name})")
+    return ROLNN.load(path, manifest=root / "MANIFEST.json"), ab.n_epochs, f"data/ablations/puppet/{ab.name}/final.pt"
+
+
+def budget_choice(result: dict) -> tuple[float, dict]:
+    """The gain scale k and the validation sweep :func:`score` chose for an ablation's budget model (keys as
+    floats, as :func:`choose_gain_scale` returns them)."""
+    g = result["regulation"]
+    return float(g["kd_full"]), {float(k): v for k, v in g["sweep"].items()}
+
+
+def regulate_adopted(ab: Ablation, model: ROLNN, settings: PuppetRegulationSettings, grid: tuple[float, ...],
+                     baseline_summary: list[dict], chosen: tuple[float, dict] | None = None) -> dict:
+    """The chapter's regulation procedure for the adopted ablation's ``model`` on the test references (those of
+    ``settings.seed``, the same puppet motions as the baseline's; observed with the bar points where the ablation
+    observes them, distances on the body only): k chosen on the validation references from ``grid`` (the default
+    for an empty grid, the quick build; ``chosen``: a (k, sweep) already chosen for this model, e.g. by
+    :func:`score` for the budget model), the designed gains, the RO-LNN lift. The replays do not depend on the
+    model: their rows are the baseline's (``baseline_summary``). Returns the puppet, targets, gains, sweep,
+    :class:`PuppetRegulation` and the merged summary."""
+    puppet = Puppet(observe_bar=ab.observe_bar)
+    q_train = generate_puppet_dataset(observe_bar=ab.observe_bar, progress=False).q_rec.reshape(-1, puppet.n)
+    k, sweep = chosen if chosen is not None else choose_gain_scale(puppet, model, q_train, settings, grid)
+    gains = latent_gains(model, q_train, k)
+    targets = reachable_references(puppet, settings)
+    result = run_puppet_regulation(puppet, model, targets, gains, settings, controllers=("rolnn",), progress=False)
+    summary = regulation_summary(result)
+    for own, base in zip(summary, baseline_summary, strict=True):
+        own["controllers"] = {**{n: c for n, c in base["controllers"].items() if n != "rolnn"
+                                 and n != "rolnn_paper_gains"}, "rolnn": own["controllers"]["rolnn"]}
+    return {"puppet": puppet, "targets": targets, "kd_full": k, "sweep": sweep, "gains": gains, "result": result,
+            "summary": summary, "at_grid_edge": at_grid_edge(k, sweep) if sweep else None}
+
+
+def validation_ratio(result: dict) -> float:
+    """The median over the validation references of final / initial distance under the RO-LNN lift (inf where a
+    run diverged): the score an ablation is adopted by (:func:`adopt`)."""
+    g = result["regulation"]
+    ratios = [float("inf") if f is None else f / i for f, i in zip(g["final_mm"], g["initial_mm"], strict=True)]
+    return float(sorted(ratios)[len(ratios) // 2]) if ratios else float("inf")
+
+
+def adopt(results: dict[str, dict]) -> str:
+    """The ablation to adopt, decided on validation data only (fixed before the results were seen): the lowest
+    :func:`validation_ratio` (the chapter's objective, regulation), ties broken by the higher median
+    step-response cosine. Raises if no result is given."""
+    if not results:
+        raise ValueError("no scored ablation to adopt: run python -m rolnn.systems.puppet.ablations first")
+
+    def cos(r: dict) -> float:
+        return float(r["actuation"].get("median_cos", float("-inf")))
+
+    return min(results, key=lambda n: (validation_ratio(results[n]), -cos(results[n])))
+
+
+def record(results: dict[str, dict]) -> dict:
+    """What ``results/puppet_ablations.json`` holds: per ablation its settings, epochs, training time, the checks'
+    summaries, the validation regulation and ratio, and whether the input is predictive; the adopted one."""
+    rows = {}
+    for name, r in results.items():
+        rows[name] = {"ablation": r["ablation"], "epochs": r["epochs"], "training_seconds": r["training_seconds"],
+                      "grid": r["grid"],
+                      "actuation": r["actuation"], "prediction": r["prediction"], "regulation": r["regulation"],
+                      "validation_ratio": validation_ratio(r), "predictive": r["predictive"]}
+    return {"budget_epochs_x_horizon": BUDGET, "predictive_cos": PREDICTIVE_COS, "ablations": rows,
+            "adopted": adopt(results) if results else None}
+
+
+def status_text(rec: dict, missing: list[str]) -> str:
+    """One paragraph: which ablations are scored, which are missing (with the command that runs them) and the
+    adopted one with its validation ratio."""
+    done = list(rec["ablations"])
+    text = f"scored: {', '.join(done) or 'none'}"
+    if missing:
+        text += (f"; not yet scored: {', '.join(missing)} (python -m rolnn.systems.puppet.ablations "
+                 f"{' '.join(missing)})")
+    if rec.get("adopted"):
+        r = rec["ablations"][rec["adopted"]]
+        text += (f"; adopted on the validation references: {rec['adopted']} (median final / initial distance "
+                 f"{r['validation_ratio']:.2f})")
+    return text
+
+
+def predictive_diagnosis(results: dict[str, dict], source: str = "executed/06_puppet") -> Claim:
+    """Issue item: does any ablation make the learned input predictive (median step-response cosine above
+    :data:`~rolnn.evaluation.claims.PREDICTIVE_COS`)? The numbers of each."""
+    def cos(r: dict) -> str:
+        return "diverged" if "diverged" in r["actuation"] else f"{r['actuation']['median_cos']:.2f}"
+
+    ok = any(r["predictive"] for r in results.values()) if results else None
+    return Claim(f"diagnosis (ours): an ablation of the set-up makes the learned input predictive (median "
+                 f"step-response cosine > {PREDICTIVE_COS})", ok,
+                 "; ".join(f"{n} {cos(r)}" for n, r in results.items()) or "no ablation scored", source,
+                 None if ok is None else ("met" if ok else "not met"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -236,15 +394,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--root", type=Path, default=None, help="default: data/ablations/puppet")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--max-minutes", type=float, default=None, help="stop each training cleanly after this long")
+    ap.add_argument("--adopt-unrecorded", action="store_true",
+                    help="resume, once, checkpoints written before the windows fingerprint existed")
+    ap.add_argument("--continue-to", type=int, default=None, metavar="EPOCHS",
+                    help=f"train one adopted ablation on to EPOCHS (e.g. {CONVERGED_EPOCHS}) into "
+                         "data/checkpoints/puppet_<name>/ (resumable), instead of the budget runs")
     args = ap.parse_args(argv)
     unknown = [n for n in args.names if n not in ABLATIONS]
     if unknown:
         ap.error(f"unknown ablations {unknown}; choose from {', '.join(ABLATIONS)}")
     root = args.root or default_root()
     max_seconds = None if args.max_minutes is None else 60 * args.max_minutes
+    if args.continue_to is not None:
+        if len(args.names) != 1 or args.names[0] == "baseline":
+            ap.error("--continue-to trains one ablation (not the baseline, whose long run is data/checkpoints/puppet)")
+        _, log = continue_adopted(ABLATIONS[args.names[0]], args.continue_to, root, max_seconds=max_seconds,
+                                  progress=True)
+        print(args.names[0], f"epoch {log[-1]['epoch']} of {args.continue_to}, loss {log[-1]['total']:.4g}")
+        return 0
 
     def fn(ab: Ablation, r: str) -> dict:
-        return run_task(ab, r, max_seconds)
+        return run_task(ab, r, max_seconds, adopt_unrecorded=args.adopt_unrecorded)
 
     fn.__name__ = "ablation"
     out = run_sweep([ABLATIONS[n] for n in args.names], root, n_workers=args.workers, fn=fn)

@@ -210,3 +210,38 @@ def plot_setting(puppet: object) -> tuple[Figure | None, str | None, str | None]
         return None, None, why
     side, _ = render_states(qpos0[None], camera={"azimuth": 0.0})
     return plot_images([scene.images[0], side.images[0]], ["front", "side"]), scene.backend, None
+
+
+def plot_ablations(record: dict, reached_fraction: float, predictive_cos: float) -> Figure:
+    """The puppet ablations (:func:`rolnn.systems.puppet.ablations.record`): per ablation the median step-response
+    cosine (the bar; the dashed line: ``predictive_cos``) and the validation regulation's final / initial
+    distance per reference (dots; the dashed line: ``reached_fraction``, a reference reached)."""
+    rows = record["ablations"]
+    names = list(rows)
+    fig = Figure(figsize=(9, 3.4))
+    ax = fig.subplots(1, 2)
+    x = np.arange(len(names))
+    cos = [rows[n]["actuation"].get("median_cos", np.nan) for n in names]
+    colors = ["#2ca02c" if n == record.get("adopted") else "#7f7f7f" for n in names]
+    ax[0].bar(x, np.nan_to_num(cos), color=colors)
+    for i, c in enumerate(cos):
+        if np.isnan(c):
+            ax[0].text(i, 0.02, "diverged", ha="center", rotation=90, fontsize=8)
+    ax[0].axhline(predictive_cos, ls="--", color="k", lw=0.8)
+    ax[0].axhline(0, color="0.6", lw=0.6)
+    ax[0].set_ylim(-1, 1)
+    ax[0].set_ylabel("median cosine")
+    ax[0].set_title("step responses: predicted vs true input effect", fontsize=9)
+    for i, n in enumerate(names):
+        g = rows[n]["regulation"]
+        r = [np.nan if f is None else f / i0 for f, i0 in zip(g["final_mm"], g["initial_mm"], strict=True)]
+        ax[1].scatter(np.full(len(r), i), r, color=colors[i], s=18, zorder=3)
+    ax[1].axhline(reached_fraction, ls="--", color="k", lw=0.8)
+    ax[1].axhline(1, color="0.6", lw=0.6)
+    ax[1].set_ylim(bottom=0)
+    ax[1].set_ylabel("final / initial distance")
+    ax[1].set_title("validation regulation (RO-LNN lift)", fontsize=9)
+    for a in ax:
+        a.set_xticks(x, names, rotation=25, ha="right", fontsize=8)
+    fig.tight_layout()
+    return fig

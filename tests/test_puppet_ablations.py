@@ -60,7 +60,7 @@ def test_a_tiny_ablation_trains_resumes_and_is_scored(tmp_path):
 
 def _result(cos: float | None, finals: list[float | None], initial: float = 50.0) -> dict:
     act = {"diverged": "blew up"} if cos is None else {"median_cos": cos, "fraction_cos_above_0.5": 0.0}
-    return {"ablation": {}, "epochs": 10, "training_seconds": 1.0, "actuation": act,
+    return {"ablation": {}, "epochs": 10, "training_seconds": 1.0, "actuation": act, "grid": [1.0],
             "prediction": {"horizons_s": [1.0], "error_mm": [[5.0]], "motion_mm": [[9.0]]},
             "regulation": {"kd_full": 1.0, "final_mm": finals, "initial_mm": [initial] * len(finals),
                            "final_abs_u": [0.0] * len(finals)},
@@ -75,6 +75,9 @@ def test_adoption_is_by_validation_regulation_then_cosine_and_the_record_says_wh
     assert ab.adopt(results) == "d"  # b and d tie on the median ratio 0.2; d's input is the more predictive
     rec = ab.record(results)
     assert rec["adopted"] == "d" and rec["ablations"]["c"]["validation_ratio"] == float("inf")
+    text = ab.status_text(rec, ["horizon_250"])
+    assert "not yet scored: horizon_250 (python -m rolnn.systems.puppet.ablations horizon_250)" in text
+    assert "adopted on the validation references: d (median final / initial distance 0.20)" in text
     diag = ab.predictive_diagnosis(results)
     assert diag.reproduced is True and "c diverged" in diag.numbers and "a 0.90" in diag.numbers
     assert ab.predictive_diagnosis({"b": results["b"]}).reproduced is False

@@ -264,8 +264,8 @@ def continue_adopted(ab: Ablation, epochs: int = CONVERGED_EPOCHS, root: str | P
         for f in ("checkpoint.pt", "log.json"):
             shutil.copy2(src / f, out / f)
             record_in_manifest(out / f, out_root / "MANIFEST.json")
-    s = dataclasses.replace(ab.settings(), epochs=epochs,
-                            snapshots=tuple(sorted(e for e in {*ab.settings().snapshots, 2000, 3000, epochs} if e <= epochs)))
+    snapshots = sorted(e for e in {*ab.settings().snapshots, 2000, 3000, epochs} if e <= epochs)
+    s = dataclasses.replace(ab.settings(), epochs=epochs, snapshots=tuple(snapshots))
     windows = make_puppet_windows(data_for(ab), s.n_windows, s.horizon, s.dt, s.seed)
     return train(windows, out, s, ab.model_config(), max_seconds=max_seconds, manifest=out_root / "MANIFEST.json",
                  progress=progress, system={"name": "puppet", "ablation": dataclasses.asdict(ab),

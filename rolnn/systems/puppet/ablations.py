@@ -116,12 +116,16 @@ def train_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
                adopt_unrecorded: bool = False) -> tuple[ROLNN, list[dict]]:
     """Train (or resume) an ablation into ``root/<name>/`` (manifest ``root/MANIFEST.json``); ``adopt_unrecorded``:
     that of :func:`~rolnn.core.training.train`."""
-    s = ab.settings()
-    out = Path(root) / ab.name
+    return _train(ab, ab.settings(), Path(root) / ab.name, Path(root) / "MANIFEST.json", max_seconds=max_seconds,
+                  progress=progress, adopt_unrecorded=adopt_unrecorded)
+
+
+def _train(ab: Ablation, s: TrainSettings, out: Path, manifest: Path, **kw: object) -> tuple[ROLNN, list[dict]]:
+    """Train (or resume) ``ab``'s model on its windows with settings ``s`` into ``out``; ``kw["system"]`` entries
+    add to the run's record."""
     windows = make_puppet_windows(data_for(ab), s.n_windows, s.horizon, s.dt, s.seed)
-    return train(windows, out, s, ab.model_config(), max_seconds=max_seconds, manifest=Path(root) / "MANIFEST.json",
-                 progress=progress, system={"name": "puppet", "ablation": dataclasses.asdict(ab)},
-                 adopt_unrecorded=adopt_unrecorded)
+    system = {"name": "puppet", "ablation": dataclasses.asdict(ab), **kw.pop("system", {})}
+    return train(windows, out, s, ab.model_config(), manifest=manifest, system=system, **kw)
 
 
 def validation_targets(puppet: Puppet, settings: PuppetRegulationSettings = PUPPET_REGULATION) -> list:
@@ -266,10 +270,8 @@ def continue_adopted(ab: Ablation, epochs: int = CONVERGED_EPOCHS, root: str | P
             record_in_manifest(out / f, out_root / "MANIFEST.json")
     snapshots = sorted(e for e in {*ab.settings().snapshots, 2000, 3000, epochs} if e <= epochs)
     s = dataclasses.replace(ab.settings(), epochs=epochs, snapshots=tuple(snapshots))
-    windows = make_puppet_windows(data_for(ab), s.n_windows, s.horizon, s.dt, s.seed)
-    return train(windows, out, s, ab.model_config(), max_seconds=max_seconds, manifest=out_root / "MANIFEST.json",
-                 progress=progress, system={"name": "puppet", "ablation": dataclasses.asdict(ab),
-                                            "continued_from": f"{root.name}/{ab.name} epoch {ab.n_epochs}"})
+    return _train(ab, s, out, out_root / "MANIFEST.json", max_seconds=max_seconds, progress=progress,
+                  system={"continued_from": f"{root.name}/{ab.name} epoch {ab.n_epochs}"})
 
 
 def adopted_model(ab: Ablation, root: str | Path | None = None) -> tuple[ROLNN, int, str]:
@@ -315,17 +317,22 @@ def regulate_adopted(ab: Ablation, model: ROLNN, settings: PuppetRegulationSetti
     result = run_puppet_regulation(puppet, model, targets, gains, settings, controllers=("rolnn",), progress=False)
     summary = regulation_summary(result)
     for own, base in zip(summary, baseline_summary, strict=True):
-        own["controllers"] = {**{n: c for n, c in base["controllers"].items() if n != "rolnn"
-                                 and n != "rolnn_paper_gains"}, "rolnn": own["controllers"]["rolnn"]}
+        own["controllers"] = {**{n: c for n, c in base["controllers"].items()
+                                 if n not in ("rolnn", "rolnn_paper_gains")}, "rolnn": own["controllers"]["rolnn"]}
     return {"puppet": puppet, "targets": targets, "kd_full": k, "sweep": sweep, "gains": gains, "result": result,
             "summary": summary, "at_grid_edge": at_grid_edge(k, sweep) if sweep else None}
+
+
+def final_ratios(regulation: dict) -> list[float]:
+    """Final / initial distance per validation reference of a result's ``regulation`` (inf where a run diverged)."""
+    return [float("inf") if f is None else f / i
+            for f, i in zip(regulation["final_mm"], regulation["initial_mm"], strict=True)]
 
 
 def validation_ratio(result: dict) -> float:
     """The median over the validation references of final / initial distance under the RO-LNN lift (inf where a
     run diverged): the score an ablation is adopted by (:func:`adopt`)."""
-    g = result["regulation"]
-    ratios = [float("inf") if f is None else f / i for f, i in zip(g["final_mm"], g["initial_mm"], strict=True)]
+    ratios = final_ratios(result["regulation"])
     return float(sorted(ratios)[len(ratios) // 2]) if ratios else float("inf")
 
 

@@ -6,6 +6,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from rolnn.plotting import CONTROLLER_STYLE, PEND_COLORS, colormap, controller_label, finish_time_axes, plot_images
+from rolnn.systems.puppet.ablations import final_ratios
 from rolnn.systems.puppet.experiments import LABELS, frame_states
 from rolnn.systems.puppet.render import render_states
 
@@ -233,8 +234,7 @@ def plot_ablations(record: dict, reached_fraction: float, predictive_cos: float)
     ax[0].set_ylabel("median cosine")
     ax[0].set_title("step responses: predicted vs true input effect", fontsize=9)
     for i, n in enumerate(names):
-        g = rows[n]["regulation"]
-        r = [np.nan if f is None else f / i0 for f, i0 in zip(g["final_mm"], g["initial_mm"], strict=True)]
+        r = [np.nan if np.isinf(v) else v for v in final_ratios(rows[n]["regulation"])]  # diverged: not drawn
         ax[1].scatter(np.full(len(r), i), r, color=colors[i], s=18, zorder=3)
     ax[1].axhline(reached_fraction, ls="--", color="k", lw=0.8)
     ax[1].axhline(1, color="0.6", lw=0.6)

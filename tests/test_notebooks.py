@@ -148,6 +148,13 @@ def check_puppet(r: dict) -> None:
             assert own["controllers"]["replay"] == base["controllers"]["replay"]
             assert own["distance_from_initial_mm"] == pytest.approx(base["distance_from_initial_mm"], rel=1e-9)
         assert len(r["claims"]) == 6 and all("adopted set-up" in c["claim"] for c in r["claims"][3:])
+        assert 0 < ad["epoch"] <= ad["epochs_planned"] and ad["model"]["training_hours"] > 0
+        assert set(ad["model"]["latent_term_scales"]) == set(r["latent_term_scales"])
+        ad_act = ad["model_checks"]["actuation"]
+        assert np.shape(ad_act["cos"]) == (n_starts, 6) and -1 <= ad_act["median_cos"] <= 1
+        epochs = [e["epoch"] for e in ad["model_checks"]["by_snapshot"]]
+        assert epochs == sorted(epochs) and all(0 <= e <= ad["epoch"] for e in epochs)
+        assert not epochs or (epochs[-1] == ad["epoch"] and epochs[0] == 0)
     else:
         assert len(r["claims"]) == 3
 

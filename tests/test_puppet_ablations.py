@@ -112,3 +112,15 @@ def test_an_adopted_ablation_continues_into_its_own_run_as_one_uninterrupted_tra
     whole, _ = ab.train_task(dataclasses.replace(tiny, epochs=4), tmp_path / "whole")
     for (k, a), b in zip(cont.state_dict().items(), whole.state_dict().values(), strict=True):
         assert torch.equal(a, b), k
+    # the chapter's view of the adopted model: its log (budget epochs included) and the cosine along the training
+    assert [e["epoch"] for e in ab.adopted_log(tiny, 3, tmp_path / "abl", tmp_path / "ck")] == [0, 1, 2, 3]
+    assert [e["epoch"] for e in ab.adopted_log(tiny, 9, tmp_path / "abl", tmp_path / "nowhere")] == [0, 1, 2]
+    puppet = Puppet()
+    from rolnn.systems.puppet.experiments import step_response_runs
+
+    runs = step_response_runs(puppet, [puppet.initial_state()], 0.5, 0.2)
+    data = ab.data_for(tiny)
+    scan = ab.adopted_snapshot_scan(tiny, cont.double(), 4, runs, data, tmp_path / "abl", tmp_path / "ck")
+    assert [(r["snapshot"], r["epoch"]) for r in scan] == [
+        ("budget/epoch_0000", 0), ("budget/epoch_0001", 1), ("budget/epoch_0002", 2), ("adopted", 4)]
+    assert all(-1 <= r["median_cos"] <= 1 and r["median_potential_force"] >= 0 for r in scan)

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 from rolnn.core.training import TrainSettings, train
+from rolnn.evaluation.checks import latent_term_scales
 from rolnn.evaluation.claims import PREDICTIVE_COS, Claim
 from rolnn.paths import project_root
 from rolnn.systems.puppet.config import (
@@ -37,6 +38,7 @@ from rolnn.systems.puppet.config import (
 )
 from rolnn.systems.puppet.data import generate_puppet_dataset
 from rolnn.systems.puppet.experiments import (
+    actuation_agreement,
     actuation_check,
     actuation_summary,
     at_grid_edge,
@@ -291,6 +293,57 @@ def adopted_model(ab: Ablation, root: str | Path | None = None) -> tuple[ROLNN, 
         raise ValueError(f"{path} is missing: train the ablation first (python -m rolnn.systems.puppet.ablations "
                          f"{ab.name})")
     return ROLNN.load(path, manifest=root / "MANIFEST.json"), ab.n_epochs, f"data/ablations/puppet/{ab.name}/final.pt"
+
+
+def adopted_log(ab: Ablation, epoch: int, root: str | Path | None = None, out_root: str | Path | None = None
+                ) -> list[dict]:
+    """The training log of the adopted model up to ``epoch``: its long run's (``out_root/puppet_<name>/``, default
+    ``data/checkpoints/``; it holds the budget run's epochs it continued) where committed, else its budget run's
+    (``root/<name>/``)."""
+    from rolnn.core.checkpoints import checkpoint_dir
+
+    root = Path(root) if root is not None else default_root()
+    out_root = Path(out_root) if out_root is not None else checkpoint_dir()
+    long_log = out_root / run_name(ab) / "log.json"
+    path = long_log if long_log.is_file() else root / ab.name / "log.json"
+    if not path.is_file():
+        raise ValueError(f"{path} is missing: train the ablation first (python -m rolnn.systems.puppet.ablations "
+                         f"{ab.name})")
+    return [e for e in json.loads(path.read_text())["epochs"] if e["epoch"] <= epoch]
+
+
+def adopted_snapshot_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dict, data: object,
+                          root: str | Path | None = None, out_root: str | Path | None = None) -> list[dict]:
+    """The step-response check along the adopted ablation's training, from epoch 0 to ``epoch`` (``model``, the
+    adopted model at that epoch): the budget run's snapshots (``root/<name>/epoch_*.pt``) and its long run's
+    (``out_root/puppet_<name>/epoch_*.pt``, default ``data/checkpoints/``), scored on the same simulated
+    ``step_runs`` as :func:`~rolnn.systems.puppet.experiments.snapshot_scan` does (rows of the same form, sorted
+    by epoch; a snapshot whose rollout blows up is recorded as diverged). A diagnostic of how the learned input
+    evolves, not a choice of the model (that is fixed: the long run's latest)."""
+    from rolnn.core.checkpoints import checkpoint_dir
+
+    root = Path(root) if root is not None else default_root()
+    out_root = Path(out_root) if out_root is not None else checkpoint_dir()
+    found: dict[int, tuple[str, Path, Path]] = {}
+    for folder, manifest, label in ((root / ab.name, root / "MANIFEST.json", "budget"),
+                                    (out_root / run_name(ab), out_root / "MANIFEST.json", "long")):
+        for pt in sorted(folder.glob("epoch_*.pt")):
+            e = json.loads(pt.with_suffix(".json").read_text())["epoch"]
+            if e < epoch:
+                found[e] = (f"{label}/{pt.stem}", pt, manifest)
+    rows = []
+    for e, (label, pt, manifest) in sorted(found.items()):
+        rows.append((label, e, ROLNN.load(pt, manifest=manifest)))
+    rows.append(("adopted", epoch, model))
+    out = []
+    for label, e, m in rows:
+        g = latent_term_scales(m, data.q_rec[:, ::4], data.qd_rec[:, ::4])["potential"]
+        try:
+            row = {"median_potential_force": g, **actuation_summary(actuation_agreement(m, step_runs))}
+        except FloatingPointError as exc:
+            row = {"median_potential_force": g, "diverged": str(exc)}
+        out.append({"snapshot": label, "epoch": e, **row})
+    return out
 
 
 def budget_choice(result: dict) -> tuple[float, dict]:

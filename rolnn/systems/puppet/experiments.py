@@ -490,16 +490,22 @@ def regulation_table_note(settings: PuppetRegulationSettings) -> str:
 
 def gain_sweep_table(sweep: dict, chosen: float | None = None) -> str:
     """Markdown: final distance per validation reference for each gain scale k of :func:`choose_gain_scale`; with
-    the ``chosen`` k, a sentence saying so, and whether it lies at an edge of the grid (a choice there means the
-    grid should be extended)."""
+    the ``chosen`` k, a sentence saying so, and whether it lies at an edge of the grid (the upper edge: the grid
+    should be extended; the lower edge: the lift is best where it does least, k -> 0 being u = 0)."""
     n = len(next(iter(sweep.values()))["final_mm"]) if sweep else 0
     rows = "\n".join(f"| {k} | {', '.join('diverged' if f is None else f'{f:.1f}' for f in v['final_mm'])} |"
                      for k, v in sweep.items())
     out = f"| k | final distance on the {n} validation references [mm] |\n|---|---|\n{rows}"
     if chosen is not None and sweep:
-        edge = at_grid_edge(chosen, sweep)
-        out += (f"\n\nChosen on these validation references: k = {chosen}"
-                + (", an edge of the grid: the best k may lie beyond it." if edge else ", inside the grid."))
+        if chosen == min(sweep) and len(sweep) > 1:
+            where = (", the grid's lower edge. The lift does best where it does least: as k -> 0 it tends to u = 0, "
+                     "which leaves the puppet where it is, so a grid extended downwards approaches the u = 0 "
+                     "controller; every larger k of the grid ends farther from the references.")
+        elif at_grid_edge(chosen, sweep):
+            where = ", the grid's upper edge: the best k may lie beyond it."
+        else:
+            where = ", inside the grid."
+        out += f"\n\nChosen on these validation references: k = {chosen}{where}"
     return out
 
 

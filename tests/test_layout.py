@@ -152,6 +152,9 @@ def test_puppet_claims_on_a_summary():
     bad = [entry(50.0, 0.21 * 50, 0.06, 5.0), entry(40.0, 0, 0, 5.0, diverged=True)]
     claims = cl.puppet_regulation_claims(bad)
     assert [c.reproduced for c in claims] == [False, False, False] and "diverged" in claims[0].numbers
+    stalled = [entry(50.0, 45.0, 0.001, 5.0), entry(40.0, 1.0, 0.01, 5.0)]  # u small, but short of reference 1
+    u_claim = cl.puppet_regulation_claims(stalled)[1]
+    assert u_claim.reproduced is False and u_claim.numbers == "0.001 (not at the target: 45.0 mm away); 0.010"
 
 
 # --------------------------------------------------------------------------- the puppet chapter's procedure

@@ -229,3 +229,19 @@ def test_notebook_runs_under_papermill(path, tmp_path, monkeypatch):
     check(json.loads((tmp_path / "results" / "quick" / name).read_text()))
     for name, check in EXTRA_RESULTS.get(path.name, ()):
         check(json.loads((tmp_path / "results" / "quick" / name).read_text()))
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_committed_paper_scale_results_pass_the_same_checks(path):
+    """The committed results/*.json (paper scale, what the book quotes) pass the checks of the smoke run."""
+    from rolnn.paths import project_root
+
+    results = project_root() / "results"
+    checks = [RESULT_CHECKS[path.name], *EXTRA_RESULTS.get(path.name, ())]
+    present = [(name, check) for name, check in checks if (results / name).is_file()]
+    if not present:
+        pytest.skip(f"no committed results of {path.name}")
+    for name, check in present:
+        r = json.loads((results / name).read_text())
+        assert r.get("quick") is False, f"results/{name} is a quick run; commit the paper-scale one"
+        check(r)

@@ -229,7 +229,8 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
                              ) -> list[Claim]:
     """The paper's puppet claims on the regulation summary (:func:`regulation_summary`): the lift reaches every
     reference (final distance below :data:`PUPPET_REACHED_FRACTION` of the initial), the command vanishes there
-    (final |u| below :data:`PUPPET_U_AT_TARGET`), and (ours) it beats the open-loop replay through the
+    (final |u| below :data:`PUPPET_U_AT_TARGET` on a reference it reached: a small command short of the reference
+    is a stall, and counts against the claim), and (ours) it beats the open-loop replay through the
     miscalibrated wrist. ``qualifier`` (e.g. " [adopted set-up: bar_observed]") ends each claim's sentence."""
     ro = [e["controllers"]["rolnn"] for e in summary]
     mis = [e["controllers"]["replay_miscalibrated"] for e in summary]
@@ -238,7 +239,15 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
         return "diverged" if c["diverged"] else f"{c['final_mm']:.1f}"
 
     reached = [not c["diverged"] and c["final_mm"] <= PUPPET_REACHED_FRACTION * c["initial_mm"] for c in ro]
-    converged = [not c["diverged"] and c["final_abs_u"] < PUPPET_U_AT_TARGET for c in ro]
+    # at the target: a small final command away from the reference (e.g. a lift that does next to nothing) is a
+    # stall, not the paper's convergence; such a reference counts against the claim and says so
+    converged = [r and c["final_abs_u"] < PUPPET_U_AT_TARGET for r, c in zip(reached, ro, strict=True)]
+
+    def u_at(c: dict, r: bool) -> str:
+        if c["diverged"]:
+            return "diverged"
+        return f"{c['final_abs_u']:.3f}" + ("" if r else f" (not at the target: {c['final_mm']:.1f} mm away)")
+
     better = [not c["diverged"] and (m["diverged"] or c["final_mm"] < m["final_mm"])
               for c, m in zip(ro, mis, strict=True)]
     pct = round(100 * PUPPET_REACHED_FRACTION)
@@ -249,7 +258,7 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
               "; ".join(f"{c['initial_mm']:.0f} -> {fin(c)} mm" for c in ro), source),
         Claim(f"the command u converges to 0 at the target (final ‖u‖ < {PUPPET_U_AT_TARGET} rad/s){q}",
               bool(all(converged)),
-              "; ".join("diverged" if c["diverged"] else f"{c['final_abs_u']:.3f}" for c in ro), source),
+              "; ".join(u_at(c, r) for c, r in zip(ro, reached, strict=True)), source),
         Claim(f"closed loop beats the open-loop replay through a 10 % miscalibrated wrist (ours, not the paper's){q}",
               bool(all(better)), "; ".join(f"{fin(c)} vs {fin(m)} mm" for c, m in zip(ro, mis, strict=True)), source),
     ]

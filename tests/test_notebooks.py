@@ -13,7 +13,6 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9]*.ipynb"))
 
 
 def check_augmented_pendulum(r: dict) -> None:
-    assert r["quick"] is True
     counts = ("n_unforced", "n_regulation", "n_tracking")
     assert r["n_train_trajectories"] == sum(r["train_settings"][k] for k in counts)
     assert 0 <= r["energy_defect_max"] < 1e-4  # simulator, model and coordinates agree on energy

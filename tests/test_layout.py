@@ -180,9 +180,11 @@ def test_gain_scale_is_chosen_on_validation_references(puppet, puppet_model):
     assert k == min(finite, key=finite.get) and ex.chosen_on_validation(k, sweep)
     assert all(len(v["final_mm"]) == TINY.n_references for v in sweep.values())
     assert "| 0.3 |" in ex.gain_sweep_table(sweep)
-    assert "edge" in ex.gain_sweep_table(sweep, k) and ex.at_grid_edge(k, sweep)  # 2 scales: both edges
+    assert "edge of the grid" not in ex.gain_sweep_table(sweep, k) and ex.at_grid_edge(k, sweep)  # 2 scales: both edges
+    assert "edge: the best k may lie" in ex.gain_sweep_table(sweep, k)
     three = {0.1: {"final_mm": [1.0]}, 1.0: {"final_mm": [2.0]}, 3.0: {"final_mm": [3.0]}}
-    assert "lower edge. The lift does best where it does least" in ex.gain_sweep_table(three, 0.1)
+    assert "lower edge: the best k may lie below it" in ex.gain_sweep_table(three, 0.1)
+    assert "only point" in ex.gain_sweep_table({1.0: {"final_mm": [2.0]}}, 1.0)
     assert "upper edge: the best k may lie beyond it" in ex.gain_sweep_table(three, 3.0)
     assert "inside the grid" in ex.gain_sweep_table(three, 1.0)
     assert not ex.at_grid_edge(1.0, {0.3: {}, 1.0: {}, 3.0: {}}) and ex.at_grid_edge(3.0, {0.3: {}, 1.0: {}, 3.0: {}})

@@ -140,8 +140,15 @@ def check_puppet(r: dict) -> None:
     assert len(pred["initial_error_mm"]) == r["settings"]["n_references"]
     for e in r["model_checks"]["by_snapshot"]:
         assert -1 <= e["median_cos"] <= 1 and 0 <= e["epoch"] <= r["model_epoch"]
+    from rolnn.evaluation.claims import puppet_regulation_claims
+
+    # the stored verdicts are those of today's claim definitions on the stored references
+    assert [c["reproduced"] for c in r["claims"][:3]] == [c.reproduced for c in puppet_regulation_claims(
+        r["references"])]
     ad = r["adopted"]
     if ad is not None:  # the adopted ablation on the same test references; replays shared with the baseline
+        assert [c["reproduced"] for c in r["claims"][3:]] == [c.reproduced for c in puppet_regulation_claims(
+            ad["references"])]
         assert len(ad["references"]) == len(r["references"]) and ad["epoch"] > 0
         for own, base in zip(ad["references"], r["references"], strict=True):
             assert own["controllers"]["replay"] == base["controllers"]["replay"]

@@ -113,14 +113,18 @@ def test_an_adopted_ablation_continues_into_its_own_run_as_one_uninterrupted_tra
     for (k, a), b in zip(cont.state_dict().items(), whole.state_dict().values(), strict=True):
         assert torch.equal(a, b), k
     # the chapter's view of the adopted model: its log (budget epochs included) and the cosine along the training
-    assert [e["epoch"] for e in ab.adopted_log(tiny, 3, tmp_path / "abl", tmp_path / "ck")] == [0, 1, 2, 3]
-    assert [e["epoch"] for e in ab.adopted_log(tiny, 9, tmp_path / "abl", tmp_path / "nowhere")] == [0, 1, 2]
+    log, planned = ab.adopted_log(tiny, 3, tmp_path / "abl", tmp_path / "ck")
+    assert [e["epoch"] for e in log] == [0, 1, 2, 3] and planned == 4
+    log, planned = ab.adopted_log(tiny, 9, tmp_path / "abl", tmp_path / "nowhere")  # no long run: the budget's
+    assert [e["epoch"] for e in log] == [0, 1, 2] and planned == 2
+    further, _ = ab.continue_adopted(tiny, 6, tmp_path / "abl", tmp_path / "ck")  # on past its epoch-4 snapshot
     puppet = Puppet()
     from rolnn.systems.puppet.experiments import step_response_runs
 
     runs = step_response_runs(puppet, [puppet.initial_state()], 0.5, 0.2)
     data = ab.data_for(tiny)
-    scan = ab.adopted_snapshot_scan(tiny, cont.double(), 4, runs, data, tmp_path / "abl", tmp_path / "ck")
+    scan = ab.adopted_snapshot_scan(tiny, further.double(), 6, runs, data, tmp_path / "abl", tmp_path / "ck")
     assert [(r["snapshot"], r["epoch"]) for r in scan] == [
-        ("budget/epoch_0000", 0), ("budget/epoch_0001", 1), ("budget/epoch_0002", 2), ("adopted", 4)]
+        ("budget/epoch_0000", 0), ("budget/epoch_0001", 1), ("budget/epoch_0002", 2), ("long/epoch_0004", 4),
+        ("adopted", 6)]
     assert all(-1 <= r["median_cos"] <= 1 and r["median_potential_force"] >= 0 for r in scan)

@@ -296,10 +296,10 @@ def adopted_model(ab: Ablation, root: str | Path | None = None) -> tuple[ROLNN, 
 
 
 def adopted_log(ab: Ablation, epoch: int, root: str | Path | None = None, out_root: str | Path | None = None
-                ) -> list[dict]:
-    """The training log of the adopted model up to ``epoch``: its long run's (``out_root/puppet_<name>/``, default
-    ``data/checkpoints/``; it holds the budget run's epochs it continued) where committed, else its budget run's
-    (``root/<name>/``)."""
+                ) -> tuple[list[dict], int]:
+    """The training log of the adopted model up to ``epoch`` and the epochs its run plans: its long run's
+    (``out_root/puppet_<name>/``, default ``data/checkpoints/``; it holds the budget run's epochs it continued)
+    where committed, else its budget run's (``root/<name>/``)."""
     from rolnn.core.checkpoints import checkpoint_dir
 
     root = Path(root) if root is not None else default_root()
@@ -309,7 +309,8 @@ def adopted_log(ab: Ablation, epoch: int, root: str | Path | None = None, out_ro
     if not path.is_file():
         raise ValueError(f"{path} is missing: train the ablation first (python -m rolnn.systems.puppet.ablations "
                          f"{ab.name})")
-    return [e for e in json.loads(path.read_text())["epochs"] if e["epoch"] <= epoch]
+    log = json.loads(path.read_text())
+    return [e for e in log["epochs"] if e["epoch"] <= epoch], int(log["meta"]["train_settings"]["epochs"])
 
 
 def adopted_snapshot_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dict, data: object,
@@ -319,7 +320,7 @@ def adopted_snapshot_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dic
     (``out_root/puppet_<name>/epoch_*.pt``, default ``data/checkpoints/``), scored on the same simulated
     ``step_runs`` as :func:`~rolnn.systems.puppet.experiments.snapshot_scan` does (rows of the same form, sorted
     by epoch; a snapshot whose rollout blows up is recorded as diverged). A diagnostic of how the learned input
-    evolves, not a choice of the model (that is fixed: the long run's latest)."""
+    evolves, not a choice of the model (that is fixed by :func:`adopted_model`)."""
     from rolnn.core.checkpoints import checkpoint_dir
 
     root = Path(root) if root is not None else default_root()

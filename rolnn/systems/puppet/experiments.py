@@ -490,18 +490,19 @@ def regulation_table_note(settings: PuppetRegulationSettings) -> str:
 
 def gain_sweep_table(sweep: dict, chosen: float | None = None) -> str:
     """Markdown: final distance per validation reference for each gain scale k of :func:`choose_gain_scale`; with
-    the ``chosen`` k, a sentence saying so, and whether it lies at an edge of the grid (the upper edge: the grid
-    should be extended; the lower edge: the lift is best where it does least, k -> 0 being u = 0)."""
+    the ``chosen`` k, a sentence saying so, and whether it lies at an edge of the grid (the best k may then lie
+    beyond it; below the lower edge the feedback vanishes and only the learned potential compensation remains)."""
     n = len(next(iter(sweep.values()))["final_mm"]) if sweep else 0
     rows = "\n".join(f"| {k} | {', '.join('diverged' if f is None else f'{f:.1f}' for f in v['final_mm'])} |"
                      for k, v in sweep.items())
     out = f"| k | final distance on the {n} validation references [mm] |\n|---|---|\n{rows}"
     if chosen is not None and sweep:
-        if chosen == min(sweep) and len(sweep) > 1:
-            where = (", the grid's lower edge. The lift does best where it does least: as k -> 0 it tends to u = 0, "
-                     "which leaves the puppet where it is, so a grid extended downwards approaches the u = 0 "
-                     "controller; every larger k of the grid ends farther from the references.")
-        elif at_grid_edge(chosen, sweep):
+        if len(sweep) == 1:
+            where = ", the grid's only point."
+        elif chosen == min(sweep):
+            where = (", the grid's lower edge: the best k may lie below it, towards k -> 0, where the feedback "
+                     "vanishes and only the learned potential compensation remains.")
+        elif chosen == max(sweep):
             where = ", the grid's upper edge: the best k may lie beyond it."
         else:
             where = ", inside the grid."

@@ -27,7 +27,6 @@ from pathlib import Path
 
 from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 from rolnn.core.training import TrainSettings, train
-from rolnn.evaluation.checks import latent_term_scales
 from rolnn.evaluation.claims import PREDICTIVE_COS, Claim
 from rolnn.paths import project_root
 from rolnn.systems.puppet.config import (
@@ -38,7 +37,6 @@ from rolnn.systems.puppet.config import (
 )
 from rolnn.systems.puppet.data import generate_puppet_dataset
 from rolnn.systems.puppet.experiments import (
-    actuation_agreement,
     actuation_check,
     actuation_summary,
     at_grid_edge,
@@ -48,6 +46,7 @@ from rolnn.systems.puppet.experiments import (
     reachable_references,
     regulation_summary,
     run_puppet_regulation,
+    snapshot_row,
 )
 from rolnn.systems.puppet.scene import Puppet
 from rolnn.systems.puppet.training import PUPPET_MODEL, PUPPET_SETTINGS, make_puppet_windows
@@ -336,15 +335,7 @@ def adopted_snapshot_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dic
     for e, (label, pt, manifest) in sorted(found.items()):
         rows.append((label, e, ROLNN.load(pt, manifest=manifest)))
     rows.append(("adopted", epoch, model))
-    out = []
-    for label, e, m in rows:
-        g = latent_term_scales(m, data.q_rec[:, ::4], data.qd_rec[:, ::4])["potential"]
-        try:
-            row = {"median_potential_force": g, **actuation_summary(actuation_agreement(m, step_runs))}
-        except FloatingPointError as exc:
-            row = {"median_potential_force": g, "diverged": str(exc)}
-        out.append({"snapshot": label, "epoch": e, **row})
-    return out
+    return [snapshot_row(label, e, m, step_runs, data) for label, e, m in rows]
 
 
 def budget_choice(result: dict) -> tuple[float, dict]:

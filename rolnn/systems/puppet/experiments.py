@@ -470,14 +470,20 @@ def snapshot_scan(run: str, snapshot: str, epoch: int, model: ROLNN, step_runs: 
         e_s = snapshot_epoch(run, s)
         if e_s > epoch or (s != snapshot and e_s == epoch):
             continue
-        m_s = model if s == snapshot else load_pretrained(run, s)
-        g_s = latent_term_scales(m_s, data.q_rec[:, ::4], data.qd_rec[:, ::4])["potential"]
-        try:
-            row = {"median_potential_force": g_s, **actuation_summary(actuation_agreement(m_s, step_runs))}
-        except FloatingPointError as exc:
-            row = {"median_potential_force": g_s, "diverged": str(exc)}
-        out.append({"snapshot": s, "epoch": e_s, **row})
+        out.append(snapshot_row(s, e_s, model if s == snapshot else load_pretrained(run, s), step_runs, data))
     return sorted(out, key=lambda e: e["epoch"])
+
+
+def snapshot_row(label: str, epoch: int, model: ROLNN, step_runs: dict, data: PuppetDataset) -> dict:
+    """One row of :func:`snapshot_scan`: the median learned potential force over the data and
+    :func:`actuation_summary` on the simulated ``step_runs`` (``{"diverged": message}`` where the rollout blows
+    up)."""
+    g = latent_term_scales(model, data.q_rec[:, ::4], data.qd_rec[:, ::4])["potential"]
+    try:
+        row = {"median_potential_force": g, **actuation_summary(actuation_agreement(model, step_runs))}
+    except FloatingPointError as exc:
+        row = {"median_potential_force": g, "diverged": str(exc)}
+    return {"snapshot": label, "epoch": epoch, **row}
 
 
 # ----------------------------------------------------------------------------- the chapter's tables (markdown)

@@ -331,11 +331,9 @@ def adopted_snapshot_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dic
             e = json.loads(pt.with_suffix(".json").read_text())["epoch"]
             if e < epoch:
                 found[e] = (f"{label}/{pt.stem}", pt, manifest)
-    rows = []
-    for e, (label, pt, manifest) in sorted(found.items()):
-        rows.append((label, e, ROLNN.load(pt, manifest=manifest)))
-    rows.append(("adopted", epoch, model))
-    return [snapshot_row(label, e, m, step_runs, data) for label, e, m in rows]
+    return ([snapshot_row(label, e, ROLNN.load(pt, manifest=manifest), step_runs, data)
+             for e, (label, pt, manifest) in sorted(found.items())]
+            + [snapshot_row("adopted", epoch, model, step_runs, data)])
 
 
 def budget_choice(result: dict) -> tuple[float, dict]:

@@ -161,8 +161,12 @@ def check_puppet(r: dict) -> None:
         epochs = [e["epoch"] for e in ad["model_checks"]["by_snapshot"]]
         assert epochs == sorted(epochs) and all(0 <= e <= ad["epoch"] for e in epochs)
         assert not epochs or (epochs[-1] == ad["epoch"] and epochs[0] == 0)
+        # the checks of the model each set of claims is measured on: the baseline's, then the adopted one's
+        assert len(r["diagnoses"]) == 2 and "adopted set-up" in r["diagnoses"][1]["claim"]
+        assert f"{ad_act['median_cos']:.2f}" in r["diagnoses"][1]["numbers"]
     else:
-        assert len(r["claims"]) == 3
+        assert len(r["claims"]) == 3 and len(r["diagnoses"]) == 1
+    assert f"{r['model_checks']['actuation']['median_cos']:.2f}" in r["diagnoses"][0]["numbers"]
 
 
 def check_puppet_ablations(r: dict) -> None:

@@ -205,8 +205,13 @@ def tracking_diagnosis(trk: dict) -> Claim:
                  "executed/04_tracking", "measured")
 
 
-def puppet_diagnosis(checks: dict, scales: dict | None) -> Claim:
-    """Chapter 06, ours: the learned actuation against the simulated wrist (step responses, open-loop prediction)."""
+SCALE_LABELS = {"input_per_unit": "input per rad/s (largest singular value of dphi^T B_theta)"}
+"""Readable names of :func:`rolnn.evaluation.latent_term_scales`' keys where the key is a code name."""
+
+
+def puppet_diagnosis(checks: dict, scales: dict | None, qualifier: str = "") -> Claim:
+    """Chapter 06, ours: the learned actuation against the simulated wrist (step responses, open-loop prediction).
+    ``qualifier`` (e.g. " [adopted set-up: native_100hz]") ends the claim's sentence."""
     a, p = checks["actuation"], checks["prediction"]
     text = (f"step responses ({a['seconds']:g} s, {a['n_scored']} commands from {len(a['start_labels'])} rest "
             f"states): median cosine (predicted, true effect on the keypoints) {a['median_cos']:.2f}, "
@@ -214,8 +219,9 @@ def puppet_diagnosis(checks: dict, scales: dict | None) -> Claim:
             f"after {p['horizons_s'][-1]:g} s: error {', '.join(f'{e[-1]:.0f}' for e in p['error_mm'])} mm vs "
             f"motion {', '.join(f'{m[-1]:.0f}' for m in p['motion_mm'])} mm")
     if scales:
-        text += "; median learned latent forces over the data: " + ", ".join(f"{k} {v:.1e}" for k, v in scales.items())
-    return Claim("diagnosis (ours): the learned actuation against the simulated wrist", None, text,
+        text += "; median learned latent forces over the data: " + ", ".join(
+            f"{SCALE_LABELS.get(k, k)} {v:.1e}" for k, v in scales.items())
+    return Claim(f"diagnosis (ours): the learned actuation against the simulated wrist{qualifier}", None, text,
                  "executed/06_puppet", "measured")
 
 

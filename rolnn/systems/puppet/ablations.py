@@ -428,7 +428,8 @@ def predictive_diagnosis(results: dict[str, dict], source: str = "executed/06_pu
 
     ok = any(r["predictive"] for r in results.values()) if results else None
     return Claim(f"diagnosis (ours): an ablation of the set-up makes the learned input predictive (median "
-                 f"step-response cosine > {PREDICTIVE_COS})", ok,
+                 f"step-response cosine > {PREDICTIVE_COS}; budget runs at equal compute, steps from the initial "
+                 f"pose and the validation references' rest states)", ok,
                  "; ".join(f"{n} {cos(r)}" for n, r in results.items()) or "no ablation scored", source,
                  None if ok is None else ("met" if ok else "not met"))
 

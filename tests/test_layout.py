@@ -155,6 +155,9 @@ def test_puppet_claims_on_a_summary():
     stalled = [entry(50.0, 45.0, 0.001, 5.0), entry(40.0, 1.0, 0.01, 5.0)]  # u small, but short of reference 1
     u_claim = cl.puppet_regulation_claims(stalled)[1]
     assert u_claim.reproduced is False and u_claim.numbers == "0.001 (not at the target: 45.0 mm away); 0.010"
+    reg, big_u, _ = cl.puppet_regulation_claims([entry(50.0, 5.0, 0.07, 5.0), entry(40.0, 20.0, 0.01, 5.0)])
+    assert reg.numbers == "50 -> 5.0 mm (reached); 40 -> 20.0 mm"
+    assert big_u.numbers == "0.070 (at the target, too large); 0.010 (not at the target: 20.0 mm away)"
 
 
 # --------------------------------------------------------------------------- the puppet chapter's procedure

@@ -252,7 +252,10 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
     def u_at(c: dict, r: bool) -> str:
         if c["diverged"]:
             return "diverged"
-        return f"{c['final_abs_u']:.3f}" + ("" if r else f" (not at the target: {c['final_mm']:.1f} mm away)")
+        if not r:
+            return f"{c['final_abs_u']:.3f} (not at the target: {c['final_mm']:.1f} mm away)"
+        big = c["final_abs_u"] >= PUPPET_U_AT_TARGET
+        return f"{c['final_abs_u']:.3f}" + (" (at the target, too large)" if big else "")
 
     better = [not c["diverged"] and (m["diverged"] or c["final_mm"] < m["final_mm"])
               for c, m in zip(ro, mis, strict=True)]
@@ -261,7 +264,8 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
     return [
         Claim(f"the RO-LNN underactuated lift regulates the (simulated) puppet to {len(ro)} unseen references "
               f"(final distance below {pct} % of the initial){q}", bool(all(reached)),
-              "; ".join(f"{c['initial_mm']:.0f} -> {fin(c)} mm" for c in ro), source),
+              "; ".join(f"{c['initial_mm']:.0f} -> {fin(c)} mm" + (" (reached)" if r else "")
+                        for c, r in zip(ro, reached, strict=True)), source),
         Claim(f"the command u converges to 0 at the target (final ‖u‖ < {PUPPET_U_AT_TARGET} rad/s){q}",
               bool(all(converged)),
               "; ".join(u_at(c, r) for c, r in zip(ro, reached, strict=True)), source),

@@ -123,9 +123,9 @@ def test_puppet_plots_return_figures(rng):
     refs = rng.integers(0, 255, (2, 24, 20, 3), dtype=np.uint8)
     t = np.linspace(0, 1, 11)
     figs = [
-        puppet_plots.plot_puppet_frames(frames, refs, [0.0, 0.5, 1.0], ["a", "b"]),
+        puppet_plots.plot_puppet_frames(frames, refs, [0.0, 0.5, 1.0], ["a (1 mm away)", "b"]),
         puppet_plots.plot_puppet_keypoint_frames(rng.standard_normal((2, 3, 117, 3)), rng.standard_normal((2, 117, 3)),
-                                             [0.0, 0.5, 1.0], ["a", "b"]),
+                                             [0.0, 0.5, 1.0], ["a (1 mm away)", "b"]),
         puppet_plots.plot_puppet_controls(t, [rng.standard_normal((11, 3))] * 2, ["a", "b"]),
         puppet_plots.plot_puppet_distances(t, {"rolnn": [np.abs(rng.standard_normal(11))] * 2,
                                            "other": [np.ones(11)] * 2}, ["a", "b"]),
@@ -138,6 +138,8 @@ def test_puppet_plots_return_figures(rng):
     ]
     assert all(isinstance(f, Figure) for f in figs)
     assert len(figs[0].axes) == 2 * 4  # 3 times + the reference column, per row
+    # the row labels wrap at their parenthesis so that they fit a row of frames
+    assert [f.axes[0].get_ylabel() for f in figs[:2]] == ["a\n(1 mm away)"] * 2
     with pytest.raises(ValueError, match="frames must be"):
         puppet_plots.plot_puppet_frames(frames[0], refs, [0.0], ["a"])
     with pytest.raises(ValueError, match="no norm_"):

@@ -50,6 +50,11 @@ def plot_keypoints(frames: list[np.ndarray], labels: list[str]) -> Figure:
     return fig
 
 
+def _wrap_label(label: str) -> str:
+    """A row label on two lines at its parenthesis ("reference 1 (73 mm away)"), so that it fits a frame's height."""
+    return label.replace(" (", "\n(", 1)
+
+
 def plot_puppet_frames(frames: np.ndarray, reference: np.ndarray, times: list[float], row_labels: list[str],
                        ghost: float = 0.4) -> Figure:
     """Paper Fig. monkey:frames_regulation from rendered frames: ``frames`` (R, K, H, W, 3) uint8 of R runs at
@@ -72,7 +77,7 @@ def plot_puppet_frames(frames: np.ndarray, reference: np.ndarray, times: list[fl
         axes[r, -1].imshow(reference[r])
         if r == 0:
             axes[r, -1].set_title("reference", fontsize=9)
-        axes[r, 0].set_ylabel(row_labels[r], fontsize=9)
+        axes[r, 0].set_ylabel(_wrap_label(row_labels[r]), fontsize=9)
     for a in axes.ravel():
         a.set_xticks([])
         a.set_yticks([])
@@ -96,7 +101,7 @@ def plot_puppet_keypoint_frames(frames: np.ndarray, reference: np.ndarray, times
             a.set_aspect("equal")
             if r == 0:
                 a.set_title(f"t = {times[k]:.1f} s", fontsize=9)
-        axes[r, 0].set_ylabel(row_labels[r], fontsize=9)
+        axes[r, 0].set_ylabel(_wrap_label(row_labels[r]), fontsize=9)
     fig.legend(*axes[0, 0].get_legend_handles_labels(), fontsize=8, loc="lower center", ncol=2, frameon=False,
                markerscale=2)  # outside the panels, which the points fill
     fig.tight_layout(rect=(0, 0.06, 1, 1))

@@ -249,13 +249,12 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
     # stall, not the paper's convergence; such a reference counts against the claim and says so
     converged = [r and c["final_abs_u"] < PUPPET_U_AT_TARGET for r, c in zip(reached, ro, strict=True)]
 
-    def u_at(c: dict, r: bool) -> str:
+    def u_at(c: dict, r: bool, ok: bool) -> str:
         if c["diverged"]:
             return "diverged"
         if not r:
             return f"{c['final_abs_u']:.3f} (not at the target: {c['final_mm']:.1f} mm away)"
-        big = c["final_abs_u"] >= PUPPET_U_AT_TARGET
-        return f"{c['final_abs_u']:.3f}" + (" (at the target, too large)" if big else "")
+        return f"{c['final_abs_u']:.3f}" + ("" if ok else " (at the target, too large)")
 
     better = [not c["diverged"] and (m["diverged"] or c["final_mm"] < m["final_mm"])
               for c, m in zip(ro, mis, strict=True)]
@@ -268,7 +267,7 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
                         for c, r in zip(ro, reached, strict=True)), source),
         Claim(f"the command u converges to 0 at the target (final ‖u‖ < {PUPPET_U_AT_TARGET} rad/s){q}",
               bool(all(converged)),
-              "; ".join(u_at(c, r) for c, r in zip(ro, reached, strict=True)), source),
+              "; ".join(u_at(c, r, ok) for c, r, ok in zip(ro, reached, converged, strict=True)), source),
         Claim(f"closed loop beats the open-loop replay through a 10 % miscalibrated wrist (ours, not the paper's){q}",
               bool(all(better)), "; ".join(f"{fin(c)} vs {fin(m)} mm" for c, m in zip(ro, mis, strict=True)), source),
     ]

@@ -19,7 +19,7 @@ from numba import njit, prange
 _SERIES_GAP = 0.1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _jacobi(a: np.ndarray, lam: np.ndarray, u: np.ndarray) -> None:
     """Eigen-decomposition of the symmetric matrix ``a`` (overwritten) by cyclic Jacobi: a = u diag(lam) u^T."""
     d = a.shape[0]
@@ -67,7 +67,7 @@ def _jacobi(a: np.ndarray, lam: np.ndarray, u: np.ndarray) -> None:
         lam[i] = a[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _dd2_series(x: float, y: float, z: float) -> float:
     """exp[x, y, z] for a narrow triple (spread <= 0.1, where the recursion over f1 would cancel): the series
     exp(mu) sum_n h_n / (n + 2)! about the mean mu, h_n the complete homogeneous polynomials of the deviations."""
@@ -82,7 +82,7 @@ def _dd2_series(x: float, y: float, z: float) -> float:
                            + (e3 * e3 - e22 * e2) / 40320.0 + e22 * e3 / 120960.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _divided_differences(lam: np.ndarray, f1: np.ndarray) -> None:
     """f1[i, j] = exp[l_i, l_j] (symmetric): (e^li - e^lj) / (li - lj) with one exp per eigenvalue where
     |li - lj| > 1e-3 (relative error < 1e-12 in float64), the sinh series about the mean below."""
@@ -101,7 +101,7 @@ def _divided_differences(lam: np.ndarray, f1: np.ndarray) -> None:
             f1[j, i] = val
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _second_divided_differences(lam: np.ndarray, f1: np.ndarray, t2: np.ndarray) -> None:
     """t2[i, j, k] = exp[l_i, l_j, l_k] (symmetric), from f1 for triples wider than 0.1, else by the series."""
     d = lam.shape[0]
@@ -129,7 +129,7 @@ def _second_divided_differences(lam: np.ndarray, f1: np.ndarray, t2: np.ndarray)
                 t2[k, j, i] = val
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _to_eig(u: np.ndarray, x: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> None:
     """out = u^T x u."""
     d = u.shape[0]
@@ -147,7 +147,7 @@ def _to_eig(u: np.ndarray, x: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> N
             out[i, j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _from_eig(u: np.ndarray, x: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> None:
     """out = u x u^T."""
     d = u.shape[0]
@@ -165,7 +165,7 @@ def _from_eig(u: np.ndarray, x: np.ndarray, out: np.ndarray, tmp: np.ndarray) ->
             out[i, j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _eig_warm(x: np.ndarray, u0: np.ndarray, warm: bool, a: np.ndarray, v: np.ndarray, tmp: np.ndarray,
               lam: np.ndarray, u: np.ndarray) -> None:
     """x = u diag(lam) u^T. With ``warm``, Jacobi runs on u0^T x u0 (nearly diagonal when u0 diagonalises a nearby
@@ -190,7 +190,7 @@ def _eig_warm(x: np.ndarray, u0: np.ndarray, warm: bool, a: np.ndarray, v: np.nd
             u[i, j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _unpack(b, idx, vm, jm, vd, s_loc, ds_loc, sd_loc):  # noqa: ANN001, ANN202
     """S, dS/dz (ds_loc[i, j, k] = dS_ij / dz_k) and S_D of state b from the packed upper triangles."""
     d = idx.shape[0]
@@ -203,7 +203,7 @@ def _unpack(b, idx, vm, jm, vd, s_loc, ds_loc, sd_loc):  # noqa: ANN001, ANN202
                 ds_loc[i, j, k] = jm[k, b, t]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _forward_range(start, stop, idx, vm, jm, vd, g, zd, tau, has_tau, lam, u, lam_d, u_d, out,  # noqa: ANN001, ANN202
                    u0, u0_d, warm):
     d = zd.shape[1]
@@ -284,7 +284,7 @@ def _forward_range(start, stop, idx, vm, jm, vd, g, zd, tau, has_tau, lam, u, la
             out[b, i] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _backward_range(start, stop, idx, jm, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # noqa: ANN001, ANN202
                     grad_vm, grad_jm, grad_vd, grad_g, grad_zd, grad_tau):
     d = zd.shape[1]
@@ -454,7 +454,7 @@ def _backward_range(start, stop, idx, jm, zd, lam, u, lam_d, u_d, acc_out, a_bar
 _CHUNK = 64
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def latent_acceleration_forward(idx, vm, jm, vd, g, zd, tau, has_tau, lam, u, lam_d, u_d, out,  # noqa: ANN001, ANN201
                                 u0, u0_d, warm):
     """zdd (B, d) into ``out``; the eigen-decompositions of S and S_D into lam, u, lam_d, u_d (kept for the
@@ -469,7 +469,7 @@ def latent_acceleration_forward(idx, vm, jm, vd, g, zd, tau, has_tau, lam, u, la
                        lam_d, u_d, out, u0, u0_d, warm)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def latent_acceleration_backward(idx, jm, zd, lam, u, lam_d, u_d, acc_out, a_bar,  # noqa: ANN001, ANN201
                                  grad_vm, grad_jm, grad_vd, grad_g, grad_zd, grad_tau):
     """Closed-form gradients of <a_bar, zdd> with respect to vm, jm, vd, g, zd, tau (written into the grad_

@@ -24,6 +24,7 @@ from rolnn.core.checkpoints import (
     relative_to_manifest,
     verify_checkpoint,
 )
+from rolnn.core.fused import fused_losses, fused_supported
 from rolnn.core.lagrangian import ActuationNet, LatentLNN
 
 
@@ -217,7 +218,8 @@ class ROLNN(nn.Module):
 
     # ------------------------------------------------------------------ loss
     def loss(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, dt: float,
-             weight_decay: float = 0.0, hold: str = "force", reference: bool = False) -> LossTerms:
+             weight_decay: float = 0.0, hold: str = "force", reference: bool = False,
+             fused: bool | None = None) -> LossTerms:
         """Eq. loss_RO_LNN on windows q, qd (B, H + 1, n), tau (B, H, n) (tau[:, j] acts on [t_j, t_j+1)).
 
         l_AE: |q~ - q|^2 + |q~dot - qdot|^2 with (q~, q~dot) = Pi_AE(q, qd), over the H + 1 samples;
@@ -225,12 +227,22 @@ class ROLNN(nn.Module):
         with (z_p, zd_p) the RK4 latent rollout from rho(q(t_0), qd(t_0)); plus w |theta_LNN|^2.
 
         ``reference=True`` computes the same loss by the straightforward autograd path (the oracle of the
-        equivalence tests; 3-4x slower), the default by the fast path of :meth:`LatentLNN.acceleration`."""
+        equivalence tests; 3-4x slower), the default by the fused path of :func:`rolnn.core.fused.fused_losses`
+        (the whole rollout one autograd node) where it applies (no learned actuation, CPU), else by the stage-wise
+        fast path of :meth:`LatentLNN.acceleration`; ``fused=False`` asks for the stage-wise path."""
+        if q.ndim != 3:
+            raise ValueError(f"expected q, qd (B, H+1, {self.n}); got {tuple(q.shape)}")
         b, h1, n = q.shape
         width = self.m if self.actuation is not None else self.n
         if n != self.n or qd.shape != q.shape or tau.shape != (b, h1 - 1, width):
             raise ValueError(f"expected q, qd (B, H+1, {self.n}) and tau (B, H, {width}); got "
                              f"{tuple(q.shape)}, {tuple(qd.shape)}, {tuple(tau.shape)}")
+        if fused is None:
+            fused = not reference and fused_supported(self)
+        if fused:
+            if reference:
+                raise ValueError("reference=True and fused=True exclude each other")
+            return fused_losses([self], q, qd, tau, dt, weight_decay, hold=hold)[0]
         qf, qdf = q.reshape(-1, n), qd.reshape(-1, n)
         reduce, lift = (self.reduce, self.lift) if reference else (self.ae.reduce_fast, self.ae.lift_fast)
         z, zd = reduce(qf, qdf)

@@ -321,6 +321,256 @@ def _read_log(path: Path, epoch: int, ckpt_path: Path) -> list[dict]:
     return log
 
 
+@dataclass
+class RunSpec:
+    """One training run of :func:`train_ensemble`: the arguments of :func:`train` for that run."""
+
+    windows: Windows
+    out_dir: str | Path
+    settings: TrainSettings | None = None
+    model_config: ModelConfig | None = None
+    resume: bool = True
+    manifest: str | Path | None = None
+    system: dict | None = None
+    adopt_unrecorded: bool = False
+    init: ROLNN | None = None
+    init_record: str | None = None
+
+
+@dataclass
+class RunResult:
+    """What :func:`train_ensemble` returns per run: the model, its epoch log, and the error that stopped it (a
+    non-finite loss; None when it trained on)."""
+
+    model: ROLNN
+    log: list[dict]
+    error: str | None = None
+
+
+class _Run:
+    """The state of one run: its model and optimiser (restored from its checkpoint on a resume, with every check of
+    :func:`train`), its log and record, and the writing of its checkpoints and snapshots."""
+
+    def __init__(self, spec: RunSpec) -> None:
+        s = spec.settings or TrainSettings()
+        cfg = spec.model_config or ModelConfig(seed=s.seed)
+        self.s, self.cfg, self.windows, self.manifest = s, cfg, spec.windows, spec.manifest
+        self.out_dir = Path(spec.out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.ckpt_path = self.out_dir / "checkpoint.pt"
+        torch.manual_seed(s.seed)
+        self.model = ROLNN.from_config(cfg)
+        self.opt = make_optimizer(self.model, s)
+        self.log: list[dict] = []
+        self.start_epoch = 0
+        meta = {"train_settings": s.to_dict(), "model_config": cfg.to_dict(), "n_windows": len(spec.windows)}
+        if spec.system is not None:
+            meta["system"] = spec.system
+        meta["windows_sha256"] = windows_sha256(spec.windows)
+        meta["windows_fingerprint"] = windows_fingerprint(spec.windows)
+        if spec.init is not None:
+            if spec.init.config.to_dict() != cfg.to_dict():
+                raise ValueError("train(init=...) needs a model of the run's model config; pass "
+                                 "model_config=init.config")
+            self.model.load_state_dict(spec.init.state_dict())
+            meta["init"] = spec.init_record or "a given model"
+        self.meta = meta
+        if spec.resume and self.ckpt_path.is_file():
+            ck = _read_checkpoint(self.ckpt_path, spec.manifest, spec.adopt_unrecorded)
+            saved = ck.get("meta") if isinstance(ck.get("meta"), dict) else {}
+            _check_resume_record(self.ckpt_path, saved, meta, s, spec.adopt_unrecorded)
+            try:
+                self.model.load_state_dict(ck["model"])
+                self.opt.load_state_dict(ck["optimizer"])
+                self.start_epoch = int(ck["epoch"])
+                for entry in meta.get("resumed_on_regenerated_windows", []):
+                    entry.setdefault("epoch", self.start_epoch)
+            except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
+                raise ValueError(f"cannot resume from {self.ckpt_path} ({exc}); delete it to start afresh "
+                                 "or restore it from git") from exc
+            _restore_integer_steps(self.opt)
+            self.log = _read_log(self.out_dir / "log.json", self.start_epoch, self.ckpt_path)
+        self.epoch = self.start_epoch
+        self.last_ckpt = self.start_epoch
+        self.error: str | None = None
+
+    def checkpoint(self, epoch: int) -> None:
+        _atomic_save({"model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "epoch": epoch,
+                      "meta": self.meta}, self.ckpt_path)
+        self.model.save(self.out_dir / "latest.pt", manifest=self.manifest, meta={"epoch": epoch})
+        _write_log(self.out_dir, self.log, self.meta)
+        if self.manifest is not None:  # the resumable state and its log are verified on resume
+            record_in_manifest(self.ckpt_path, self.manifest)
+            record_in_manifest(self.out_dir / "log.json", self.manifest)
+        self.last_ckpt = epoch
+
+    def snapshot(self, epoch: int) -> None:
+        self.model.save(self.out_dir / f"epoch_{epoch:04d}.pt", manifest=self.manifest, meta={"epoch": epoch})
+
+    def begin(self) -> None:
+        """Epoch 0 of a fresh run: its snapshot and log entry."""
+        if self.start_epoch == 0:
+            if 0 in self.s.snapshots:
+                self.snapshot(0)
+            self.log.append({"epoch": 0, "seconds": 0.0, **evaluate(self.model, self.windows, self.s),
+                             "biorthogonality": self.model.ae.biorthogonality_error(),
+                             **parameter_norms(self.model)})
+
+    def failure(self, epoch: int, bad: str) -> str:
+        return (f"non-finite loss at epoch {epoch + 1} ({bad}); the last good checkpoint (epoch {self.last_ckpt}) "
+                f"is kept in {self.ckpt_path}. Lower the learning rates or check the data.")
+
+    def finish(self) -> None:
+        if self.log and self.log[-1]["epoch"] == self.s.epochs:
+            self.model.save(self.out_dir / "final.pt", manifest=self.manifest, meta={"epoch": self.s.epochs})
+            _write_log(self.out_dir, self.log, self.meta)
+
+
+_SHARED_SETTINGS = ("n_windows", "horizon", "batch_size", "dt", "hold")
+"""The settings that the runs of one ensemble share (one batched step for all): the windows' shape and count, the
+batch, the step and how the force is held. Seeds, learning rates, AMSGrad, weight decay, loss weights and epochs
+may differ."""
+
+
+def _check_ensemble(runs: list[_Run]) -> None:
+    first = runs[0]
+    for r in runs[1:]:
+        diff = [k for k in _SHARED_SETTINGS if getattr(r.s, k) != getattr(first.s, k)]
+        if diff:
+            raise ValueError(f"the runs of an ensemble share {', '.join(_SHARED_SETTINGS)}; {r.out_dir} differs from "
+                             f"{first.out_dir} in {', '.join(diff)}")
+        arch = ("dims", "hidden", "activation_t", "n_inputs", "actuation_hidden")
+        if any(getattr(r.cfg, k) != getattr(first.cfg, k) for k in arch):
+            raise ValueError(f"the runs of an ensemble share one architecture; {r.out_dir} differs from "
+                             f"{first.out_dir}")
+        if tuple(r.windows.q.shape) != tuple(first.windows.q.shape):
+            raise ValueError(f"the runs of an ensemble need windows of one shape; {r.out_dir} has "
+                             f"{tuple(r.windows.q.shape)}, {first.out_dir} {tuple(first.windows.q.shape)}")
+
+
+def _batch_losses(runs: list[_Run], idxs: list[torch.Tensor]) -> list:
+    """The loss terms of every run on its batch: one fused pass for all where the path covers the architecture
+    (:func:`rolnn.core.fused.fused_losses`), else each model's own ``ROLNN.loss``."""
+    from rolnn.core.fused import fused_losses, fused_supported
+
+    s = runs[0].s
+    if len(runs) > 1 and all(fused_supported(r.model) for r in runs):
+        q = torch.stack([r.windows.q[i] for r, i in zip(runs, idxs, strict=True)])
+        qd = torch.stack([r.windows.qd[i] for r, i in zip(runs, idxs, strict=True)])
+        tau = torch.stack([r.windows.tau[i] for r, i in zip(runs, idxs, strict=True)])
+        terms = fused_losses([r.model for r in runs], q, qd, tau, s.dt, [r.s.weight_decay for r in runs], s.hold)
+    else:
+        terms = [r.model.loss(r.windows.q[i], r.windows.qd[i], r.windows.tau[i], s.dt, r.s.weight_decay, hold=s.hold)
+                 for r, i in zip(runs, idxs, strict=True)]
+    for t, r, i in zip(terms, runs, idxs, strict=True):
+        _add_acceleration(t, r.model, r.windows, i, r.s)
+    return terms
+
+
+def _train_runs(runs: list[_Run], max_seconds: float | None, progress: bool, raise_errors: bool) -> None:
+    """The epoch loop of :func:`train` and :func:`train_ensemble`: every round, each unfinished run does its next
+    epoch (its own permutation of its own windows), all runs' batches in one pass and one backward, each run's
+    optimiser stepping its own parameters; checkpoints, snapshots and logs per run, as for a run alone."""
+    _check_ensemble(runs)
+    for r in runs:
+        r.begin()
+    t_start = time.perf_counter()
+    active = [r for r in runs if r.epoch < r.s.epochs]
+    total = max((r.s.epochs - r.epoch for r in active), default=0)
+    label = "RO-LNN training" if len(runs) == 1 else f"RO-LNN training ({len(runs)} runs)"
+    bar = tqdm(total=total, desc=label, disable=not progress,
+               initial=0 if len(runs) > 1 else runs[0].start_epoch)
+    if len(runs) == 1:
+        bar.total = runs[0].s.epochs
+    s0 = runs[0].s
+    while active:
+        t0 = time.perf_counter()
+        perms = [np.random.default_rng([r.s.seed, r.epoch]).permutation(len(r.windows)) for r in active]
+        sums: list[dict[str, float]] = [{} for _ in active]
+        failed: dict[int, str] = {}
+        for i in range(0, len(active[0].windows), s0.batch_size):
+            live = [j for j in range(len(active)) if j not in failed]
+            if not live:
+                break
+            idxs = [torch.as_tensor(perms[j][i:i + s0.batch_size]) for j in live]
+            bad: dict[int, str] = {}
+            try:
+                terms = _batch_losses([active[j] for j in live], idxs)
+            except FloatingPointError:  # raised inside the dynamics (e.g. expm of NaN): find the run(s), alone
+                terms = []
+                for j, idx in zip(live, idxs, strict=True):
+                    try:
+                        terms += _batch_losses([active[j]], [idx])
+                    except FloatingPointError as exc:
+                        bad[j] = str(exc)
+                        terms.append(None)
+            objectives = [None if t is None else training_objective(t, active[j].s)
+                          for t, j in zip(terms, live, strict=True)]
+            bad.update({j: str(t.as_floats()) for t, o, j in zip(terms, objectives, live, strict=True)
+                        if o is not None and not torch.isfinite(o)})
+            for j, why in bad.items():
+                failed[j] = active[j].failure(active[j].epoch, why)
+                if raise_errors:
+                    raise FloatingPointError(failed[j])
+            keep = [(t, o, j) for t, o, j in zip(terms, objectives, live, strict=True) if j not in bad]
+            if not keep:
+                continue
+            for _, _, j in keep:
+                active[j].opt.zero_grad(set_to_none=True)
+            torch.stack([o for _, o, _ in keep]).sum().backward()
+            for t, _, j in keep:
+                active[j].opt.step()
+                frac = len(idxs[live.index(j)]) / len(active[j].windows)
+                for k, v in {**t.as_floats(), **t.extra}.items():
+                    sums[j][k] = sums[j].get(k, 0.0) + frac * float(v)
+        seconds = time.perf_counter() - t0
+        out_of_time = max_seconds is not None and time.perf_counter() - t_start > max_seconds
+        for j, r in enumerate(active):
+            if j in failed:
+                r.error = failed[j]
+                continue
+            r.epoch += 1
+            entry = {"epoch": r.epoch, "seconds": seconds, **sums[j],
+                     "biorthogonality": r.model.ae.biorthogonality_error(), **parameter_norms(r.model)}
+            if len(runs) > 1:
+                entry["ensemble"] = len(active) - len(failed)  # the runs that shared this epoch's wall time
+            r.log.append(entry)
+            if r.epoch in r.s.snapshots:
+                r.snapshot(r.epoch)
+            if r.epoch % r.s.checkpoint_every == 0 or r.epoch == r.s.epochs or out_of_time:
+                r.checkpoint(r.epoch)
+        bar.update(1)
+        if len(active) == 1 and "total" in sums[0]:
+            bar.set_postfix(loss=f"{sums[0]['total']:.3g}")
+        active = [r for j, r in enumerate(active) if j not in failed and r.epoch < r.s.epochs]
+        if out_of_time:
+            break
+    bar.close()
+    for r in runs:
+        if r.error is None:
+            r.finish()
+
+
+def train_ensemble(specs: list[RunSpec], *, max_seconds: float | None = None, progress: bool = True
+                   ) -> list[RunResult]:
+    """Train (or continue) K runs of one architecture together: each run is what :func:`train` would make of its
+    spec (its own seed, windows, learning rates, checkpoints, snapshots, log and manifest entries; a resume checks
+    each as :func:`train` does), but each optimiser step evaluates all K batches in one fused pass
+    (:func:`rolnn.core.fused.fused_losses`) and one backward. Each run's losses and gradients are those it would
+    have alone, to round-off (``tests/test_fastpath.py``). The runs share ``n_windows``, ``horizon``,
+    ``batch_size``, ``dt`` and ``hold``; runs may resume at different epochs and have different epoch counts.
+    A run whose loss turns non-finite stops (its last checkpoint kept; its error in its :class:`RunResult`)
+    while the others train on; the log's ``seconds`` is the wall time of each epoch shared by ``ensemble`` runs."""
+    if not specs:
+        raise ValueError("train_ensemble needs at least one RunSpec")
+    runs = [_Run(sp) for sp in specs]
+    outs = [r.out_dir.resolve() for r in runs]
+    if len(set(outs)) != len(outs):
+        raise ValueError("the runs of an ensemble need one out_dir each")
+    _train_runs(runs, max_seconds, progress, raise_errors=False)
+    return [RunResult(r.model, r.log, r.error) for r in runs]
+
+
 def train(
     windows: Windows,
     out_dir: str | Path,
@@ -352,104 +602,10 @@ def train(
 
     ``init``: a model of the same config whose weights a fresh run starts from (a fine-tune; the optimiser starts
     afresh), described by ``init_record`` in the run's record; a resume continues its own checkpoint instead.
+
+    Several runs at once: :func:`train_ensemble`.
     """
-    s = settings or TrainSettings()
-    cfg = model_config or ModelConfig(seed=s.seed)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out_dir / "checkpoint.pt"
-    torch.manual_seed(s.seed)
-    model = ROLNN.from_config(cfg)
-    opt = make_optimizer(model, s)
-    log: list[dict] = []
-    start_epoch = 0
-    meta = {"train_settings": s.to_dict(), "model_config": cfg.to_dict(), "n_windows": len(windows)}
-    if system is not None:
-        meta["system"] = system
-
-    meta["windows_sha256"] = windows_sha256(windows)
-    meta["windows_fingerprint"] = windows_fingerprint(windows)
-    if init is not None:
-        if init.config.to_dict() != cfg.to_dict():
-            raise ValueError("train(init=...) needs a model of the run's model config; pass model_config=init.config")
-        model.load_state_dict(init.state_dict())
-        meta["init"] = init_record or "a given model"
-
-    if resume and ckpt_path.is_file():
-        ck = _read_checkpoint(ckpt_path, manifest, adopt_unrecorded)
-        saved = ck.get("meta") if isinstance(ck.get("meta"), dict) else {}
-        _check_resume_record(ckpt_path, saved, meta, s, adopt_unrecorded)
-        try:
-            model.load_state_dict(ck["model"])
-            opt.load_state_dict(ck["optimizer"])
-            start_epoch = int(ck["epoch"])
-            for entry in meta.get("resumed_on_regenerated_windows", []):
-                entry.setdefault("epoch", start_epoch)
-        except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is reported the same way
-            raise ValueError(f"cannot resume from {ckpt_path} ({exc}); delete it to start afresh "
-                             "or restore it from git") from exc
-        _restore_integer_steps(opt)
-        log = _read_log(out_dir / "log.json", start_epoch, ckpt_path)
-
-    def checkpoint(epoch: int) -> None:
-        _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch, "meta": meta},
-                     ckpt_path)
-        model.save(out_dir / "latest.pt", manifest=manifest, meta={"epoch": epoch})  # the model alone, as of now
-        _write_log(out_dir, log, meta)
-        if manifest is not None:  # the resumable state and its log are verified on resume
-            record_in_manifest(ckpt_path, manifest)
-            record_in_manifest(out_dir / "log.json", manifest)
-
-    def snapshot(epoch: int) -> None:
-        model.save(out_dir / f"epoch_{epoch:04d}.pt", manifest=manifest, meta={"epoch": epoch})
-
-    if start_epoch == 0:
-        if 0 in s.snapshots:
-            snapshot(0)
-        log.append({"epoch": 0, "seconds": 0.0, **evaluate(model, windows, s),
-                    "biorthogonality": model.ae.biorthogonality_error(), **parameter_norms(model)})
-    t_start = time.perf_counter()
-    bar = tqdm(range(start_epoch, s.epochs), desc="RO-LNN training", disable=not progress, initial=start_epoch,
-               total=s.epochs)
-    last_ckpt = start_epoch
-    for epoch in bar:
-        t0 = time.perf_counter()
-        perm = np.random.default_rng([s.seed, epoch]).permutation(len(windows))
-        sums: dict[str, float] = {}
-        for i in range(0, len(windows), s.batch_size):
-            idx = torch.as_tensor(perm[i:i + s.batch_size])
-            try:
-                terms = model.loss(windows.q[idx], windows.qd[idx], windows.tau[idx], s.dt, s.weight_decay,
-                                   hold=s.hold)
-                _add_acceleration(terms, model, windows, idx, s)
-                loss = training_objective(terms, s)
-                bad = None if torch.isfinite(loss) else str(terms.as_floats())
-            except FloatingPointError as exc:  # raised inside the dynamics (e.g. expm of NaN)
-                bad = str(exc)
-            if bad is not None:
-                raise FloatingPointError(
-                    f"non-finite loss at epoch {epoch + 1} ({bad}); the last good checkpoint "
-                    f"(epoch {last_ckpt}) is kept in {ckpt_path}. Lower the learning rates or check the data.")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            frac = len(idx) / len(windows)
-            for k, v in {**terms.as_floats(), **terms.extra}.items():
-                sums[k] = sums.get(k, 0.0) + frac * float(v)
-        done = epoch + 1
-        log.append({"epoch": done, "seconds": time.perf_counter() - t0, **sums,
-                    "biorthogonality": model.ae.biorthogonality_error(), **parameter_norms(model)})
-        bar.set_postfix(loss=f"{sums['total']:.3g}")
-        if done in s.snapshots:
-            snapshot(done)
-        out_of_time = max_seconds is not None and time.perf_counter() - t_start > max_seconds
-        if done % s.checkpoint_every == 0 or done == s.epochs or out_of_time:
-            checkpoint(done)
-            last_ckpt = done
-        if out_of_time:
-            break
-    bar.close()
-    if log and log[-1]["epoch"] == s.epochs:
-        model.save(out_dir / "final.pt", manifest=manifest, meta={"epoch": s.epochs})
-        _write_log(out_dir, log, meta)
-    return model, log
+    run = _Run(RunSpec(windows, out_dir, settings, model_config, resume, manifest, system, adopt_unrecorded, init,
+                       init_record))
+    _train_runs([run], max_seconds, progress, raise_errors=True)
+    return run.model, run.log

@@ -1,0 +1,300 @@
+"""The fused training path: eq. loss_RO_LNN of K models of one architecture in one pass, the whole RK4 latent
+rollout (decoder pullback of the force, the three networks of the latent LNN, the compiled per-state kernels)
+as one autograd node with a hand-written adjoint.
+
+Why: the stage-wise fast path (:class:`rolnn.core.lagrangian.LatentAccelerationNode`, one node per RK4 stage)
+records ~40 stages x (a node, the decoder's autograd graph, the RK4 arithmetic) per window batch; at batch 32 and
+128 that bookkeeping, not the arithmetic, set the time of a step. Here the forward is a loop of plain tensor
+operations without autograd, the backward the adjoint of RK4 (written out below) through the same stage
+computations, and every tensor carries a leading model dimension K, so that K models (seeds, learning rates) share
+one pass: each model's slice is the computation it would have alone, so its loss and gradients are its own to
+round-off (``tests/test_fastpath.py``).
+
+Shapes: K models, B windows, H steps, n observed and d latent coordinates. Stacked parameters come from
+:func:`stack_parameters` (``torch.stack`` of the models' own parameters: the gradients flow back to them).
+
+RK4 and its adjoint (one step of length h from (z, v); f the latent acceleration):
+    v1 = v,            a1 = f(z, v1)
+    v2 = v + h/2 a1,   a2 = f(z + h/2 v1, v2)
+    v3 = v + h/2 a2,   a3 = f(z + h/2 v2, v3)
+    v4 = v + h a3,     a4 = f(z + h v3, v4)
+    z' = z + h/6 (v1 + 2 v2 + 2 v3 + v4),  v' = v + h/6 (a1 + 2 a2 + 2 a3 + a4).
+Given the cotangents (Z, V) of (z', v'): the stage velocities get h/6 (1, 2, 2, 1) Z and the stage accelerations
+h/6 (1, 2, 2, 1) V; stages are visited 4 -> 1, each stage's VJP giving the cotangents of its position and velocity
+inputs, which pass to z, v and (through the h/2, h/2, h factors) to the previous stage's velocity and acceleration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from rolnn.core.geometry import sym_index
+
+
+# ----------------------------------------------------------------------------- parameters of K models
+@dataclass(frozen=True)
+class Layout:
+    """What the fused node needs to know of the architecture: latent dimension, layers per LNN net, AE layer
+    pairs, the activation constants, how the force is held and the step."""
+
+    d: int
+    n_mlp: int
+    n_ae: int
+    alpha: float
+    beta: float
+    a: float
+    c: float
+    shift: float
+    hold: str
+    dt: float
+
+
+def fused_supported(model: object) -> bool:
+    """Whether :func:`fused_losses` covers the model: no learned actuation (the puppet's B_theta(q) is a 351 x 64
+    network inside the recursion, which the stage-wise path evaluates by large matrix products), on the CPU."""
+    return getattr(model, "actuation", None) is None and next(model.parameters()).device.type == "cpu"
+
+
+def _lnn_params(model: object) -> list[torch.Tensor]:
+    nets = (model.lnn.mass_net, model.lnn.damping_net, model.lnn.potential_net)
+    return [p for net in nets for lin in net.layers for p in (lin.weight, lin.bias)]
+
+
+def stack_parameters(models: list) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor],
+                                            list[torch.Tensor]]:
+    """(LNN weights and biases, AE Phi, AE Psi, AE biases) of K models stacked along a new first dimension:
+    LNN (K, out, in) / (K, out); Phi, Psi (K, n_i, n_{i+1}); biases (K, n_i). Differentiable (``torch.stack``)."""
+    first = models[0]
+    for m in models[1:]:
+        if m.config.dims != first.config.dims or m.config.hidden != first.config.hidden \
+                or m.config.activation_t != first.config.activation_t:
+            raise ValueError("an ensemble needs models of one architecture (dims, hidden, activation_t); got "
+                             f"{first.config.dims}/{first.config.hidden} and {m.config.dims}/{m.config.hidden}")
+    if len(models) == 1:  # no copy for a single model
+        lnn = [p[None] for p in _lnn_params(first)]
+        phi = [w[0][None] for w in first.ae.weights]
+        psi = [w[1][None] for w in first.ae.weights]
+        bias = [b[None] for b in first.ae.biases]
+        return lnn, phi, psi, bias
+    lnn = [torch.stack(ps) for ps in zip(*(_lnn_params(m) for m in models), strict=True)]
+    phi = [torch.stack([m.ae.weights[i][0] for m in models]) for i in range(len(first.ae.weights))]
+    psi = [torch.stack([m.ae.weights[i][1] for m in models]) for i in range(len(first.ae.weights))]
+    bias = [torch.stack([m.ae.biases[i] for m in models]) for i in range(len(first.ae.biases))]
+    return lnn, phi, psi, bias
+
+
+class FusedRollout(torch.autograd.Function):
+    """The RK4 latent rollout of K models under held forces, as one autograd node (the forward of
+    :meth:`rolnn.core.model.ROLNN.rollout`, its adjoint written out; see the module docstring), computed by the
+    compiled kernels of :mod:`rolnn.core.rollout_kernels` in float64.
+
+    Inputs: a :class:`Layout`, z0, zd0 (K, B, d), tau (K, B, H, n) (data: no gradient), then the stacked LNN
+    parameters, Phi of each AE layer and the AE biases (:func:`stack_parameters`). Returns z, zd (K, B, H + 1, d),
+    the initial state first. First-order gradients only."""
+
+    @staticmethod
+    def forward(ctx, lay, z0, zd0, tau, *params):  # noqa: ANN001, ANN205
+        from rolnn.core import kernels, rollout_kernels
+
+        n_lnn = 6 * lay.n_mlp
+        lnn, phi, bias = params[:n_lnn], params[n_lnn:n_lnn + lay.n_ae], params[n_lnn + lay.n_ae:]
+        k = 2 * lay.n_mlp
+        nets = [_pack_net(lnn[i * k:(i + 1) * k]) for i in range(3)]
+        big_r = max(x[0].shape[-1] for x in nets)
+        nets = [_pack_net(lnn[i * k:(i + 1) * k], big_r) for i in range(3)]
+        ae = _pack_decoder(phi, bias)
+        kk, bsz, d = z0.shape
+        steps = tau.shape[2]
+        tapes = _take_tapes(kk, bsz, steps, lay, big_r, ae[0].shape[-1])
+        zs = np.empty((kk, bsz, steps + 1, d))
+        vs = np.empty((kk, bsz, steps + 1, d))
+        act = np.array([lay.alpha, lay.beta, lay.a, lay.c, lay.shift])
+        kernels.set_threads(torch.get_num_threads())
+        rollout_kernels.rollout_forward(*nets[0], *nets[1], *nets[2], sym_index(d).numpy(), *ae, act,
+                                        _f64(z0), _f64(zd0), _f64(tau), lay.hold == "latent", float(lay.dt), zs, vs,
+                                        tapes)
+        ctx.saved = (nets, ae, tapes, lay, [p.shape for p in params], z0.dtype)
+        return torch.from_numpy(zs).to(z0.dtype), torch.from_numpy(vs).to(z0.dtype)
+
+    @staticmethod
+    def backward(ctx, g_zs, g_vs):  # noqa: ANN001, ANN205
+        from rolnn.core import kernels, rollout_kernels
+
+        nets, ae, tapes, lay, shapes, dtype = ctx.saved
+        kk, bsz, h1, d = g_zs.shape
+        kc = tapes[0].shape[0]
+        grads_nets = [(np.zeros((kc, *w.shape[1:])), np.zeros((kc, *b.shape[1:]))) for w, b, _ in nets]
+        g_phi, g_pb = np.zeros((kc, *ae[0].shape[1:])), np.zeros((kc, *ae[1].shape[1:]))
+        g_z0, g_v0 = np.empty((kk, bsz, d)), np.empty((kk, bsz, d))
+        kernels.set_threads(torch.get_num_threads())
+        rollout_kernels.rollout_backward(nets[0][0], nets[0][2], nets[1][0], nets[1][2], nets[2][0], nets[2][2],
+                                         sym_index(d).numpy(), ae[0], ae[2], _f64(g_zs), _f64(g_vs),
+                                         lay.hold == "latent", float(lay.dt), g_z0, g_v0, *grads_nets[0],
+                                         *grads_nets[1], *grads_nets[2], g_phi, g_pb, tapes)
+        _return_tapes(tapes)
+        ctx.saved = None
+        out = []
+        for (gw, gb), (_, _, sizes) in zip(grads_nets, nets, strict=True):
+            gw = gw.reshape(kk, -1, *gw.shape[1:]).sum(1)
+            gb = gb.reshape(kk, -1, *gb.shape[1:]).sum(1)
+            for layer in range(len(sizes) - 1):
+                o, i = sizes[layer + 1], sizes[layer]
+                out += [gw[:, layer, :o, :i], gb[:, layer, :o]]
+        g_phi = g_phi.reshape(kk, -1, *g_phi.shape[1:]).sum(1)
+        g_pb = g_pb.reshape(kk, -1, *g_pb.shape[1:]).sum(1)
+        dims = ae[2]
+        out += [g_phi[:, i, :dims[i], :dims[i + 1]] for i in range(len(dims) - 1)]
+        out += [g_pb[:, i, :dims[i]] for i in range(len(dims) - 1)]
+        grads = [torch.from_numpy(np.ascontiguousarray(g)).to(dtype) for g in out]
+        for g, shape in zip(grads, shapes, strict=True):
+            if g.shape != shape:
+                raise RuntimeError(f"fused rollout: gradient of shape {tuple(g.shape)} for a parameter {tuple(shape)}")
+        return (None, torch.from_numpy(g_z0).to(dtype), torch.from_numpy(g_v0).to(dtype), None, *grads)
+
+
+def _f64(x: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(x.detach().numpy(), dtype=np.float64)
+
+
+def _pack_net(params: tuple, big_r: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Weights (K, out, in) and biases (K, out) of one MLP -> padded (K, L + 1, R, R), (K, L + 1, R) float64 and
+    the widths [in, hidden..., out]."""
+    ws, bs = params[0::2], params[1::2]
+    sizes = [int(ws[0].shape[-1])] + [int(w.shape[-2]) for w in ws]
+    big_r = max(big_r, *sizes)
+    kk = ws[0].shape[0]
+    w_out = np.zeros((kk, len(ws), big_r, big_r))
+    b_out = np.zeros((kk, len(ws), big_r))
+    for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
+        w_out[:, i, :w.shape[-2], :w.shape[-1]] = w.detach().numpy()
+        b_out[:, i, :b.shape[-1]] = b.detach().numpy()
+    return w_out, b_out, np.array(sizes, dtype=np.int64)
+
+
+def _pack_decoder(phi: tuple, bias: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Phi_i (K, n_i, n_{i+1}) and biases (K, n_i) -> padded (K, L, N, N), (K, L, N) and dims [n_0 .. n_L]."""
+    dims = [int(p.shape[-2]) for p in phi] + [int(phi[-1].shape[-1])]
+    big_n = max(dims)
+    kk = phi[0].shape[0]
+    p_out = np.zeros((kk, len(phi), big_n, big_n))
+    b_out = np.zeros((kk, len(phi), big_n))
+    for i, (p, b) in enumerate(zip(phi, bias, strict=True)):
+        p_out[:, i, :p.shape[-2], :p.shape[-1]] = p.detach().numpy()
+        b_out[:, i, :b.shape[-1]] = b.detach().numpy()
+    return p_out, b_out, np.array(dims, dtype=np.int64)
+
+
+_TAPE_POOL: dict[tuple, list] = {}
+
+
+def _take_tapes(kk: int, bsz: int, steps: int, lay: Layout, big_r: int, big_n: int) -> tuple:
+    """The tapes of one fused rollout (reused from an earlier rollout of the same shapes whose backward is done):
+    the stage inputs, the networks' values, sigmoids, tangents and reverse chains, the eigen-decompositions, the
+    accelerations and the decoder's jets, per chunk of windows and stage."""
+    from rolnn.core.rollout_kernels import CHUNK
+
+    c_max = min(CHUNK, bsz)
+    kc = kk * (-(-bsz // c_max))
+    d, n_h, n_ae = lay.d, lay.n_mlp - 1, lay.n_ae
+    s = 4 * steps
+    sd = steps if lay.hold == "latent" else s
+    key = (kc, c_max, s, sd, d, max(n_h, 1), n_ae, big_r, big_n)
+    pool = _TAPE_POOL.get(key)
+    if pool:
+        return pool.pop()
+    e = np.empty
+    hid = (kc, s, max(n_h, 1), big_r, c_max)
+    return (e((kc, s, d, c_max)), e((kc, s, d, c_max)), e((kc, s, d, c_max)),  # stage z, zd, latent force
+            e(hid), e(hid), e((kc, s, max(n_h, 1), d, big_r, c_max)),  # mass: sigmoid, value, tangents
+            e(hid), e(hid),  # damping
+            e(hid), e(hid), e(hid), e(hid),  # potential: sigmoid, value, r, q
+            e((kc, s, d, c_max, d * (d + 1) // 2)), e((kc, s, c_max, d)), e((kc, s, c_max, d, d)),
+            e((kc, s, c_max, d)), e((kc, s, c_max, d, d)), e((kc, s, c_max, d)),  # jm, eigen (M, D), acceleration
+            e((kc, sd, n_ae, big_n, c_max)), e((kc, sd, n_ae, big_n, c_max)), e((kc, sd, n_ae, big_n, c_max)),
+            e((kc, sd, n_ae + 1, big_n, c_max)), e((kc, sd, n_ae, big_n, c_max)))  # decoder: dy, d2y, y, gin, mm
+
+
+def _return_tapes(tapes: tuple) -> None:
+    kc, s, d, c_max = tapes[0].shape
+    key = (kc, c_max, s, tapes[18].shape[1], d, tapes[3].shape[2], tapes[18].shape[2],
+           tapes[3].shape[3], tapes[18].shape[3])
+    pool = _TAPE_POOL.setdefault(key, [])
+    if len(pool) < 2:
+        pool.append(tapes)
+
+
+# ----------------------------------------------------------------------------- the loss of K models
+def _reduce_k(q: torch.Tensor, qd: torch.Tensor, psi: list, bias: list, act: object
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(rho(q), d rho(q) qd) for K models: q, qd (K, N, n) -> (K, N, d) (BiorthogonalAutoencoder.reduce_fast)."""
+    from rolnn.core.autoencoder import _ActivationWithSlope
+
+    x, xd = q, qd
+    for ps, b in zip(psi, bias, strict=True):
+        y, dy = _ActivationWithSlope.apply(torch.bmm(x - b[:, None, :], ps), act, -1.0)
+        x, xd = y, dy * torch.bmm(xd, ps)
+    return x, xd
+
+
+def _lift_k(z: torch.Tensor, zd: torch.Tensor, phi: list, bias: list, act: object
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(phi(z), d phi(z) zd) for K models: (K, N, d) -> (K, N, n) (BiorthogonalAutoencoder.lift_fast)."""
+    from rolnn.core.autoencoder import _ActivationWithSlope
+
+    x, xd = z, zd
+    for ph, b in zip(reversed(phi), reversed(bias), strict=True):
+        y, dy = _ActivationWithSlope.apply(x, act, 1.0)
+        pt = ph.transpose(1, 2)
+        x, xd = torch.baddbmm(b[:, None, :], y, pt), torch.bmm(dy * xd, pt)
+    return x, xd
+
+
+def fused_losses(models: list, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, dt: float,
+                 weight_decay: float | list[float] = 0.0, hold: str = "force") -> list:
+    """Eq. loss_RO_LNN of K models of one architecture in one pass: their windows q, qd (K, B, H + 1, n), tau
+    (K, B, H, n) (each model its own batch, of one size; or (B, ...) shared by all), ``weight_decay`` one w or one
+    per model. Returns one :class:`rolnn.core.model.LossTerms` per model, whose gradients reach that model's
+    parameters only; the numbers of ``ROLNN.loss`` (to round-off)."""
+    from rolnn.core.model import LossTerms
+
+    kk = len(models)
+    first = models[0]
+    if not all(fused_supported(m) for m in models):
+        raise ValueError("fused_losses covers models without learned actuation on the CPU; use ROLNN.loss")
+    n, d = first.n, first.d
+    if q.ndim == 3:
+        q, qd, tau = (x[None].expand(kk, *x.shape) for x in (q, qd, tau))
+    if q.ndim != 4 or q.shape[0] != kk or q.shape[-1] != n or qd.shape != q.shape \
+            or tau.shape != (kk, q.shape[1], q.shape[2] - 1, n):
+        raise ValueError(f"expected q, qd ({kk}, B, H+1, {n}) and tau ({kk}, B, H, {n}) (or without the model "
+                         f"dimension); got {tuple(q.shape)}, {tuple(qd.shape)}, {tuple(tau.shape)}")
+    if hold not in ("force", "latent"):
+        raise ValueError(f"hold must be 'force' or 'latent', got {hold!r}")
+    wds = list(weight_decay) if isinstance(weight_decay, (list, tuple)) else [weight_decay] * kk
+    if len(wds) != kk:
+        raise ValueError(f"weight_decay: one value or one per model ({kk}), got {len(wds)}")
+    _, b, h1, _ = q.shape
+    lnn, phi, psi, bias = stack_parameters(models)
+    act = first.ae.act
+    qf, qdf = q.reshape(kk, b * h1, n), qd.reshape(kk, b * h1, n)
+    z, zd = _reduce_k(qf, qdf, psi, bias, act)
+    q_rec, qd_rec = _lift_k(z, zd, phi, bias, act)
+    l_ae = ((q_rec - qf) ** 2).sum(-1).mean(-1) + ((qd_rec - qdf) ** 2).sum(-1).mean(-1)
+    z, zd = z.reshape(kk, b, h1, d), zd.reshape(kk, b, h1, d)
+    lay = Layout(d=d, n_mlp=len(first.lnn.mass_net.layers), n_ae=len(first.ae.weights), alpha=act.alpha,
+                 beta=act.beta, a=act.a, c=act.c, shift=act.shift, hold=hold, dt=dt)
+    zp, zdp = FusedRollout.apply(lay, z[:, :, 0], zd[:, :, 0], tau.detach(), *lnn, *phi, *bias)
+    l_lat = ((zdp[:, :, 1:] - zd[:, :, 1:]) ** 2).sum(-1).mean((-1, -2))
+    _, qdp = _lift_k(zp[:, :, 1:].reshape(kk, -1, d), zdp[:, :, 1:].reshape(kk, -1, d), phi, bias, act)
+    l_full = ((qdp - qd[:, :, 1:].reshape(kk, -1, n)) ** 2).sum(-1).mean(-1)
+    with torch.no_grad():
+        pos = ((zp[:, :, 1:] - z[:, :, 1:]) ** 2).sum(-1).mean((-1, -2))
+    out = []
+    for i, m in enumerate(models):
+        wd = sum((p**2).sum() for p in m.lnn.parameters()) * wds[i]
+        out.append(LossTerms(l_ae[i], l_lat[i], l_full[i], torch.as_tensor(wd, dtype=q.dtype),
+                             {"latent_position": float(pos[i])}))
+    return out

@@ -178,11 +178,12 @@ def test_fast_path_float32_matches_reference(gen):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("run", ["pendulum_coupled", "puppet"])
+@pytest.mark.parametrize("run", ["pendulum", "pendulum_coupled", "puppet"])
 def test_committed_models_loss_reproduced(run):
-    """The committed, finished models are not retrained: on their committed training windows the fast path gives
-    (float32) the loss that the training log recorded at epoch 0 (by the code of that time, i.e. the reference
-    path), and the same loss as the reference path for the final model."""
+    """The committed, finished models are not retrained: on their committed training windows the default training
+    path (fused for the pendulum, stage-wise for the puppet's learned actuation) gives (float32) the loss that the
+    training log recorded at epoch 0 (by the code of that time), and the same loss as the reference and the
+    stage-wise path for the final model."""
     from rolnn.core.training import TrainSettings, evaluate, make_windows
     from rolnn.systems.pendulum.config import TRAIN_SET, pendulum_params
     from rolnn.systems.pendulum.data import generate_dataset
@@ -190,13 +191,16 @@ def test_committed_models_loss_reproduced(run):
     from rolnn.systems.puppet.training import PUPPET_SETTINGS, make_puppet_windows
 
     log = json.loads((checkpoint_dir() / run / "log.json").read_text())
-    s = PUPPET_SETTINGS if run == "puppet" else TrainSettings()
+    from rolnn.systems.pendulum.training import PAPER_PENDULUM_SETTINGS
+
+    s = {"puppet": PUPPET_SETTINGS, "pendulum": PAPER_PENDULUM_SETTINGS}.get(run, TrainSettings())
     assert log["meta"]["train_settings"]["hold"] == s.hold
     assert log["meta"]["train_settings"]["batch_size"] == s.batch_size
     if run == "puppet":
         w = make_puppet_windows(generate_puppet_dataset(progress=False), s.n_windows, s.horizon, s.dt, s.seed)
-    else:  # the committed pendulum model of the `coupled` variant (trained before the variants had names)
-        ds = generate_dataset(TRAIN_SET, pendulum_params("coupled"), progress=False)
+    else:  # the committed pendulum models of the `paper` variant and of the `coupled` one
+        ds = generate_dataset(TRAIN_SET, pendulum_params("coupled" if run == "pendulum_coupled" else "paper"),
+                              progress=False)
         w = make_windows(ds, s.n_windows, s.horizon, s.seed)
     torch.set_num_threads(1)
     initial = load_pretrained(run, "epoch_0000", dtype=torch.float32)
@@ -209,5 +213,147 @@ def test_committed_models_loss_reproduced(run):
     with torch.no_grad():
         ref = final.loss(w.q[sub], w.qd[sub], w.tau[sub], s.dt, s.weight_decay, hold=s.hold, reference=True)
         fast = final.loss(w.q[sub], w.qd[sub], w.tau[sub], s.dt, s.weight_decay, hold=s.hold)
+        stagewise = final.loss(w.q[sub], w.qd[sub], w.tau[sub], s.dt, s.weight_decay, hold=s.hold, fused=False)
     for k in ("total", "ae", "lnn_latent", "lnn_full"):
         assert fast.as_floats()[k] == pytest.approx(ref.as_floats()[k], rel=1e-5), k
+        assert fast.as_floats()[k] == pytest.approx(stagewise.as_floats()[k], rel=1e-5), k
+
+
+# ----------------------------------------------------------------------------- the fused path and ensembles
+FUSED_CASES = {k: v for k, v in CASES.items() if v[0].n_inputs is None}
+
+
+@pytest.mark.parametrize("name", list(FUSED_CASES))
+@pytest.mark.parametrize("fused", [True, False], ids=["fused", "stagewise"])
+def test_fused_and_stagewise_paths_match_reference(name, fused):
+    """Both training paths (the fused rollout node, the default where it applies, and the stage-wise nodes) give
+    eq. loss_RO_LNN and every gradient of the reference path to 1e-8 (float64), for either hold."""
+    config, hold, batch, seed = FUSED_CASES[name]
+    for h in ("force", "latent"):
+        g = torch.Generator().manual_seed(seed)
+        model = ROLNN.from_config(ModelConfig(**{**config.to_dict(), "seed": seed}), dtype=F64)
+        n = config.dims[0]
+        q = 0.3 * torch.randn(batch, 11, n, generator=g, dtype=F64)
+        qd = torch.randn(batch, 11, n, generator=g, dtype=F64)
+        tau = torch.randn(batch, 10, n, generator=g, dtype=F64)
+        ref_v, ref_g = _loss_and_grads(model, q, qd, tau, h, reference=True)
+        model.zero_grad()
+        terms = model.loss(q, qd, tau, 1e-3, 1e-5, hold=h, fused=fused)
+        terms.total.backward()
+        for k in ("total", "ae", "lnn_latent", "lnn_full", "weight_decay"):
+            assert terms.as_floats()[k] == pytest.approx(ref_v[k], rel=REL, abs=1e-300), (h, k)
+        for k, p in model.named_parameters():
+            err = float((p.grad - ref_g[k]).norm())
+            assert err <= REL * float(ref_g[k].norm()) or err == 0.0, (h, k, err)
+
+
+def test_fused_path_is_the_default_where_it_applies():
+    from rolnn.core.fused import fused_supported
+
+    assert fused_supported(ROLNN.from_config(ModelConfig()))
+    assert not fused_supported(ROLNN.from_config(ModelConfig(dims=(9, 6, 2), hidden=(8,), n_inputs=3)))
+    with pytest.raises(ValueError, match="exclude each other"):
+        m = ROLNN.from_config(ModelConfig())
+        m.loss(torch.zeros(2, 3, 15), torch.zeros(2, 3, 15), torch.zeros(2, 2, 15), 1e-3, reference=True, fused=True)
+
+
+def test_fused_losses_of_an_ensemble_equal_each_model_alone():
+    """K models (other seeds, other batches, other weight decays) in one fused pass: each model's loss terms and
+    every gradient equal those of the reference path for that model alone (float64, 1e-8); no gradient crosses
+    from one model to another."""
+    from rolnn.core.fused import fused_losses
+
+    g = torch.Generator().manual_seed(5)
+    for config, hold in ((ModelConfig(), "force"), (ModelConfig(dims=(15, 12, 6), hidden=(16, 16, 8)), "latent")):
+        models = [ROLNN.from_config(ModelConfig(**{**config.to_dict(), "seed": s}), dtype=F64) for s in range(3)]
+        q = 0.3 * torch.randn(3, 5, 8, 15, generator=g, dtype=F64)
+        qd = torch.randn(3, 5, 8, 15, generator=g, dtype=F64)
+        tau = torch.randn(3, 5, 7, 15, generator=g, dtype=F64)
+        wds = [1e-5, 0.0, 3e-4]
+        for m in models:
+            m.zero_grad()
+        terms = fused_losses(models, q, qd, tau, 1e-3, wds, hold=hold)
+        torch.stack([t.total for t in terms]).sum().backward()
+        got = [{k: p.grad.clone() for k, p in m.named_parameters()} for m in models]
+        for i, m in enumerate(models):
+            ref_v, ref_g = _loss_and_grads_wd(m, q[i], qd[i], tau[i], hold, wds[i])
+            for k in ("total", "ae", "lnn_latent", "lnn_full", "weight_decay"):
+                assert terms[i].as_floats()[k] == pytest.approx(ref_v[k], rel=REL, abs=1e-300), (i, k)
+            for k, gr in ref_g.items():
+                err = float((got[i][k] - gr).norm())
+                assert err <= REL * float(gr.norm()) or err == 0.0, (i, k, err)
+
+
+def _loss_and_grads_wd(model: ROLNN, q, qd, tau, hold: str, wd: float):
+    model.zero_grad()
+    terms = model.loss(q, qd, tau, 1e-3, wd, hold=hold, reference=True)
+    terms.total.backward()
+    return ({k: float(v) for k, v in terms.as_floats().items()},
+            {n: (p.grad.clone() if p.grad is not None else torch.zeros_like(p)) for n, p in model.named_parameters()})
+
+
+def test_fused_rollout_refuses_a_second_backward_and_reuses_its_tapes(gen):
+    """One backward per forward (its tapes go back to a pool, which the next rollout of the same shapes reuses:
+    the same numbers again)."""
+    model = ROLNN.from_config(ModelConfig(), dtype=F64)
+    q = 0.3 * torch.randn(4, 6, 15, generator=gen, dtype=F64)
+    qd = torch.randn(4, 6, 15, generator=gen, dtype=F64)
+    tau = torch.randn(4, 5, 15, generator=gen, dtype=F64)
+    grads = []
+    for _ in range(2):
+        model.zero_grad()
+        model.loss(q, qd, tau, 1e-3, 1e-5).total.backward()
+        grads.append([p.grad.clone() for p in model.parameters()])
+    for a, b in zip(*grads, strict=True):
+        assert torch.equal(a, b)
+    loss = model.loss(q, qd, tau, 1e-3, 1e-5).total
+    loss.backward(retain_graph=True)
+    with pytest.raises(RuntimeError, match="one backward per forward"):
+        loss.backward()
+
+
+def test_vectorised_exp_log1p_softplus_sigmoid_to_round_off():
+    """The rollout kernels' own exp (x <= 0), log1p (0 <= e <= 1), softplus and sigmoid (libm-free, so that the
+    loops vectorise) against numpy and torch: 1e-15 relative over the whole range, torch's softplus threshold."""
+    from rolnn.core import rollout_kernels as rk
+
+    x = np.concatenate([-np.logspace(-14, np.log10(708.0), 4000), [0.0, -0.5 * np.log(2.0)]])
+    out = np.empty_like(x)
+    rk._exp_nonpositive(x, x.size, out, np.empty_like(x))
+    np.testing.assert_allclose(out, np.exp(x), rtol=1e-15, atol=0)
+    below = np.array([-709.0, -1e4])
+    rk._exp_nonpositive(below, 2, out[:2], np.empty(2))
+    assert np.all(out[:2] == 0.0)
+    e = np.concatenate([np.logspace(-300, 0, 4000), [0.0, rk._SQRT2_M1, np.nextafter(rk._SQRT2_M1, 1.0)]])
+    got = np.array([rk._log1p_unit(v) for v in e])
+    np.testing.assert_allclose(got, np.log1p(e), rtol=1e-15, atol=0)
+    a = np.concatenate([np.linspace(-60, 60, 2401), [-800.0, 19.999, 20.0, 20.001, 800.0]])
+    n = a.size
+    h, s = np.empty((1, n)), np.empty((1, n))
+    rk._softplus_sigmoid(a[None], 1, n, h, s, np.empty(n), np.empty(n), np.empty(n))
+    t = torch.tensor(a)
+    np.testing.assert_allclose(h[0], torch.nn.functional.softplus(t).numpy(), rtol=1e-15, atol=1e-300)
+    np.testing.assert_allclose(s[0], torch.sigmoid(t).numpy(), rtol=2e-15, atol=1e-300)
+
+
+@pytest.mark.parametrize("n_out,n_in", [(1, 1), (3, 5), (7, 4), (32, 32), (6, 33)])
+def test_blocked_products_match_numpy(n_out, n_in):
+    """The 4 x 4 blocked layer products (and their transposes and outer products) of the rollout kernels on padded
+    blocks, every remainder shape."""
+    from rolnn.core import rollout_kernels as rk
+
+    rng = np.random.default_rng(n_out * 100 + n_in)
+    w = rng.normal(size=(40, 40))
+    b = rng.normal(size=40)
+    x = rng.normal(size=(40, 13))
+    g = rng.normal(size=(40, 13))
+    cn = 11
+    out = np.full((40, 13), np.nan)
+    rk._affine(w, b, n_out, n_in, x, cn, out)
+    np.testing.assert_allclose(out[:n_out, :cn], b[:n_out, None] + w[:n_out, :n_in] @ x[:n_in, :cn], rtol=1e-13)
+    rk._matvec_t(w, n_out, n_in, g, cn, out)
+    np.testing.assert_allclose(out[:n_in, :cn], w[:n_out, :n_in].T @ g[:n_out, :cn], rtol=1e-13)
+    gw = np.ones((40, 40))
+    rk._outer(gw, n_out, n_in, g, x, cn)
+    np.testing.assert_allclose(gw[:n_out, :n_in], 1.0 + g[:n_out, :cn] @ x[:n_in, :cn].T, rtol=1e-13)
+    assert np.all(gw[n_out:] == 1.0) and np.all(gw[:, n_in:] == 1.0)

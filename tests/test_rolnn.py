@@ -316,3 +316,69 @@ def test_accel_weight_adds_the_logged_acceleration_term(tmp_path):
         train(no_qdd, tmp_path / "none", s, cfg, progress=False)
     with pytest.raises(ValueError, match="accel_weight"):
         TrainSettings(accel_weight=-1.0)
+
+
+# ----------------------------------------------------------------------------- several runs in one process
+def _ensemble_specs(tmp_path, gen, settings_list, windows_list=None):
+    from rolnn.core.training import RunSpec
+
+    windows_list = windows_list or [_tiny_windows(gen) for _ in settings_list]
+    return [RunSpec(w, tmp_path / f"run{i}", s, resume=False, manifest=tmp_path / f"run{i}" / "MANIFEST.json")
+            for i, (w, s) in enumerate(zip(windows_list, settings_list, strict=True))]
+
+
+def test_ensemble_runs_equal_the_runs_alone(gen, tmp_path):
+    """Runs trained together (other seeds, learning rates, AMSGrad, weight decay, epochs; each its own windows and
+    permutation) end where each ends alone: the same losses per epoch and the same weights, to float32 round-off;
+    each run's folder holds its own snapshots, final model and log."""
+    from rolnn.core.training import train_ensemble
+
+    base = TrainSettings(n_windows=64, horizon=5, epochs=3, batch_size=16, snapshots=(0, 3), checkpoint_every=1)
+    settings = [base, TrainSettings(**{**base.to_dict(), "seed": 1, "lr_lnn": 3e-3, "amsgrad": True}),
+                TrainSettings(**{**base.to_dict(), "seed": 2, "weight_decay": 0.0, "epochs": 2})]
+    windows = [_tiny_windows(gen) for _ in settings]
+    together = train_ensemble(_ensemble_specs(tmp_path / "together", gen, settings, windows), progress=False)
+    for i, (s, w) in enumerate(zip(settings, windows, strict=True)):
+        alone_model, alone_log = train(w, tmp_path / f"alone{i}", s, resume=False, progress=False,
+                                       manifest=tmp_path / f"alone{i}" / "MANIFEST.json")
+        res = together[i]
+        assert res.error is None
+        assert [e["epoch"] for e in res.log] == list(range(s.epochs + 1))
+        assert all(e["ensemble"] >= 2 for e in res.log[1:])
+        for a, b in zip(res.log, alone_log, strict=True):
+            assert a["total"] == pytest.approx(b["total"], rel=1e-5)
+        for (k, p), q in zip(res.model.state_dict().items(), alone_model.state_dict().values(), strict=True):
+            torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6, msg=k)
+        assert (tmp_path / "together" / f"run{i}" / "final.pt").is_file()
+        assert (tmp_path / "together" / f"run{i}" / "epoch_0000.pt").is_file()
+
+
+def test_ensemble_member_resumes_alone_and_a_diverging_member_stops_alone(gen, tmp_path):
+    """A run of an ensemble is an ordinary run: it resumes alone from its checkpoint. A run whose loss turns
+    non-finite stops with its error (its last checkpoint kept) while the others train to the end."""
+    from rolnn.core.training import train_ensemble
+
+    s = TrainSettings(n_windows=64, horizon=5, epochs=2, batch_size=32, snapshots=(), checkpoint_every=1)
+    good, bad = _tiny_windows(gen), _tiny_windows(gen)
+    bad.q[5, 2, 3] = float("nan")
+    res = train_ensemble(_ensemble_specs(tmp_path, gen, [s, s], [good, bad]), progress=False)
+    assert res[0].error is None and res[0].log[-1]["epoch"] == 2
+    assert res[1].error is not None and "non-finite loss at epoch 1" in res[1].error
+    assert (tmp_path / "run0" / "final.pt").is_file() and not (tmp_path / "run1" / "final.pt").exists()
+    _, more = train(good, tmp_path / "run0", TrainSettings(**{**s.to_dict(), "epochs": 3}), resume=True,
+                    progress=False, manifest=tmp_path / "run0" / "MANIFEST.json")
+    assert [e["epoch"] for e in more] == [0, 1, 2, 3]
+
+
+def test_ensemble_refuses_runs_that_cannot_share_a_step(gen, tmp_path):
+    from rolnn.core.training import RunSpec, train_ensemble
+
+    s = TrainSettings(n_windows=64, horizon=5, epochs=1, batch_size=32, snapshots=())
+    other = TrainSettings(**{**s.to_dict(), "batch_size": 16})
+    with pytest.raises(ValueError, match="share n_windows, horizon, batch_size"):
+        train_ensemble(_ensemble_specs(tmp_path, gen, [s, other]), progress=False)
+    w = _tiny_windows(gen)
+    with pytest.raises(ValueError, match="one out_dir each"):
+        train_ensemble([RunSpec(w, tmp_path / "x", s), RunSpec(w, tmp_path / "x", s)], progress=False)
+    with pytest.raises(ValueError, match="at least one"):
+        train_ensemble([], progress=False)

@@ -123,6 +123,9 @@ class FusedRollout(torch.autograd.Function):
     def backward(ctx, g_zs, g_vs):  # noqa: ANN001, ANN205
         from rolnn.core import kernels, rollout_kernels
 
+        if ctx.saved is None:
+            raise RuntimeError("the fused rollout supports one backward per forward (no retain_graph=True); "
+                               "use ROLNN.loss(..., fused=False) for repeated backward passes")
         nets, ae, tapes, lay, shapes, dtype = ctx.saved
         kk, bsz, h1, d = g_zs.shape
         kc = tapes[0].shape[0]

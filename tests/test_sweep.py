@@ -44,6 +44,7 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
     assert 0.0 <= reg["lift_floor_median"] <= 1.0
     assert a["test_reconstruction_rmse"]["q"] > 0 and a["test_reconstruction_rmse"]["qd"] > 0
     assert "regulation" not in out["results"]["b"]
+    assert a["trained_with"] == 2 and out["results"]["b"]["trained_with"] == 2  # one ensemble for both
     assert out["results"]["a"]["euclidean_residual_deg"]["median"] < 1e-9
     assert out["results"]["b"]["euclidean_residual_deg"]["median"] > 1.0
     # resume: a finished task is skipped, a task without its result is recomputed (from its checkpoints)
@@ -58,6 +59,27 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
     res = run_sweep([ft], tmp_path, n_workers=1)["results"]["ft"]
     start, given = res["learned_residual_deg_by_epoch"]["0"], out["results"]["a"]["learned_residual_deg"]
     assert start == pytest.approx(given, rel=1e-6)  # float32 weights saved again: equal to round-off
+
+
+def test_sweep_groups_the_tasks_that_can_share_a_step():
+    """Seeds, couplings, learning rates and loss weights share an ensemble; another batch or horizon does not, nor
+    the acceleration term (evaluated per run); groups are balanced and at most the ensemble size."""
+    from rolnn.systems.pendulum.sweep import ensemble_key, group_tasks, sweep_tasks
+
+    recipe = sweep_tasks((0.0, 0.4), (0, 1, 2), 250, 50)
+    x10 = sweep_tasks((0.0,), (0,), 250, 50, "lnn_x10")
+    small = sweep_tasks((0.0,), (0, 1), 250, 50, "more_steps")
+    h50 = sweep_tasks((0.0,), (0, 1), 250, 50, "horizon_50")
+    acc = sweep_tasks((0.0,), (0, 1), 250, 50, "accel")
+    assert len({ensemble_key(t) for t in recipe + x10}) == 1
+    assert len({ensemble_key(t) for t in recipe + small + h50}) == 3
+    groups = group_tasks(recipe + x10 + small + h50 + acc, 4)
+    assert sorted(len(g) for g in groups) == [1, 1, 2, 2, 3, 4]
+    assert {t.name for t in groups[0] + groups[1]} == {t.name for t in recipe + x10}
+    assert all(len(g) == 1 for g in groups if g[0].name.startswith("accel"))
+    assert group_tasks(recipe, 1) == [[t] for t in recipe]
+    with pytest.raises(ValueError, match="ensemble must be"):
+        group_tasks(recipe, 0)
 
 
 def test_lnn_weight_scales_only_the_lnn_terms():

@@ -107,50 +107,8 @@ def performance() -> str:
             "",
         ]
     r = get("bench_rolnn")
-    if r and "runs" in r:
-        out += [
-            "## Training",
-            "",
-            "Seconds per training epoch of the reference path (`ROLNN.loss(..., reference=True)`: autograd through the",
-            "Taylor exponential, its block Frechet derivatives and `linalg.solve`) and of the default fast path (one",
-            "autograd node per RK4 stage: the networks and their backward written out, M and D by one Jacobi",
-            "eigendecomposition each and Daleckii-Krein derivatives in compiled kernels), timed in alternation in one",
-            "run (median of the rounds). Both compute the same loss and gradients: they agree to 1e-8 relative in",
-            "float64 (tests/test_fastpath.py). Paper settings: pendulum 4000 windows, H = 10, RK4; puppet 2000",
-            "windows of 351 coordinates with learned actuation, latent force held per step.",
-            "",
-            "| threads | system, batch | reference s/epoch | fast s/epoch | speed-up | projected, reference -> fast |",
-            "|---|---|---|---|---|---|",
-        ]
-        for run in r["runs"]:
-            t = run["threads"]
-            for key, label in (("pendulum", "pendulum, 500"), ("pendulum_batch128", "pendulum, 128")):
-                x = run[key]
-                out.append(f"| {t} | {label} | {x['reference_seconds_per_epoch']:.2f} | {x['seconds_per_epoch']:.2f} | "
-                           f"{x['speedup']:.2f}x | 2000 epochs: {x['reference_projected_2000_epochs_min']:.0f} -> "
-                           f"{x['projected_2000_epochs_min']:.0f} min |")
-            x = run["puppet"]
-            out.append(f"| {t} | puppet, 500 | {x['reference_seconds_per_epoch']:.2f} | {x['seconds_per_epoch']:.2f} | "
-                       f"{x['speedup']:.2f}x | 4800 epochs: {x['reference_projected_4800_epochs_h']:.1f} -> "
-                       f"{x['puppet_projected_4800_epochs_h']:.1f} h |")
-        out += [
-            "",
-            f"Targets: pendulum 2000 epochs < 30 min (best here: {r['projected_2000_epochs_min']:.0f} min, "
-            f"{r['speedup']:.1f}x, {r['threads']} thread(s)); puppet 4800 epochs < 2 h "
-            f"({r['puppet_projected_4800_epochs_h']:.1f} h). Batch 128 runs 8 of its 32 steps per epoch, scaled.",
-            "",
-            "## Derivatives",
-            "",
-            "| what | measured |",
-            "|---|---|",
-            f"| d rho and d2rho[qd, qd], batch 1000: closed form vs `torch.func` | {r['encoder_jet_closed_ms']:.1f} ms "
-            f"vs {r['encoder_jet_torch_func_ms']:.1f} ms ({r['encoder_speedup']:.0f}x; agree to "
-            f"{r['encoder_max_abs_diff']:.0e}) |",
-            f"| dM/dz, batch 1000: closed form vs `torch.func` jacfwd of `matrix_exp` | "
-            f"{r['mass_derivative_closed_ms']:.1f} ms vs {r['mass_derivative_torch_func_ms']:.1f} ms "
-            f"({r['mass_speedup']:.1f}x) |",
-            "",
-        ]
+    if r and "one_thread" in r:
+        out += _training_tables(r)
     c = get("bench_control")
     if c:
         out += [
@@ -176,6 +134,80 @@ def performance() -> str:
     if notes.is_file():
         out += [notes.read_text()]
     return "\n".join(out) + "\n"
+
+
+def _training_tables(r: dict) -> list[str]:
+    """The training part of book/performance.md: the three paths per batch and thread count, the ensemble, the
+    profile of one step, the derivatives."""
+    out = [
+        "## Training",
+        "",
+        "Seconds per training epoch of the three training paths, timed in alternation in one run (median of the",
+        "rounds): the reference (`ROLNN.loss(..., reference=True)`: autograd through the Taylor exponential, its",
+        "block Frechet derivatives and `linalg.solve`), the stage-wise fast path (`fused=False`: one autograd node",
+        "per RK4 stage, the networks and their backward written out, M and D by one Jacobi eigendecomposition each",
+        "and Daleckii-Krein derivatives in compiled kernels) and the fused path, the default (`rolnn.core.fused`:",
+        "the whole RK4 rollout of the latent model, decoder pullback included, one autograd node whose forward and",
+        "adjoint are compiled kernels, `rolnn.core.rollout_kernels`). All three compute the same loss and gradients:",
+        "they agree to 1e-8 relative in float64 (`tests/test_fastpath.py`). Paper settings: pendulum 4000 windows,",
+        "H = 10, RK4; batch 32 and 128 time part of their steps per epoch, scaled to an epoch.",
+        "",
+        "| threads | pendulum batch | reference s/epoch | stage-wise s/epoch | fused s/epoch | fused / stage-wise "
+        "| 2000 epochs, fused |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for run in r["runs"]:
+        for batch, x in run["pendulum"].items():
+            sec = x["seconds_per_epoch"]
+            out.append(f"| {run['threads']} | {batch} | {sec['reference']:.2f} | {sec['stagewise']:.2f} | "
+                       f"{sec['fused']:.2f} | {x['fused_over_stagewise']:.2f}x | "
+                       f"{x['projected_2000_epochs_min']['fused']:.0f} min |")
+    out += ["", "The puppet (learned actuation B_theta(q), a 351 x 64 x 64 x 1053 network inside the recursion, which",
+            "the fused path does not cover: its epoch is large matrix products, not bookkeeping) trains on the",
+            "stage-wise path:", "",
+            "| threads | reference s/epoch | stage-wise s/epoch | speed-up | 4800 epochs |", "|---|---|---|---|---|"]
+    for run in r["runs"]:
+        x = run["puppet"]
+        sec = x["seconds_per_epoch"]
+        out.append(f"| {run['threads']} | {sec['reference']:.2f} | {sec['stagewise']:.2f} | "
+                   f"{x['stagewise_over_reference']:.2f}x | {x['projected_4800_epochs_h']['stagewise']:.1f} h |")
+    e = r["ensemble"]
+    ks = list(e["128"]["seconds_per_epoch"])
+    out += ["", "### Several models per step", "",
+            "K models of one architecture (other seeds, learning rates...) in one fused pass and one backward, each",
+            "with its own optimiser (`rolnn.core.training.train_ensemble`; each model's loss and gradients equal",
+            "those it has alone, to round-off, tested in float64). One thread: seconds per epoch of all K, and the",
+            "throughput per model relative to K = 1.", "",
+            "| batch | " + " | ".join(f"K = {k}" for k in ks) + " |", "|---|" + "---|" * len(ks)]
+    for batch in ("32", "128"):
+        row = e[batch]
+        out.append(f"| {batch} | " + " | ".join(f"{row['seconds_per_epoch'][k]:.2f} s "
+                                                 f"({row['throughput_per_model_vs_k1'][k]:.2f}x)" for k in ks) + " |")
+    t3 = e["three_seeds_batch128"]
+    out += ["", f"Three seeds of batch 128 in one ensemble: {t3['seconds_per_epoch']:.2f} s per epoch, "
+            f"{t3['over_one_fused']:.2f}x the time of one seed on the fused path and {t3['over_one_stagewise']:.2f}x "
+            "the time of one seed on the stage-wise path. With the fixed cost of a step removed, the arithmetic per "
+            "window sets the time, so K models cost nearly K times one.", ""]
+    prof = r["profile"]
+    out += ["### Where a step's time goes", "",
+            "One optimiser step, one thread, a fresh pendulum model on the paper windows [ms]: the compiled kernels",
+            "(timed by wrappers), torch operators and Python / dispatch / autograd (the rest of loss + backward,",
+            "split by the aten operators' share of self time under `torch.profiler`), the optimiser (Riemannian",
+            "Adam with the biorthogonal projection); per RK4 stage: loss + backward over the 4 H = 40 stages.", "",
+            "| path | batch | step | numba kernels | torch operators | Python, dispatch | optimiser | per stage "
+            "(kernels) |", "|---|---|---|---|---|---|---|---|"]
+    for x in prof.values():
+        out.append(f"| {x['path']} | {x['batch_size']} | {x['step_ms']:.1f} | {x['numba_ms']:.1f} | "
+                   f"{x['torch_ops_ms']:.1f} | {x['python_dispatch_ms']:.1f} | {x['optimizer_ms']:.1f} | "
+                   f"{x['per_stage_ms']:.2f} ({x['numba_per_stage_ms']:.2f}) |")
+    out += ["", "## Derivatives", "", "| what | measured |", "|---|---|",
+            f"| d rho and d2rho[qd, qd], batch 1000: closed form vs `torch.func` | {r['encoder_jet_closed_ms']:.1f} ms "
+            f"vs {r['encoder_jet_torch_func_ms']:.1f} ms ({r['encoder_speedup']:.0f}x; agree to "
+            f"{r['encoder_max_abs_diff']:.0e}) |",
+            f"| dM/dz, batch 1000: closed form vs `torch.func` jacfwd of `matrix_exp` | "
+            f"{r['mass_derivative_closed_ms']:.1f} ms vs {r['mass_derivative_torch_func_ms']:.1f} ms "
+            f"({r['mass_speedup']:.1f}x) |", ""]
+    return out
 
 
 if __name__ == "__main__":

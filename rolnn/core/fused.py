@@ -1,14 +1,14 @@
 """The fused training path: eq. loss_RO_LNN of K models of one architecture in one pass, the whole RK4 latent
-rollout (decoder pullback of the force, the three networks of the latent LNN, the compiled per-state kernels)
-as one autograd node with a hand-written adjoint.
+rollout (decoder pullback of the force, the three networks of the latent LNN, the per-state latent acceleration)
+as one autograd node whose forward and adjoint are compiled kernels (:mod:`rolnn.core.rollout_kernels`).
 
 Why: the stage-wise fast path (:class:`rolnn.core.lagrangian.LatentAccelerationNode`, one node per RK4 stage)
-records ~40 stages x (a node, the decoder's autograd graph, the RK4 arithmetic) per window batch; at batch 32 and
-128 that bookkeeping, not the arithmetic, set the time of a step. Here the forward is a loop of plain tensor
-operations without autograd, the backward the adjoint of RK4 (written out below) through the same stage
-computations, and every tensor carries a leading model dimension K, so that K models (seeds, learning rates) share
-one pass: each model's slice is the computation it would have alone, so its loss and gradients are its own to
-round-off (``tests/test_fastpath.py``).
+records ~40 stages x (a node, the decoder's autograd graph, the RK4 arithmetic) per window batch, ~300 torch
+operations of a few microseconds each per stage; at batch 32 and 128 that fixed cost, not the arithmetic, set
+the time of a step. Here one call runs the rollout and one its adjoint (RK4 written out below), and every array
+carries a leading model dimension K, so that K models (seeds, learning rates) share one pass: each model's slice is
+the computation it would have alone, so its loss and gradients are its own to round-off (``tests/test_fastpath.py``).
+The AE's reconstruction term and the lift of the predicted velocities stay torch operations (a dozen per step).
 
 Shapes: K models, B windows, H steps, n observed and d latent coordinates. Stacked parameters come from
 :func:`stack_parameters` (``torch.stack`` of the models' own parameters: the gradients flow back to them).

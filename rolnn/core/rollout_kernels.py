@@ -770,7 +770,7 @@ def _chunk_backward(k, kc, b0, cn, wm, sm, wd, sd, wv, sv, idx, phi, dims, g_zs,
 def rollout_forward(wm, bm, sm, wd, bd, sd, wv, bv, sv, idx, phi, pb, dims, act, z0, v0, tau, latent, h,  # noqa: ANN001, ANN201, PLR0913
                     zs_out, vs_out, tp):
     """The RK4 rollout of K models from (z0, v0) (K, B, d) under tau (K, B, H, n): states into zs_out, vs_out
-    (K, B, H + 1, d), the tapes ``tp`` (:func:`rolnn.core.fused.allocate_tapes`) filled for the backward. Chunks of
+    (K, B, H + 1, d), the tapes ``tp`` (``rolnn.core.fused._take_tapes``) filled for the backward. Chunks of
     windows (of each model) run in parallel on numba's threads (set by the caller)."""
     n_models, bsz = z0.shape[0], z0.shape[1]
     c_max = tp[0].shape[3]
@@ -796,3 +796,32 @@ def rollout_backward(wm, sm, wd, sd, wv, sv, idx, phi, dims, g_zs, g_vs, latent,
         b0 = (job % n_chunks) * c_max
         _chunk_backward(k, job, b0, min(c_max, bsz - b0), wm, sm, wd, sd, wv, sv, idx, phi, dims, g_zs, g_vs,
                         latent, h, g_z0, g_v0, gwm, gbm, gwd, gbd, gwv, gbv, gphi, gpb, tp)
+
+
+def _drop_stale_cache() -> None:
+    """Numba's on-disk cache of a function is keyed by its own file only, but these kernels compile in the per-state
+    kernels of :mod:`rolnn.core.kernels`: when either file changes, the cached rollout kernels are deleted (a
+    stamp of both files' sha256 beside the cache), so that they are compiled afresh instead of running stale code."""
+    import hashlib
+    from pathlib import Path
+
+    from rolnn.core import kernels
+
+    try:
+        cache_dir = Path(rollout_forward._cache._cache_path)
+    except AttributeError:  # another numba: nothing to check
+        return
+    digest = hashlib.sha256(Path(kernels.__file__).read_bytes() + Path(__file__).read_bytes()).hexdigest()
+    stamp = cache_dir / "rollout_kernels.sources.sha256"
+    try:
+        if stamp.is_file() and stamp.read_text() == digest:
+            return
+        for f in cache_dir.glob("rollout_kernels.*.nb[ic]"):
+            f.unlink(missing_ok=True)
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:  # a read-only install: numba then caches elsewhere or not at all
+        return
+
+
+_drop_stale_cache()

@@ -120,23 +120,15 @@ def _single_threaded() -> None:
             os.environ.setdefault(k, v)
 
 
-def run_task(task: SweepTask, root: str | Path) -> dict:
-    """Train (or resume, or skip) one task in ``root / task.name`` and return its result: the learned residual angle
-    90 deg - alpha and the exact one of the Euclidean-orthogonal projection on test states, loss, epochs, time."""
-    _single_threaded()
-    import torch
+def _settings_of(task: SweepTask) -> object:
+    from rolnn.core.training import TrainSettings
 
-    from rolnn.core.model import ROLNN, ModelConfig
-    from rolnn.core.training import TrainSettings, make_windows, train
-    from rolnn.evaluation import reconstruction_rmse, riemannian_angles
-    from rolnn.systems.pendulum.analysis import ideal_projection_residual_angles
-    from rolnn.systems.pendulum.config import PendulumParams, pendulum_scale
-    from rolnn.systems.pendulum.data import generate_dataset
-    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    return TrainSettings(**{**TrainSettings().to_dict(), "seed": task.seed, **task.settings})
 
-    torch.set_num_threads(1)  # one thread per worker: workers, not threads, use the cores
-    out = Path(root) / task.name
-    result_path = out / "result.json"
+
+def _finished(task: SweepTask, root: str | Path) -> dict | None:
+    """The task's result if ``root / task.name / result.json`` holds one for this very task, else None."""
+    result_path = Path(root) / task.name / "result.json"
     if result_path.is_file():
         try:
             done = json.loads(result_path.read_text())
@@ -144,11 +136,20 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
                 return {**done, "skipped": True}
         except ValueError:
             pass  # an unreadable result is recomputed
-    t0 = time.perf_counter()
+    return None
+
+
+def _prepare(task: SweepTask, root: str | Path) -> tuple:
+    """The data, settings, model config and training run (a RunSpec) of one task."""
+    from rolnn.core.model import ROLNN, ModelConfig
+    from rolnn.core.training import RunSpec, make_windows
+    from rolnn.systems.pendulum.config import PendulumParams, pendulum_scale
+    from rolnn.systems.pendulum.data import generate_dataset
+
+    out = Path(root) / task.name
     params = PendulumParams(coupling=task.coupling)
-    system = AugmentedPendulum(params)
     ds = generate_dataset(pendulum_scale(task.quick_data).train_set, params, progress=False, workers=1)
-    s = TrainSettings(**{**TrainSettings().to_dict(), "seed": task.seed, **task.settings})
+    s = _settings_of(task)
     init = None
     if task.init:
         from rolnn.paths import project_root
@@ -159,13 +160,31 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
     else:
         cfg = ModelConfig(**{**ModelConfig().to_dict(), "seed": task.seed, **task.model})
     windows = make_windows(ds, s.n_windows, s.horizon, s.seed)
-    model, log = train(windows, out, s, cfg, manifest=out / "MANIFEST.json", progress=False,
-                       system={"name": "pendulum", "variant": params.variant, "params": params.to_dict()},
-                       init=init, init_record=task.init or None)
+    spec = RunSpec(windows, out, s, cfg, manifest=out / "MANIFEST.json",
+                   system={"name": "pendulum", "variant": params.variant, "params": params.to_dict()},
+                   init=init, init_record=task.init or None)
+    return params, ds, s, spec
+
+
+def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: object, log: list[dict],
+              t0: float) -> dict:
+    """The result of a trained task (written to ``result.json``): the learned residual angle 90 deg - alpha and the
+    exact one of the Euclidean-orthogonal projection on test states, per snapshot too, loss, reconstruction,
+    regulation, epochs, time."""
+    import torch
+
+    from rolnn.core.model import ROLNN
+    from rolnn.evaluation import reconstruction_rmse, riemannian_angles
+    from rolnn.systems.pendulum.analysis import ideal_projection_residual_angles
+    from rolnn.systems.pendulum.config import pendulum_scale
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.pendulum.experiments import regulation_consequence
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+
+    out = Path(root) / task.name
     if log[-1]["epoch"] < s.epochs:
         raise RuntimeError(f"task {task.name} stopped at epoch {log[-1]['epoch']} of {s.epochs}")
-    from rolnn.systems.pendulum.experiments import regulation_consequence
-
+    system = AugmentedPendulum(params)
     model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
     test = generate_dataset(pendulum_scale(task.quick_data).test_set, params, progress=False, workers=1)
     q, qd = test.q.reshape(-1, system.n), test.qd.reshape(-1, system.n)
@@ -185,14 +204,98 @@ def run_task(task: SweepTask, root: str | Path) -> dict:
               "learned_residual_deg_by_epoch": by_epoch, "loss_by_epoch": losses,
               "euclidean_residual_deg": _stats_deg(exact), "test_reconstruction_rmse": {"q": rec_q, "qd": rec_qd},
               "seconds": time.perf_counter() - t0,
-              "training_seconds": float(sum(e["seconds"] for e in log))}
+              "training_seconds": float(sum(e["seconds"] for e in log)),
+              "trained_with": max(int(e.get("ensemble", 1)) for e in log)}
     if task.n_control_trials > 0:
         result["regulation"] = regulation_consequence(model64, system, ds.q, n_trials=task.n_control_trials,
                                                       seed=task.seed, duration=1.0 if task.quick_data else 5.0)
+    result_path = out / "result.json"
     tmp = result_path.with_name("result.json.tmp")
     tmp.write_text(json.dumps(result, indent=2))
     os.replace(tmp, result_path)
     return {**result, "skipped": False}
+
+
+def run_group(tasks: list[SweepTask], root: str | Path) -> dict[str, dict | str]:
+    """Train (or resume, or skip) tasks that can share an optimiser step (:func:`ensemble_key`) together, as one
+    ensemble (:func:`rolnn.core.training.train_ensemble`: each task's run is what it would be alone, to round-off;
+    its log's ``seconds`` is the shared wall time), then evaluate each. Returns, per task name, its result or, for a
+    task that failed (its data, its training or its evaluation), the error as a string: one task's failure leaves
+    the others' results."""
+    _single_threaded()
+    import torch
+
+    from rolnn.core.training import train_ensemble
+
+    torch.set_num_threads(1)  # one thread per worker: workers, not threads, use the cores
+    out: dict[str, dict | str] = {}
+    todo = []
+    t0 = time.perf_counter()
+    for task in tasks:
+        done = _finished(task, root)
+        if done is not None:
+            out[task.name] = done
+            continue
+        try:
+            todo.append((task, *_prepare(task, root)))
+        except Exception as exc:  # noqa: BLE001 - every failure is reported with its task
+            out[task.name] = f"{type(exc).__name__}: {exc}"
+    if todo:
+        trained = train_ensemble([spec for *_, spec in todo], progress=False)
+        for (task, params, ds, s, _), res in zip(todo, trained, strict=True):
+            if res.error is not None:
+                out[task.name] = f"FloatingPointError: {res.error}"
+                continue
+            try:
+                out[task.name] = _evaluate(task, root, params, ds, s, res.log, t0)
+            except Exception as exc:  # noqa: BLE001
+                out[task.name] = f"{type(exc).__name__}: {exc}"
+    return out
+
+
+def run_task(task: SweepTask, root: str | Path) -> dict:
+    """Train (or resume, or skip) one task in ``root / task.name`` and return its result (:func:`run_group` of one
+    task; raises its error)."""
+    res = run_group([task], root)[task.name]
+    if isinstance(res, str):
+        raise RuntimeError(res)
+    return res
+
+
+def ensemble_key(task: SweepTask) -> str:
+    """Tasks with the same key can train in one ensemble: the settings the runs of an ensemble share
+    (rolnn.core.training: windows count and horizon, batch, step, hold), the architecture and the data scale. Tasks
+    with the acceleration term (evaluated per run) are kept alone."""
+    from rolnn.core.model import ModelConfig
+
+    s = _settings_of(task)
+    if s.accel_weight > 0.0:
+        return f"alone:{task.name}"
+    cfg = ModelConfig(**{**ModelConfig().to_dict(), **task.model}).to_dict()
+    arch = task.init or [cfg[k] for k in ("dims", "hidden", "activation_t", "n_inputs", "actuation_hidden")]
+    shared = (s.n_windows, s.horizon, s.batch_size, s.dt, s.hold, task.quick_data, arch)
+    return hashlib.sha256(json.dumps(shared, default=str).encode()).hexdigest()
+
+
+ENSEMBLE_MAX = 4
+"""The largest ensemble :func:`run_sweep` forms by default: measured per-model throughput on one thread (make bench,
+December 2026) 1.0 / 1.06 / 1.08 / 1.10x at k = 1 / 2 / 4 / 8 for batch 128, 1.0 / 1.17 / 1.24 / 1.31x for batch 32:
+beyond 4 the gain is small and a failure of the group's process costs more runs."""
+
+
+def group_tasks(tasks: list[SweepTask], ensemble: int) -> list[list[SweepTask]]:
+    """Tasks in groups of at most ``ensemble`` that share an :func:`ensemble_key`, in the order given (each group
+    as balanced as the count allows)."""
+    if ensemble < 1:
+        raise ValueError(f"ensemble must be >= 1, got {ensemble}")
+    by_key: dict[str, list[SweepTask]] = {}
+    for t in tasks:
+        by_key.setdefault(ensemble_key(t), []).append(t)
+    groups = []
+    for same in by_key.values():
+        n_groups = -(-len(same) // ensemble)
+        groups += [same[i::n_groups] for i in range(n_groups)]
+    return groups
 
 
 def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int = 0) -> dict:
@@ -244,11 +347,13 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
 
 
 def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = None,
-              n_workers: int | None = None, fn: object = None) -> dict:
-    """Run ``tasks`` as independent Dask tasks (a LocalCluster with ``n_workers`` single-threaded worker processes,
-    default one per core, or the scheduler at ``address``): ``fn(task, root)``, by default :func:`run_task` (the
-    training), or e.g. :func:`run_control`. Returns ``{"results": {name: result}, "failures": {name: error}}``;
-    every task appears in exactly one of the two."""
+              n_workers: int | None = None, fn: object = None, ensemble: int | None = None) -> dict:
+    """Run ``tasks`` as Dask tasks (a LocalCluster with ``n_workers`` single-threaded worker processes, default one
+    per core, or the scheduler at ``address``): ``fn(task, root)`` each, e.g. :func:`run_control`, or by default the
+    training: tasks that can share an optimiser step in groups of up to ``ensemble`` (:func:`group_tasks`), each
+    group one Dask task (:func:`run_group`). ``ensemble=None``: on a local cluster, as many per group as fill the
+    workers once, at most :data:`ENSEMBLE_MAX`; with ``address``, 1 (the cluster's size is not known here).
+    Returns ``{"results": {name: result}, "failures": {name: error}}``; every task appears in exactly one."""
     from dask.distributed import Client, LocalCluster, as_completed
 
     names = [t.name for t in tasks]
@@ -264,16 +369,35 @@ def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = No
     results: dict[str, dict] = {}
     failures: dict[str, str] = {}
     try:
-        fn = fn or run_task
-        label = getattr(fn, "__name__", "task")
-        futures = {client.submit(fn, t, str(root), key=f"rolnn-{label}-{t.name}-{t.key()[:12]}", pure=False): t
-                   for t in tasks}
+        if fn is not None:
+            label = getattr(fn, "__name__", "task")
+            futures = {client.submit(fn, t, str(root), key=f"rolnn-{label}-{t.name}-{t.key()[:12]}", pure=False): [t]
+                       for t in tasks}
+        else:
+            if ensemble is None:
+                workers = n_workers or (os.cpu_count() or 1) if address is None else len(tasks)
+                ensemble = max(1, min(ENSEMBLE_MAX, -(-len(tasks) // max(workers, 1))))
+            groups = group_tasks(tasks, ensemble)
+            futures = {client.submit(run_group, g, str(root), pure=False,
+                                     key=f"rolnn-train-{'+'.join(t.name for t in g)[:80]}-"
+                                         f"{hashlib.sha256(''.join(t.key() for t in g).encode()).hexdigest()[:12]}"): g
+                       for g in groups}
         for fut in as_completed(futures):
-            task = futures[fut]
+            group = futures[fut]
             try:
-                results[task.name] = fut.result()
+                got = fut.result()
             except Exception as exc:  # noqa: BLE001 - every failure is reported with its task
-                failures[task.name] = f"{type(exc).__name__}: {exc}"
+                for task in group:
+                    failures[task.name] = f"{type(exc).__name__}: {exc}"
+                continue
+            if fn is not None:
+                results[group[0].name] = got
+                continue
+            for task in group:
+                if isinstance(got[task.name], str):
+                    failures[task.name] = got[task.name]
+                else:
+                    results[task.name] = got[task.name]
     finally:
         client.close()
         if cluster is not None:
@@ -404,6 +528,9 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/coupling")
     tr.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
     tr.add_argument("--workers", type=int, default=None)
+    tr.add_argument("--ensemble", type=int, default=None,
+                    help="train up to this many compatible tasks in one process, one batched step for all (default: "
+                         f"as many as fill the workers once, at most {ENSEMBLE_MAX}; 1: each task alone)")
     co = sub.add_parser("control", help="the headline control numbers (regulation and tracking ratios to PD) of "
                                          "finished tasks at coupling 0 or 0.4 (control.json in each task folder)")
     co.add_argument("names", nargs="+", help="task names (folders under --root)")
@@ -452,7 +579,9 @@ def main(argv: list[str] | None = None) -> int:
         tasks = [t for change in args.change
                  for t in sweep_tasks(tuple(args.values), tuple(args.seeds), args.epochs, args.snapshot_every,
                                       None if change == "recipe" else change, args.init)]
-        out = run_sweep(tasks, root, address=args.address, n_workers=args.workers)
+        if args.ensemble is not None and args.ensemble < 1:
+            ap.error("--ensemble must be positive")
+        out = run_sweep(tasks, root, address=args.address, n_workers=args.workers, ensemble=args.ensemble)
         for name, err in out["failures"].items():
             print(f"FAILED {name}: {err}")
         merge_into_summary(path, update=out["results"], failures=out["failures"])

@@ -357,3 +357,24 @@ def test_blocked_products_match_numpy(n_out, n_in):
     rk._outer(gw, n_out, n_in, g, x, cn)
     np.testing.assert_allclose(gw[:n_out, :n_in], 1.0 + g[:n_out, :cn] @ x[:n_in, :cn].T, rtol=1e-13)
     assert np.all(gw[n_out:] == 1.0) and np.all(gw[:, n_in:] == 1.0)
+
+
+def test_kernels_keep_the_thread_count_torch_was_given():
+    """numba's first set_num_threads starts its OpenMP pool and resets the process's OpenMP thread count, which
+    torch reads: a process that asked torch for one thread must still have one after the kernels ran (in a fresh
+    interpreter where numba may start as many threads as there are cores)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import torch; torch.set_num_threads(1)\n"
+            "from rolnn.core.model import ROLNN, ModelConfig\n"
+            "m = ROLNN.from_config(ModelConfig())\n"
+            "q, qd, tau = torch.randn(4, 4, 15), torch.randn(4, 4, 15), torch.randn(4, 3, 15)\n"
+            "m.loss(q, qd, tau, 1e-3, fused=False).total.backward()\n"
+            "m.loss(q, qd, tau, 1e-3).total.backward()\n"
+            "print(torch.get_num_threads())\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "1"

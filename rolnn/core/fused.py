@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from rolnn.core.geometry import sym_index
+from rolnn.core.lagrangian import use_torch_threads
 
 
 # ----------------------------------------------------------------------------- parameters of K models
@@ -97,7 +98,7 @@ class FusedRollout(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, lay, z0, zd0, tau, *params):  # noqa: ANN001, ANN205
-        from rolnn.core import kernels, rollout_kernels
+        from rolnn.core import rollout_kernels
 
         n_lnn = 6 * lay.n_mlp
         lnn, phi, bias = params[:n_lnn], params[n_lnn:n_lnn + lay.n_ae], params[n_lnn + lay.n_ae:]
@@ -112,7 +113,7 @@ class FusedRollout(torch.autograd.Function):
         zs = np.empty((kk, bsz, steps + 1, d))
         vs = np.empty((kk, bsz, steps + 1, d))
         act = np.array([lay.alpha, lay.beta, lay.a, lay.c, lay.shift])
-        kernels.set_threads(torch.get_num_threads())
+        use_torch_threads()
         rollout_kernels.rollout_forward(*nets[0], *nets[1], *nets[2], sym_index(d).numpy(), *ae, act,
                                         _f64(z0), _f64(zd0), _f64(tau), lay.hold == "latent", float(lay.dt), zs, vs,
                                         tapes)
@@ -121,7 +122,7 @@ class FusedRollout(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, g_zs, g_vs):  # noqa: ANN001, ANN205
-        from rolnn.core import kernels, rollout_kernels
+        from rolnn.core import rollout_kernels
 
         if ctx.saved is None:
             raise RuntimeError("the fused rollout supports one backward per forward (no retain_graph=True); "
@@ -132,7 +133,7 @@ class FusedRollout(torch.autograd.Function):
         grads_nets = [(np.zeros((kc, *w.shape[1:])), np.zeros((kc, *b.shape[1:]))) for w, b, _ in nets]
         g_phi, g_pb = np.zeros((kc, *ae[0].shape[1:])), np.zeros((kc, *ae[1].shape[1:]))
         g_z0, g_v0 = np.empty((kk, bsz, d)), np.empty((kk, bsz, d))
-        kernels.set_threads(torch.get_num_threads())
+        use_torch_threads()
         rollout_kernels.rollout_backward(nets[0][0], nets[0][2], nets[1][0], nets[1][2], nets[2][0], nets[2][2],
                                          sym_index(d).numpy(), ae[0], ae[2], _f64(g_zs), _f64(g_vs),
                                          lay.hold == "latent", float(lay.dt), g_z0, g_v0, *grads_nets[0],

@@ -177,6 +177,19 @@ class LatentLNN(nn.Module):
         return 0.5 * torch.einsum("bi,bij,bj->b", zd, m, zd) + self.potential(z)
 
 
+def use_torch_threads() -> None:
+    """Run the numba kernels on as many threads as torch uses (``torch.set_num_threads``). The first
+    ``numba.set_num_threads`` starts numba's OpenMP pool, which resets the process's OpenMP thread count that torch
+    reads: a process that had asked torch for one thread then ran torch and the kernels on two (measured: the
+    benchmark's one-thread rows used 1.5 cores). The count torch had is restored."""
+    from rolnn.core import kernels
+
+    n = torch.get_num_threads()
+    kernels.set_threads(n)
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+
+
 def _np(x: torch.Tensor, dtype: type) -> np.ndarray:
     """A C-contiguous numpy view (a copy only where needed) of x in ``dtype``."""
     return np.ascontiguousarray(x.detach().numpy(), dtype=dtype)
@@ -334,7 +347,7 @@ class LatentAccelerationNode(torch.autograd.Function):
         out = np.empty((bsz, d), dtype=dt)
         use_warm = warm is not None and warm.get("u") is not None and warm["u"].shape == u.shape
         u0, u0_d = (warm["u"], warm["u_d"]) if use_warm else (u, u_d)
-        kernels.set_threads(torch.get_num_threads())
+        use_torch_threads()
         kernels.latent_acceleration_forward(idx, vm, jm, vd, gv, zd_, tau_, tau is not None, lam, u, lam_d, u_d, out,
                                             u0, u0_d, use_warm)
         if warm is not None:
@@ -355,7 +368,7 @@ class LatentAccelerationNode(torch.autograd.Function):
         dt = out.dtype
         g = [np.empty((bsz, p), dt), np.empty((d, bsz, p), dt), np.empty((bsz, p), dt), np.empty((bsz, d), dt),
              np.empty((bsz, d), dt), np.empty((bsz, d), dt)]
-        kernels.set_threads(torch.get_num_threads())
+        use_torch_threads()
         kernels.latent_acceleration_backward(idx, jm, zd_, lam, u, lam_d, u_d, out, _np(a_bar, dt), *g)
         g_vm, g_jm, g_vd, g_g, g_zd, g_tau = (torch.from_numpy(x) for x in g)
         tape_m, tape_d, tape_v = ctx.tapes

@@ -332,6 +332,10 @@ def test_vectorised_exp_log1p_softplus_sigmoid_to_round_off():
     h, s = np.empty((1, n)), np.empty((1, n))
     rk._softplus_sigmoid(a[None], 1, n, h, s, np.empty(n), np.empty(n), np.empty(n))
     t = torch.tensor(a)
+    h2, s2 = np.empty((2, 7)), np.empty((2, 7))  # a chunk not full: row by row
+    rk._softplus_sigmoid(a[:14].reshape(2, 7), 2, 5, h2, s2, np.empty(14), np.empty(14), np.empty(14))
+    np.testing.assert_allclose(h2[:, :5], torch.nn.functional.softplus(t[:14].reshape(2, 7)).numpy()[:, :5],
+                               rtol=1e-15)
     np.testing.assert_allclose(h[0], torch.nn.functional.softplus(t).numpy(), rtol=1e-15, atol=1e-300)
     np.testing.assert_allclose(s[0], torch.sigmoid(t).numpy(), rtol=2e-15, atol=1e-300)
 
@@ -378,3 +382,28 @@ def test_kernels_keep_the_thread_count_torch_was_given():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "1"
+
+
+def test_fused_rollout_over_several_chunks_and_threads(monkeypatch):
+    """A batch cut into chunks (the last one short) gives the numbers of one chunk, and the chunk size fills the
+    threads."""
+    from rolnn.core import rollout_kernels
+    from rolnn.core.fused import chunk_size
+
+    assert chunk_size(1, 500, 1) == rollout_kernels.CHUNK and chunk_size(1, 32, 1) == 32
+    assert chunk_size(1, 128, 2) == 64 and chunk_size(4, 128, 2) == 128 and chunk_size(1, 1, 2) == 1
+    g = torch.Generator().manual_seed(3)
+    model = ROLNN.from_config(ModelConfig(seed=3), dtype=F64)
+    q = 0.3 * torch.randn(37, 6, 15, generator=g, dtype=F64)
+    qd = torch.randn(37, 6, 15, generator=g, dtype=F64)
+    tau = torch.randn(37, 5, 15, generator=g, dtype=F64)
+    results = []
+    for chunk in (64, 16):
+        monkeypatch.setattr(rollout_kernels, "CHUNK", chunk)
+        model.zero_grad()
+        terms = model.loss(q, qd, tau, 1e-3, 1e-5)
+        terms.total.backward()
+        results.append((float(terms.total), [p.grad.clone() for p in model.parameters()]))
+    assert results[1][0] == pytest.approx(results[0][0], rel=1e-13)
+    for a, b in zip(results[0][1], results[1][1], strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-11, atol=1e-14)

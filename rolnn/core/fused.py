@@ -191,6 +191,17 @@ def _pack_decoder(phi: tuple, bias: tuple) -> tuple[np.ndarray, np.ndarray, np.n
     return p_out, b_out, np.array(dims, dtype=np.int64)
 
 
+def chunk_size(kk: int, bsz: int, threads: int) -> int:
+    """Windows per chunk of the rollout kernels: at most ``rollout_kernels.CHUNK``, fewer where K models x chunks
+    would leave some of ``threads`` idle."""
+    from rolnn.core.rollout_kernels import CHUNK
+
+    c_max = min(CHUNK, bsz)
+    if kk * -(-bsz // c_max) < threads:
+        c_max = max(1, -(-bsz // -(-threads // kk)))
+    return c_max
+
+
 _TAPE_POOL: dict[tuple, list] = {}
 
 
@@ -198,9 +209,7 @@ def _take_tapes(kk: int, bsz: int, steps: int, lay: Layout, big_r: int, big_n: i
     """The tapes of one fused rollout (reused from an earlier rollout of the same shapes whose backward is done):
     the stage inputs, the networks' values, sigmoids, tangents and reverse chains, the eigen-decompositions, the
     accelerations and the decoder's jets, per chunk of windows and stage."""
-    from rolnn.core.rollout_kernels import CHUNK
-
-    c_max = min(CHUNK, bsz)
+    c_max = chunk_size(kk, bsz, torch.get_num_threads())
     kc = kk * (-(-bsz // c_max))
     d, n_h, n_ae = lay.d, lay.n_mlp - 1, lay.n_ae
     s = 4 * steps

@@ -26,8 +26,10 @@ from numba import njit, prange
 from rolnn.core.kernels import _backward_range, _forward_range
 
 _FM = {"contract", "reassoc", "nsz", "arcp"}
-CHUNK = 64
-"""Windows per chunk: the unit of the feature-major loops and of the parallel loop."""
+CHUNK = 128
+"""Windows per chunk at most: the unit of the feature-major loops and of the parallel loop (one thread, pendulum,
+fwd + bwd of one rollout at batch 500: 178 / 140 / 125 / 118 / 117 ms for chunks of 16 / 32 / 64 / 128 / 256;
+:func:`rolnn.core.fused.chunk_size` splits a batch further so that every thread has a chunk)."""
 
 
 # ----------------------------------------------------------------------------- small dense helpers
@@ -216,20 +218,31 @@ def _log1p_unit(e):  # noqa: ANN001, ANN202
 
 
 @njit(cache=True, fastmath=_FM, error_model="numpy")
-def _softplus_sigmoid(a, n, cn, h, sg, tmp, tmp2, work):  # noqa: ANN001, ANN202
-    """h = softplus(a) (torch's: a itself above 20), sg = sigmoid(a), element-wise over (n, cn), from
+def _softplus_sigmoid_flat(a, m, h, sg, tmp, tmp2, work):  # noqa: ANN001, ANN202
+    """h[:m] = softplus(a[:m]) (torch's: a itself above 20), sg[:m] = sigmoid(a[:m]) for flat arrays, from
     e = exp(-|a|): sigmoid = 1 / (1 + e) (a >= 0) or e / (1 + e), softplus = max(a, 0) + log1p(e).
-    tmp, tmp2, work (C,) scratch."""
+    tmp, tmp2, work: scratch of at least m."""
+    for c in range(m):
+        tmp[c] = -abs(a[c])
+    _exp_nonpositive(tmp, m, tmp2, work)
+    for c in range(m):
+        x = a[c]
+        e = tmp2[c]
+        inv = 1.0 / (1.0 + e)
+        sg[c] = inv if x >= 0.0 else e * inv
+        h[c] = x if x > 20.0 else max(x, 0.0) + _log1p_unit(e)
+
+
+@njit(cache=True, fastmath=_FM, error_model="numpy")
+def _softplus_sigmoid(a, n, cn, h, sg, tmp, tmp2, work):  # noqa: ANN001, ANN202
+    """h = softplus(a), sg = sigmoid(a) element-wise over (n, cn) of (R, C) arrays: one flat pass over the n rows
+    when the chunk is full (cn = C), else row by row. tmp, tmp2, work: flat scratch of at least R C."""
+    c_max = a.shape[1]
+    if cn == c_max:
+        _softplus_sigmoid_flat(a.reshape(-1), n * c_max, h.reshape(-1), sg.reshape(-1), tmp, tmp2, work)
+        return
     for j in range(n):
-        for c in range(cn):
-            tmp[c] = -abs(a[j, c])
-        _exp_nonpositive(tmp, cn, tmp2, work)
-        for c in range(cn):
-            x = a[j, c]
-            e = tmp2[c]
-            inv = 1.0 / (1.0 + e)
-            sg[j, c] = inv if x >= 0.0 else e * inv
-            h[j, c] = x if x > 20.0 else max(x, 0.0) + _log1p_unit(e)
+        _softplus_sigmoid_flat(a[j], cn, h[j], sg[j], tmp, tmp2, work)
 
 
 # ----------------------------------------------------------------------------- the three networks
@@ -237,10 +250,10 @@ def _softplus_sigmoid(a, n, cn, h, sg, tmp, tmp2, work):  # noqa: ANN001, ANN202
 def _value_forward(w, b, sizes, z, cn, sg, h, a, out):  # noqa: ANN001, ANN202
     """A softplus MLP's value at z (d, C): hidden sigmoids and values into sg, h (L, R, C), output (out, C)."""
     n_hidden = sizes.shape[0] - 2
-    c_max = a.shape[1]
-    tmp = np.empty(c_max)
-    tmp2 = np.empty(c_max)
-    work = np.empty(c_max)
+    flat = a.shape[0] * a.shape[1]
+    tmp = np.empty(flat)
+    tmp2 = np.empty(flat)
+    work = np.empty(flat)
     for layer in range(n_hidden):
         if layer == 0:
             _affine(w[0], b[0], sizes[1], sizes[0], z, cn, a)

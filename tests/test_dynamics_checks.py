@@ -1,0 +1,64 @@
+"""The checks of the learned latent dynamics against the true system pulled back through the model's embedding
+(issue: latent dynamics to convergence, deliverable 1 (a), (b)): known answers first."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rolnn.core.model import ROLNN, ModelConfig
+from rolnn.evaluation import acceleration_check, gravity_check, nominal_terms
+
+
+@pytest.fixture(scope="module")
+def model() -> ROLNN:
+    return ROLNN.from_config(ModelConfig(seed=4), dtype=torch.float64)
+
+
+def _states(system, rng, n=12):
+    q_aug = np.concatenate([rng.uniform(-1.2, 1.2, (n, 3)), rng.uniform(-0.02, 0.02, (n, 12))], axis=1)
+    qd_aug = np.concatenate([rng.uniform(-1.0, 1.0, (n, 3)), rng.uniform(-0.05, 0.05, (n, 12))], axis=1)
+    return system.h(q_aug), (system.dh(q_aug) @ qd_aug[..., None])[..., 0]
+
+
+def test_the_nominal_terms_are_the_known_answer(model, pendulum, rng):
+    """With the true system pulled back as the 'learned' terms, gravity has ratio 1, cosine 1 and no error, and so
+    has the acceleration under any force."""
+    q, qd = _states(pendulum, rng)
+    nominal = nominal_terms(model, pendulum)
+    g = gravity_check(model, pendulum, q, learned=nominal)
+    assert g["norm_ratio"]["median"] == pytest.approx(1.0, abs=1e-12)
+    assert g["cosine"]["median"] == pytest.approx(1.0, abs=1e-12)
+    assert g["acceleration_error"]["median"] < 1e-10 and g["n_states"] == 12
+    tau = rng.normal(size=q.shape)
+    a = acceleration_check(model, pendulum, q, qd, tau, learned=nominal)
+    assert np.max(a["per_state"]) < 1e-9
+
+
+def test_scaled_and_reversed_gravity_read_as_such(model, pendulum, rng):
+    """A gravity of half the size reads ratio 0.5, cosine 1, acceleration error 0.5; a reversed one cosine -1 and
+    error 2 (same mass matrix)."""
+    q, _ = _states(pendulum, rng)
+    nominal = nominal_terms(model, pendulum)
+    for factor, cos, err in ((0.5, 1.0, 0.5), (-1.0, -1.0, 2.0)):
+        def scaled(z, zd, f=factor):
+            t = nominal(z, zd)
+            return {**t, "g": f * t["g"]}
+
+        g = gravity_check(model, pendulum, q, learned=scaled)
+        assert g["norm_ratio"]["median"] == pytest.approx(abs(factor), rel=1e-10)
+        assert g["cosine"]["median"] == pytest.approx(cos, abs=1e-10)
+        assert g["acceleration_error"]["median"] == pytest.approx(err, rel=1e-8)
+
+
+def test_checks_of_a_learned_model_are_finite_and_shaped(model, pendulum, rng):
+    q, qd = _states(pendulum, rng)
+    g = gravity_check(model, pendulum, q)
+    assert set(g["per_state"]) == {"norm_ratio", "cosine", "acceleration_error"}
+    assert all(np.isfinite(v).all() and v.shape == (12,) for v in g["per_state"].values())
+    assert -1.0 <= g["cosine"]["median"] <= 1.0
+    a = acceleration_check(model, pendulum, q, qd, rng.normal(size=q.shape))
+    assert np.isfinite(a["per_state"]).all() and a["acceleration_error"]["p90"] >= a["acceleration_error"]["median"]
+    with pytest.raises(ValueError, match="one force per state"):
+        acceleration_check(model, pendulum, q, qd, rng.normal(size=(3, 15)))

@@ -33,6 +33,11 @@ def check_training(r: dict) -> None:
     for s in r["residual_angle_deg"].values():
         assert 0 <= s["q25_deg"] <= s["median_deg"] <= s["q75_deg"] <= 90
     assert "0" in r["residual_angle_deg"]
+    dyn = r["dynamics_by_epoch"]  # the latent dynamics of the same snapshots
+    assert set(dyn) == set(r["residual_angle_deg"]) and r["n_dynamics_states"] > 0
+    for d in dyn.values():
+        assert d["gravity_norm_ratio"] >= 0 and -1 <= d["gravity_cosine"] <= 1
+        assert d["gravity_acceleration_error"] >= 0 and 0 <= d["acceleration_error"] <= d["acceleration_error_p90"]
 
 
 def _check_stats(stats: dict) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 from rolnn.core.checkpoints import available_snapshots, checkpoint_dir, snapshot_epoch
 from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.core.training import DT, TrainSettings, make_windows, train
-from rolnn.evaluation import reconstruction_rmse, riemannian_angles, rollout_errors
+from rolnn.evaluation import acceleration_check, gravity_check, reconstruction_rmse, riemannian_angles, rollout_errors
 from rolnn.systems.pendulum.config import PendulumParams, PendulumScale
 from rolnn.systems.pendulum.data import Dataset, generate_dataset
 from rolnn.systems.pendulum.mechanics import AugmentedPendulum
@@ -87,6 +87,42 @@ def angles_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum
         if epoch <= reached:
             angles[epoch] = riemannian_angles(load_pretrained(run, name), system, q, qd)
     return angles
+
+
+def dynamics_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum, test: Dataset, n_states: int,
+                      seed: int) -> dict[int, dict[str, float]]:
+    """The checks of the learned latent dynamics (:func:`rolnn.evaluation.gravity_check`,
+    :func:`rolnn.evaluation.acceleration_check`) for every snapshot of ``run`` up to epoch ``reached`` and the
+    evaluated model ``best``, at ``n_states`` test samples (states with the force recorded there): per epoch the
+    medians of the gravity norm ratio, its cosine, the gravity-acceleration error and the acceleration error
+    under the recorded forces (and its 90th percentile)."""
+    n = system.n
+    q, qd = test.q[:, :-1].reshape(-1, n), test.qd[:, :-1].reshape(-1, n)
+    tau = test.tau[:, :-1].reshape(-1, n)  # the force recorded at each sample acts from it on
+    pick = np.random.default_rng(seed).choice(q.shape[0], size=min(n_states, q.shape[0]), replace=False)
+    out = {}
+    for name in [s for s in available_snapshots(run) if s.startswith("epoch_")] + [best]:
+        epoch = snapshot_epoch(run, name)
+        if epoch > reached:
+            continue
+        model = load_pretrained(run, name)
+        g = gravity_check(model, system, q[pick])
+        a = acceleration_check(model, system, q[pick], qd[pick], tau[pick])
+        out[epoch] = {"gravity_norm_ratio": g["norm_ratio"]["median"], "gravity_cosine": g["cosine"]["median"],
+                      "gravity_acceleration_error": g["acceleration_error"]["median"],
+                      "acceleration_error": a["acceleration_error"]["median"],
+                      "acceleration_error_p90": a["acceleration_error"]["p90"]}
+    return dict(sorted(out.items()))
+
+
+def dynamics_table(dyn: dict[int, dict[str, float]]) -> str:
+    """Markdown: :func:`dynamics_by_epoch`."""
+    head = ("| epoch | gravity: norm ratio to the true one pulled back | cosine | error of M^-1 g | error of the "
+            "latent acceleration under the recorded force (median / p90) |\n|---|---|---|---|---|\n")
+    return head + "\n".join(
+        f"| {e} | {d['gravity_norm_ratio']:.2f} | {d['gravity_cosine']:.2f} | "
+        f"{100 * d['gravity_acceleration_error']:.0f} % | {100 * d['acceleration_error']:.0f} % / "
+        f"{100 * d['acceleration_error_p90']:.0f} % |" for e, d in dyn.items())
 
 
 def residual_statistics(angles: dict[int, np.ndarray]) -> dict[int, dict[str, float]]:

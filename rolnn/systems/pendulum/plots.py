@@ -263,3 +263,38 @@ def plot_orthogonality_sweep(coupling: np.ndarray, exact: np.ndarray, learned: n
     fig.legend(*ax_a.get_legend_handles_labels(), fontsize=8, loc="lower center", ncol=2, frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig
+
+
+def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[int, float]) -> Figure:
+    """The learned latent dynamics over training beside the fibres (the learning chapter): left, the latent gravity
+    against the true one pulled back through the same embedding (norm ratio and cosine; 1 is right); right, the
+    relative errors of the gravity acceleration M^-1 g and of the latent acceleration under the recorded forces
+    [%], with the median residual angle 90 deg - alpha [deg] of the same snapshots."""
+    epochs = np.array(sorted(dyn))
+    fig = Figure(figsize=(10, 4.4), layout="constrained")
+    ax, bx = fig.subplots(1, 2)
+    ax.plot(epochs, [dyn[e]["gravity_norm_ratio"] for e in epochs], "o-", label="norm ratio |g| / |g_c|")
+    ax.plot(epochs, [dyn[e]["gravity_cosine"] for e in epochs], "s-", label="cosine (g, g_c)")
+    ax.axhline(1.0, color="0.5", lw=0.8, ls="--", label="the true system pulled back")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("median over test states")
+    ax.set_title("latent gravity")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2, fontsize=8)
+    bx.plot(epochs, [100 * dyn[e]["gravity_acceleration_error"] for e in epochs], "o-",
+            label="gravity acceleration M^-1 g")
+    bx.plot(epochs, [100 * dyn[e]["acceleration_error"] for e in epochs], "s-",
+            label="latent acceleration, recorded forces")
+    bx.set_xlabel("epoch")
+    bx.set_ylabel("median relative error [%]")
+    bx.set_title("error against the true system pulled back")
+    bx.set_ylim(bottom=0)
+    cx = bx.twinx()
+    common = [e for e in epochs if e in residual_deg]
+    cx.plot(common, [residual_deg[e] for e in common], "k:", label="median residual angle 90 deg - alpha (right)")
+    cx.set_ylabel("residual angle [deg]")
+    cx.set_ylim(bottom=0)
+    lines = bx.get_legend_handles_labels()
+    more = cx.get_legend_handles_labels()
+    bx.legend(lines[0] + more[0], lines[1] + more[1], loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2,
+              fontsize=8)
+    return fig

@@ -271,7 +271,7 @@ def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[
     relative errors of the gravity acceleration M^-1 g and of the latent acceleration under the recorded forces
     [%], with the median residual angle 90 deg - alpha [deg] of the same snapshots."""
     epochs = np.array(sorted(dyn))
-    fig = Figure(figsize=(10, 4.4), layout="constrained")
+    fig = Figure(figsize=(11, 5.6), layout="constrained")
     ax, bx = fig.subplots(1, 2)
     ax.plot(epochs, [dyn[e]["gravity_norm_ratio"] for e in epochs], "o-", label="norm ratio |g| / |g_c|")
     ax.plot(epochs, [dyn[e]["gravity_cosine"] for e in epochs], "s-", label="cosine (g, g_c)")
@@ -279,14 +279,14 @@ def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[
     ax.set_xlabel("epoch")
     ax.set_ylabel("median over test states")
     ax.set_title("latent gravity")
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2, fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8)
     bx.plot(epochs, [100 * dyn[e]["gravity_acceleration_error"] for e in epochs], "o-",
             label="gravity acceleration M^-1 g")
     bx.plot(epochs, [100 * dyn[e]["acceleration_error"] for e in epochs], "s-",
             label="latent acceleration, recorded forces")
     bx.set_xlabel("epoch")
     bx.set_ylabel("median relative error [%]")
-    bx.set_title("error against the true system pulled back")
+    bx.set_title("errors against the pulled-back system")
     bx.set_ylim(bottom=0)
     cx = bx.twinx()
     common = [e for e in epochs if e in residual_deg]
@@ -295,6 +295,5 @@ def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[
     cx.set_ylim(bottom=0)
     lines = bx.get_legend_handles_labels()
     more = cx.get_legend_handles_labels()
-    bx.legend(lines[0] + more[0], lines[1] + more[1], loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2,
-              fontsize=8)
+    bx.legend(lines[0] + more[0], lines[1] + more[1], loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8)
     return fig

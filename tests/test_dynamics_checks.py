@@ -62,3 +62,29 @@ def test_checks_of_a_learned_model_are_finite_and_shaped(model, pendulum, rng):
     assert np.isfinite(a["per_state"]).all() and a["acceleration_error"]["p90"] >= a["acceleration_error"]["median"]
     with pytest.raises(ValueError, match="one force per state"):
         acceleration_check(model, pendulum, q, qd, rng.normal(size=(3, 15)))
+
+
+def test_prediction_check_reads_the_rollout_it_makes(model, pendulum):
+    """(d) against a direct computation (the decoded rollout of rollout_errors from the same start, the same
+    random draws), in observed and in joint coordinates; a horizon the runs cannot hold is refused."""
+    from rolnn.evaluation import prediction_check, rollout_errors
+
+    rng = np.random.default_rng(2)
+    q_aug = np.cumsum(1e-3 * rng.normal(size=(3, 120, 15)), axis=1)
+    q = pendulum.h(q_aug)
+    qd = np.gradient(q, 1e-3, axis=1)
+    tau = rng.normal(size=q.shape)
+    ref = rollout_errors(model, q, qd, tau, 1e-3, 100, n_starts=1, seed=3)
+    pred, true = ref["example_pred"], ref["example_true"]
+    got = prediction_check(model, q, qd, tau, 1e-3, horizons=(0.01, 0.1), n_starts=1, seed=3)
+    assert set(got) == {"0.01", "0.1"}
+    for key, k in (("0.01", 10), ("0.1", 100)):
+        assert got[key]["error"] == pytest.approx(np.linalg.norm(pred[k] - true[k]), rel=1e-9)
+        assert got[key]["motion"] == pytest.approx(np.linalg.norm(true[k] - true[0]), rel=1e-12)
+    def angles(x):
+        return pendulum.h_inv(x)[..., :3]
+
+    got = prediction_check(model, q, qd, tau, 1e-3, horizons=(0.1,), n_starts=1, seed=3, coordinates=angles)
+    assert got["0.1"]["error"] == pytest.approx(np.linalg.norm(angles(pred[100]) - angles(true[100])), rel=1e-9)
+    with pytest.raises(ValueError, match="horizons"):
+        prediction_check(model, q, qd, tau, 1e-3, horizons=(1.0,))

@@ -102,3 +102,40 @@ def nominal_terms(model: ROLNN, system: object) -> Terms:
         return {"M": nom["M"], "Czd": (nom["C"] @ zd[..., None])[..., 0], "D": nom["D"], "g": nom["g"]}
 
     return terms
+
+
+def prediction_check(model: ROLNN, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: float,
+                     horizons: tuple[float, ...] = (0.1, 0.5, 1.0), n_starts: int = 20, seed: int = 0,
+                     coordinates: Callable[[np.ndarray], np.ndarray] | None = None) -> dict:
+    """(d) Open-loop prediction: the decoded latent RK4 rollout from rho(q, qd) at ``n_starts`` random samples of
+    recorded runs q, qd, tau (N, K, n), driven by the recorded forces, against the recording, after each of
+    ``horizons`` [s]. ``coordinates`` maps observed q (..., n) to the quantities compared (e.g. the pendulum's joint
+    angles through the inverse observation map); default q itself. Per horizon the median over the starts of the
+    error norm |coordinates(q_pred) - coordinates(q_true)|, and the median motion |coordinates(q_true(t)) -
+    coordinates(q_true(0))| over the same time (what a prediction that the system stays put would err by).
+    Rollouts that diverge count as infinite errors."""
+    q, qd, tau = (np.asarray(x, dtype=float) for x in (q, qd, tau))
+    n_traj, k_len, n = q.shape
+    steps = [int(round(h / dt)) for h in horizons]
+    if min(steps) < 1 or max(steps) >= k_len:
+        raise ValueError(f"horizons {horizons} s need 1 to {k_len - 1} steps of {dt} s")
+    horizon = max(steps)
+    coordinates = coordinates or (lambda x: x)
+    rng = np.random.default_rng(seed)
+    tr = rng.integers(0, n_traj, n_starts)
+    st = rng.integers(0, k_len - horizon, n_starts)
+    idx = st[:, None] + np.arange(horizon + 1)
+    q_true = q[tr[:, None], idx]
+    dtype = next(model.parameters()).dtype
+    with torch.no_grad():
+        z0, zd0 = model.reduce(torch.as_tensor(q_true[:, 0], dtype=dtype),
+                               torch.as_tensor(qd[tr, st], dtype=dtype))
+        zs, zds = model.rollout(z0, zd0, torch.as_tensor(tau[tr[:, None], idx[:, :horizon]], dtype=dtype), dt)
+        q_pred = model.decode(zs[:, steps].reshape(-1, model.d)).double().numpy().reshape(n_starts, len(steps), n)
+    c_pred = coordinates(q_pred)
+    c_true = coordinates(q_true[:, steps])
+    err = np.linalg.norm(c_pred - c_true, axis=-1)
+    err = np.where(np.isfinite(err), err, np.inf)
+    motion = np.linalg.norm(c_true - coordinates(q_true[:, :1]), axis=-1)
+    return {f"{h:g}": {"error": float(np.median(err[:, i])), "motion": float(np.median(motion[:, i]))}
+            for i, h in enumerate(horizons)}

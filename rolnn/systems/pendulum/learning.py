@@ -15,7 +15,14 @@ import numpy as np
 from rolnn.core.checkpoints import available_snapshots, checkpoint_dir, snapshot_epoch
 from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.core.training import DT, TrainSettings, make_windows, train
-from rolnn.evaluation import acceleration_check, gravity_check, reconstruction_rmse, riemannian_angles, rollout_errors
+from rolnn.evaluation import (
+    acceleration_check,
+    gravity_check,
+    prediction_check,
+    reconstruction_rmse,
+    riemannian_angles,
+    rollout_errors,
+)
 from rolnn.systems.pendulum.config import PendulumParams, PendulumScale
 from rolnn.systems.pendulum.data import Dataset, generate_dataset
 from rolnn.systems.pendulum.mechanics import AugmentedPendulum
@@ -108,21 +115,91 @@ def dynamics_by_epoch(run: str, best: str, reached: int, system: AugmentedPendul
         model = load_pretrained(run, name)
         g = gravity_check(model, system, q[pick])
         a = acceleration_check(model, system, q[pick], qd[pick], tau[pick])
+        p = prediction_check(model, test.q, test.qd, test.tau, DT, PREDICTION_HORIZONS, n_starts=20, seed=seed,
+                             coordinates=lambda x: system.h_inv(x)[..., :3])
         out[epoch] = {"gravity_norm_ratio": g["norm_ratio"]["median"], "gravity_cosine": g["cosine"]["median"],
                       "gravity_acceleration_error": g["acceleration_error"]["median"],
                       "acceleration_error": a["acceleration_error"]["median"],
-                      "acceleration_error_p90": a["acceleration_error"]["p90"]}
+                      "acceleration_error_p90": a["acceleration_error"]["p90"],
+                      "prediction_error_rad": {h: v["error"] for h, v in p.items()},
+                      "prediction_motion_rad": {h: v["motion"] for h, v in p.items()}}
     return dict(sorted(out.items()))
+
+
+PREDICTION_HORIZONS = (0.1, 0.5, 1.0)
+"""The horizons [s] of the open-loop prediction check of the pendulum's joint angles (issue: latent dynamics)."""
+
+
+CONVERGENCE_RULE = {"loss_fall": 0.05, "loss_window": 0.2, "angle_fall_deg": 1.0, "angle_window": 250,
+                    "gravity_error_fall": 0.05, "gravity_window": 500}
+"""When a run trains on: while its loss fell by more than ``loss_fall`` (5 %) over the last ``loss_window`` (20 %) of
+its epochs, its median residual angle by more than ``angle_fall_deg`` (1 deg) over the last ``angle_window`` (250)
+epochs, or (since December 18, 2026) its median gravity-acceleration error by more than ``gravity_error_fall``
+(5 percentage points) over the last ``gravity_window`` (500) epochs. The first two are the rule the `paper` run was
+continued by (training.PAPER_PENDULUM_SETTINGS); the third watches the latent dynamics."""
+
+
+def convergence_verdict(log: list[dict], residual: dict[int, float], dyn: dict[int, dict]) -> dict:
+    """:data:`CONVERGENCE_RULE` applied to a run: its epoch log, the median residual angle [deg] and the dynamics
+    checks (:func:`dynamics_by_epoch`) of its snapshots. Per criterion the measured fall and whether it asks to
+    train on (a criterion without snapshots far enough back cannot ask), and ``continue``."""
+    r = CONVERGENCE_RULE
+    last = log[-1]["epoch"]
+    loss = {int(e["epoch"]): float(e["total"]) for e in log}
+    start = min(loss, key=lambda e: abs(e - (1 - r["loss_window"]) * last))
+    loss_fall = 1 - loss[last] / loss[start] if loss[start] > 0 else 0.0
+
+    def fall(values: dict[int, float], window: int) -> float | None:
+        epochs = sorted(e for e in values if e <= last)
+        if not epochs or epochs[-1] - epochs[0] < window:
+            return None
+        end = epochs[-1]
+        before = max(e for e in epochs if e <= end - window)
+        return values[before] - values[end]
+
+    angle_fall = fall(residual, r["angle_window"])
+    grav_fall = fall({e: d["gravity_acceleration_error"] for e, d in dyn.items()}, r["gravity_window"])
+    out = {"epoch": int(last), "loss_fall": loss_fall, "loss_from_epoch": int(start),
+           "angle_fall_deg": angle_fall, "gravity_error_fall": grav_fall,
+           "loss_asks": loss_fall > r["loss_fall"],
+           "angle_asks": angle_fall is not None and angle_fall > r["angle_fall_deg"],
+           "gravity_asks": grav_fall is not None and grav_fall > r["gravity_error_fall"]}
+    out["continue"] = out["loss_asks"] or out["angle_asks"] or out["gravity_asks"]
+    return out
+
+
+def convergence_text(v: dict) -> str:
+    """One paragraph: :func:`convergence_verdict` in words."""
+    r = CONVERGENCE_RULE
+
+    def part(value: float | None, unit: str, scale: float = 1.0) -> str:
+        return "not measurable (no snapshot far enough back)" if value is None else f"{scale * value:.2f}{unit}"
+
+    parts = [f"the loss fell by {100 * v['loss_fall']:.1f} % since epoch {v['loss_from_epoch']} (rule: "
+             f"{100 * r['loss_fall']:.0f} %)",
+             f"the median residual angle by {part(v['angle_fall_deg'], ' deg')} over {r['angle_window']} epochs "
+             f"(rule: {r['angle_fall_deg']:g} deg)",
+             f"the median gravity-acceleration error by {part(v['gravity_error_fall'], ' percentage points', 100)} "
+             f"over {r['gravity_window']} epochs (rule: {100 * r['gravity_error_fall']:.0f})"]
+    asks = [name for name, key in (("the loss", "loss_asks"), ("the angle", "angle_asks"),
+                                   ("the gravity error", "gravity_asks")) if v[key]]
+    verdict = (f"the rule asks to train on ({', '.join(asks)})" if asks else "the rule would stop here")
+    return f"Convergence rule at epoch {v['epoch']}: {'; '.join(parts)}: {verdict}."
 
 
 def dynamics_table(dyn: dict[int, dict[str, float]]) -> str:
     """Markdown: :func:`dynamics_by_epoch`."""
+    hs = list(next(iter(dyn.values()))["prediction_error_rad"]) if dyn else []
     head = ("| epoch | gravity: norm ratio to the true one pulled back | cosine | error of M^-1 g | error of the "
-            "latent acceleration under the recorded force (median / p90) |\n|---|---|---|---|---|\n")
+            "latent acceleration under the recorded force (median / p90) | "
+            + " | ".join(f"joint-angle error after {h} s [rad]" for h in hs) + " |\n|---|---|---|---|---|"
+            + "---|" * len(hs) + "\n")
     return head + "\n".join(
         f"| {e} | {d['gravity_norm_ratio']:.2f} | {d['gravity_cosine']:.2f} | "
         f"{100 * d['gravity_acceleration_error']:.0f} % | {100 * d['acceleration_error']:.0f} % / "
-        f"{100 * d['acceleration_error_p90']:.0f} % |" for e, d in dyn.items())
+        f"{100 * d['acceleration_error_p90']:.0f} % | "
+        + " | ".join(f"{d['prediction_error_rad'][h]:.3f} (motion {d['prediction_motion_rad'][h]:.3f})" for h in hs)
+        + " |" for e, d in dyn.items())
 
 
 def residual_statistics(angles: dict[int, np.ndarray]) -> dict[int, dict[str, float]]:

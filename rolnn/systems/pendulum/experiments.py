@@ -31,6 +31,7 @@ from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.core.training import DT
 from rolnn.evaluation import error_statistics, feedforward_error, fmt_value, latent_coverage, lift_floor, verdict
 from rolnn.paths import read_results
+from rolnn.plotting import controller_label
 from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum.config import (
     CIRCLES,
@@ -518,6 +519,38 @@ def with_designed(res: ExperimentResult, res_d: ExperimentResult) -> tuple[dict[
     and the diverged runs of each controller (their indices)."""
     errors = {**res.errors, "rolnn_designed": res_d.errors["rolnn"]}
     return errors, {**res.diverged, "rolnn_designed": res_d.diverged["rolnn"]}
+
+
+def setpoint_split(errors: dict[str, np.ndarray], references: list[TabulatedReference], system: AugmentedPendulum,
+                   q_train: np.ndarray) -> dict:
+    """Which regulation set points lie inside the training data's per-joint range of pendulum angles (every joint's
+    angle between the smallest and the largest the training runs reach; angles through the inverse observation map)
+    and the median final error of each controller over the set points inside and outside (the paper's protocol
+    draws q_d ~ U(-pi, pi) while its data start in [-pi/2, pi/2]: most set points lie outside). errors (trials, T)
+    per controller, as the chapter's (a diverged run counts as infinite)."""
+    angles = system.h_inv(np.asarray(q_train).reshape(-1, system.n))[:, :3]
+    lo, hi = angles.min(axis=0), angles.max(axis=0)
+    target = np.array([system.h_inv(ref.q[0])[:3] for ref in references])
+    inside = np.all((target >= lo) & (target <= hi), axis=1)
+    out: dict = {"joint_range_rad": {"low": lo.tolist(), "high": hi.tolist()}, "inside": inside.tolist(),
+                 "n_inside": int(inside.sum()), "n_outside": int((~inside).sum()), "median_final": {}}
+    for group, mask in (("inside", inside), ("outside", ~inside)):
+        out["median_final"][group] = {name: (float(np.median(e[mask, -1])) if mask.any() else None)
+                                      for name, e in errors.items()}
+    return out
+
+
+def setpoint_split_table(split: dict, fmt: object) -> str:
+    """Markdown: :func:`setpoint_split`; ``fmt(name, x)`` formats a controller's median (value_formatter)."""
+    names = list(split["median_final"]["inside"])
+    head = "| set points | count | " + " | ".join(controller_label(n) for n in names) + " |\n"
+    head += "|---|---|" + "---|" * len(names) + "\n"
+    rows = []
+    for group in ("inside", "outside"):
+        med = split["median_final"][group]
+        rows.append(f"| {group} the training range | {split[f'n_{group}']} | "
+                    + " | ".join("none" if med[n] is None else fmt(n, med[n]) for n in names) + " |")
+    return head + "\n".join(rows)
 
 
 def value_formatter(diverged: dict[str, list[int]], n_trials: int):  # noqa: ANN201 - returns fmt(name, x, unit="")

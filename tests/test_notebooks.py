@@ -56,7 +56,8 @@ def check_regulation(r: dict) -> None:
     assert r["statistics"]["pd"]["n_diverged"] == 0  # the model-free PD never diverges here
     split = r["setpoint_split"]  # the set points inside / outside the training data's joint range
     assert split["n_inside"] + split["n_outside"] == r["n_trials"] == len(split["inside"])
-    assert all(lo < hi for lo, hi in zip(split["joint_range_rad"]["low"], split["joint_range_rad"]["high"], strict=True))
+    rng = split["joint_range_rad"]
+    assert all(lo < hi for lo, hi in zip(rng["low"], rng["high"], strict=True))
     assert set(split["median_final"]["inside"]) == set(r["statistics"])
 
 

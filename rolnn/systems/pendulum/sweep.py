@@ -279,8 +279,8 @@ def ensemble_key(task: SweepTask) -> str:
 
 ENSEMBLE_MAX = 4
 """The largest ensemble :func:`run_sweep` forms by default: measured per-model throughput on one thread (make bench,
-December 2026) 1.0 / 1.06 / 1.08 / 1.10x at k = 1 / 2 / 4 / 8 for batch 128, 1.0 / 1.17 / 1.24 / 1.31x for batch 32:
-beyond 4 the gain is small and a failure of the group's process costs more runs."""
+December 18, 2026) 1.0 / 1.04 / 1.09 / 1.09x at K = 1 / 2 / 4 / 8 for batch 128, 1.0 / 1.09 / 1.12 / 1.19x for batch
+32: beyond 4 the gain is small and a failure of the group's process costs more runs."""
 
 
 def group_tasks(tasks: list[SweepTask], ensemble: int) -> list[list[SweepTask]]:

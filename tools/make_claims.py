@@ -194,12 +194,14 @@ def _training_tables(r: dict) -> list[str]:
             "(timed by wrappers), torch operators and Python / dispatch / autograd (the rest of loss + backward,",
             "split by the aten operators' share of self time under `torch.profiler`), the optimiser (Riemannian",
             "Adam with the biorthogonal projection); per RK4 stage: loss + backward over the 4 H = 40 stages.", "",
-            "| path | batch | step | numba kernels | torch operators | Python, dispatch | optimiser | per stage "
-            "(kernels) |", "|---|---|---|---|---|---|---|---|"]
-    for x in prof.values():
-        out.append(f"| {x['path']} | {x['batch_size']} | {x['step_ms']:.1f} | {x['numba_ms']:.1f} | "
-                   f"{x['torch_ops_ms']:.1f} | {x['python_dispatch_ms']:.1f} | {x['optimizer_ms']:.1f} | "
-                   f"{x['per_stage_ms']:.2f} ({x['numba_per_stage_ms']:.2f}) |")
+            "| ms | " + " | ".join(f"{x['path'].replace('stagewise', 'stage-wise')} {x['batch_size']}"
+                                    for x in prof.values()) + " |",
+            "|---|" + "---|" * len(prof)]
+    for key, label in (("step_ms", "step"), ("numba_ms", "numba kernels"), ("torch_ops_ms", "torch operators"),
+                       ("python_dispatch_ms", "Python, dispatch"), ("optimizer_ms", "optimiser"),
+                       ("per_stage_ms", "per RK4 stage"), ("numba_per_stage_ms", "kernels per stage")):
+        out.append(f"| {label} | " + " | ".join(f"{x[key]:.2f}" if "stage" in key else f"{x[key]:.1f}"
+                                                for x in prof.values()) + " |")
     out += ["", "## Derivatives", "", "| what | measured |", "|---|---|",
             f"| d rho and d2rho[qd, qd], batch 1000: closed form vs `torch.func` | {r['encoder_jet_closed_ms']:.1f} ms "
             f"vs {r['encoder_jet_torch_func_ms']:.1f} ms ({r['encoder_speedup']:.0f}x; agree to "

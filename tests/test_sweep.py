@@ -38,6 +38,9 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
     a = out["results"]["a"]
     assert set(a["learned_residual_deg_by_epoch"]) == {"0", "2"} and len(a["loss_by_epoch"]) == 3
     assert a["learned_residual_deg_by_epoch"]["2"] == a["learned_residual_deg"]  # the last snapshot is the model
+    assert set(a["dynamics_by_epoch"]) == {"0", "2"}  # the latent dynamics of every snapshot, and the prediction
+    assert all(-1 <= d["gravity_cosine"] <= 1 and d["acceleration_error"] >= 0 for d in a["dynamics_by_epoch"].values())
+    assert set(a["final_prediction_joint_angles_rad"]) == {"0.1", "0.5", "1"}
     reg = a["regulation"]
     assert set(reg["final_error_median"]) == {"rolnn", "pd"} and reg["n_trials"] == 1
     assert reg["ratio_to_pd"] == pytest.approx(reg["final_error_median"]["rolnn"] / reg["final_error_median"]["pd"])

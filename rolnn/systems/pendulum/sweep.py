@@ -174,7 +174,14 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
     import torch
 
     from rolnn.core.model import ROLNN
-    from rolnn.evaluation import reconstruction_rmse, riemannian_angles
+    from rolnn.core.training import DT
+    from rolnn.evaluation import (
+        acceleration_check,
+        gravity_check,
+        prediction_check,
+        reconstruction_rmse,
+        riemannian_angles,
+    )
     from rolnn.systems.pendulum.analysis import ideal_projection_residual_angles
     from rolnn.systems.pendulum.config import pendulum_scale
     from rolnn.systems.pendulum.data import generate_dataset
@@ -193,15 +200,27 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
     learned = np.pi / 2 - riemannian_angles(model64, system, q[pick], qd[pick])
     exact = ideal_projection_residual_angles(system, q[pick], qd[pick])
     by_epoch = {}  # the residual angle of every snapshot: whether the angle has plateaued at the end of the run
+    dynamics = {}  # and the latent dynamics against the true system pulled back (rolnn.evaluation.dynamics)
+    tau = test.tau.reshape(-1, system.n)
+    dyn_pick = pick[:200]
     for snap in sorted(out.glob("epoch_*.pt")):
         m = ROLNN.load(snap, manifest=out / "MANIFEST.json", dtype=torch.float64)
-        by_epoch[str(int(snap.stem.split("_")[1]))] = _stats_deg(
-            np.pi / 2 - riemannian_angles(m, system, q[pick], qd[pick]))
+        epoch = str(int(snap.stem.split("_")[1]))
+        by_epoch[epoch] = _stats_deg(np.pi / 2 - riemannian_angles(m, system, q[pick], qd[pick]))
+        g = gravity_check(m, system, q[dyn_pick])
+        a = acceleration_check(m, system, q[dyn_pick], qd[dyn_pick], tau[dyn_pick])
+        dynamics[epoch] = {"gravity_norm_ratio": g["norm_ratio"]["median"], "gravity_cosine": g["cosine"]["median"],
+                           "gravity_acceleration_error": g["acceleration_error"]["median"],
+                           "acceleration_error": a["acceleration_error"]["median"]}
+    horizons = tuple(h for h in (0.1, 0.5, 1.0) if round(h / DT) < test.q.shape[1])
+    prediction = prediction_check(model64, test.q, test.qd, test.tau, DT, horizons, n_starts=20, seed=task.seed,
+                                  coordinates=lambda x: system.h_inv(x)[..., :3])
     rec_q, rec_qd = reconstruction_rmse(model64, test.q, test.qd)
     losses = [float(e["total"]) for e in log]
     result = {"task": asdict(task), "task_key": task.key(), "epochs": int(log[-1]["epoch"]),
               "final_loss": losses[-1], "learned_residual_deg": _stats_deg(learned),
               "learned_residual_deg_by_epoch": by_epoch, "loss_by_epoch": losses,
+              "dynamics_by_epoch": dynamics, "final_prediction_joint_angles_rad": prediction,
               "euclidean_residual_deg": _stats_deg(exact), "test_reconstruction_rmse": {"q": rec_q, "qd": rec_qd},
               "seconds": time.perf_counter() - t0,
               "training_seconds": float(sum(e["seconds"] for e in log)),

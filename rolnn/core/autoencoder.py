@@ -81,6 +81,30 @@ class _ActivationWithSlope(torch.autograd.Function):
         return out, None, None
 
 
+def reduce_jet(q: torch.Tensor, qd: torch.Tensor, psis: list, biases: list, act: SmoothLeakyActivation
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(rho(q), d rho(q) qd) of the encoder layers (Psi_l, b_l), outermost first: q, qd (..., N, n) -> (..., N, d).
+    Psi_l (..., n_l, n_{l+1}) and b_l (..., n_l) may carry leading model dimensions (the fused path's K models)."""
+    x, xd = q, qd
+    for psi, b in zip(psis, biases, strict=True):
+        y, dy = _ActivationWithSlope.apply((x - b[..., None, :]) @ psi, act, -1.0)
+        x, xd = y, dy * (xd @ psi)
+    return x, xd
+
+
+def lift_jet(z: torch.Tensor, zd: torch.Tensor, phis: list, biases: list, act: SmoothLeakyActivation
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(phi(z), d phi(z) zd) of the decoder layers (Phi_l, b_l), given outermost first: z, zd (..., N, d) ->
+    (..., N, n), with leading model dimensions as :func:`reduce_jet`."""
+    x, xd = z, zd
+    for phi, b in zip(reversed(phis), reversed(biases), strict=True):
+        y, dy = _ActivationWithSlope.apply(x, act, 1.0)
+        pt = phi.transpose(-1, -2)
+        fused_bias = torch.baddbmm(b[:, None, :], y, pt) if y.ndim == 3 else torch.addmm(b, y, pt)  # K models or one
+        x, xd = fused_bias, (dy * xd) @ pt
+    return x, xd
+
+
 def _check(x: torch.Tensor, n: int, name: str) -> None:
     if not isinstance(x, torch.Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
@@ -175,20 +199,14 @@ class BiorthogonalAutoencoder(nn.Module):
     # ------------------------------------------------------------------ fast path (training)
     def reduce_fast(self, q: torch.Tensor, qd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(rho(q), d rho(q) qd), (B, n) -> (B, d): the first-order jet of :meth:`encode_jet` without the
-        Jacobian and second-order terms, one autograd node per activation."""
-        x, xd = q, qd
-        for _phi, psi, b in self._pairs():
-            y, dy = _ActivationWithSlope.apply((x - b) @ psi, self.act, -1.0)
-            x, xd = y, dy * (xd @ psi)
-        return x, xd
+        Jacobian and second-order terms, one autograd node per activation (:func:`reduce_jet`)."""
+        pairs = list(self._pairs())
+        return reduce_jet(q, qd, [p[1] for p in pairs], [p[2] for p in pairs], self.act)
 
     def lift_fast(self, z: torch.Tensor, zd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(phi(z), d phi(z) zd), (B, d) -> (B, n): the first-order jet of :meth:`decode_jet`."""
-        x, xd = z, zd
-        for phi, _psi, b in reversed(list(self._pairs())):
-            y, dy = _ActivationWithSlope.apply(x, self.act, 1.0)
-            x, xd = torch.addmm(b, y, phi.transpose(0, 1)), (dy * xd) @ phi.transpose(0, 1)
-        return x, xd
+        """(phi(z), d phi(z) zd), (B, d) -> (B, n): the first-order jet of :meth:`decode_jet` (:func:`lift_jet`)."""
+        pairs = list(self._pairs())
+        return lift_jet(z, zd, [p[0] for p in pairs], [p[2] for p in pairs], self.act)
 
     def decode_with_slopes(self, z: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """phi(z) (B, n) and the activation slopes of each layer, for :meth:`pullback`."""

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from rolnn.core.autoencoder import lift_jet, reduce_jet
 from rolnn.core.geometry import sym_index
 from rolnn.core.lagrangian import use_torch_threads
 
@@ -103,13 +104,13 @@ class FusedRollout(torch.autograd.Function):
         n_lnn = 6 * lay.n_mlp
         lnn, phi, bias = params[:n_lnn], params[n_lnn:n_lnn + lay.n_ae], params[n_lnn + lay.n_ae:]
         k = 2 * lay.n_mlp
-        nets = [_pack_net(lnn[i * k:(i + 1) * k]) for i in range(3)]
-        big_r = max(x[0].shape[-1] for x in nets)
-        nets = [_pack_net(lnn[i * k:(i + 1) * k], big_r) for i in range(3)]
+        groups = [lnn[i * k:(i + 1) * k] for i in range(3)]
+        big_r = max(max(w.shape[-2:]) for ps in groups for w in ps[0::2])
+        nets = [_pack_net(ps, big_r) for ps in groups]
         ae = _pack_decoder(phi, bias)
         kk, bsz, d = z0.shape
         steps = tau.shape[2]
-        tapes = _take_tapes(kk, bsz, steps, lay, big_r, ae[0].shape[-1])
+        key, tapes = _take_tapes(kk, bsz, steps, lay, big_r, ae[0].shape[-1])
         zs = np.empty((kk, bsz, steps + 1, d))
         vs = np.empty((kk, bsz, steps + 1, d))
         act = np.array([lay.alpha, lay.beta, lay.a, lay.c, lay.shift])
@@ -117,7 +118,7 @@ class FusedRollout(torch.autograd.Function):
         rollout_kernels.rollout_forward(*nets[0], *nets[1], *nets[2], sym_index(d).numpy(), *ae, act,
                                         _f64(z0), _f64(zd0), _f64(tau), lay.hold == "latent", float(lay.dt), zs, vs,
                                         tapes)
-        ctx.saved = (nets, ae, tapes, lay, [p.shape for p in params], z0.dtype)
+        ctx.saved = (nets, ae, key, tapes, lay, [p.shape for p in params], z0.dtype)
         return torch.from_numpy(zs).to(z0.dtype), torch.from_numpy(vs).to(z0.dtype)
 
     @staticmethod
@@ -127,7 +128,7 @@ class FusedRollout(torch.autograd.Function):
         if ctx.saved is None:
             raise RuntimeError("the fused rollout supports one backward per forward (no retain_graph=True); "
                                "use ROLNN.loss(..., fused=False) for repeated backward passes")
-        nets, ae, tapes, lay, shapes, dtype = ctx.saved
+        nets, ae, key, tapes, lay, shapes, dtype = ctx.saved
         kk, bsz, h1, d = g_zs.shape
         kc = tapes[0].shape[0]
         grads_nets = [(np.zeros((kc, *w.shape[1:])), np.zeros((kc, *b.shape[1:]))) for w, b, _ in nets]
@@ -138,7 +139,7 @@ class FusedRollout(torch.autograd.Function):
                                          sym_index(d).numpy(), ae[0], ae[2], _f64(g_zs), _f64(g_vs),
                                          lay.hold == "latent", float(lay.dt), g_z0, g_v0, *grads_nets[0],
                                          *grads_nets[1], *grads_nets[2], g_phi, g_pb, tapes)
-        _return_tapes(tapes)
+        _return_tapes(key, tapes)
         ctx.saved = None
         out = []
         for (gw, gb), (_, _, sizes) in zip(grads_nets, nets, strict=True):
@@ -163,32 +164,30 @@ def _f64(x: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(x.detach().numpy(), dtype=np.float64)
 
 
-def _pack_net(params: tuple, big_r: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _pad_layers(mats: tuple, vecs: tuple, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Matrices (K, r_i, c_i) and vectors (K, r_i) of a stack of layers -> zero-padded float64 blocks
+    (K, L, size, size) and (K, L, size)."""
+    kk = mats[0].shape[0]
+    m_out = np.zeros((kk, len(mats), size, size))
+    v_out = np.zeros((kk, len(mats), size))
+    for i, (m, v) in enumerate(zip(mats, vecs, strict=True)):
+        m_out[:, i, :m.shape[-2], :m.shape[-1]] = m.detach().numpy()
+        v_out[:, i, :v.shape[-1]] = v.detach().numpy()
+    return m_out, v_out
+
+
+def _pack_net(params: tuple, big_r: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Weights (K, out, in) and biases (K, out) of one MLP -> padded (K, L + 1, R, R), (K, L + 1, R) float64 and
     the widths [in, hidden..., out]."""
     ws, bs = params[0::2], params[1::2]
     sizes = [int(ws[0].shape[-1])] + [int(w.shape[-2]) for w in ws]
-    big_r = max(big_r, *sizes)
-    kk = ws[0].shape[0]
-    w_out = np.zeros((kk, len(ws), big_r, big_r))
-    b_out = np.zeros((kk, len(ws), big_r))
-    for i, (w, b) in enumerate(zip(ws, bs, strict=True)):
-        w_out[:, i, :w.shape[-2], :w.shape[-1]] = w.detach().numpy()
-        b_out[:, i, :b.shape[-1]] = b.detach().numpy()
-    return w_out, b_out, np.array(sizes, dtype=np.int64)
+    return (*_pad_layers(ws, bs, big_r), np.array(sizes, dtype=np.int64))
 
 
 def _pack_decoder(phi: tuple, bias: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Phi_i (K, n_i, n_{i+1}) and biases (K, n_i) -> padded (K, L, N, N), (K, L, N) and dims [n_0 .. n_L]."""
     dims = [int(p.shape[-2]) for p in phi] + [int(phi[-1].shape[-1])]
-    big_n = max(dims)
-    kk = phi[0].shape[0]
-    p_out = np.zeros((kk, len(phi), big_n, big_n))
-    b_out = np.zeros((kk, len(phi), big_n))
-    for i, (p, b) in enumerate(zip(phi, bias, strict=True)):
-        p_out[:, i, :p.shape[-2], :p.shape[-1]] = p.detach().numpy()
-        b_out[:, i, :b.shape[-1]] = b.detach().numpy()
-    return p_out, b_out, np.array(dims, dtype=np.int64)
+    return (*_pad_layers(phi, bias, max(dims)), np.array(dims, dtype=np.int64))
 
 
 def chunk_size(kk: int, bsz: int, threads: int) -> int:
@@ -205,10 +204,11 @@ def chunk_size(kk: int, bsz: int, threads: int) -> int:
 _TAPE_POOL: dict[tuple, list] = {}
 
 
-def _take_tapes(kk: int, bsz: int, steps: int, lay: Layout, big_r: int, big_n: int) -> tuple:
+def _take_tapes(kk: int, bsz: int, steps: int, lay: Layout, big_r: int, big_n: int) -> tuple[tuple, tuple]:
     """The tapes of one fused rollout (reused from an earlier rollout of the same shapes whose backward is done):
     the stage inputs, the networks' values, sigmoids, tangents and reverse chains, the eigen-decompositions, the
-    accelerations and the decoder's jets, per chunk of windows and stage."""
+    accelerations and the decoder's jets, per chunk of windows and stage; with the key of their shapes, under which
+    :func:`_return_tapes` gives them back."""
     c_max = chunk_size(kk, bsz, torch.get_num_threads())
     kc = kk * (-(-bsz // c_max))
     d, n_h, n_ae = lay.d, lay.n_mlp - 1, lay.n_ae
@@ -217,10 +217,10 @@ def _take_tapes(kk: int, bsz: int, steps: int, lay: Layout, big_r: int, big_n: i
     key = (kc, c_max, s, sd, d, max(n_h, 1), n_ae, big_r, big_n)
     pool = _TAPE_POOL.get(key)
     if pool:
-        return pool.pop()
+        return key, pool.pop()
     e = np.empty
     hid = (kc, s, max(n_h, 1), big_r, c_max)
-    return (e((kc, s, d, c_max)), e((kc, s, d, c_max)), e((kc, s, d, c_max)),  # stage z, zd, latent force
+    return key, (e((kc, s, d, c_max)), e((kc, s, d, c_max)), e((kc, s, d, c_max)),  # stage z, zd, latent force
             e(hid), e(hid), e((kc, s, max(n_h, 1), d, big_r, c_max)),  # mass: sigmoid, value, tangents
             e(hid), e(hid),  # damping
             e(hid), e(hid), e(hid), e(hid),  # potential: sigmoid, value, r, q
@@ -230,41 +230,13 @@ def _take_tapes(kk: int, bsz: int, steps: int, lay: Layout, big_r: int, big_n: i
             e((kc, sd, n_ae + 1, big_n, c_max)), e((kc, sd, n_ae, big_n, c_max)))  # decoder: dy, d2y, y, gin, mm
 
 
-def _return_tapes(tapes: tuple) -> None:
-    kc, s, d, c_max = tapes[0].shape
-    key = (kc, c_max, s, tapes[18].shape[1], d, tapes[3].shape[2], tapes[18].shape[2],
-           tapes[3].shape[3], tapes[18].shape[3])
+def _return_tapes(key: tuple, tapes: tuple) -> None:
     pool = _TAPE_POOL.setdefault(key, [])
     if len(pool) < 2:
         pool.append(tapes)
 
 
 # ----------------------------------------------------------------------------- the loss of K models
-def _reduce_k(q: torch.Tensor, qd: torch.Tensor, psi: list, bias: list, act: object
-              ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(rho(q), d rho(q) qd) for K models: q, qd (K, N, n) -> (K, N, d) (BiorthogonalAutoencoder.reduce_fast)."""
-    from rolnn.core.autoencoder import _ActivationWithSlope
-
-    x, xd = q, qd
-    for ps, b in zip(psi, bias, strict=True):
-        y, dy = _ActivationWithSlope.apply(torch.bmm(x - b[:, None, :], ps), act, -1.0)
-        x, xd = y, dy * torch.bmm(xd, ps)
-    return x, xd
-
-
-def _lift_k(z: torch.Tensor, zd: torch.Tensor, phi: list, bias: list, act: object
-            ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(phi(z), d phi(z) zd) for K models: (K, N, d) -> (K, N, n) (BiorthogonalAutoencoder.lift_fast)."""
-    from rolnn.core.autoencoder import _ActivationWithSlope
-
-    x, xd = z, zd
-    for ph, b in zip(reversed(phi), reversed(bias), strict=True):
-        y, dy = _ActivationWithSlope.apply(x, act, 1.0)
-        pt = ph.transpose(1, 2)
-        x, xd = torch.baddbmm(b[:, None, :], y, pt), torch.bmm(dy * xd, pt)
-    return x, xd
-
-
 def fused_losses(models: list, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, dt: float,
                  weight_decay: float | list[float] = 0.0, hold: str = "force") -> list:
     """Eq. loss_RO_LNN of K models of one architecture in one pass: their windows q, qd (K, B, H + 1, n), tau
@@ -293,15 +265,15 @@ def fused_losses(models: list, q: torch.Tensor, qd: torch.Tensor, tau: torch.Ten
     lnn, phi, psi, bias = stack_parameters(models)
     act = first.ae.act
     qf, qdf = q.reshape(kk, b * h1, n), qd.reshape(kk, b * h1, n)
-    z, zd = _reduce_k(qf, qdf, psi, bias, act)
-    q_rec, qd_rec = _lift_k(z, zd, phi, bias, act)
+    z, zd = reduce_jet(qf, qdf, psi, bias, act)
+    q_rec, qd_rec = lift_jet(z, zd, phi, bias, act)
     l_ae = ((q_rec - qf) ** 2).sum(-1).mean(-1) + ((qd_rec - qdf) ** 2).sum(-1).mean(-1)
     z, zd = z.reshape(kk, b, h1, d), zd.reshape(kk, b, h1, d)
     lay = Layout(d=d, n_mlp=len(first.lnn.mass_net.layers), n_ae=len(first.ae.weights), alpha=act.alpha,
                  beta=act.beta, a=act.a, c=act.c, shift=act.shift, hold=hold, dt=dt)
     zp, zdp = FusedRollout.apply(lay, z[:, :, 0], zd[:, :, 0], tau.detach(), *lnn, *phi, *bias)
     l_lat = ((zdp[:, :, 1:] - zd[:, :, 1:]) ** 2).sum(-1).mean((-1, -2))
-    _, qdp = _lift_k(zp[:, :, 1:].reshape(kk, -1, d), zdp[:, :, 1:].reshape(kk, -1, d), phi, bias, act)
+    _, qdp = lift_jet(zp[:, :, 1:].reshape(kk, -1, d), zdp[:, :, 1:].reshape(kk, -1, d), phi, bias, act)
     l_full = ((qdp - qd[:, :, 1:].reshape(kk, -1, n)) ** 2).sum(-1).mean(-1)
     with torch.no_grad():
         pos = ((zp[:, :, 1:] - z[:, :, 1:]) ** 2).sum(-1).mean((-1, -2))

@@ -25,6 +25,7 @@ from rolnn.evaluation.checks import (
 from rolnn.evaluation.claims import Claim, verdict
 from rolnn.evaluation.dynamics import (
     acceleration_check,
+    dynamics_summary,
     gravity_check,
     learned_terms,
     nominal_terms,
@@ -34,7 +35,7 @@ from rolnn.evaluation.iss import iss_measurement
 from rolnn.evaluation.statistics import error_statistics, fmt_value, settling_time
 
 __all__ = [
-    "Claim", "acceleration_check", "displacement_agreement", "energy_balance", "error_statistics",
+    "Claim", "acceleration_check", "displacement_agreement", "dynamics_summary", "energy_balance", "error_statistics",
     "feedforward_error", "fmt_value", "gravity_check", "iss_measurement", "latent_coverage",
     "latent_structure_residuals", "latent_term_scales", "learned_terms", "lift_floor", "min_m_angle",
     "nominal_latent_terms", "nominal_terms", "open_loop_prediction", "prediction_check", "pca_reconstruction_rmse",

@@ -93,6 +93,18 @@ def acceleration_check(model: ROLNN, system: object, q: np.ndarray, qd: np.ndarr
             "n_states": int(z.shape[0]), "per_state": err}
 
 
+def dynamics_summary(model: ROLNN, system: object, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> dict[str, float]:
+    """The medians of :func:`gravity_check` at q and of :func:`acceleration_check` at (q, qd, tau) (N, n) as one
+    flat record (norm ratio, cosine, gravity-acceleration error, acceleration error and its 90th percentile): the
+    row of a snapshot in the learning chapter and in a sweep task's result."""
+    g = gravity_check(model, system, q)
+    a = acceleration_check(model, system, q, qd, tau)
+    return {"gravity_norm_ratio": g["norm_ratio"]["median"], "gravity_cosine": g["cosine"]["median"],
+            "gravity_acceleration_error": g["acceleration_error"]["median"],
+            "acceleration_error": a["acceleration_error"]["median"],
+            "acceleration_error_p90": a["acceleration_error"]["p90"]}
+
+
 def nominal_terms(model: ROLNN, system: object) -> Terms:
     """The nominal latent terms of ``system`` through ``model``'s embedding as a ``learned`` function (the known
     answer: every check gives zero error with it)."""

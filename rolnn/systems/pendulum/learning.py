@@ -16,8 +16,7 @@ from rolnn.core.checkpoints import available_snapshots, checkpoint_dir, snapshot
 from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.core.training import DT, TrainSettings, make_windows, train
 from rolnn.evaluation import (
-    acceleration_check,
-    gravity_check,
+    dynamics_summary,
     prediction_check,
     reconstruction_rmse,
     riemannian_angles,
@@ -98,8 +97,8 @@ def angles_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum
 
 def dynamics_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum, test: Dataset, n_states: int,
                       seed: int) -> dict[int, dict[str, float]]:
-    """The checks of the learned latent dynamics (:func:`rolnn.evaluation.gravity_check`,
-    :func:`rolnn.evaluation.acceleration_check`) for every snapshot of ``run`` up to epoch ``reached`` and the
+    """The checks of the learned latent dynamics (:func:`rolnn.evaluation.dynamics_summary`,
+    :func:`rolnn.evaluation.prediction_check`) for every snapshot of ``run`` up to epoch ``reached`` and the
     evaluated model ``best``, at ``n_states`` test samples (states with the force recorded there): per epoch the
     medians of the gravity norm ratio, its cosine, the gravity-acceleration error and the acceleration error
     under the recorded forces (and its 90th percentile)."""
@@ -113,14 +112,9 @@ def dynamics_by_epoch(run: str, best: str, reached: int, system: AugmentedPendul
         if epoch > reached:
             continue
         model = load_pretrained(run, name)
-        g = gravity_check(model, system, q[pick])
-        a = acceleration_check(model, system, q[pick], qd[pick], tau[pick])
         p = prediction_check(model, test.q, test.qd, test.tau, DT, PREDICTION_HORIZONS, n_starts=20, seed=seed,
                              coordinates=lambda x: system.h_inv(x)[..., :3])
-        out[epoch] = {"gravity_norm_ratio": g["norm_ratio"]["median"], "gravity_cosine": g["cosine"]["median"],
-                      "gravity_acceleration_error": g["acceleration_error"]["median"],
-                      "acceleration_error": a["acceleration_error"]["median"],
-                      "acceleration_error_p90": a["acceleration_error"]["p90"],
+        out[epoch] = {**dynamics_summary(model, system, q[pick], qd[pick], tau[pick]),
                       "prediction_error_rad": {h: v["error"] for h, v in p.items()},
                       "prediction_motion_rad": {h: v["motion"] for h, v in p.items()}}
     return dict(sorted(out.items()))

@@ -176,8 +176,7 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
     from rolnn.core.model import ROLNN
     from rolnn.core.training import DT
     from rolnn.evaluation import (
-        acceleration_check,
-        gravity_check,
+        dynamics_summary,
         prediction_check,
         reconstruction_rmse,
         riemannian_angles,
@@ -207,11 +206,7 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
         m = ROLNN.load(snap, manifest=out / "MANIFEST.json", dtype=torch.float64)
         epoch = str(int(snap.stem.split("_")[1]))
         by_epoch[epoch] = _stats_deg(np.pi / 2 - riemannian_angles(m, system, q[pick], qd[pick]))
-        g = gravity_check(m, system, q[dyn_pick])
-        a = acceleration_check(m, system, q[dyn_pick], qd[dyn_pick], tau[dyn_pick])
-        dynamics[epoch] = {"gravity_norm_ratio": g["norm_ratio"]["median"], "gravity_cosine": g["cosine"]["median"],
-                           "gravity_acceleration_error": g["acceleration_error"]["median"],
-                           "acceleration_error": a["acceleration_error"]["median"]}
+        dynamics[epoch] = dynamics_summary(m, system, q[dyn_pick], qd[dyn_pick], tau[dyn_pick])
     horizons = tuple(h for h in (0.1, 0.5, 1.0) if round(h / DT) < test.q.shape[1])
     prediction = prediction_check(model64, test.q, test.qd, test.tau, DT, horizons, n_starts=20, seed=task.seed,
                                   coordinates=lambda x: system.h_inv(x)[..., :3])

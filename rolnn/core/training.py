@@ -59,6 +59,7 @@ class TrainSettings:
     amsgrad: bool = False  # the AMSGrad variant of (Riemannian) Adam, as in the authors' public code
     lnn_weight: float = 1.0  # ours (a training change of DESIGN section 9): weight of the two LNN terms against l_AE
     accel_weight: float = 0.0  # ours (a training change of DESIGN section 9): weight of ROLNN.acceleration_loss
+    freeze_ae: bool = False  # ours (the two-stage recipe of issue 30): the AE's learning rate 0, only the LNN learns
 
     def __post_init__(self) -> None:
         for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every"):
@@ -112,10 +113,10 @@ def make_windows(ds: RunArrays, n_windows: int, horizon: int, seed: int = 0,
 
 
 def make_optimizer(model: ROLNN, s: TrainSettings) -> geoopt.optim.RiemannianAdam:
-    """Riemannian Adam with two groups: the AE (biorthogonal weights and biases, lr 1.5e-2) and the LNN (7e-4);
-    AMSGrad when ``s.amsgrad``."""
+    """Riemannian Adam with two groups: the AE (biorthogonal weights and biases, lr 1.5e-2; 0 with ``s.freeze_ae``)
+    and the LNN (7e-4); AMSGrad when ``s.amsgrad``."""
     return geoopt.optim.RiemannianAdam(
-        [{"params": list(model.ae.parameters()), "lr": s.lr_ae},
+        [{"params": list(model.ae.parameters()), "lr": 0.0 if s.freeze_ae else s.lr_ae},
          {"params": list(model.lnn.parameters())
           + (list(model.actuation.parameters()) if model.actuation is not None else []), "lr": s.lr_lnn}],
         stabilize=s.stabilize, amsgrad=s.amsgrad,

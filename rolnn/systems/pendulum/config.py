@@ -164,16 +164,29 @@ TEST_SET = DataSettings(n_unforced=4, n_regulation=3, n_tracking=3, seed=1)
 """Our held-out test set (10 trajectories, another seed) for evaluation and the angle histogram."""
 
 
+VALIDATION_SET = DataSettings(n_unforced=4, n_regulation=3, n_tracking=3, seed=2)
+"""Held-out validation data (10 trajectories, a third seed): where recipes and settings are chosen (the recipe
+study of issue 30), so that the test set of the chapters stays untouched."""
+
+
 QUICK_TRAIN_SET = DataSettings(n_unforced=2, n_regulation=2, n_tracking=2, duration=2.0)
 
 
 QUICK_TEST_SET = DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=2.0, seed=1)
 
 
+QUICK_VALIDATION_SET = DataSettings(n_unforced=1, n_regulation=1, n_tracking=1, duration=2.0, seed=2)
+
+
+VALIDATION_CONTROL_SEED = 100
+"""The seed of the validation control problems (set points, circles) on which recipes are compared: the chapters
+draw their test problems with seed 0 (and the seed study with 1, 2)."""
+
+
 @dataclass(frozen=True)
 class PendulumScale(Scale):
     """The size of the pendulum chapters (resolved once from a notebook's ``quick`` and passed down): the training
-    and test data sets, the durations [s] of the example run (ch. 01), of the control runs (ch. 03, 04), of each
+    and test data sets (and the validation set, last), the durations [s] of the example run (ch. 01), of the control runs (ch. 03, 04), of each
     consecutive set point (ch. 03) and of the ISS runs (ch. 05), caps on the chapters' trial counts (None: the
     chapter's ``n_trials``), and ``demo_epochs`` > 0 for chapter 02 to train a small demo run instead of only
     reading the committed one."""
@@ -187,6 +200,7 @@ class PendulumScale(Scale):
     regulation_trials: int | None = None
     tracking_trials: int | None = None
     demo_epochs: int = 0
+    validation_set: DataSettings = VALIDATION_SET
 
     def trials(self, n_trials: int, task: str = "regulation") -> int:
         """The trial count of a chapter asking for ``n_trials`` of ``task`` ("regulation" or "tracking")."""
@@ -196,7 +210,8 @@ class PendulumScale(Scale):
 
 PAPER_SCALE = PendulumScale("paper")
 QUICK_SCALE = PendulumScale("quick", QUICK_TRAIN_SET, QUICK_TEST_SET, example_duration=2.0, control_duration=1.5,
-                            segment=1.0, iss_duration=1.0, regulation_trials=3, tracking_trials=2, demo_epochs=2)
+                            segment=1.0, iss_duration=1.0, regulation_trials=3, tracking_trials=2, demo_epochs=2,
+                            validation_set=QUICK_VALIDATION_SET)
 
 
 def pendulum_scale(quick: bool = False) -> PendulumScale:

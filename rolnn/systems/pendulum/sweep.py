@@ -85,14 +85,23 @@ class SweepTask:
     init: str = ""
     """A committed model (path from the project root, or absolute; verified by its manifest) the training starts
     from instead of a fresh initialisation: a fine-tune with the task's settings (its model config is the init's)."""
+    split: str = "test"
+    """The held-out states the result is scored on: "test" (the chapters' test set) or "validation"
+    (config.VALIDATION_SET, where recipes are chosen)."""
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or self.name.startswith("."):
             raise ValueError(f"task name {self.name!r} must be a plain folder name")
+        if self.split not in ("test", "validation"):
+            raise ValueError(f"task {self.name}: split must be 'test' or 'validation', got {self.split!r}")
 
     def key(self) -> str:
-        """sha256 of the task's definition: a result is reused only for the same task."""
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=list).encode()).hexdigest()
+        """sha256 of the task's definition: a result is reused only for the same task (``split`` enters only where
+        it is not the default, so that the results of tasks defined before it existed stay valid)."""
+        d = asdict(self)
+        if d["split"] == "test":
+            del d["split"]
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()
 
 
 def _stats_deg(rad: np.ndarray) -> dict[str, float]:
@@ -192,7 +201,9 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
         raise RuntimeError(f"task {task.name} stopped at epoch {log[-1]['epoch']} of {s.epochs}")
     system = AugmentedPendulum(params)
     model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
-    test = generate_dataset(pendulum_scale(task.quick_data).test_set, params, progress=False, workers=1)
+    scale = pendulum_scale(task.quick_data)
+    held = scale.validation_set if task.split == "validation" else scale.test_set
+    test = generate_dataset(held, params, progress=False, workers=1)
     q, qd = test.q.reshape(-1, system.n), test.qd.reshape(-1, system.n)
     pick = np.random.default_rng(task.seed).choice(q.shape[0], size=min(task.n_angle_samples, q.shape[0]),
                                                    replace=False)
@@ -212,7 +223,7 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
                                   coordinates=lambda x: system.h_inv(x)[..., :3])
     rec_q, rec_qd = reconstruction_rmse(model64, test.q, test.qd)
     losses = [float(e["total"]) for e in log]
-    result = {"task": asdict(task), "task_key": task.key(), "epochs": int(log[-1]["epoch"]),
+    result = {"task": asdict(task), "task_key": task.key(), "epochs": int(log[-1]["epoch"]), "split": task.split,
               "final_loss": losses[-1], "learned_residual_deg": _stats_deg(learned),
               "learned_residual_deg_by_epoch": by_epoch, "loss_by_epoch": losses,
               "dynamics_by_epoch": dynamics, "final_prediction_joint_angles_rad": prediction,
@@ -360,19 +371,35 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
     return {**res, "skipped": False}
 
 
+def _run_group_after(group_fn: object, tasks: list[SweepTask], root: str, *_after: object) -> dict:
+    """``group_fn(tasks, root)``; the extra arguments are the results of the groups these tasks wait for (Dask
+    starts a task once its arguments exist: that is the dependency)."""
+    return group_fn(tasks, root)
+
+
 def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = None,
-              n_workers: int | None = None, fn: object = None, ensemble: int | None = None) -> dict:
+              n_workers: int | None = None, fn: object = None, ensemble: int | None = None,
+              after: dict[str, str] | None = None, group_fn: object = None) -> dict:
     """Run ``tasks`` as Dask tasks (a LocalCluster with ``n_workers`` single-threaded worker processes, default one
     per core, or the scheduler at ``address``): ``fn(task, root)`` each, e.g. :func:`run_control`, or by default the
     training: tasks that can share an optimiser step in groups of up to ``ensemble`` (:func:`group_tasks`), each
-    group one Dask task (:func:`run_group`). ``ensemble=None``: on a local cluster, as many per group as fill the
-    workers once, at most :data:`ENSEMBLE_MAX`; with ``address``, 1 (the cluster's size is not known here).
-    Returns ``{"results": {name: result}, "failures": {name: error}}``; every task appears in exactly one."""
+    group one Dask task (``group_fn``, default :func:`run_group`). ``ensemble=None``: on a local cluster, as many per
+    group as fill the workers once, at most :data:`ENSEMBLE_MAX`; with ``address``, 1 (the cluster's size is not
+    known here). ``after``: task name -> the name of an earlier task whose group must finish first (e.g. a task
+    that starts from another's snapshot). Returns ``{"results": {name: result}, "failures": {name: error}}``; every
+    task appears in exactly one."""
     from dask.distributed import Client, LocalCluster, as_completed
 
     names = [t.name for t in tasks]
     if len(set(names)) != len(names):
         raise ValueError(f"task names must be unique, got {names}")
+    after = dict(after or {})
+    for name, first in after.items():
+        if name not in names or first not in names or names.index(first) >= names.index(name):
+            raise ValueError(f"after: {name!r} waits for {first!r}, but both must be tasks and {first!r} earlier")
+    if fn is not None and after:
+        raise ValueError("after orders training groups; it does not apply to a per-task fn")
+    group_fn = group_fn or run_group
     cluster = None
     if address is None:
         # dashboard on a free port: None does not switch it off (dask/distributed#8136), and a fixed 8787 fails
@@ -391,11 +418,17 @@ def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = No
             if ensemble is None:
                 workers = n_workers or (os.cpu_count() or 1) if address is None else len(tasks)
                 ensemble = max(1, min(ENSEMBLE_MAX, -(-len(tasks) // max(workers, 1))))
-            groups = group_tasks(tasks, ensemble)
-            futures = {client.submit(run_group, g, str(root), pure=False,
-                                     key=f"rolnn-train-{'+'.join(t.name for t in g)[:80]}-"
-                                         f"{hashlib.sha256(''.join(t.key() for t in g).encode()).hexdigest()[:12]}"): g
-                       for g in groups}
+            groups = group_tasks([t for t in tasks if t.name not in after], ensemble)
+            groups += group_tasks([t for t in tasks if t.name in after], 1)  # each waits for its own first task
+            futures = {}
+            future_of: dict[str, object] = {}
+            for g in groups:
+                waits = [future_of[after[t.name]] for t in g if t.name in after]
+                fut = client.submit(_run_group_after, group_fn, g, str(root), *waits, pure=False,
+                                    key=f"rolnn-train-{'+'.join(t.name for t in g)[:80]}-"
+                                        f"{hashlib.sha256(''.join(t.key() for t in g).encode()).hexdigest()[:12]}")
+                futures[fut] = g
+                future_of.update({t.name: fut for t in g})
         for fut in as_completed(futures):
             group = futures[fut]
             try:

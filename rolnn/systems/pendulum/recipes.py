@@ -1,0 +1,188 @@
+"""The recipe study of issue 30: which training recipe makes the latent dynamics of the `paper` pendulum converge?
+
+Every change of :data:`STUDY` trains from scratch on the `paper` variant, for seeds 0 / 1 / 2, at an **equal
+training time** per task (:data:`BUDGET_MINUTES` of one core, turned into epochs with the per-epoch times of
+:data:`SECONDS_PER_EPOCH`, measured on the study's machine with two workers side by side), and is scored on
+**validation** data only: the residual angle and the latent-dynamics checks (``rolnn.evaluation.dynamics``) on
+``config.VALIDATION_SET`` states, the open-loop joint-angle prediction on its runs, and RO-LNN / PD regulation and
+tracking (``experiments.control_headline``) on the validation control problems of ``config.VALIDATION_CONTROL_SEED``.
+The chapters' test states and problems are never looked at here.
+
+Each task is a :class:`rolnn.systems.pendulum.sweep.SweepTask` in ``data/sweeps/recipes/<change>_s<seed>/``, run
+through Dask by :func:`rolnn.systems.pendulum.sweep.run_sweep` (a LocalCluster, or ``--address`` a scheduler):
+resumable, its result reused while its definition is unchanged. A longer budget (``--minutes``) continues the same
+folders from their checkpoints (epochs and snapshots may change on a resume). ``two_stage`` starts from the
+recipe task's own snapshot at half the budget (the recipe's first half *is* its first stage) and waits for it.
+
+``python -m rolnn.systems.pendulum.recipes train [--minutes M] [--changes ...] [--seeds ...]`` trains and scores;
+``... gather`` writes ``results/recipes.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from rolnn.systems.pendulum.sweep import SweepTask, run_control, run_group, run_sweep
+
+RECIPE = {"batch_size": 128, "amsgrad": True}
+"""The recipe: that of the committed `paper` run (training.PAPER_PENDULUM_SETTINGS), the paper's learning rates
+(AE 1.5e-2, LNN 7e-4), H = 10, 4000 windows, w = 1e-5."""
+
+
+STUDY: dict[str, tuple[dict, str]] = {
+    "recipe": ({}, "the paper run's recipe as committed (batch 128, AMSGrad, LNN rate 7e-4, AE rate 1.5e-2, w 1e-5)"),
+    "w0": ({"weight_decay": 0.0}, "no weight decay on the LNN (w = 0 in eq. loss_RO_LNN)"),
+    "lnn_lr_x3": ({"lr_lnn": 2.1e-3}, "the LNN learning rate x3 (2.1e-3)"),
+    "lnn_lr_x10": ({"lr_lnn": 7e-3}, "the LNN learning rate x10 (7e-3)"),
+    "batch_32": ({"batch_size": 32}, "batch 32 alone (4x the optimiser steps per epoch)"),
+    "ae_lr_5e-2": ({"lr_ae": 5e-2}, "the AE learning rate 5e-2 alone (the authors' public code)"),
+    "two_stage": ({"horizon": 50, "freeze_ae": True},
+                  "two stages: the recipe for half the time (fibres and LNN), then the AE frozen and the LNN alone "
+                  "on windows of H = 50 steps for the other half"),
+}
+"""The changes of the study over :data:`RECIPE`: name -> (settings, what it is). ``two_stage``'s settings are those
+of its second stage."""
+
+
+BUDGET_MINUTES = 6.0
+"""The training time of every task [min of one core]. Issue 30 suggests 40; this session's study ran at 6 (21 tasks
+x 6 min plus their scoring filled about 90 min of two cores); ``--minutes`` continues the same tasks longer."""
+
+
+SECONDS_PER_EPOCH = {(128, 10): 1.57, (32, 10): 2.96, (128, 50): 5.91}
+"""Seconds per epoch of one single-threaded training with a second one beside it on the other core, (batch,
+horizon) -> s, measured on the study's machine (2-core AMD EPYC, fused path, 4000 windows; December 18, 2026): the
+conversion of :data:`BUDGET_MINUTES` into epochs. The learning rates and the weight decay do not change it."""
+
+
+SEEDS = (0, 1, 2)
+
+
+CONTROL_TRIALS = 6
+"""Validation control problems per task and task kind (regulation, tracking): control_headline costs about 30 s of
+one core per problem (190 s for 10, December 2026)."""
+
+
+def study_epochs(change: str, minutes: float = BUDGET_MINUTES) -> int:
+    """The epochs of ``change`` in ``minutes`` of one core (a multiple of 4 for the recipe: its snapshots at the
+    quarters; for ``two_stage``: the epochs of its second stage, in half the time)."""
+    if change not in STUDY:
+        raise ValueError(f"unknown change {change!r}; the study has {sorted(STUDY)}")
+    if not minutes > 0:
+        raise ValueError(f"minutes must be > 0, got {minutes}")
+    s = {**RECIPE, **STUDY[change][0]}
+    seconds = 60.0 * minutes * (0.5 if change == "two_stage" else 1.0)
+    spe = SECONDS_PER_EPOCH[(s["batch_size"], s.get("horizon", 10))]
+    n = max(4, round(seconds / spe))
+    return n if change == "two_stage" else 4 * max(1, round(n / 4))
+
+
+def first_stage_epoch(minutes: float = BUDGET_MINUTES) -> int:
+    """The recipe's snapshot that ``two_stage`` continues from: half of the recipe's epochs."""
+    return study_epochs("recipe", minutes) // 2
+
+
+def _relative(path: Path) -> str:
+    from rolnn.paths import project_root
+
+    try:
+        return str(path.resolve().relative_to(project_root().resolve()))
+    except ValueError:
+        return str(path.resolve())
+
+
+def study_tasks(root: Path, changes: tuple[str, ...] = tuple(STUDY), seeds: tuple[int, ...] = SEEDS,
+                minutes: float = BUDGET_MINUTES, quick: bool = False) -> tuple[list[SweepTask], dict[str, str]]:
+    """The tasks of the study (``<change>_s<seed>``, coupling 0, validation scoring) and the ``after`` map of
+    :func:`run_sweep` (``two_stage`` waits for the recipe task of its seed, which is added if missing)."""
+    if "two_stage" in changes and "recipe" not in changes:
+        changes = ("recipe", *changes)
+    tasks, after = [], {}
+    for change in [c for c in STUDY if c in changes and c != "two_stage"] + (["two_stage"] * ("two_stage" in changes)):
+        n = study_epochs(change, minutes)
+        quarters = tuple(sorted({0, n // 4, n // 2, 3 * n // 4, n}))
+        for seed in seeds:
+            name = f"{change}_s{seed}"
+            settings = {**RECIPE, **STUDY[change][0], "epochs": n, "snapshots": quarters}
+            init = ""
+            if change == "two_stage":
+                init = _relative(Path(root) / f"recipe_s{seed}" / f"epoch_{first_stage_epoch(minutes):04d}.pt")
+                after[name] = f"recipe_s{seed}"
+            tasks.append(SweepTask(name, coupling=0.0, seed=seed, settings=settings, init=init, quick_data=quick,
+                                   n_angle_samples=500, n_control_trials=0, split="validation"))
+    return tasks, after
+
+
+def run_study_group(tasks: list[SweepTask], root: str | Path) -> dict:
+    """Train and score a group (:func:`sweep.run_group`), then the validation control headline of each finished
+    task (:func:`sweep.run_control` on the problems of ``config.VALIDATION_CONTROL_SEED``), under ``"control"``."""
+    from rolnn.systems.pendulum.config import VALIDATION_CONTROL_SEED
+
+    out = run_group(tasks, root)
+    for task in tasks:
+        if isinstance(out[task.name], str):
+            continue
+        try:
+            trials = CONTROL_TRIALS if not task.quick_data else 2
+            out[task.name] = {**out[task.name],
+                              "control": run_control(task, root, n_trials=trials, seed=VALIDATION_CONTROL_SEED)}
+        except Exception as exc:  # noqa: BLE001 - the failure is reported with its task
+            out[task.name] = f"control: {type(exc).__name__}: {exc}"
+    return out
+
+
+def gather(root: Path, minutes: float = BUDGET_MINUTES) -> dict:
+    """The study's summary (``results/recipes.json``): the changes, the budget, the per-epoch times and every
+    finished task's result with its validation control headline (``sweep.gather``)."""
+    from rolnn.systems.pendulum.config import VALIDATION_CONTROL_SEED, VALIDATION_SET
+    from rolnn.systems.pendulum.sweep import gather as gather_results
+
+    return {"budget_minutes": minutes, "seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in SECONDS_PER_EPOCH.items()},
+            "epochs": {c: study_epochs(c, minutes) for c in STUDY}, "first_stage_epoch": first_stage_epoch(minutes),
+            "seeds": list(SEEDS), "control_trials": CONTROL_TRIALS, "validation_control_seed": VALIDATION_CONTROL_SEED,
+            "validation_set": VALIDATION_SET.to_dict(), "recipe": RECIPE,
+            "changes": {k: {"settings": v[0], "what": v[1]} for k, v in STUDY.items()},
+            "results": gather_results(root)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from rolnn.paths import project_root, results_dir
+
+    ap = argparse.ArgumentParser(description="Issue 30: the recipe study (from scratch, equal time, validation).")
+    sub = ap.add_subparsers(dest="what", required=True)
+    tr = sub.add_parser("train", help="train and score the study's tasks (resumable), then gather")
+    tr.add_argument("--changes", nargs="+", choices=sorted(STUDY), default=list(STUDY))
+    tr.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    tr.add_argument("--minutes", type=float, default=BUDGET_MINUTES, help="training time per task [min of one core]")
+    tr.add_argument("--quick", action="store_true", help="the small data sets (a smoke run)")
+    tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/recipes")
+    tr.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
+    tr.add_argument("--workers", type=int, default=None)
+    ga = sub.add_parser("gather", help="write results/recipes.json from the finished tasks")
+    ga.add_argument("--minutes", type=float, default=BUDGET_MINUTES)
+    ga.add_argument("--root", type=Path, default=None)
+    args = ap.parse_args(argv)
+    root = args.root or project_root() / "data" / "sweeps" / "recipes"
+    failures: dict[str, str] = {}
+    if args.what == "train":
+        tasks, after = study_tasks(root, tuple(args.changes), tuple(args.seeds), args.minutes, args.quick)
+        out = run_sweep(tasks, root, address=args.address, n_workers=args.workers, ensemble=1, after=after,
+                        group_fn=run_study_group)
+        failures = out["failures"]
+        for name, err in failures.items():
+            print(f"FAILED {name}: {err}")
+    summary = gather(root, args.minutes)
+    summary["failures"] = failures
+    path = results_dir() / "recipes.json"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, path)
+    print(f"{len(summary['results'])} finished tasks -> {path}")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -240,7 +240,8 @@ def control_headline(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: 
     """The headline control numbers of chapters 03 and 04 for one model of the pendulum ``variant`` (issue 15:
     their spread over training seeds): RO-LNN / PD median final regulation error and median time-averaged
     tracking error, each with the paper's and the designed latent gains, on the chapters' test problems
-    (``seed``); a ratio is inf where the RO-LNN median run diverged. Where no test problem can be drawn for the
+    (``seed``); a ratio is inf where the RO-LNN median run diverged; for tracking also the lifted feedforward error
+    of the model on the circles (:func:`rolnn.evaluation.feedforward_error`, medians over the circles). Where no test problem can be drawn for the
     model (e.g. no circle inside its latent box: a RuntimeError of the sampler), that task holds ``"error"``
     instead of numbers. ``q_train``: the training states (gain design)."""
     out: dict = {"variant": variant, "n_trials": n_trials, "seed": seed, "quick": scale.quick}
@@ -267,6 +268,11 @@ def control_headline(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: 
                      "designed_gains": {"Kp": designed.latent_kp, "Kd": designed.latent_kd}}
         if task == "tracking":
             out[task]["reference_sampling"] = res.extra["reference_sampling"]
+            # check (c) of rolnn.evaluation: the lifted feedforward on these circles against the exact one
+            system = pendulum_and_model(variant, model)[0]
+            ff = [feedforward_error(model, system, ref, res.t[::50]) for ref in res.references]
+            out[task]["feedforward_error"] = {k: float(np.median([f[k] for f in ff])) for k in
+                                              ("median_relative", "nominal_median_relative", "floor_median_relative")}
     return out
 
 

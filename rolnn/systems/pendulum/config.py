@@ -186,10 +186,10 @@ draw their test problems with seed 0 (and the seed study with 1, 2)."""
 @dataclass(frozen=True)
 class PendulumScale(Scale):
     """The size of the pendulum chapters (resolved once from a notebook's ``quick`` and passed down): the training
-    and test data sets (and the validation set, last), the durations [s] of the example run (ch. 01), of the control runs (ch. 03, 04), of each
+    and test data sets, the durations [s] of the example run (ch. 01), of the control runs (ch. 03, 04), of each
     consecutive set point (ch. 03) and of the ISS runs (ch. 05), caps on the chapters' trial counts (None: the
-    chapter's ``n_trials``), and ``demo_epochs`` > 0 for chapter 02 to train a small demo run instead of only
-    reading the committed one."""
+    chapter's ``n_trials``), ``demo_epochs`` > 0 for chapter 02 to train a small demo run instead of only
+    reading the committed one, and the validation set (where recipes are chosen)."""
 
     train_set: DataSettings = TRAIN_SET
     test_set: DataSettings = TEST_SET

@@ -240,10 +240,10 @@ def control_headline(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: 
     """The headline control numbers of chapters 03 and 04 for one model of the pendulum ``variant`` (issue 15:
     their spread over training seeds): RO-LNN / PD median final regulation error and median time-averaged
     tracking error, each with the paper's and the designed latent gains, on the chapters' test problems
-    (``seed``); a ratio is inf where the RO-LNN median run diverged; for tracking also the lifted feedforward error
-    of the model on the circles (:func:`rolnn.evaluation.feedforward_error`, medians over the circles). Where no test problem can be drawn for the
-    model (e.g. no circle inside its latent box: a RuntimeError of the sampler), that task holds ``"error"``
-    instead of numbers. ``q_train``: the training states (gain design)."""
+    (``seed``); a ratio is inf where the RO-LNN median run diverged; for tracking also the lifted feedforward
+    error of the model on the circles (:func:`rolnn.evaluation.feedforward_error`, medians over the circles).
+    Where no test problem can be drawn for the model (e.g. no circle inside its latent box: a RuntimeError of the
+    sampler), that task holds ``"error"`` instead of numbers. ``q_train``: the training states (gain design)."""
     out: dict = {"variant": variant, "n_trials": n_trials, "seed": seed, "quick": scale.quick}
     runs = {
         "regulation": (run_regulation, REGULATION_GAINS, designed_regulation_gains(model, q_train), "final"),

@@ -25,6 +25,8 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
+
 from rolnn.systems.pendulum.sweep import SweepTask, run_control, run_group, run_sweep
 
 RECIPE = {"batch_size": 128, "amsgrad": True}
@@ -186,3 +188,118 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+# ----------------------------------------------------------------------------- reading the study
+PREDICTION_HORIZONS = ("0.1", "0.5", "1")
+"""The open-loop prediction horizons [s] of a task's result (``final_prediction_joint_angles_rad``)."""
+
+
+def _seed_stats(values: list[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
+
+
+def task_metrics(result: dict, study: dict) -> dict[str, float]:
+    """The scores of one finished task of the study (validation data): training minutes (for ``two_stage`` with its
+    first stage, the recipe's time to :func:`first_stage_epoch` at the measured per-epoch time), the median residual
+    angle [deg], the final snapshot's latent dynamics (a, b), the feedforward error on the validation circles (c),
+    the open-loop joint-angle error and motion at each horizon (d), and RO-LNN / PD regulation and tracking ratios
+    (paper and designed gains)."""
+    name = result["task"]["name"]
+    minutes = result["training_seconds"] / 60
+    if name.startswith("two_stage_"):
+        minutes += study["first_stage_epoch"] * study["seconds_per_epoch"]["128x10"] / 60
+    last = str(max(int(e) for e in result["dynamics_by_epoch"]))
+    dyn = result["dynamics_by_epoch"][last]
+    pred = result["final_prediction_joint_angles_rad"]
+    out = {"minutes": minutes, "epochs": float(result["epochs"]), "angle_deg": result["learned_residual_deg"]["median"],
+           **{k: float(v) for k, v in dyn.items()}}
+    for h in PREDICTION_HORIZONS:
+        if h in pred:
+            out[f"prediction_{h}"] = float(pred[h]["error"])
+            out[f"motion_{h}"] = float(pred[h]["motion"])
+    ctl = result.get("control") or {}
+    for task in ("regulation", "tracking"):
+        block = ctl.get(task, {})
+        for gains in ("paper_gains", "designed_gains"):
+            out[f"{task}_{gains}"] = float(block.get("ratio_to_pd", {}).get(gains, float("nan")))
+    ff = ctl.get("tracking", {}).get("feedforward_error", {})
+    out["feedforward_error"] = float(ff.get("median_relative", float("nan")))
+    out["feedforward_nominal"] = float(ff.get("nominal_median_relative", float("nan")))
+    return out
+
+
+def study_rows(study: dict) -> dict[str, dict]:
+    """Per change of the study, in :data:`STUDY` order: the seeds finished and, per metric of :func:`task_metrics`,
+    the median, min and max over them (``metrics``), with each seed's values (``by_seed``)."""
+    rows = {}
+    for change in study["changes"]:
+        found = {int(r["task"]["seed"]): task_metrics(r, study) for name, r in study["results"].items()
+                 if name.rsplit("_s", 1)[0] == change}
+        if not found:
+            continue
+        keys = next(iter(found.values())).keys()
+        rows[change] = {"seeds": sorted(found), "by_seed": {s: found[s] for s in sorted(found)},
+                        "metrics": {k: _seed_stats([found[s][k] for s in found]) for k in keys}}
+    return rows
+
+
+ADOPTION_RULE = {"angle_margin_deg": 1.0}
+"""How the study picks the recipe to adopt (validation only): the change with the lowest median (over seeds)
+gravity-acceleration error M^-1 g whose median residual angle is at most ``angle_margin_deg`` above the recipe's;
+the recipe itself where no change beats it."""
+
+
+def adopted_change(rows: dict[str, dict]) -> str:
+    """:data:`ADOPTION_RULE` applied to :func:`study_rows`."""
+    if "recipe" not in rows:
+        raise ValueError("the study has no finished recipe task to compare the changes with")
+    limit = rows["recipe"]["metrics"]["angle_deg"]["median"] + ADOPTION_RULE["angle_margin_deg"]
+    fits = [c for c, r in rows.items() if r["metrics"]["angle_deg"]["median"] <= limit]
+    return min(fits, key=lambda c: rows[c]["metrics"]["gravity_acceleration_error"]["median"])
+
+
+def _cell(m: dict[str, float], fmt: str, scale: float = 1.0) -> str:
+    if not np.isfinite(m["median"]):
+        return "n/a"
+    lo, hi = (f"{scale * m[k]:{fmt}}" for k in ("min", "max"))
+    return f"{scale * m['median']:{fmt}} [{lo}, {hi}]"
+
+
+def study_table(rows: dict[str, dict]) -> str:
+    """Markdown: one row per change, median over seeds [min, max]: the scores of :func:`task_metrics`."""
+    head = ("| change | seeds | minutes | epochs | residual angle [deg] | (a) gravity norm ratio | (a) cosine | "
+            "(a) error of M^-1 g | (b) acceleration error | (c) feedforward error on the circles | "
+            "(d) joint-angle error after 0.1 / 0.5 / 1 s [rad] | regulation RO-LNN / PD (paper gains) | "
+            "tracking RO-LNN / PD (paper gains) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for change, r in rows.items():
+        m = r["metrics"]
+        pred = " / ".join(f"{m[f'prediction_{h}']['median']:.2f}" for h in PREDICTION_HORIZONS
+                          if f"prediction_{h}" in m)
+        lines.append(f"| {change} | {len(r['seeds'])} | {m['minutes']['median']:.1f} | {m['epochs']['median']:.0f} | "
+                     f"{_cell(m['angle_deg'], '.1f')} | {_cell(m['gravity_norm_ratio'], '.2f')} | "
+                     f"{_cell(m['gravity_cosine'], '.2f')} | {_cell(m['gravity_acceleration_error'], '.0f', 100)} % | "
+                     f"{_cell(m['acceleration_error'], '.0f', 100)} % | "
+                     f"{_cell(m['feedforward_error'], '.0f', 100)} % | "
+                     f"{pred} | {_cell(m['regulation_paper_gains'], '.2f')} | "
+                     f"{_cell(m['tracking_paper_gains'], '.2f')} |")
+    return head + "\n".join(lines)
+
+
+def study_curves(study: dict) -> dict[str, dict[int, list[tuple[float, dict]]]]:
+    """Per change and seed, the snapshots of the task as (training minutes, latent dynamics with the residual angle
+    ``angle_deg``), in order; minutes are nominal (epochs x :data:`SECONDS_PER_EPOCH`), ``two_stage`` offset by its
+    first stage."""
+    spe = study["seconds_per_epoch"]
+    out: dict[str, dict[int, list]] = {}
+    for name, r in study["results"].items():
+        change, seed = name.rsplit("_s", 1)
+        s = {**RECIPE, **r["task"]["settings"]}
+        per = spe[f"{s['batch_size']}x{s.get('horizon', 10)}"] / 60
+        offset = study["first_stage_epoch"] * spe["128x10"] / 60 if change == "two_stage" else 0.0
+        pts = [(offset + int(e) * per, {**d, "angle_deg": r["learned_residual_deg_by_epoch"][e]["median"]})
+               for e, d in sorted(r["dynamics_by_epoch"].items(), key=lambda kv: int(kv[0]))]
+        out.setdefault(change, {})[int(seed)] = pts
+    return out

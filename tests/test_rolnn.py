@@ -382,3 +382,18 @@ def test_ensemble_refuses_runs_that_cannot_share_a_step(gen, tmp_path):
         train_ensemble([RunSpec(w, tmp_path / "x", s), RunSpec(w, tmp_path / "x", s)], progress=False)
     with pytest.raises(ValueError, match="at least one"):
         train_ensemble([], progress=False)
+
+
+def test_freeze_ae_trains_only_the_lnn(gen, tmp_path):
+    """The second stage of the two-stage recipe (issue 30): with ``freeze_ae`` the AE keeps its weights (to the
+    round-off of the retraction, which re-projects them onto the manifold at each step), the LNN moves."""
+    w = _tiny_windows(gen)
+    s = TrainSettings(n_windows=64, horizon=5, epochs=2, batch_size=32, snapshots=(0, 2), checkpoint_every=1,
+                      freeze_ae=True)
+    train(w, tmp_path, s, resume=False, progress=False, manifest=tmp_path / "MANIFEST.json")
+    before, after = (torch.load(tmp_path / f"epoch_{e:04d}.pt", weights_only=True) for e in (0, 2))
+    ae = [k for k in before if k.startswith("ae.")]
+    lnn = [k for k in before if k.startswith("lnn.")]
+    assert ae and lnn
+    assert max(float((before[k] - after[k]).abs().max()) for k in ae) < 1e-6
+    assert max(float((before[k] - after[k]).abs().max()) for k in lnn) > 1e-5

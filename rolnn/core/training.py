@@ -59,7 +59,7 @@ class TrainSettings:
     amsgrad: bool = False  # the AMSGrad variant of (Riemannian) Adam, as in the authors' public code
     lnn_weight: float = 1.0  # ours (a training change of DESIGN section 9): weight of the two LNN terms against l_AE
     accel_weight: float = 0.0  # ours (a training change of DESIGN section 9): weight of ROLNN.acceleration_loss
-    freeze_ae: bool = False  # ours (the two-stage recipe of issue 30): the AE's learning rate 0, only the LNN learns
+    freeze_ae: bool = False  # ours (two-stage recipe, issue 30): AE lr 0 (moved only by re-projection round-off)
 
     def __post_init__(self) -> None:
         for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every"):

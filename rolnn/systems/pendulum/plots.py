@@ -297,3 +297,31 @@ def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[
     more = cx.get_legend_handles_labels()
     bx.legend(lines[0] + more[0], lines[1] + more[1], loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8)
     return fig
+
+
+def plot_recipe_study(curves: dict[str, dict[int, list[tuple[float, dict]]]]) -> Figure:
+    """The recipe study of issue 30 (``recipes.study_curves``): per change, over training minutes, the median
+    gravity-acceleration error M^-1 g [%], the latent gravity's cosine to the true one pulled back, and the median
+    residual angle [deg], on validation states; one thin line per seed, the median over seeds bold."""
+    fig = Figure(figsize=(12, 5.2), layout="constrained")
+    axes = fig.subplots(1, 3)
+    panels = (("gravity_acceleration_error", 100.0, "error of M^-1 g [%]"),
+              ("gravity_cosine", 1.0, "cosine of g to the true one"), ("angle_deg", 1.0, "residual angle [deg]"))
+    colors = {c: f"C{i}" for i, c in enumerate(curves)}
+    for ax, (key, scale, label) in zip(axes, panels, strict=True):
+        for change, by_seed in curves.items():
+            for pts in by_seed.values():
+                ax.plot([m for m, _ in pts], [scale * d[key] for _, d in pts], color=colors[change], lw=0.7,
+                        alpha=0.45)
+            n = min(len(p) for p in by_seed.values())
+            mins = np.median([[m for m, _ in p[:n]] for p in by_seed.values()], axis=0)
+            vals = np.median([[scale * d[key] for _, d in p[:n]] for p in by_seed.values()], axis=0)
+            ax.plot(mins, vals, "o-", color=colors[change], lw=2, ms=4, label=f"{change} ({len(by_seed)} seeds)")
+        ax.set_xlabel("training time [min of one core]")
+        ax.set_ylabel(label)
+        ax.set_title(label.split(" [")[0] + ", validation states", fontsize=10)
+    axes[0].set_ylim(bottom=0)
+    axes[1].axhline(1.0, color="0.5", lw=0.8, ls="--")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
+    return fig

@@ -21,6 +21,7 @@ recipe task's own snapshot at half the budget (the recipe's first half *is* its 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 from pathlib import Path
@@ -105,7 +106,8 @@ def study_tasks(root: Path, changes: tuple[str, ...] = tuple(STUDY), seeds: tupl
     tasks, after = [], {}
     for change in [c for c in STUDY if c in changes and c != "two_stage"] + (["two_stage"] * ("two_stage" in changes)):
         n = study_epochs(change, minutes)
-        quarters = tuple(sorted({0, n // 4, n // 2, 3 * n // 4, n}))
+        # the quarters, and every 250 epochs (the windows of the convergence rule) on a long budget
+        quarters = tuple(sorted({0, n // 4, n // 2, 3 * n // 4, n, *range(0, n + 1, 250)}))
         for seed in seeds:
             name = f"{change}_s{seed}"
             settings = {**RECIPE, **STUDY[change][0], "epochs": n, "snapshots": quarters}
@@ -118,12 +120,13 @@ def study_tasks(root: Path, changes: tuple[str, ...] = tuple(STUDY), seeds: tupl
     return tasks, after
 
 
-def run_study_group(tasks: list[SweepTask], root: str | Path) -> dict:
-    """Train and score a group (:func:`sweep.run_group`), then the validation control headline of each finished
-    task (:func:`sweep.run_control` on the problems of ``config.VALIDATION_CONTROL_SEED``), under ``"control"``."""
+def run_study_group(tasks: list[SweepTask], root: str | Path, max_seconds: float | None = None) -> dict:
+    """Train and score a group (:func:`sweep.run_group`, stopping cleanly after ``max_seconds``), then the
+    validation control headline of each finished task (:func:`sweep.run_control` on the problems of
+    ``config.VALIDATION_CONTROL_SEED``), under ``"control"``."""
     from rolnn.systems.pendulum.config import VALIDATION_CONTROL_SEED
 
-    out = run_group(tasks, root)
+    out = run_group(tasks, root, max_seconds=max_seconds)
     for task in tasks:
         if isinstance(out[task.name], str):
             continue
@@ -160,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     tr.add_argument("--minutes", type=float, default=BUDGET_MINUTES, help="training time per task [min of one core]")
     tr.add_argument("--quick", action="store_true", help="the small data sets (a smoke run)")
+    tr.add_argument("--max-minutes", type=float, default=None,
+                    help="stop every training cleanly after this long (wall time; a rerun resumes)")
     tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/recipes")
     tr.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
     tr.add_argument("--workers", type=int, default=None)
@@ -171,8 +176,13 @@ def main(argv: list[str] | None = None) -> int:
     failures: dict[str, str] = {}
     if args.what == "train":
         tasks, after = study_tasks(root, tuple(args.changes), tuple(args.seeds), args.minutes, args.quick)
+        group_fn = run_study_group
+        if args.max_minutes is not None:
+            if not args.max_minutes > 0:
+                ap.error("--max-minutes must be positive")
+            group_fn = functools.partial(run_study_group, max_seconds=60.0 * args.max_minutes)
         out = run_sweep(tasks, root, address=args.address, n_workers=args.workers, ensemble=1, after=after,
-                        group_fn=run_study_group)
+                        group_fn=group_fn)
         failures = out["failures"]
         for name, err in failures.items():
             print(f"FAILED {name}: {err}")
@@ -303,3 +313,39 @@ def study_curves(study: dict) -> dict[str, dict[int, list[tuple[float, dict]]]]:
                for e, d in sorted(r["dynamics_by_epoch"].items(), key=lambda kv: int(kv[0]))]
         out.setdefault(change, {})[int(seed)] = pts
     return out
+
+
+GRAVITY_GOAL = 0.10
+"""Issue 30's goal for the median gravity-acceleration error M^-1 g (test states, at convergence)."""
+
+
+def study_text(study: dict, rows: dict[str, dict]) -> str:
+    """The study's verdict for the learning chapter, with its numbers: the budget, which change moved the latent
+    dynamics furthest and the adopted one (:data:`ADOPTION_RULE`), against the recipe and the goal."""
+    base = rows["recipe"]["metrics"]
+    adopted = adopted_change(rows)
+    best = rows[adopted]["metrics"]
+
+    def g(m: dict) -> str:
+        e = m["gravity_acceleration_error"]
+        return f"{100 * e['median']:.0f} % (seeds {100 * e['min']:.0f}-{100 * e['max']:.0f} %)"
+
+    order = sorted(rows, key=lambda c: rows[c]["metrics"]["gravity_acceleration_error"]["median"])
+    ranking = ", ".join(f"{c} {100 * rows[c]['metrics']['gravity_acceleration_error']['median']:.0f} %" for c in order)
+    n_goal = sum(v["gravity_acceleration_error"] < GRAVITY_GOAL for v in rows[adopted]["by_seed"].values())
+    reg = best["regulation_paper_gains"]["median"]
+    trk = best["tracking_paper_gains"]["median"]
+    return (
+        f"**Recipe study** ({len(rows)} set-ups x {len(study['seeds'])} seeds, from scratch, "
+        f"{study['budget_minutes']:g} min of one core each, scored on validation states and the validation control "
+        f"problems of seed {study['validation_control_seed']}; never on this chapter's test set). After "
+        f"{study['budget_minutes']:g} min the recipe's latent gravity acceleration M^-1 g errs by {g(base)}; "
+        f"ranked by that error (median over seeds): {ranking}. The adoption rule (the lowest error among the "
+        f"set-ups whose residual angle is within {ADOPTION_RULE['angle_margin_deg']:g} deg of the recipe's) picks "
+        f"**{adopted}**: {g(best)}, residual angle {best['angle_deg']['median']:.1f} deg against the recipe's "
+        f"{base['angle_deg']['median']:.1f} deg; on the validation problems RO-LNN / PD {reg:.2f} in regulation and "
+        f"{trk:.2f} in tracking (paper gains; the recipe: {base['regulation_paper_gains']['median']:.2f} and "
+        f"{base['tracking_paper_gains']['median']:.2f}). The goal of a gravity error below "
+        f"{100 * GRAVITY_GOAL:.0f} % is met by {n_goal} of {len(rows[adopted]['seeds'])} seeds of {adopted} at this "
+        "budget. This is a comparison of how fast each set-up moves the dynamics, at a budget far below "
+        "convergence (the committed paper run trained 3000 epochs, about 66 min); it is not the converged result.")

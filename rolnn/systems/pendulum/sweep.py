@@ -241,12 +241,13 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
     return {**result, "skipped": False}
 
 
-def run_group(tasks: list[SweepTask], root: str | Path) -> dict[str, dict | str]:
+def run_group(tasks: list[SweepTask], root: str | Path, max_seconds: float | None = None) -> dict[str, dict | str]:
     """Train (or resume, or skip) tasks that can share an optimiser step (:func:`ensemble_key`) together, as one
     ensemble (:func:`rolnn.core.training.train_ensemble`: each task's run is what it would be alone, to round-off;
     its log's ``seconds`` is the shared wall time), then evaluate each. Returns, per task name, its result or, for a
     task that failed (its data, its training or its evaluation), the error as a string: one task's failure leaves
-    the others' results."""
+    the others' results. ``max_seconds``: stop the training cleanly after this long (checkpointed; the unfinished
+    tasks are reported as failures that a rerun resumes)."""
     _single_threaded()
     import torch
 
@@ -266,7 +267,7 @@ def run_group(tasks: list[SweepTask], root: str | Path) -> dict[str, dict | str]
         except Exception as exc:  # noqa: BLE001 - every failure is reported with its task
             out[task.name] = f"{type(exc).__name__}: {exc}"
     if todo:
-        trained = train_ensemble([spec for *_, spec in todo], progress=False)
+        trained = train_ensemble([spec for *_, spec in todo], progress=False, max_seconds=max_seconds)
         for (task, params, ds, s, _), res in zip(todo, trained, strict=True):
             if res.error is not None:
                 out[task.name] = f"FloatingPointError: {res.error}"

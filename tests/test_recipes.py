@@ -1,0 +1,160 @@
+"""Issue 30's recipe study: the tasks at equal training time on validation data, the Dask ordering of a task that
+starts from another's snapshot, and the reading of the study (rows over seeds, the adoption rule, the table)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rolnn.paths import project_root
+from rolnn.systems.pendulum import recipes
+from rolnn.systems.pendulum.sweep import SweepTask, run_sweep
+
+
+def test_study_tasks_have_equal_time_validation_scoring_and_the_two_stage_dependency(tmp_path):
+    tasks, after = recipes.study_tasks(tmp_path, seeds=(0, 1), minutes=6.0)
+    names = {t.name for t in tasks}
+    assert names == {f"{c}_s{s}" for c in recipes.STUDY for s in (0, 1)}
+    assert all(t.split == "validation" and t.coupling == 0.0 and t.n_control_trials == 0 for t in tasks)
+    by = {t.name: t for t in tasks}
+    spe = recipes.SECONDS_PER_EPOCH
+    for change in ("recipe", "w0", "lnn_lr_x3", "lnn_lr_x10", "batch_32", "ae_lr_5e-2"):
+        s = by[f"{change}_s0"].settings
+        seconds = s["epochs"] * spe[(s["batch_size"], 10)]
+        assert seconds == pytest.approx(360.0, rel=0.03)  # equal training time, whatever the batch
+        assert s["snapshots"][0] == 0 and s["snapshots"][-1] == s["epochs"]
+        assert by[f"{change}_s1"].seed == 1 and by[f"{change}_s1"].settings == s
+    assert by["recipe_s0"].settings == {**recipes.RECIPE, "epochs": 228, "snapshots": (0, 57, 114, 171, 228)}
+    assert by["lnn_lr_x10_s0"].settings["lr_lnn"] == pytest.approx(10 * 7e-4)
+    assert by["batch_32_s0"].settings["batch_size"] == 32 and "lr_ae" not in by["batch_32_s0"].settings
+    # two stages: the recipe's snapshot at half the time, then H = 50 with the AE frozen for the other half
+    half = recipes.first_stage_epoch(6.0)
+    assert half in by["recipe_s0"].settings["snapshots"]
+    two = by["two_stage_s1"]
+    assert Path(two.init).name == f"epoch_{half:04d}.pt" and Path(two.init).parent.name == "recipe_s1"
+    assert two.settings["horizon"] == 50 and two.settings["freeze_ae"]
+    stage_two = two.settings["epochs"] * spe[(128, 50)]
+    assert stage_two + half * spe[(128, 10)] == pytest.approx(360.0, rel=0.03)
+    assert after == {"two_stage_s0": "recipe_s0", "two_stage_s1": "recipe_s1"}
+    # the two-stage change alone brings its first stage
+    alone, _ = recipes.study_tasks(tmp_path, changes=("two_stage",), seeds=(0,))
+    assert [t.name for t in alone] == ["recipe_s0", "two_stage_s0"]
+    with pytest.raises(ValueError, match="unknown change"):
+        recipes.study_epochs("nope")
+    with pytest.raises(ValueError, match="minutes"):
+        recipes.study_epochs("recipe", 0.0)
+
+
+def test_a_task_init_inside_the_project_is_recorded_relative_to_it():
+    tasks, _ = recipes.study_tasks(project_root() / "data" / "sweeps" / "recipes", changes=("two_stage",), seeds=(0,))
+    assert tasks[1].init.startswith("data/sweeps/recipes/recipe_s0/")  # the task key holds no machine path
+
+
+def test_split_enters_the_task_key_only_where_it_is_not_the_default():
+    plain = SweepTask("a", settings={"epochs": 3})
+    assert plain.key() == SweepTask("a", settings={"epochs": 3}, split="test").key()
+    assert plain.key() != SweepTask("a", settings={"epochs": 3}, split="validation").key()
+    with pytest.raises(ValueError, match="split"):
+        SweepTask("a", split="train")
+    # the committed sweep results (written before the field existed) are still recognised as finished
+    done = project_root() / "data" / "sweeps" / "coupling" / "c0_s0" / "result.json"
+    r = json.loads(done.read_text())
+    assert SweepTask(**r["task"]).key() == r["task_key"]
+
+
+def test_run_sweep_refuses_an_order_it_cannot_keep(tmp_path):
+    tasks = [SweepTask("a"), SweepTask("b")]
+    with pytest.raises(ValueError, match="earlier"):
+        run_sweep(tasks, tmp_path, after={"a": "b"})
+    with pytest.raises(ValueError, match="must be tasks"):
+        run_sweep(tasks, tmp_path, after={"b": "missing"})
+
+
+@pytest.mark.slow
+def test_run_sweep_starts_a_dependent_task_after_its_first(tmp_path):
+    def stamp_group(tasks: list[SweepTask], root: str) -> dict:
+        """A stand-in for training (defined here, so that Dask ships it by value): start and end times."""
+        out = {}
+        for t in tasks:
+            start = time.time()
+            time.sleep(1.5 if t.name == "first" else 0.0)
+            out[t.name] = {"start": start, "end": time.time()}
+        return out
+
+    tasks = [SweepTask("first"), SweepTask("other"), SweepTask("second")]
+    out = run_sweep(tasks, tmp_path, n_workers=2, ensemble=1, after={"second": "first"}, group_fn=stamp_group)
+    res = out["results"]
+    assert not out["failures"] and set(res) == {"first", "other", "second"}
+    assert res["second"]["start"] >= res["first"]["end"]
+
+
+def _fake_result(change: str, seed: int, gravity_error: float, angle: float, seconds: float = 360.0) -> dict:
+    dyn = {"gravity_norm_ratio": 0.5, "gravity_cosine": 0.4, "gravity_acceleration_error": gravity_error,
+           "acceleration_error": 0.6, "acceleration_error_p90": 2.0}
+    return {"task": {"name": f"{change}_s{seed}", "seed": seed,
+                     "settings": {**recipes.RECIPE, **recipes.STUDY[change][0], "epochs": 4}},
+            "epochs": 4, "training_seconds": seconds, "learned_residual_deg": {"median": angle},
+            "learned_residual_deg_by_epoch": {"0": {"median": 40.0}, "4": {"median": angle}},
+            "dynamics_by_epoch": {"0": {**dyn, "gravity_acceleration_error": 1.0}, "4": dyn},
+            "final_prediction_joint_angles_rad": {h: {"error": 0.1 * float(h), "motion": 0.3}
+                                                  for h in recipes.PREDICTION_HORIZONS},
+            "control": {"regulation": {"ratio_to_pd": {"paper_gains": 0.8, "designed_gains": 0.9}},
+                        "tracking": {"ratio_to_pd": {"paper_gains": 1.1, "designed_gains": 1.2},
+                                     "feedforward_error": {"median_relative": 0.7, "nominal_median_relative": 0.2,
+                                                           "floor_median_relative": 0.1}}}}
+
+
+def _fake_study(results: list[dict]) -> dict:
+    return {"changes": {k: {} for k in recipes.STUDY}, "first_stage_epoch": 114,
+            "seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in recipes.SECONDS_PER_EPOCH.items()},
+            "results": {r["task"]["name"]: r for r in results}}
+
+
+def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dynamics():
+    study = _fake_study([_fake_result("recipe", 0, 0.9, 10.0), _fake_result("recipe", 1, 0.7, 12.0),
+                         _fake_result("recipe", 2, 0.8, 11.0),
+                         _fake_result("lnn_lr_x10", 0, 0.2, 11.5), _fake_result("lnn_lr_x10", 1, 0.3, 11.8),
+                         _fake_result("w0", 0, 0.1, 30.0),  # best dynamics, but its fibres are far worse
+                         _fake_result("two_stage", 0, 0.5, 11.0, seconds=180.0)])
+    rows = recipes.study_rows(study)
+    assert list(rows) == ["recipe", "w0", "lnn_lr_x10", "two_stage"]  # STUDY order, finished changes only
+    g = rows["recipe"]["metrics"]["gravity_acceleration_error"]
+    assert (g["median"], g["min"], g["max"], g["n"]) == pytest.approx((0.8, 0.7, 0.9, 3))
+    assert rows["lnn_lr_x10"]["seeds"] == [0, 1]
+    assert rows["recipe"]["by_seed"][1]["prediction_0.5"] == pytest.approx(0.05)
+    assert rows["recipe"]["metrics"]["regulation_paper_gains"]["median"] == pytest.approx(0.8)
+    assert rows["recipe"]["metrics"]["feedforward_error"]["median"] == pytest.approx(0.7)
+    # the two-stage time holds its first stage (the recipe's 114 epochs)
+    assert rows["two_stage"]["metrics"]["minutes"]["median"] == pytest.approx(3.0 + 114 * 1.57 / 60)
+    assert recipes.adopted_change(rows) == "lnn_lr_x10"
+    table = recipes.study_table(rows)
+    assert table.count("\n") == 2 + len(rows) - 1 and "| lnn_lr_x10 | 2 |" in table
+    assert "80 [70, 90] %" in table
+    curves = recipes.study_curves(study)
+    assert [m for m, _ in curves["recipe"][0]] == pytest.approx([0.0, 4 * 1.57 / 60])
+    assert curves["two_stage"][0][0][0] == pytest.approx(114 * 1.57 / 60)  # after its first stage
+    assert curves["recipe"][0][-1][1]["angle_deg"] == 10.0
+    with pytest.raises(ValueError, match="no finished recipe"):
+        recipes.adopted_change({k: v for k, v in rows.items() if k != "recipe"})
+
+
+def test_the_committed_study_has_every_change_and_seed_with_finite_scores():
+    path = project_root() / "results" / "recipes.json"
+    study = json.loads(path.read_text())
+    rows = recipes.study_rows(study)
+    assert set(rows) == set(recipes.STUDY) and all(r["seeds"] == [0, 1, 2] for r in rows.values())
+    assert not study["failures"]
+    typical = np.median([r["metrics"]["minutes"]["median"] for r in rows.values()])
+    for change, r in rows.items():
+        m = r["metrics"]
+        assert 0.75 * typical < m["minutes"]["min"] <= m["minutes"]["max"] < 1.25 * typical, change  # equal time
+        for key in ("angle_deg", "gravity_acceleration_error", "acceleration_error", "feedforward_error"):
+            assert np.isfinite(m[key]["median"]) and m[key]["min"] >= 0, (change, key)
+        assert -1.0 <= m["gravity_cosine"]["min"] <= m["gravity_cosine"]["max"] <= 1.0
+    for r in study["results"].values():
+        assert r["split"] == "validation" and r["control"]["seed"] == study["validation_control_seed"]
+    assert recipes.adopted_change(rows) in recipes.STUDY

@@ -40,8 +40,10 @@ book: notebooks ## execute the notebooks, then build the book (warnings are erro
 check-book: $(STAMP) ## open every built page in headless Chromium from 127.0.0.1: external requests, unrendered math, broken links, bare outputs
 	$(BIN)/python tools/check_book.py
 
-lab: $(STAMP) ## open the notebooks in JupyterLab with the package installed
-	$(BIN)/jupyter lab notebooks/
+LAB_FLAGS ?= $(if $(filter 0,$(shell id -u)),--allow-root,)
+
+lab: $(STAMP) ## open the notebooks in JupyterLab with the package installed (--allow-root where the user is root)
+	$(BIN)/jupyter lab notebooks/ $(LAB_FLAGS)
 
 bench: $(STAMP) ## benchmarks: data, simulation, training and derivative speed (writes results/bench_*.json)
 	$(BIN)/python benchmarks/bench_pendulum.py

@@ -1,0 +1,68 @@
+"""The developer tooling a reader uses: `make lab` opens the notebooks, also where the user is root."""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_make_lab_allows_root_only_where_the_user_is_root():
+    make = shutil.which("make")
+    if make is None:
+        pytest.skip("make is not installed")
+    cmd = subprocess.run([make, "-n", "lab", "STAMP="], cwd=ROOT, capture_output=True, text=True, check=True)
+    line = cmd.stdout.strip().splitlines()[-1]
+    assert "jupyter lab notebooks/" in line
+    assert ("--allow-root" in line) == (os.getuid() == 0)
+
+
+@pytest.mark.slow
+def test_jupyterlab_starts_headless_and_lists_the_notebooks(tmp_path):
+    jupyter = Path(sys.executable).with_name("jupyter")
+    pytest.importorskip("jupyterlab")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    token = secrets.token_hex(16)
+    flags = ["--allow-root"] if os.getuid() == 0 else []
+    env = {**os.environ, "JUPYTER_RUNTIME_DIR": str(tmp_path / "runtime"), "JUPYTER_CONFIG_DIR": str(tmp_path / "cfg")}
+    proc = subprocess.Popen([str(jupyter), "lab", "notebooks/", "--no-browser", f"--port={port}", "--ip=127.0.0.1",
+                             f"--IdentityProvider.token={token}", *flags], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        url = f"http://127.0.0.1:{port}/api/contents/?token={token}"
+        deadline, listing = time.monotonic() + 90, None
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                with urllib.request.urlopen(url, timeout=5) as r:
+                    listing = json.loads(r.read())
+                break
+            except OSError:
+                time.sleep(0.5)
+        if listing is None:
+            err = proc.stderr.read().decode() if proc.poll() is not None else "(still starting)"
+            pytest.fail(f"JupyterLab did not answer on port {port}: {err[-2000:]}")
+        names = {c["name"] for c in listing["content"]}
+        if "notebooks" in names:  # the server's root is the project (a directory argument did not move it)
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/contents/notebooks?token={token}",
+                                        timeout=5) as r:
+                names = {c["name"] for c in json.loads(r.read())["content"]}
+        assert {p.name for p in (ROOT / "notebooks").glob("[0-9]*.ipynb")} <= names
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()

@@ -38,6 +38,7 @@ def check_training(r: dict) -> None:
     for d in dyn.values():
         assert d["gravity_norm_ratio"] >= 0 and -1 <= d["gravity_cosine"] <= 1
         assert d["gravity_acceleration_error"] >= 0 and 0 <= d["acceleration_error"] <= d["acceleration_error_p90"]
+        assert d["feedforward_error"] >= 0 and d["feedforward_nominal"] >= 0  # check (c) on the tracking circles
 
 
 def _check_stats(stats: dict) -> None:

@@ -120,6 +120,36 @@ def dynamics_by_epoch(run: str, best: str, reached: int, system: AugmentedPendul
     return dict(sorted(out.items()))
 
 
+FEEDFORWARD_CIRCLES = 3
+"""How many of chapter 04's tracking circles (its first ones: same seed, same draw) check (c) uses per snapshot."""
+
+
+def feedforward_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum, duration: float,
+                         n_circles: int = FEEDFORWARD_CIRCLES, seed: int = 0) -> dict[int, dict[str, float]]:
+    """Check (c) for every snapshot of ``run`` up to epoch ``reached`` and the model ``best``: the lifted
+    feedforward error (:func:`rolnn.evaluation.feedforward_error`, every 50th state of ``duration`` s) on the
+    first ``n_circles`` of chapter 04's tracking circles (seed ``seed``, drawn once, inside the latent box of
+    ``best`` as chapter 04 draws them), the same circles for every snapshot. Per epoch the median over circles of
+    the learned error and of the nominal one (the true system pulled back through that snapshot's embedding)."""
+    from rolnn.evaluation import feedforward_error
+    from rolnn.systems.pendulum.experiments import LatentBox, tracking_problems
+
+    n_steps = int(round(duration / DT))
+    final = load_pretrained(run, best)
+    problems, _ = tracking_problems(n_circles, seed, n_steps, system, latent_box=LatentBox.of(final, system.variant))
+    times = np.arange(n_steps)[::50] * DT
+    out = {}
+    for name in [s for s in available_snapshots(run) if s.startswith("epoch_")] + [best]:
+        epoch = snapshot_epoch(run, name)
+        if epoch > reached:
+            continue
+        model = final if name == best else load_pretrained(run, name)
+        ff = [feedforward_error(model, system, ref, times) for _, _, ref in problems]
+        out[epoch] = {"feedforward_error": float(np.median([f["median_relative"] for f in ff])),
+                      "feedforward_nominal": float(np.median([f["nominal_median_relative"] for f in ff]))}
+    return dict(sorted(out.items()))
+
+
 PREDICTION_HORIZONS = (0.1, 0.5, 1.0)
 """The horizons [s] of the open-loop prediction check of the pendulum's joint angles (issue: latent dynamics)."""
 
@@ -184,14 +214,17 @@ def convergence_text(v: dict) -> str:
 def dynamics_table(dyn: dict[int, dict[str, float]]) -> str:
     """Markdown: :func:`dynamics_by_epoch`."""
     hs = list(next(iter(dyn.values()))["prediction_error_rad"]) if dyn else []
+    ff = bool(dyn) and all("feedforward_error" in d for d in dyn.values())
     head = ("| epoch | gravity: norm ratio to the true one pulled back | cosine | error of M^-1 g | error of the "
             "latent acceleration under the recorded force (median / p90) | "
+            + ("lifted feedforward error on the circles (nominal) | " if ff else "")
             + " | ".join(f"joint-angle error after {h} s [rad]" for h in hs) + " |\n|---|---|---|---|---|"
-            + "---|" * len(hs) + "\n")
+            + "---|" * (len(hs) + ff) + "\n")
     return head + "\n".join(
         f"| {e} | {d['gravity_norm_ratio']:.2f} | {d['gravity_cosine']:.2f} | "
         f"{100 * d['gravity_acceleration_error']:.0f} % | {100 * d['acceleration_error']:.0f} % / "
         f"{100 * d['acceleration_error_p90']:.0f} % | "
+        + (f"{100 * d['feedforward_error']:.0f} % ({100 * d['feedforward_nominal']:.0f} %) | " if ff else "")
         + " | ".join(f"{d['prediction_error_rad'][h]:.3f} (motion {d['prediction_motion_rad'][h]:.3f})" for h in hs)
         + " |" for e, d in dyn.items())
 

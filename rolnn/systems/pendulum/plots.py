@@ -268,8 +268,9 @@ def plot_orthogonality_sweep(coupling: np.ndarray, exact: np.ndarray, learned: n
 def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[int, float]) -> Figure:
     """The learned latent dynamics over training beside the fibres (the learning chapter): left, the latent gravity
     against the true one pulled back through the same embedding (norm ratio and cosine; 1 is right); right, the
-    relative errors of the gravity acceleration M^-1 g and of the latent acceleration under the recorded forces
-    [%], with the median residual angle 90 deg - alpha [deg] of the same snapshots."""
+    relative errors of the gravity acceleration M^-1 g, of the latent acceleration under the recorded forces and
+    (where given) of the lifted feedforward on the tracking circles [%], with the median residual angle
+    90 deg - alpha [deg] of the same snapshots."""
     epochs = np.array(sorted(dyn))
     fig = Figure(figsize=(11, 5.6), layout="constrained")
     ax, bx = fig.subplots(1, 2)
@@ -284,6 +285,9 @@ def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[
             label="gravity acceleration M^-1 g")
     bx.plot(epochs, [100 * dyn[e]["acceleration_error"] for e in epochs], "s-",
             label="latent acceleration, recorded forces")
+    if all("feedforward_error" in dyn[e] for e in epochs):
+        bx.plot(epochs, [100 * dyn[e]["feedforward_error"] for e in epochs], "^-",
+                label="lifted feedforward on the tracking circles")
     bx.set_xlabel("epoch")
     bx.set_ylabel("median relative error [%]")
     bx.set_title("errors against the pulled-back system")

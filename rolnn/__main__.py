@@ -21,6 +21,10 @@ def train_parser() -> argparse.ArgumentParser:
     ap.add_argument("--epochs", type=int, default=None, help="default: the committed run's")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    ap.add_argument("--recipe", default=None,
+                    help="pendulum: a change of the recipe study (rolnn.systems.pendulum.recipes.STUDY), trained "
+                         "on from the study's task into data/checkpoints/pendulum_<recipe>_s<seed>")
+    ap.add_argument("--seed", type=int, default=None, help="with --recipe: the seed (windows and initialisation)")
     ap.add_argument("--adopt-unrecorded", action="store_true",
                     help="resume, once, a checkpoint written before resume records existed (no data hash)")
     return ap

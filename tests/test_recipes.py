@@ -158,3 +158,55 @@ def test_the_committed_study_has_every_change_and_seed_with_finite_scores():
     for r in study["results"].values():
         assert r["split"] == "validation" and r["control"]["seed"] == study["validation_control_seed"]
     assert recipes.adopted_change(rows) in recipes.STUDY
+
+
+def test_a_recipe_run_has_the_settings_of_its_study_task_except_what_a_resume_may_change(tmp_path):
+    from rolnn.core.training import RESUMABLE_CHANGES
+    from rolnn.systems.pendulum.sweep import _settings_of
+    from rolnn.systems.pendulum.training import recipe_run, recipe_settings
+
+    tasks, _ = recipes.study_tasks(tmp_path, seeds=(2,))
+    for task in tasks:
+        change = task.name.rsplit("_s", 1)[0]
+        if change == "two_stage":
+            with pytest.raises(ValueError, match="two_stage"):
+                recipe_settings(change, 2)
+            continue
+        run = recipe_settings(change, 2, epochs=3000).to_dict()
+        study = _settings_of(task).to_dict()
+        assert {k: v for k, v in run.items() if k not in RESUMABLE_CHANGES} == \
+               {k: v for k, v in study.items() if k not in RESUMABLE_CHANGES}, change
+        assert run["epochs"] == 3000 and {0, 10, 100, 250, 2750, 3000} <= set(run["snapshots"])
+    assert recipe_run("lnn_lr_x10", 1) == "pendulum_lnn_lr_x10_s1"
+    with pytest.raises(ValueError, match="unknown recipe"):
+        recipe_settings("nope")
+
+
+def test_adopting_a_study_task_copies_it_verified_and_the_run_resumes_it(tmp_path):
+    import torch
+
+    from rolnn.core.checkpoints import verify_checkpoint
+    from rolnn.core.training import TrainSettings, Windows, train
+    from rolnn.systems.pendulum.training import adopt_study_task
+
+    gen = torch.Generator().manual_seed(0)
+    w = Windows(q=torch.randn(32, 4, 15, generator=gen) * 0.1, qd=torch.randn(32, 4, 15, generator=gen) * 0.1,
+                tau=torch.zeros(32, 3, 15))
+    s = TrainSettings(n_windows=32, horizon=3, epochs=2, batch_size=16, snapshots=(0, 2), checkpoint_every=1)
+    task = tmp_path / "study" / "w0_s1"
+    train(w, task, s, resume=False, progress=False, manifest=task / "MANIFEST.json")
+    (task / "result.json").write_text("{}")
+    out = tmp_path / "checkpoints" / "pendulum_w0_s1"
+    assert adopt_study_task("w0", 1, study_root=tmp_path / "study", out_dir=out) == out
+    copied = {p.name for p in out.iterdir()}
+    assert {"checkpoint.pt", "log.json", "final.pt", "epoch_0000.pt", "epoch_0002.json"} <= copied
+    assert "result.json" not in copied and "MANIFEST.json" not in copied  # the study's scores stay with it
+    for name in copied:
+        verify_checkpoint(out / name, tmp_path / "checkpoints" / "MANIFEST.json")
+    _, log = train(w, out, TrainSettings(**{**s.to_dict(), "epochs": 4}), progress=False,
+                   manifest=tmp_path / "checkpoints" / "MANIFEST.json")
+    assert [e["epoch"] for e in log] == [0, 1, 2, 3, 4]  # resumed at epoch 2, not restarted
+    # a second adoption leaves the run alone; a missing task says what to do
+    assert adopt_study_task("w0", 1, study_root=tmp_path / "study", out_dir=out) == out
+    with pytest.raises(FileNotFoundError, match="recipes train --changes lnn_lr_x3 --seeds 0"):
+        adopt_study_task("lnn_lr_x3", 0, study_root=tmp_path / "study", out_dir=tmp_path / "none")

@@ -46,14 +46,90 @@ def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | 
                  adopt_unrecorded=adopt_unrecorded)
 
 
+def recipe_settings(change: str, seed: int = 0, epochs: int | None = None) -> TrainSettings:
+    """The `paper` run's settings (PAPER_PENDULUM_SETTINGS) with a change of the recipe study
+    (``recipes.STUDY``: its settings over the recipe), another ``seed`` (windows and initialisation) and ``epochs``
+    (default the paper run's), with snapshots at 0, 10, 100 and every 250 epochs (the windows of the convergence
+    rule). ``two_stage`` is two runs, not one: refused."""
+    from rolnn.systems.pendulum.recipes import STUDY
+
+    if change not in STUDY:
+        raise ValueError(f"unknown recipe {change!r}; the recipe study has {', '.join(STUDY)}")
+    if change == "two_stage":
+        raise ValueError("two_stage is a recipe run followed by a second run from its snapshot; train it with "
+                         "python -m rolnn.systems.pendulum.recipes train --changes two_stage")
+    n = epochs if epochs is not None else PAPER_PENDULUM_SETTINGS.epochs
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    snapshots = tuple(sorted({0, n, *(e for e in (10, 100) if e < n), *range(0, n + 1, 250)}))
+    return TrainSettings(**{**PAPER_PENDULUM_SETTINGS.to_dict(), **STUDY[change][0], "seed": seed, "epochs": n,
+                            "snapshots": snapshots})
+
+
+def recipe_run(change: str, seed: int = 0) -> str:
+    """The folder of data/checkpoints/ of a recipe-study run trained on (``pendulum_<change>_s<seed>``)."""
+    return f"pendulum_{change}_s{seed}"
+
+
+STUDY_COPIED = ("checkpoint.pt", "latest.pt", "latest.json", "final.pt", "final.json", "log.json")
+"""The files of a recipe-study task that a run continuing it takes over (with its ``epoch_*`` snapshots); its
+``result.json`` and ``control.json`` score the study's budget and stay with the study."""
+
+
+def adopt_study_task(change: str, seed: int, study_root: Path | None = None, out_dir: Path | None = None) -> Path:
+    """Continue a recipe-study task as a run of its own: copy its checkpoint, log and snapshots from
+    ``study_root / <change>_s<seed>`` (default data/sweeps/recipes) into ``out_dir`` (default
+    ``data/checkpoints/<recipe_run>``) and record them in the project manifest, once (an existing run is left as
+    it is). The study task trained with :func:`recipe_settings`' settings, windows and model config, so the run
+    resumes it exactly. Returns the run folder."""
+    import shutil
+
+    from rolnn.core.checkpoints import record_in_manifest, verify_checkpoint
+    from rolnn.paths import project_root
+
+    src = (study_root or project_root() / "data" / "sweeps" / "recipes") / f"{change}_s{seed}"
+    out = out_dir or checkpoint_dir() / recipe_run(change, seed)
+    if (out / "checkpoint.pt").is_file():
+        return out
+    if not (src / "checkpoint.pt").is_file():
+        raise FileNotFoundError(f"no recipe-study task {src} to continue; train it first (python -m "
+                                f"rolnn.systems.pendulum.recipes train --changes {change} --seeds {seed}) or train "
+                                "the run from scratch with --fresh")
+    names = [n for n in STUDY_COPIED if (src / n).is_file()] + sorted(p.name for p in src.glob("epoch_*.*"))
+    for name in names:  # the study's own manifest vouches for what is copied
+        if name.endswith((".pt", ".json")) and name != "log.json":
+            verify_checkpoint(src / name, src / "MANIFEST.json")
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = out.parent / "MANIFEST.json"
+    for name in names:
+        shutil.copy2(src / name, out / name)
+        record_in_manifest(out / name, manifest)
+    return out
+
+
 def train_cli(args: object) -> tuple[int, list[dict]]:
     """``python -m rolnn train --system pendulum [--variant coupled]``: the committed run of the variant (settings
     PAPER_PENDULUM_SETTINGS for ``paper``, TrainSettings() for ``coupled``), ``--epochs`` replacing theirs.
-    Returns the planned epochs and the log."""
+    ``--recipe <change> [--seed S]``: the `paper` variant with a change of the recipe study
+    (:func:`recipe_settings`) into ``data/checkpoints/<recipe_run>``, continuing the study's task of that change
+    and seed where the run does not exist yet (:func:`adopt_study_task`). Returns the planned epochs and the log."""
     pendulum_params(args.variant)  # a clear error for an unknown variant
+    recipe, seed = getattr(args, "recipe", None), getattr(args, "seed", None)
+    max_seconds = None if args.max_minutes is None else 60 * args.max_minutes
+    if recipe is not None:
+        if args.variant != "paper":
+            raise ValueError("--recipe trains the paper variant (the recipe study's)")
+        s = recipe_settings(recipe, seed or 0, args.epochs)
+        out = args.out or checkpoint_dir() / recipe_run(recipe, seed or 0)
+        if not args.fresh:
+            adopt_study_task(recipe, seed or 0, out_dir=out)
+        _, log = train_pendulum(out, s, variant="paper", resume=not args.fresh, max_seconds=max_seconds,
+                                adopt_unrecorded=args.adopt_unrecorded)
+        return s.epochs, log
+    if seed is not None:
+        raise ValueError("--seed goes with --recipe (the committed runs have their own seeds)")
     base = PAPER_PENDULUM_SETTINGS if args.variant == "paper" else TrainSettings()
     s = TrainSettings(**{**base.to_dict(), "epochs": args.epochs if args.epochs is not None else base.epochs})
-    max_seconds = None if args.max_minutes is None else 60 * args.max_minutes
     _, log = train_pendulum(args.out, s, variant=args.variant, resume=not args.fresh, max_seconds=max_seconds,
                             adopt_unrecorded=args.adopt_unrecorded)
     return s.epochs, log

@@ -73,6 +73,9 @@ def train_cli(args: object) -> tuple[int, list[dict]]:
     its 4800. Returns the planned epochs and the log."""
     if args.variant != "paper":
         raise ValueError(f"the puppet has no variant {args.variant!r} (only the paper's set-up)")
+    if getattr(args, "recipe", None) is not None or getattr(args, "seed", None) is not None:
+        raise ValueError("--recipe and --seed are the pendulum's recipe study; the puppet has its ablations "
+                         "(python -m rolnn.systems.puppet.ablations)")
     s = TrainSettings(**{**PUPPET_SETTINGS.to_dict(),
                          "epochs": args.epochs if args.epochs is not None else PUPPET_SETTINGS.epochs})
     max_seconds = None if args.max_minutes is None else 60 * args.max_minutes

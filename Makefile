@@ -34,6 +34,7 @@ notebooks: $(STAMP) ## execute every notebook with papermill into book/executed 
 book: notebooks ## execute the notebooks, then build the book (warnings are errors) into book/_build/html
 	$(BIN)/python tools/make_claims.py $(CLAIM_FLAGS)
 	$(BIN)/python tools/make_paper_map.py
+	$(BIN)/python tools/make_status.py
 	$(BIN)/jupyter-book build book --config _config.yml --toc $(CURDIR)/book/_toc.yml --path-output book -W -n --keep-going
 	@echo "open book/_build/html/index.html"
 

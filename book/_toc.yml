@@ -22,6 +22,7 @@ parts:
       - file: performance
       - file: claims
       - file: reproducibility
+      - file: execution
       - file: paper_map
       - file: figures
       - file: bibliography

@@ -66,3 +66,28 @@ def test_jupyterlab_starts_headless_and_lists_the_notebooks(tmp_path):
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def _tool(name: str) -> object:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_execution_status_records_each_run_and_the_page_shows_it(tmp_path):
+    run_nb, make_status = _tool("run_notebooks"), _tool("make_status")
+    ok = run_nb.record_status(tmp_path, "02_learning", 68.04, "paper", True)
+    assert ok["passed"] and ok["seconds"] == 68.0 and ok["versions"]["torch"].startswith("2.13")
+    assert ok["cores"] == os.cpu_count() and ok["commit"] and ok["date"].endswith("UTC")
+    run_nb.record_status(tmp_path, "03_regulation", 5.0, "quick", False, "Traceback ...\nValueError: bad gain\n")
+    run_nb.record_status(tmp_path, "02_learning", 70.0, "paper", True)  # a rerun replaces its entry
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert set(status) == {"02_learning", "03_regulation"} and status["02_learning"]["seconds"] == 70.0
+    assert status["03_regulation"]["error"] == "ValueError: bad gain"
+    page = make_status.status_page(status)
+    assert "| [02_learning](executed/02_learning) | paper | passed | 70 |" in page
+    assert "FAILED: ValueError: bad gain" in page and "Total: 75 s" in page and "torch 2.13" in page
+    assert "missing" in make_status.status_page({})

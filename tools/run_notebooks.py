@@ -8,9 +8,15 @@ from __future__ import annotations
 
 import argparse
 import ast
+import datetime
+import json
+import os
+import platform
 import re
+import subprocess
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 
 import nbformat
@@ -68,6 +74,54 @@ def hide_injected_parameters(path: Path, quick: bool = False) -> None:
     nbformat.write(nb, path)
 
 
+STATUS = "status.json"
+"""The execution record of the notebooks in ``--out`` (the book's execution-status page, tools/make_status.py)."""
+
+
+def environment() -> dict:
+    """Where the notebooks ran: date, git commit (and whether the tree had changes), Python and the versions of the
+    packages the results depend on, the machine (cores, CPU model)."""
+    def git(*cmd: str) -> str:
+        try:
+            return subprocess.run(["git", *cmd], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return ""
+
+    cpu = ""
+    try:
+        cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                    if ln.startswith("model name")), "")
+    except OSError:
+        pass
+    versions = {}
+    for pkg in ("torch", "mujoco", "numpy", "geoopt", "numba", "papermill"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = "not installed"
+    return {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "commit": git("rev-parse", "--short", "HEAD"), "dirty": bool(git("status", "--porcelain", "--",
+                                                                          "rolnn", "notebooks")),
+            "python": platform.python_version(), "versions": versions, "cores": os.cpu_count(),
+            "cpu": cpu or platform.processor(), "platform": platform.platform()}
+
+
+def record_status(out: Path, name: str, seconds: float, scale: str, passed: bool, error: str = "") -> dict:
+    """Add one notebook's run (name, seconds, scale, pass/fail, the error's last line, the environment) to
+    ``out / STATUS``; a notebook run again replaces its entry. Returns the record."""
+    path = out / STATUS
+    try:
+        status = json.loads(path.read_text()) if path.is_file() else {}
+    except ValueError:
+        status = {}  # a torn record is rebuilt from the runs that follow
+    status[name] = {"seconds": round(float(seconds), 1), "scale": scale, "passed": bool(passed),
+                    "error": error.strip().splitlines()[-1][:300] if error.strip() else "", **environment()}
+    tmp = path.with_name(STATUS + ".tmp")
+    tmp.write_text(json.dumps(dict(sorted(status.items())), indent=2) + "\n")
+    os.replace(tmp, path)
+    return status[name]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--full", action="store_true", help="paper-scale parameters (the notebooks' defaults)")
@@ -99,9 +153,16 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out / nb.name
         print(f"[papermill] {nb.name} ({'full' if args.full else 'quick'}) ...", flush=True)
         mine = {k: v for k, v in params.items() if k in declared[nb]}
-        pm.execute_notebook(str(nb), str(out), parameters=mine, cwd=str(nb.parent), progress_bar=False,
-                            kernel_name="python3")
+        scale = "paper" if args.full and not (set(mine) - {"continue_training"}) else "quick" if not args.full else \
+            "custom (" + ", ".join(f"{k}={v!r}" for k, v in sorted(mine.items())) + ")"
+        try:
+            pm.execute_notebook(str(nb), str(out), parameters=mine, cwd=str(nb.parent), progress_bar=False,
+                                kernel_name="python3")
+        except Exception as exc:
+            record_status(args.out, nb.stem, time.perf_counter() - t0, scale, False, f"{type(exc).__name__}: {exc}")
+            raise
         hide_injected_parameters(out, quick=not args.full)
+        record_status(args.out, nb.stem, time.perf_counter() - t0, scale, True)
         print(f"[papermill] {nb.name}: {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"[papermill] {len(notebooks)} notebooks in {time.perf_counter() - total:.1f} s")
     return 0

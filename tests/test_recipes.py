@@ -210,3 +210,25 @@ def test_adopting_a_study_task_copies_it_verified_and_the_run_resumes_it(tmp_pat
     assert adopt_study_task("w0", 1, study_root=tmp_path / "study", out_dir=out) == out
     with pytest.raises(FileNotFoundError, match="recipes train --changes lnn_lr_x3 --seeds 0"):
         adopt_study_task("lnn_lr_x3", 0, study_root=tmp_path / "study", out_dir=tmp_path / "none")
+
+
+@pytest.mark.slow
+def test_control_claims_of_a_model_are_the_chapters_claims():
+    """The per-seed claims (issue 30) are computed as chapters 03 and 04 compute theirs: the same claims, in order,
+    each decided by its own numbers."""
+    from rolnn.core.model import load_pretrained
+    from rolnn.systems.pendulum.config import QUICK_SCALE, pendulum_params
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.pendulum.experiments import control_claims
+
+    model = load_pretrained("pendulum", "final")
+    train = generate_dataset(QUICK_SCALE.train_set, pendulum_params("paper"), progress=False)
+    out = control_claims(model, "paper", train.q, n_trials=1, seed=0, scale=QUICK_SCALE)
+    chapters = [c["claim"] for name in ("regulation", "tracking")
+                for c in json.loads((project_root() / "results" / f"{name}.json").read_text())["claims"]]
+    assert [c["claim"] for c in out["claims"]] == chapters
+    med, avg = out["regulation_final_median"], out["tracking_time_average_median"]
+    assert out["claims"][0]["reproduced"] == (med["rolnn"] < med["pd"])
+    assert out["claims"][5]["reproduced"] == (avg["rolnn_designed"] < avg["pd"])
+    assert out["claims"][6]["reproduced"] == (avg["hybrid"] <= min(avg.values()))
+    assert set(avg) == {"rolnn", "hybrid", "pd", "linear_intrusive", "rolnn_designed"}

@@ -686,3 +686,34 @@ def diverged_text(diverged: dict[str, list[int]], n_trials: int) -> str:
     """One sentence: the diverged runs of each controller."""
     return (f"Diverged runs (of {n_trials}): " + ", ".join(
         f"{k} {len(v)}" + (f" (runs {', '.join(map(str, v))})" if v else "") for k, v in diverged.items()) + ".")
+
+
+def control_claims(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,
+                   scale: PendulumScale = PAPER_SCALE) -> dict:
+    """The control claims of chapters 03 and 04 for one model (issue 30: each claim per training seed), computed as
+    those chapters compute them, on their test problems (``seed``) with their controllers, the paper's and the
+    designed gains (App. gains from ``q_train``): regulation (``regulation_claims``: RO-LNN below PD with either
+    gains, linear-intrusive below PD and fastest) and tracking (``tracking_claims``: RO-LNN below PD, the hybrid
+    lowest, original vs projected reference). Returns the claims (``Claim.to_dict``) and the medians."""
+    from rolnn.evaluation import settling_time
+    from rolnn.evaluation.claims import regulation_claims, tracking_claims
+
+    run = dict(n_trials=n_trials, seed=seed, scale=scale, model=model, variant=variant, progress=False)
+    reg = run_regulation(**run)
+    reg_d = run_regulation(**run, controllers=("rolnn",), gains=designed_regulation_gains(model, q_train))
+    errors, diverged = with_designed(reg, reg_d)
+    med = {k: error_statistics(e, reg.t)["final"]["median"] for k, e in errors.items()}
+    settle = {k: float(np.median(settling_time(e, reg.t))) for k, e in errors.items()}
+    claims = regulation_claims(med, settle, value_formatter(diverged, n_trials))
+    trk = run_tracking(**run)
+    trk_p = run_tracking(**run, projected=True, controllers=("rolnn",))
+    trk_d = run_tracking(**run, controllers=("rolnn",), gains=designed_tracking_gains(model, q_train))
+    t_errors, t_diverged = with_designed(trk, trk_d)
+    avg = {k: error_statistics(e, trk.t)["time_average"]["median"] for k, e in t_errors.items()}
+    projected = error_statistics(trk_p.errors["rolnn"], trk.t)["time_average"]["median"]
+    claims += tracking_claims(avg, projected, len(trk_p.diverged["rolnn"]), n_trials,
+                              value_formatter(t_diverged, n_trials))
+    return {"n_trials": n_trials, "seed": seed, "quick": scale.quick, "claims": [c.to_dict() for c in claims],
+            "regulation_final_median": med, "tracking_time_average_median": avg,
+            "tracking_projected_median": projected,
+            "diverged": {"regulation": diverged, "tracking": t_diverged}}

@@ -6,6 +6,8 @@ import json
 import os
 import zipfile
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 CACHE_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError)
@@ -19,6 +21,34 @@ def project_root() -> Path:
     if (_PKG_ROOT / "pyproject.toml").is_file():
         return _PKG_ROOT
     return Path.cwd()
+
+
+@contextmanager
+def cache_entry_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on the cache entry ``path`` (``<path>.lock``, fcntl): a second process asking for the
+    same entry waits until the first has written it, then reads it instead of building it again. The kernel
+    releases the lock when its process ends, so a crashed writer leaves no stale lock."""
+    import fcntl
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
+
+
+def save_npz_atomically(path: Path, meta: dict, **arrays: object) -> None:
+    """Write a cache entry (``path``, compressed arrays, and its ``.json`` metadata) under temporary names of this
+    process, then rename: a partial file never carries the final name, and two writers never share a file."""
+    import numpy as np
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tag = f"{os.getpid()}.tmp"
+    tmp = path.with_name(f"{path.stem}.{tag}.npz")
+    tmp_meta = path.with_name(f"{path.stem}.{tag}.json")
+    np.savez_compressed(tmp, **arrays)
+    tmp_meta.write_text(json.dumps(meta, indent=2, default=list))
+    os.replace(tmp_meta, path.with_suffix(".json"))
+    os.replace(tmp, path)
 
 
 def cache_dir() -> Path:

@@ -57,3 +57,39 @@ def test_plan_respects_paper_ranges():
     assert amps[:, :3].min() >= r.sine_amp_pend[0] and amps[:, :3].max() <= r.sine_amp_pend[1]
     # a different seed gives different runs
     assert not np.allclose(plan(DataSettings(seed=1))[0].q0_aug, specs[0].q0_aug)
+
+
+_RACE = """
+import sys, time
+from pathlib import Path
+from rolnn.systems.pendulum import data
+from rolnn.systems.pendulum.config import DataSettings
+calls = []
+simulate = data._simulate
+data._simulate = lambda *a, **k: calls.append(1) or simulate(*a, **k)
+go = Path(sys.argv[1]) / "go"
+while not go.exists():
+    time.sleep(0.01)
+ds = data.generate_dataset(DataSettings(n_unforced=1, n_regulation=1, n_tracking=0, duration=0.5, seed=5),
+                           directory=Path(sys.argv[1]), workers=1, progress=False)
+print(len(calls), float(ds.q.sum()))
+"""
+
+
+@pytest.mark.slow
+def test_two_processes_asking_for_the_same_data_build_it_once(tmp_path):
+    """Two real processes ask for one uncached data set at the same moment: one simulates and writes it, the other
+    waits on the entry's lock and reads it (before the lock, both simulated and one crashed on the shared
+    temporary file)."""
+    import subprocess
+    import sys
+
+    procs = [subprocess.Popen([sys.executable, "-c", _RACE, str(tmp_path)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    time.sleep(3.0)  # both have imported and wait for the start
+    (tmp_path / "go").touch()
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]
+    counts, sums = zip(*[(int(o[0].split()[0]), float(o[0].split()[1])) for o in outs], strict=True)
+    assert sorted(counts) == [0, 1] and sums[0] == sums[1]
+    assert not list(tmp_path.glob("*.tmp*"))  # no temporary file left behind

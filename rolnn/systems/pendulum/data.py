@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from rolnn import __version__
 from rolnn.control import ConstantReference, Reference, SineReference
-from rolnn.paths import CACHE_ERRORS, cache_dir
+from rolnn.paths import CACHE_ERRORS, cache_dir, cache_entry_lock, save_npz_atomically
 from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum.config import DATA_GAINS, DataSettings, PendulumParams, SamplingRanges
 from rolnn.systems.pendulum.controllers import AugmentedPDPlus
@@ -184,12 +184,22 @@ def generate_dataset(
         raise TypeError(f"settings must be a rolnn.systems.pendulum.config.DataSettings, got {type(settings).__name__}")
     params = params if params is not None else PendulumParams()
     key = settings_hash(settings, params)
+    if not cache:
+        return _simulate(settings, params, key, workers, progress)
     path = cache_path(settings, params, directory)
-    if cache and path.is_file():
-        ds = _load_cached(path, key, settings)
-        if ds is not None:
-            return ds
+    with cache_entry_lock(path):  # a second process asking for the same data waits and reads it
+        if path.is_file():
+            ds = _load_cached(path, key, settings)
+            if ds is not None:
+                return ds
+        ds = _simulate(settings, params, key, workers, progress)
+        _save(path, ds, key)
+    return ds
 
+
+def _simulate(settings: DataSettings, params: PendulumParams, key: str, workers: int | None,
+              progress: bool) -> Dataset:
+    """The runs of ``settings``, simulated on ``workers`` processes."""
     specs = plan(settings)
     workers = workers if workers is not None else min(2, os.cpu_count() or 1)
     jobs = [(params.to_dict(), s, settings.duration, settings.dt) for s in specs]
@@ -220,16 +230,10 @@ def generate_dataset(
         "generation_seconds": round(elapsed, 3),
         "workers": workers,
     }
-    ds = Dataset(t=trajs[0].t, kind=kinds, settings=settings, meta=meta, **arrays)
-    if cache:
-        _save(path, ds, key)
-    return ds
+    return Dataset(t=trajs[0].t, kind=kinds, settings=settings, meta=meta, **arrays)
 
 
 def _save(path: Path, ds: Dataset, key: str) -> None:
-    """Write atomically: a partial file never carries the final name."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez_compressed(tmp, t=ds.t, kind=ds.kind, hash=np.array(key), **{a: getattr(ds, a) for a in _ARRAYS})
-    path.with_suffix(".json").write_text(json.dumps(ds.meta, indent=2, default=list))
-    os.replace(tmp, path)
+    """Write atomically (:func:`rolnn.paths.save_npz_atomically`): a partial file never carries the final name."""
+    save_npz_atomically(path, ds.meta, t=ds.t, kind=ds.kind, hash=np.array(key),
+                        **{a: getattr(ds, a) for a in _ARRAYS})

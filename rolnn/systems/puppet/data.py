@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rolnn import __version__
-from rolnn.paths import CACHE_ERRORS, cache_dir
+from rolnn.paths import CACHE_ERRORS, cache_dir, cache_entry_lock, save_npz_atomically
 from rolnn.systems.puppet.scene import Puppet, PuppetParams, command
 
 # ----------------------------------------------------------------------------- the puppet (App. datasets-models)
@@ -105,17 +104,37 @@ def generate_puppet_dataset(duration: float = 10.0, record_hz: float = 4.0,
     key = hashlib.sha256(key_blob.encode()).hexdigest()[:16]
     path = (directory or cache_dir()) / f"puppet_{key}.npz"
     names = ("t_rec", "q_rec", "qd_rec", "u_rec", "t_native", "q_native", "qd_native", "u_native", "combos")
-    if cache and path.is_file():
-        try:
-            with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as f:
-                arrays = {k: f[k] for k in names}
-                if str(f["hash"]) != key:
-                    raise ValueError("hash mismatch")
-            _check_puppet_arrays(arrays, len(combos), duration, record_hz, params)
-            return PuppetDataset(**arrays, meta=json.loads(path.with_suffix(".json").read_text()))
-        except CACHE_ERRORS as exc:
-            warnings.warn(f"cached puppet data {path.name} is unreadable or corrupt ({type(exc).__name__}: {exc}); "
-                          "regenerating it", RuntimeWarning, stacklevel=2)
+    if not cache:
+        return _simulate_puppet(combos, duration, record_hz, params, observe_bar, key, progress)
+    with cache_entry_lock(path):  # a second process asking for the same data waits and reads it
+        if path.is_file():
+            ds = _load_puppet_cache(path, key, names, combos, duration, record_hz, params)
+            if ds is not None:
+                return ds
+        ds = _simulate_puppet(combos, duration, record_hz, params, observe_bar, key, progress)
+        save_npz_atomically(path, ds.meta, hash=np.array(key), **{k: getattr(ds, k) for k in names})
+    return ds
+
+
+def _load_puppet_cache(path: Path, key: str, names: tuple[str, ...], combos: list, duration: float,
+                       record_hz: float, params: PuppetParams) -> PuppetDataset | None:
+    """The cached data set at ``path`` if it is readable and of these settings, else None (with a warning)."""
+    try:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in names}
+            if str(f["hash"]) != key:
+                raise ValueError("hash mismatch")
+        _check_puppet_arrays(arrays, len(combos), duration, record_hz, params)
+        return PuppetDataset(**arrays, meta=json.loads(path.with_suffix(".json").read_text()))
+    except CACHE_ERRORS as exc:
+        warnings.warn(f"cached puppet data {path.name} is unreadable or corrupt ({type(exc).__name__}: {exc}); "
+                      "regenerating it", RuntimeWarning, stacklevel=3)
+    return None
+
+
+def _simulate_puppet(combos: list, duration: float, record_hz: float, params: PuppetParams, observe_bar: bool,
+                     key: str, progress: bool) -> PuppetDataset:
+    """The runs of the puppet data set, simulated."""
     puppet = Puppet(params, observe_bar=observe_bar)
     t0 = time.perf_counter()
     runs = [puppet.simulate(command(i, j), duration, record_every=NATIVE_STRIDE)
@@ -134,10 +153,4 @@ def generate_puppet_dataset(duration: float = 10.0, record_hz: float = 4.0,
               "native_hz": 1.0 / (params.timestep * NATIVE_STRIDE), "params": params.to_dict(),
               "observe_bar": bool(observe_bar),
               "rolnn_version": __version__})
-    if cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez_compressed(tmp, hash=np.array(key), **{k: getattr(ds, k) for k in names})
-        path.with_suffix(".json").write_text(json.dumps(ds.meta, indent=2))
-        os.replace(tmp, path)
     return ds

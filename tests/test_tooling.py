@@ -91,3 +91,20 @@ def test_execution_status_records_each_run_and_the_page_shows_it(tmp_path):
     assert "| [02_learning](executed/02_learning) | paper | passed | 70 |" in page
     assert "FAILED: ValueError: bad gain" in page and "Total: 75 s" in page and "torch 2.13" in page
     assert "missing" in make_status.status_page({})
+
+
+def test_the_claims_page_counts_each_control_claim_over_the_seeds():
+    make_claims = _tool("make_claims")
+
+    def run(seed: int, ok: bool) -> dict:
+        return {"run": f"pendulum_x_s{seed}", "model": "final", "epoch": 3000,
+                "claims": [{"claim": "RO-LNN tracks better than PD", "reproduced": ok, "numbers": f"0.{seed} vs 0.5"},
+                           {"claim": "the hybrid is lowest", "reproduced": False, "numbers": "a | b"}]}
+
+    data = {"n_trials": 10, "change": "x", "n_seeds": 3, "holds": {"RO-LNN tracks better than PD": 2,
+                                                                   "the hybrid is lowest": 0},
+            "runs": {"0": run(0, True), "1": run(1, False), "2": run(2, True)}}
+    lines = make_claims.seed_section(data, "paper scale")
+    assert "| RO-LNN tracks better than PD | 2 of 3 | 0.0 vs 0.5 | 0.1 vs 0.5 | 0.2 vs 0.5 |" in lines
+    assert any(line.startswith("| the hybrid is lowest | 0 of 3 |") and "a \\| b" in line for line in lines)
+    assert make_claims.seed_section({**data, "holds": {}}, "x") == []

@@ -66,10 +66,34 @@ def main() -> int:
         return str(x).replace("|", "\\|")
 
     lines += [f"| {cell(c)} | {cell(s)} | {cell(n)} | [{p.split('/')[-1]}]({p}) ({src}) |" for c, s, n, src, p in rows]
+    seeds, src = load("seed_claims")
+    if seeds is not None:
+        lines += seed_section(seeds, src)
     (ROOT / "book" / "claims.md").write_text("\n".join(lines) + "\n")
     (ROOT / "book" / "performance.md").write_text(performance())
     print(f"book/claims.md: {len(rows)} claims; book/performance.md from results/bench_*.json")
     return 0
+
+
+def seed_section(data: dict, src: str) -> list[str]:
+    """The claims page's section of each control claim per training seed (``results/seed_claims.json``, written by
+    ``python -m rolnn.systems.pendulum.recipes claims``): "holds on k of n" and each seed's numbers."""
+    from rolnn.systems.pendulum.recipes import seed_claims_rows
+
+    rows = seed_claims_rows(data)
+    if not rows:
+        return []
+    seeds = list(data["runs"])
+    epochs = ", ".join(f"seed {s}: `{r['run']}` {r['model']} (epoch {r['epoch']})" for s, r in data["runs"].items())
+    out = ["", "## Each control claim per training seed", "",
+           f"The control claims of chapters 03 and 04, recomputed as those chapters compute them (their test "
+           f"problems, {data['n_trials']} per task) for the `{data.get('change', '?')}` set-up trained from "
+           f"{len(seeds)} seeds ({src}): {epochs}.", "",
+           "| claim | holds on | " + " | ".join(f"seed {s}" for s in seeds) + " |",
+           "|---|---|" + "---|" * len(seeds)]
+    out += [f"| {r['claim']} | {r['holds']} of {r['of']} | "
+            + " | ".join(str(r["numbers"][s]).replace("|", "\\|") for s in seeds) + " |" for r in rows]
+    return out
 
 
 def performance() -> str:

@@ -168,10 +168,38 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--root", type=Path, default=None, help="default: data/sweeps/recipes")
     tr.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
     tr.add_argument("--workers", type=int, default=None)
+    cl = sub.add_parser("claims", help="chapters 03-04's control claims for each seed's run of a set-up "
+                                        "(results/seed_claims.json)")
+    cl.add_argument("--change", choices=sorted(c for c in STUDY if c != "two_stage"), required=True)
+    cl.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    cl.add_argument("--runs", nargs="+", default=None,
+                    help="run folders of data/checkpoints, one per seed (default: pendulum_<change>_s<seed>)")
+    cl.add_argument("--trials", type=int, default=10)
+    cl.add_argument("--quick", action="store_true")
+    cl.add_argument("--workers", type=int, default=None)
     ga = sub.add_parser("gather", help="write results/recipes.json from the finished tasks")
     ga.add_argument("--minutes", type=float, default=BUDGET_MINUTES)
     ga.add_argument("--root", type=Path, default=None)
     args = ap.parse_args(argv)
+    if args.what == "claims":
+        from rolnn.systems.pendulum.training import recipe_run
+
+        if args.trials < 1:
+            ap.error("--trials must be positive")
+        runs = args.runs or [recipe_run(args.change, s) for s in args.seeds]
+        if len(runs) != len(args.seeds):
+            ap.error(f"--runs names {len(runs)} runs for {len(args.seeds)} seeds")
+        out = seed_claims(dict(zip(args.seeds, runs, strict=True)), args.trials, args.quick, n_workers=args.workers)
+        out["change"] = args.change
+        path = results_dir(args.quick) / "seed_claims.json"
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(out, indent=2))
+        os.replace(tmp, path)
+        for row in seed_claims_rows(out):
+            print(f"{row['claim']}: holds on {row['holds']} of {row['of']}")
+        for name, err in out["failures"].items():
+            print(f"FAILED {name}: {err}")
+        return 1 if out["failures"] else 0
     root = args.root or project_root() / "data" / "sweeps" / "recipes"
     failures: dict[str, str] = {}
     if args.what == "train":
@@ -349,3 +377,49 @@ def study_text(study: dict, rows: dict[str, dict]) -> str:
         f"{100 * GRAVITY_GOAL:.0f} % is met by {n_goal} of {len(rows[adopted]['seeds'])} seeds of {adopted} at this "
         "budget. This is a comparison of how fast each set-up moves the dynamics, at a budget far below "
         "convergence (the committed paper run trained 3000 epochs, about 66 min); it is not the converged result.")
+
+
+# ----------------------------------------------------------------------------- claims per training seed
+def seed_claims_task(task: SweepTask, root: str) -> dict:
+    """:func:`experiments.control_claims` of the committed run ``task.name`` (its best snapshot) on the chapters'
+    test problems (seed 0, ``task.n_control_trials`` problems; quick data with ``task.quick_data``): one Dask task
+    of :func:`seed_claims`."""
+    import torch
+
+    from rolnn.core.checkpoints import best_snapshot
+    from rolnn.core.model import load_pretrained
+    from rolnn.systems.pendulum.config import pendulum_params, pendulum_scale
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.pendulum.experiments import control_claims
+
+    torch.set_num_threads(1)
+    best, epoch = best_snapshot(task.name)
+    scale = pendulum_scale(task.quick_data)
+    train = generate_dataset(scale.train_set, pendulum_params("paper"), progress=False, workers=1)
+    out = control_claims(load_pretrained(task.name, best), "paper", train.q, n_trials=task.n_control_trials,
+                         seed=0, scale=scale)
+    return {"run": task.name, "seed": task.seed, "model": best, "epoch": epoch, **out}
+
+
+def seed_claims(runs: dict[int, str], n_trials: int = 10, quick: bool = False, address: str | None = None,
+                n_workers: int | None = None) -> dict:
+    """The control claims of chapters 03 and 04 for each training seed's run (seed -> folder of data/checkpoints),
+    one Dask task per seed; per claim, on how many seeds it holds (``results/seed_claims.json``)."""
+    tasks = [SweepTask(run, seed=seed, n_control_trials=n_trials, quick_data=quick) for seed, run in runs.items()]
+    out = run_sweep(tasks, ".", address=address, n_workers=n_workers, fn=seed_claims_task)
+    per_seed = {int(r["seed"]): r for r in out["results"].values()}
+    names = [c["claim"] for c in next(iter(per_seed.values()))["claims"]] if per_seed else []
+    holds = {name: sum(bool(next(c for c in r["claims"] if c["claim"] == name)["reproduced"])
+                       for r in per_seed.values()) for name in names}
+    return {"quick": quick, "n_trials": n_trials, "runs": {str(k): v for k, v in sorted(per_seed.items())},
+            "holds": holds, "n_seeds": len(per_seed), "failures": out["failures"]}
+
+
+def seed_claims_rows(summary: dict) -> list[dict]:
+    """Per claim of :func:`seed_claims`: its text, "holds on k of n" and each seed's numbers."""
+    rows = []
+    for name, k in summary["holds"].items():
+        numbers = {s: next(c for c in r["claims"] if c["claim"] == name)["numbers"]
+                   for s, r in summary["runs"].items()}
+        rows.append({"claim": name, "holds": k, "of": summary["n_seeds"], "numbers": numbers})
+    return rows

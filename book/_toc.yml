@@ -2,6 +2,9 @@
 format: jb-book
 root: intro
 parts:
+  - caption: The verdict
+    chapters:
+      - file: claims
   - caption: Theory
     chapters:
       - file: executed/00_pullback_geometry
@@ -20,7 +23,6 @@ parts:
   - caption: Engineering
     chapters:
       - file: performance
-      - file: claims
       - file: reproducibility
       - file: execution
       - file: paper_map

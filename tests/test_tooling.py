@@ -108,3 +108,27 @@ def test_the_claims_page_counts_each_control_claim_over_the_seeds():
     assert "| RO-LNN tracks better than PD | 2 of 3 | 0.0 vs 0.5 | 0.1 vs 0.5 | 0.2 vs 0.5 |" in lines
     assert any(line.startswith("| the hybrid is lowest | 0 of 3 |") and "a \\| b" in line for line in lines)
     assert make_claims.seed_section({**data, "holds": {}}, "x") == []
+
+
+def test_the_verdict_lists_the_papers_claims_in_order_and_keeps_the_rest_as_findings():
+    from rolnn.evaluation.claims import PAPER_CLAIMS, paper_claim_rows, status_badge
+
+    def rec(claim: str, ok: bool | None, source: str = "executed/x", status: str | None = None) -> dict:
+        return {"claim": claim, "reproduced": ok, "numbers": "1 vs 2", "source": source,
+                **({"status": status} if status else {})}
+
+    results = {"tracking": [rec("RO-LNN (paper gains) tracks better than PD", False),
+                            rec("diagnosis (ours): the references", None)],
+               "puppet": [rec("the RO-LNN underactuated lift regulates it", False),
+                          rec("the RO-LNN underactuated lift regulates it [adopted set-up: b]", True,
+                              status="reproduced (model at epoch 10)")]}
+    rows, findings = paper_claim_rows(results)
+    assert len(rows) == len(PAPER_CLAIMS) + 1  # the puppet's claim on two set-ups
+    assert [r["results"] for r in rows][:2] == [c[0] for c in PAPER_CLAIMS][:2]  # the paper's order
+    measured = [r for r in rows if r["claim"] is not None]
+    assert [r["statement"].endswith("[adopted set-up: b]") for r in measured] == [False, False, True]
+    assert findings == [("tracking", results["tracking"][1])]
+    assert status_badge(measured[0]) == "{bdg-danger}`not reproduced`"
+    assert status_badge(measured[2]) == "{bdg-success}`reproduced (model at epoch 10)`"
+    assert status_badge(rows[0]) == "{bdg-secondary}`not measured`"
+    assert status_badge(findings[0][1]) == "{bdg-secondary}`undecided`"

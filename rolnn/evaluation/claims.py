@@ -271,3 +271,59 @@ def puppet_regulation_claims(summary: list[dict], source: str = "executed/06_pup
         Claim(f"closed loop beats the open-loop replay through a 10 % miscalibrated wrist (ours, not the paper's){q}",
               bool(all(better)), "; ".join(f"{fin(c)} vs {fin(m)} mm" for c, m in zip(ro, mis, strict=True)), source),
     ]
+
+
+# ----------------------------------------------------------------------------- the verdict: the paper's own claims
+PAPER_CLAIMS: tuple[tuple[str, str, str], ...] = (
+    ("augmented_pendulum", "the system is approximately reducible",
+     "The 15-DoF augmented pendulum is approximately reducible to its 3 pendulum DoFs."),
+    ("pullback_geometry", "the pullback identities",
+     "The pullback dynamics satisfy the identities of Sec. background (eqs. pullback_coriolis, ...)."),
+    ("identities", "the AE is a projection",
+     "The AE is a projection, and the alignment disturbance vanishes for an M-orthogonal one."),
+    ("training", "alpha -> pi/2", "Training drives the Riemannian angle alpha towards pi/2."),
+    ("iss", "Thm. latentISS", "The latent closed loop is locally exponentially ISS (proved; measured here)."),
+    ("regulation", "RO-LNN (paper gains) converges more accurately",
+     "The RO-LNN controller regulates more accurately than the model-free PD."),
+    ("tracking", "RO-LNN (paper gains) tracks better", "The RO-LNN controller tracks better than the PD."),
+    ("tracking", "the hybrid controller has the lowest", "The hybrid RO-LNN law has the lowest tracking error."),
+    ("tracking", "errors are similar for the original and the projected",
+     "Tracking the projected reference gives similar errors."),
+    ("puppet", "the RO-LNN underactuated lift regulates",
+     "The underactuated RO-LNN law regulates the puppet to 3 unseen references."),
+    ("puppet", "the command u converges to 0", "The command converges to zero when the target is reached."),
+)
+"""The paper's own claims, in the order of the paper: (results file, the start of the chapter's Claim sentence,
+the paper's statement in short). The verdict box and the first table of the claims page list these; every other
+Claim record is a finding of ours."""
+
+
+def paper_claim_rows(results: dict[str, list[dict]]) -> tuple[list[dict], list[tuple[str, dict]]]:
+    """Split the Claim records of each results file (name -> its ``claims`` + ``diagnoses`` dicts) into the rows of
+    :data:`PAPER_CLAIMS` (each with ``statement``; a claim measured on two set-ups, as the puppet's, gives two rows;
+    a paper claim no chapter has measured yet gives a row with ``claim`` None) and the remaining findings
+    (results name, record), in their order."""
+    used: set[tuple[str, int]] = set()
+    rows = []
+    for name, start, statement in PAPER_CLAIMS:
+        hits = [(i, c) for i, c in enumerate(results.get(name, [])) if c["claim"].startswith(start)]
+        used |= {(name, i) for i, _ in hits}
+        rows += [{"results": name, "statement": statement + _setup(c["claim"]), **c} for _, c in hits] or [
+            {"results": name, "statement": statement, "claim": None}]
+    findings = [(name, c) for name, recs in results.items() for i, c in enumerate(recs) if (name, i) not in used]
+    return rows, findings
+
+
+def _setup(claim: str) -> str:
+    """The set-up a claim sentence names at its end (" [adopted set-up: ...]"), or ""."""
+    return f" {claim[claim.rindex('['):]}" if claim.endswith("]") and "[" in claim else ""
+
+
+def status_badge(record: dict) -> str:
+    """A claim's status as a coloured sphinx-design badge: green reproduced, red not reproduced, grey otherwise
+    (undecided, a measurement, or not measured)."""
+    if record.get("claim") is None:
+        return "{bdg-secondary}`not measured`"
+    text = Claim.from_dict(record).verdict.replace("`", "'")
+    kind = {True: "success", False: "danger"}.get(record.get("reproduced"), "secondary")
+    return f"{{bdg-{kind}}}`{text}`"

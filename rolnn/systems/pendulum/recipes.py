@@ -177,6 +177,12 @@ def main(argv: list[str] | None = None) -> int:
     cl.add_argument("--trials", type=int, default=10)
     cl.add_argument("--quick", action="store_true")
     cl.add_argument("--workers", type=int, default=None)
+    cv = sub.add_parser("converge", help="train a set-up by the convergence rule on validation data, one Dask task "
+                                          "per seed (data/checkpoints/pendulum_<change>_s<seed>, resumable)")
+    cv.add_argument("--change", choices=sorted(c for c in STUDY if c != "two_stage"), required=True)
+    cv.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    cv.add_argument("--max-minutes", type=float, required=True, help="wall time per seed; a rerun resumes")
+    cv.add_argument("--workers", type=int, default=None)
     ga = sub.add_parser("gather", help="write results/recipes.json from the finished tasks")
     ga.add_argument("--minutes", type=float, default=BUDGET_MINUTES)
     ga.add_argument("--root", type=Path, default=None)
@@ -197,6 +203,26 @@ def main(argv: list[str] | None = None) -> int:
         os.replace(tmp, path)
         for row in seed_claims_rows(out):
             print(f"{row['claim']}: holds on {row['holds']} of {row['of']}")
+        for name, err in out["failures"].items():
+            print(f"FAILED {name}: {err}")
+        return 1 if out["failures"] else 0
+    if args.what == "converge":
+        if not args.max_minutes > 0:
+            ap.error("--max-minutes must be positive")
+        change, minutes = args.change, args.max_minutes
+
+        def converge_task(task: SweepTask, root: str) -> dict:
+            import torch
+
+            torch.set_num_threads(1)
+            return converge(change, task.seed, minutes)
+
+        converge_task.__name__ = "converge"
+        out = run_sweep([SweepTask(f"{change}_s{s}", seed=s) for s in args.seeds], ".", n_workers=args.workers,
+                        fn=converge_task)
+        for _, r in sorted(out["results"].items()):
+            state = "finished" if r["finished"] else f"stopped for time before epoch {r['epoch_target']}"
+            print(f"{r['run']}: {state}" + (f" at epoch {r['epoch']}" if r["finished"] else ""))
         for name, err in out["failures"].items():
             print(f"FAILED {name}: {err}")
         return 1 if out["failures"] else 0
@@ -423,3 +449,71 @@ def seed_claims_rows(summary: dict) -> list[dict]:
                    for s, r in summary["runs"].items()}
         rows.append({"claim": name, "holds": k, "of": summary["n_seeds"], "numbers": numbers})
     return rows
+
+
+# ----------------------------------------------------------------------------- training a set-up by the rule
+def validation_verdict(run: str, n_states: int = 200, seed: int = 0) -> dict:
+    """The convergence rule (``learning.CONVERGENCE_RULE``) of the committed run ``run`` measured on the
+    validation set (``config.VALIDATION_SET``): the residual angle and the latent dynamics of every snapshot at
+    ``n_states`` validation samples, with the run's loss log. Returns the rule's verdict with the per-snapshot
+    medians it read."""
+    from rolnn.core.checkpoints import best_snapshot, checkpoint_dir
+    from rolnn.systems.pendulum import learning as lr
+    from rolnn.systems.pendulum.config import VALIDATION_SET, pendulum_params
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+
+    system = AugmentedPendulum(pendulum_params("paper"))
+    val = generate_dataset(VALIDATION_SET, pendulum_params("paper"), progress=False, workers=1)
+    best, reached = best_snapshot(run)
+    log = json.loads((checkpoint_dir() / run / "log.json").read_text())["epochs"]
+    q, qd = lr.angle_sample(val, n_states, seed)
+    residual = {e: s["median_deg"] for e, s in
+                lr.residual_statistics(lr.angles_by_epoch(run, best, reached, system, q, qd)).items()}
+    dyn = lr.dynamics_by_epoch(run, best, reached, system, val, n_states, seed)
+    return {**lr.convergence_verdict(log, residual, dyn), "residual_deg": {str(e): v for e, v in residual.items()},
+            "gravity_acceleration_error": {str(e): d["gravity_acceleration_error"] for e, d in dyn.items()}}
+
+
+CONVERGE_START, CONVERGE_STEP, CONVERGE_LIMIT = 1000, 500, 6000
+"""Training a set-up by the rule (:func:`converge`): first to this many epochs, then on in steps of this many
+while the rule asks, at most to the limit."""
+
+
+def converge(change: str, seed: int, max_minutes: float, start: int = CONVERGE_START, step: int = CONVERGE_STEP,
+             limit: int = CONVERGE_LIMIT, progress: bool = False) -> dict:
+    """Train the `paper` pendulum with the set-up ``change`` and ``seed`` (``training.recipe_settings``, from its
+    recipe-study task where the run does not exist yet) by the convergence rule on validation data: to ``start``
+    epochs, then on by ``step`` while :func:`validation_verdict` asks, up to ``limit``, within ``max_minutes``
+    (a later call resumes). Each verdict is appended to ``<run>/convergence.json``. Returns the last verdict with
+    ``finished`` (the rule stopped or the limit was reached) and the run's name."""
+    import time
+
+    from rolnn.core.checkpoints import checkpoint_dir, record_in_manifest
+    from rolnn.systems.pendulum.training import adopt_study_task, recipe_run, recipe_settings, train_pendulum
+
+    run = recipe_run(change, seed)
+    out = checkpoint_dir() / run
+    adopt_study_task(change, seed, out_dir=out)
+    history_path = out / "convergence.json"
+    history = json.loads(history_path.read_text()) if history_path.is_file() else []
+    if history and (not history[-1]["continue"] or history[-1]["epoch"] >= limit):
+        return {"run": run, "finished": True, **history[-1]}
+    target = min(limit, max([start, *[h["epoch"] + step for h in history if h["continue"]]]))
+    t_end = time.monotonic() + 60.0 * max_minutes
+    while True:
+        left = t_end - time.monotonic()
+        if left <= 0:
+            return {"run": run, "finished": False, "epoch_target": target, "stopped": "time"}
+        _, log = train_pendulum(out, recipe_settings(change, seed, target), max_seconds=left, progress=progress)
+        if log[-1]["epoch"] < target:
+            return {"run": run, "finished": False, "epoch_target": target, "stopped": "time"}
+        v = validation_verdict(run, seed=seed)
+        history = [h for h in history if h["epoch"] != v["epoch"]] + [v]
+        tmp = history_path.with_name("convergence.json.tmp")
+        tmp.write_text(json.dumps(history, indent=2))
+        os.replace(tmp, history_path)
+        record_in_manifest(history_path, out.parent / "MANIFEST.json")
+        if not v["continue"] or target >= limit:
+            return {"run": run, "finished": True, **v}
+        target = min(limit, target + step)

@@ -232,3 +232,35 @@ def test_control_claims_of_a_model_are_the_chapters_claims():
     assert out["claims"][5]["reproduced"] == (avg["rolnn_designed"] < avg["pd"])
     assert out["claims"][6]["reproduced"] == (avg["hybrid"] <= min(avg.values()))
     assert set(avg) == {"rolnn", "hybrid", "pd", "linear_intrusive", "rolnn_designed"}
+
+
+def test_converge_trains_on_while_the_rule_asks_records_each_verdict_and_resumes(tmp_path, monkeypatch):
+    """The control flow of training by the rule, with the training and the verdict stood in for: to the start,
+    then on by the step while the rule asks; each verdict in convergence.json; a finished run is not trained again;
+    a run out of time says so and a later call resumes at its target."""
+    import rolnn.core.checkpoints as ck
+    import rolnn.systems.pendulum.training as tr
+
+    monkeypatch.setattr(ck, "checkpoint_dir", lambda: tmp_path)
+    monkeypatch.setattr(tr, "adopt_study_task", lambda *a, **k: None)
+    trained = []
+
+    def fake_train(out, s, max_seconds=None, progress=False):
+        out.mkdir(parents=True, exist_ok=True)
+        trained.append(s.epochs)
+        return None, [{"epoch": s.epochs}]
+
+    asks = iter([True, True, False])
+    monkeypatch.setattr(tr, "train_pendulum", fake_train)
+    monkeypatch.setattr(recipes, "validation_verdict",
+                        lambda run, seed=0: {"epoch": trained[-1], "continue": next(asks)})
+    out = recipes.converge("lnn_lr_x10", 1, max_minutes=10.0, start=1000, step=500, limit=6000)
+    assert trained == [1000, 1500, 2000] and out["finished"] and out["epoch"] == 2000
+    history = json.loads((tmp_path / "pendulum_lnn_lr_x10_s1" / "convergence.json").read_text())
+    assert [(h["epoch"], h["continue"]) for h in history] == [(1000, True), (1500, True), (2000, False)]
+    assert recipes.converge("lnn_lr_x10", 1, max_minutes=10.0)["finished"] and trained == [1000, 1500, 2000]
+    # out of time: the run stops short of its target; the next call resumes at it
+    monkeypatch.setattr(tr, "train_pendulum", lambda out, s, max_seconds=None, progress=False:
+                        (out.mkdir(parents=True, exist_ok=True), [{"epoch": s.epochs - 7}]))
+    short = recipes.converge("w0", 2, max_minutes=1.0, start=1000)
+    assert not short["finished"] and short["stopped"] == "time" and short["epoch_target"] == 1000

@@ -128,8 +128,10 @@ def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dyna
     assert rows["recipe"]["by_seed"][1]["prediction_0.5"] == pytest.approx(0.05)
     assert rows["recipe"]["metrics"]["regulation_paper_gains"]["median"] == pytest.approx(0.8)
     assert rows["recipe"]["metrics"]["feedforward_error"]["median"] == pytest.approx(0.7)
-    # the two-stage time holds its first stage (the recipe's 114 epochs)
-    assert rows["two_stage"]["metrics"]["minutes"]["median"] == pytest.approx(3.0 + 114 * 1.57 / 60)
+    # the two-stage time holds its first stage (the recipe's 114 epochs); the budget is the calibrated time
+    assert rows["two_stage"]["metrics"]["wall_minutes"]["median"] == pytest.approx(3.0 + 114 * 1.57 / 60)
+    assert rows["two_stage"]["metrics"]["minutes"]["median"] == pytest.approx((4 * 5.91 + 114 * 1.57) / 60)
+    assert rows["recipe"]["metrics"]["minutes"]["median"] == pytest.approx(4 * 1.57 / 60)
     assert recipes.adopted_change(rows) == "lnn_lr_x10"
     table = recipes.study_table(rows)
     assert table.count("\n") == 2 + len(rows) - 1 and "| lnn_lr_x10 | 2 |" in table
@@ -148,10 +150,11 @@ def test_the_committed_study_has_every_change_and_seed_with_finite_scores():
     rows = recipes.study_rows(study)
     assert set(rows) == set(recipes.STUDY) and all(r["seeds"] == [0, 1, 2] for r in rows.values())
     assert not study["failures"]
-    typical = np.median([r["metrics"]["minutes"]["median"] for r in rows.values()])
     for change, r in rows.items():
         m = r["metrics"]
-        assert 0.75 * typical < m["minutes"]["min"] <= m["minutes"]["max"] < 1.25 * typical, change  # equal time
+        budget = study["budget_minutes"]  # equal time: the epochs at the calibrated time per epoch
+        assert 0.97 * budget < m["minutes"]["min"] <= m["minutes"]["max"] < 1.03 * budget, change
+        assert m["wall_minutes"]["min"] > 0.5 * budget, change  # and the measured time is of that order
         for key in ("angle_deg", "gravity_acceleration_error", "acceleration_error", "feedforward_error"):
             assert np.isfinite(m[key]["median"]) and m[key]["min"] >= 0, (change, key)
         assert -1.0 <= m["gravity_cosine"]["min"] <= m["gravity_cosine"]["max"] <= 1.0

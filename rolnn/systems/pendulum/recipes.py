@@ -265,19 +265,25 @@ def _seed_stats(values: list[float]) -> dict[str, float]:
 
 
 def task_metrics(result: dict, study: dict) -> dict[str, float]:
-    """The scores of one finished task of the study (validation data): training minutes (for ``two_stage`` with its
-    first stage, the recipe's time to :func:`first_stage_epoch` at the measured per-epoch time), the median residual
+    """The scores of one finished task of the study (validation data): training minutes, nominal (its epochs at the
+    calibrated :data:`SECONDS_PER_EPOCH`: the equal budget) and as its log measured them (``wall_minutes``: other
+    work on the machine slows a task), ``two_stage`` with its first stage (the recipe's epochs to
+    :func:`first_stage_epoch` at the calibrated time), the median residual
     angle [deg], the final snapshot's latent dynamics (a, b), the feedforward error on the validation circles (c),
     the open-loop joint-angle error and motion at each horizon (d), and RO-LNN / PD regulation and tracking ratios
     (paper and designed gains)."""
     name = result["task"]["name"]
-    minutes = result["training_seconds"] / 60
-    if name.startswith("two_stage_"):
-        minutes += study["first_stage_epoch"] * study["seconds_per_epoch"]["128x10"] / 60
+    spe = study["seconds_per_epoch"]
+    s = {**RECIPE, **result["task"]["settings"]}
+    first = study["first_stage_epoch"] * spe["128x10"] / 60 if name.startswith("two_stage_") else 0.0
+    # the budget: epochs at the calibrated time per epoch; and the wall time the task's log measured
+    minutes = first + result["epochs"] * spe[f"{s['batch_size']}x{s.get('horizon', 10)}"] / 60
+    wall = first + result["training_seconds"] / 60
     last = str(max(int(e) for e in result["dynamics_by_epoch"]))
     dyn = result["dynamics_by_epoch"][last]
     pred = result["final_prediction_joint_angles_rad"]
-    out = {"minutes": minutes, "epochs": float(result["epochs"]), "angle_deg": result["learned_residual_deg"]["median"],
+    out = {"minutes": minutes, "wall_minutes": wall, "epochs": float(result["epochs"]),
+           "angle_deg": result["learned_residual_deg"]["median"],
            **{k: float(v) for k, v in dyn.items()}}
     for h in PREDICTION_HORIZONS:
         if h in pred:
@@ -333,8 +339,8 @@ def _cell(m: dict[str, float], fmt: str, scale: float = 1.0) -> str:
 
 def study_table(rows: dict[str, dict]) -> str:
     """Markdown: one row per change, median over seeds [min, max]: the scores of :func:`task_metrics`."""
-    head = ("| change | seeds | minutes | epochs | residual angle [deg] | (a) gravity norm ratio | (a) cosine | "
-            "(a) error of M^-1 g | (b) acceleration error | (c) feedforward error on the circles | "
+    head = ("| change | seeds | minutes (budget / measured) | epochs | residual angle [deg] | (a) gravity norm ratio "
+            "| (a) cosine | (a) error of M^-1 g | (b) acceleration error | (c) feedforward error on the circles | "
             "(d) joint-angle error after 0.1 / 0.5 / 1 s [rad] | regulation RO-LNN / PD (paper gains) | "
             "tracking RO-LNN / PD (paper gains) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
@@ -342,7 +348,8 @@ def study_table(rows: dict[str, dict]) -> str:
         m = r["metrics"]
         pred = " / ".join(f"{m[f'prediction_{h}']['median']:.2f}" for h in PREDICTION_HORIZONS
                           if f"prediction_{h}" in m)
-        lines.append(f"| {change} | {len(r['seeds'])} | {m['minutes']['median']:.1f} | {m['epochs']['median']:.0f} | "
+        lines.append(f"| {change} | {len(r['seeds'])} | {m['minutes']['median']:.1f} / "
+                     f"{m['wall_minutes']['median']:.1f} | {m['epochs']['median']:.0f} | "
                      f"{_cell(m['angle_deg'], '.1f')} | {_cell(m['gravity_norm_ratio'], '.2f')} | "
                      f"{_cell(m['gravity_cosine'], '.2f')} | {_cell(m['gravity_acceleration_error'], '.0f', 100)} % | "
                      f"{_cell(m['acceleration_error'], '.0f', 100)} % | "

@@ -133,6 +133,13 @@ def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dyna
     assert rows["two_stage"]["metrics"]["minutes"]["median"] == pytest.approx((4 * 5.91 + 114 * 1.57) / 60)
     assert rows["recipe"]["metrics"]["minutes"]["median"] == pytest.approx(4 * 1.57 / 60)
     assert recipes.adopted_change(rows) == "lnn_lr_x10"
+    # a change that does not beat the recipe on every seed is not adopted: within the seeds' spread
+    overlap = recipes.study_rows(_fake_study([*(_fake_result("recipe", s, e, 10.0) for s, e in enumerate((0.9, 0.5))),
+                                              _fake_result("lnn_lr_x3", 0, 0.4, 10.0),
+                                              _fake_result("lnn_lr_x3", 1, 0.6, 10.0)]))
+    assert recipes.adopted_change(overlap) == "recipe"
+    assert "adopts **no change**" in recipes.study_text({**study, "budget_minutes": 6, "seeds": [0, 1],
+                                                         "validation_control_seed": 100}, overlap)
     table = recipes.study_table(rows)
     assert table.count("\n") == 2 + len(rows) - 1 and "| lnn_lr_x10 | 2 |" in table
     assert "80 [70, 90] %" in table

@@ -316,18 +316,21 @@ def study_rows(study: dict) -> dict[str, dict]:
 
 
 ADOPTION_RULE = {"angle_margin_deg": 1.0}
-"""How the study picks the recipe to adopt (validation only): the change with the lowest median (over seeds)
-gravity-acceleration error M^-1 g whose median residual angle is at most ``angle_margin_deg`` above the recipe's;
-the recipe itself where no change beats it."""
+"""How the study picks the recipe to adopt (validation only): among the changes that beat the recipe on every
+seed (their worst seed's gravity-acceleration error M^-1 g below the recipe's best seed's: a separation the seed
+spread cannot explain) and whose median residual angle is at most ``angle_margin_deg`` above the recipe's, the one
+with the lowest median error; the recipe itself where no change qualifies."""
 
 
 def adopted_change(rows: dict[str, dict]) -> str:
     """:data:`ADOPTION_RULE` applied to :func:`study_rows`."""
     if "recipe" not in rows:
         raise ValueError("the study has no finished recipe task to compare the changes with")
-    limit = rows["recipe"]["metrics"]["angle_deg"]["median"] + ADOPTION_RULE["angle_margin_deg"]
-    fits = [c for c, r in rows.items() if r["metrics"]["angle_deg"]["median"] <= limit]
-    return min(fits, key=lambda c: rows[c]["metrics"]["gravity_acceleration_error"]["median"])
+    base = rows["recipe"]["metrics"]
+    limit = base["angle_deg"]["median"] + ADOPTION_RULE["angle_margin_deg"]
+    fits = [c for c, r in rows.items() if c != "recipe" and r["metrics"]["angle_deg"]["median"] <= limit
+            and r["metrics"]["gravity_acceleration_error"]["max"] < base["gravity_acceleration_error"]["min"]]
+    return min(fits, key=lambda c: rows[c]["metrics"]["gravity_acceleration_error"]["median"], default="recipe")
 
 
 def _cell(m: dict[str, float], fmt: str, scale: float = 1.0) -> str:
@@ -381,8 +384,8 @@ GRAVITY_GOAL = 0.10
 
 
 def study_text(study: dict, rows: dict[str, dict]) -> str:
-    """The study's verdict for the learning chapter, with its numbers: the budget, which change moved the latent
-    dynamics furthest and the adopted one (:data:`ADOPTION_RULE`), against the recipe and the goal."""
+    """The study's verdict for the learning chapter, with its numbers: the budget, how far each change moved the
+    latent dynamics, and the adopted one (:data:`ADOPTION_RULE`), against the recipe and the goal."""
     base = rows["recipe"]["metrics"]
     adopted = adopted_change(rows)
     best = rows[adopted]["metrics"]
@@ -394,22 +397,28 @@ def study_text(study: dict, rows: dict[str, dict]) -> str:
     order = sorted(rows, key=lambda c: rows[c]["metrics"]["gravity_acceleration_error"]["median"])
     ranking = ", ".join(f"{c} {100 * rows[c]['metrics']['gravity_acceleration_error']['median']:.0f} %" for c in order)
     n_goal = sum(v["gravity_acceleration_error"] < GRAVITY_GOAL for v in rows[adopted]["by_seed"].values())
-    reg = best["regulation_paper_gains"]["median"]
-    trk = best["tracking_paper_gains"]["median"]
+    rule = (f"The adoption rule (among the set-ups that beat the recipe on every seed, with a residual angle "
+            f"within {ADOPTION_RULE['angle_margin_deg']:g} deg of the recipe's, the lowest error) ")
+    if adopted == "recipe":
+        rule += ("adopts **no change**: none beats the recipe on every seed, so the differences are within the "
+                 "seeds' spread and the recipe stays.")
+    else:
+        rule += (f"picks **{adopted}**: {g(best)}, residual angle {best['angle_deg']['median']:.1f} deg against "
+                 f"the recipe's {base['angle_deg']['median']:.1f} deg.")
+    control = ", ".join(
+        f"{c} {rows[c]['metrics']['regulation_paper_gains']['median']:.2f} / "
+        f"{rows[c]['metrics']['tracking_paper_gains']['median']:.2f}" for c in rows)
     return (
         f"**Recipe study** ({len(rows)} set-ups x {len(study['seeds'])} seeds, from scratch, "
         f"{study['budget_minutes']:g} min of one core each, scored on validation states and the validation control "
         f"problems of seed {study['validation_control_seed']}; never on this chapter's test set). After "
         f"{study['budget_minutes']:g} min the recipe's latent gravity acceleration M^-1 g errs by {g(base)}; "
-        f"ranked by that error (median over seeds): {ranking}. The adoption rule (the lowest error among the "
-        f"set-ups whose residual angle is within {ADOPTION_RULE['angle_margin_deg']:g} deg of the recipe's) picks "
-        f"**{adopted}**: {g(best)}, residual angle {best['angle_deg']['median']:.1f} deg against the recipe's "
-        f"{base['angle_deg']['median']:.1f} deg; on the validation problems RO-LNN / PD {reg:.2f} in regulation and "
-        f"{trk:.2f} in tracking (paper gains; the recipe: {base['regulation_paper_gains']['median']:.2f} and "
-        f"{base['tracking_paper_gains']['median']:.2f}). The goal of a gravity error below "
-        f"{100 * GRAVITY_GOAL:.0f} % is met by {n_goal} of {len(rows[adopted]['seeds'])} seeds of {adopted} at this "
-        "budget. This is a comparison of how fast each set-up moves the dynamics, at a budget far below "
-        "convergence (the committed paper run trained 3000 epochs, about 66 min); it is not the converged result.")
+        f"ranked by that error (median over seeds): {ranking}. {rule} RO-LNN / PD on the validation problems "
+        f"(regulation / tracking, paper gains, medians over seeds; inf: the median run diverged): {control}. The "
+        f"goal of a gravity error below {100 * GRAVITY_GOAL:.0f} % is met by {n_goal} of "
+        f"{len(rows[adopted]['seeds'])} seeds of {adopted} at this budget. This compares how fast each set-up "
+        "moves the dynamics at a budget far below convergence (the committed paper run trained 3000 epochs, "
+        "about 66 min); it is not the converged result.")
 
 
 # ----------------------------------------------------------------------------- claims per training seed

@@ -60,10 +60,11 @@ def test_split_enters_the_task_key_only_where_it_is_not_the_default():
     assert plain.key() != SweepTask("a", settings={"epochs": 3}, split="validation").key()
     with pytest.raises(ValueError, match="split"):
         SweepTask("a", split="train")
-    # the committed sweep results (written before the field existed) are still recognised as finished
-    done = project_root() / "data" / "sweeps" / "coupling" / "c0_s0" / "result.json"
-    r = json.loads(done.read_text())
-    assert SweepTask(**r["task"]).key() == r["task_key"]
+    # the committed sweep results written before the field existed are still recognised as finished (those
+    # written before the ``init`` field, which changed every key then, already were not)
+    done = [json.loads(f.read_text()) for f in (project_root() / "data" / "sweeps" / "coupling").glob("*/result.json")]
+    current = [r for r in done if "init" in r["task"]]
+    assert len(current) >= 10 and all(SweepTask(**r["task"]).key() == r["task_key"] for r in current)
 
 
 def test_run_sweep_refuses_an_order_it_cannot_keep(tmp_path):

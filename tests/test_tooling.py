@@ -38,9 +38,10 @@ def test_jupyterlab_starts_headless_and_lists_the_notebooks(tmp_path):
     token = secrets.token_hex(16)
     flags = ["--allow-root"] if os.getuid() == 0 else []
     env = {**os.environ, "JUPYTER_RUNTIME_DIR": str(tmp_path / "runtime"), "JUPYTER_CONFIG_DIR": str(tmp_path / "cfg")}
+    log = (tmp_path / "lab.log").open("w")
     proc = subprocess.Popen([str(jupyter), "lab", "notebooks/", "--no-browser", f"--port={port}", "--ip=127.0.0.1",
                              f"--IdentityProvider.token={token}", *flags], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=log)
     try:
         url = f"http://127.0.0.1:{port}/api/contents/?token={token}"
         deadline, listing = time.monotonic() + 90, None
@@ -52,8 +53,7 @@ def test_jupyterlab_starts_headless_and_lists_the_notebooks(tmp_path):
             except OSError:
                 time.sleep(0.5)
         if listing is None:
-            err = proc.stderr.read().decode() if proc.poll() is not None else "(still starting)"
-            pytest.fail(f"JupyterLab did not answer on port {port}: {err[-2000:]}")
+            pytest.fail(f"JupyterLab did not answer on port {port}: {(tmp_path / 'lab.log').read_text()[-2000:]}")
         names = {c["name"] for c in listing["content"]}
         if "notebooks" in names:  # the server's root is the project (a directory argument did not move it)
             with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/contents/notebooks?token={token}",
@@ -66,6 +66,8 @@ def test_jupyterlab_starts_headless_and_lists_the_notebooks(tmp_path):
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             proc.kill()
+            proc.wait()
+        log.close()
 
 
 def _tool(name: str) -> object:

@@ -51,14 +51,17 @@ of its second stage."""
 
 
 BUDGET_MINUTES = 6.0
-"""The training time of every task [min of one core]. Issue 30 suggests 40; this session's study ran at 6 (21 tasks
-x 6 min plus their scoring filled about 90 min of two cores); ``--minutes`` continues the same tasks longer."""
+"""The training time of every task [min of one core, at the calibrated :data:`SECONDS_PER_EPOCH`]. The issue that
+asked for the study suggests 40; the first study ran at 6 (21 tasks took 104 min on two workers, scoring included);
+``--minutes`` continues the same tasks longer."""
 
 
 SECONDS_PER_EPOCH = {(128, 10): 1.57, (32, 10): 2.96, (128, 50): 5.91}
 """Seconds per epoch of one single-threaded training with a second one beside it on the other core, (batch,
 horizon) -> s, measured on the study's machine (2-core AMD EPYC, fused path, 4000 windows; December 18, 2026): the
-conversion of :data:`BUDGET_MINUTES` into epochs. The learning rates and the weight decay do not change it."""
+conversion of :data:`BUDGET_MINUTES` into epochs. The learning rates and the weight decay do not change it. Inside
+the study's Dask workers the same epochs took longer (medians 1.91, 3.52 and 8.86 s, with other work on the machine
+at times): the budget is equal in epochs at these calibrated times, and each task's measured time is reported."""
 
 
 SEEDS = (0, 1, 2)
@@ -334,14 +337,15 @@ def adopted_change(rows: dict[str, dict]) -> str:
 
 
 def _cell(m: dict[str, float], fmt: str, scale: float = 1.0) -> str:
-    if not np.isfinite(m["median"]):
+    if np.isnan(m["median"]):
         return "n/a"
     lo, hi = (f"{scale * m[k]:{fmt}}" for k in ("min", "max"))
     return f"{scale * m['median']:{fmt}} [{lo}, {hi}]"
 
 
 def study_table(rows: dict[str, dict]) -> str:
-    """Markdown: one row per change, median over seeds [min, max]: the scores of :func:`task_metrics`."""
+    """Markdown: one row per change, median over seeds [min, max]: the scores of :func:`task_metrics` (a control
+    ratio of inf: that seed's median RO-LNN run diverged)."""
     head = ("| change | seeds | minutes (budget / measured) | epochs | residual angle [deg] | (a) gravity norm ratio "
             "| (a) cosine | (a) error of M^-1 g | (b) acceleration error | (c) feedforward error on the circles | "
             "(d) joint-angle error after 0.1 / 0.5 / 1 s [rad] | regulation RO-LNN / PD (paper gains) | "

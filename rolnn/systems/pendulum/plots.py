@@ -323,9 +323,9 @@ def plot_recipe_study(curves: dict[str, dict[int, list[tuple[float, dict]]]]) ->
             ax.plot(mins, vals, "o-", color=colors[change], lw=2, ms=4, label=f"{change} ({len(by_seed)} seeds)")
         ax.set_xlabel("training time [min of one core]")
         ax.set_ylabel(label)
-        ax.set_title(label.split(" [")[0] + ", validation states", fontsize=10)
     axes[0].set_ylim(bottom=0)
     axes[1].axhline(1.0, color="0.5", lw=0.8, ls="--")
     handles, labels = axes[0].get_legend_handles_labels()
+    fig.suptitle("the recipe study on validation states (median over seeds bold, each seed thin)", fontsize=10)
     fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
     return fig

@@ -22,8 +22,10 @@ def test_make_lab_allows_root_only_where_the_user_is_root():
     make = shutil.which("make")
     if make is None:
         pytest.skip("make is not installed")
-    cmd = subprocess.run([make, "-n", "lab", "STAMP="], cwd=ROOT, capture_output=True, text=True, check=True)
-    line = cmd.stdout.strip().splitlines()[-1]
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS")}  # under make test
+    cmd = subprocess.run([make, "--no-print-directory", "-n", "lab", "STAMP="], cwd=ROOT, capture_output=True,
+                         text=True, check=True, env=env)
+    line = next(ln for ln in cmd.stdout.splitlines() if "jupyter lab" in ln)
     assert "jupyter lab notebooks/" in line
     assert ("--allow-root" in line) == (os.getuid() == 0)
 

@@ -68,10 +68,10 @@ def main() -> int:
 
     def paper_row(r: dict) -> str:
         if r["claim"] is None:
-            return f"| {cell(r['statement'])} | {status_badge(r)} | no chapter has measured it in this build | |"
-        return (f"| {cell(r['statement'])} | {status_badge(r)} | {cell(r['numbers'])} | {link(r['source'])} |")
+            return f"| {cell(r['statement'])} | {status_badge(r)} | no chapter has measured it in this build |"
+        return f"| {cell(r['statement'])} | {status_badge(r)} | {cell(r['numbers'])} ({link(r['source'])}) |"
 
-    head = "| the paper says | status | our numbers | chapter |\n|---|---|---|---|"
+    head = "| the paper says | status | our numbers (chapter) |\n|---|---|---|"
     n_ok = sum(r.get("reproduced") is True for r in paper)
     n_claims = len({r["statement"].split(" [")[0] for r in paper})
     verdict = [f"**{n_ok} of {len(paper)}** measurements of the paper's {n_claims} claims reproduce in this build "

@@ -324,6 +324,9 @@ def status_badge(record: dict) -> str:
     (undecided, a measurement, or not measured)."""
     if record.get("claim") is None:
         return "{bdg-secondary}`not measured`"
-    text = Claim.from_dict(record).verdict.replace("`", "'")
-    kind = {True: "success", False: "danger"}.get(record.get("reproduced"), "secondary")
-    return f"{{bdg-{kind}}}`{text}`"
+    ok = record.get("reproduced")
+    short = {True: "reproduced", False: "not reproduced"}.get(ok, "undecided")
+    kind = {True: "success", False: "danger"}.get(ok, "secondary")
+    note = Claim.from_dict(record).verdict
+    # the badge stays short (it does not wrap); the qualifier follows as text
+    return f"{{bdg-{kind}}}`{short}`" + (f" {note}" if note != short else "")

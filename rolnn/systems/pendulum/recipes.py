@@ -267,6 +267,15 @@ def _seed_stats(values: list[float]) -> dict[str, float]:
     return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
 
 
+def _nominal_clock(result: dict, study: dict) -> tuple[float, float]:
+    """A task's nominal clock [min]: where it starts (``two_stage``: after its first stage, the recipe's epochs to
+    :func:`first_stage_epoch`) and its minutes per epoch, both at the calibrated :data:`SECONDS_PER_EPOCH`."""
+    spe = study["seconds_per_epoch"]
+    s = {**RECIPE, **result["task"]["settings"]}
+    start = study["first_stage_epoch"] * spe["128x10"] / 60 if result["task"]["name"].startswith("two_stage_") else 0.0
+    return start, spe[f"{s['batch_size']}x{s.get('horizon', 10)}"] / 60
+
+
 def task_metrics(result: dict, study: dict) -> dict[str, float]:
     """The scores of one finished task of the study (validation data): training minutes, nominal (its epochs at the
     calibrated :data:`SECONDS_PER_EPOCH`: the equal budget) and as its log measured them (``wall_minutes``: other
@@ -275,12 +284,9 @@ def task_metrics(result: dict, study: dict) -> dict[str, float]:
     angle [deg], the final snapshot's latent dynamics (a, b), the feedforward error on the validation circles (c),
     the open-loop joint-angle error and motion at each horizon (d), and RO-LNN / PD regulation and tracking ratios
     (paper and designed gains)."""
-    name = result["task"]["name"]
-    spe = study["seconds_per_epoch"]
-    s = {**RECIPE, **result["task"]["settings"]}
-    first = study["first_stage_epoch"] * spe["128x10"] / 60 if name.startswith("two_stage_") else 0.0
+    first, per = _nominal_clock(result, study)
     # the budget: epochs at the calibrated time per epoch; and the wall time the task's log measured
-    minutes = first + result["epochs"] * spe[f"{s['batch_size']}x{s.get('horizon', 10)}"] / 60
+    minutes = first + result["epochs"] * per
     wall = first + result["training_seconds"] / 60
     last = str(max(int(e) for e in result["dynamics_by_epoch"]))
     dyn = result["dynamics_by_epoch"][last]
@@ -370,13 +376,10 @@ def study_curves(study: dict) -> dict[str, dict[int, list[tuple[float, dict]]]]:
     """Per change and seed, the snapshots of the task as (training minutes, latent dynamics with the residual angle
     ``angle_deg``), in order; minutes are nominal (epochs x :data:`SECONDS_PER_EPOCH`), ``two_stage`` offset by its
     first stage."""
-    spe = study["seconds_per_epoch"]
     out: dict[str, dict[int, list]] = {}
     for name, r in study["results"].items():
         change, seed = name.rsplit("_s", 1)
-        s = {**RECIPE, **r["task"]["settings"]}
-        per = spe[f"{s['batch_size']}x{s.get('horizon', 10)}"] / 60
-        offset = study["first_stage_epoch"] * spe["128x10"] / 60 if change == "two_stage" else 0.0
+        offset, per = _nominal_clock(r, study)
         pts = [(offset + int(e) * per, {**d, "angle_deg": r["learned_residual_deg_by_epoch"][e]["median"]})
                for e, d in sorted(r["dynamics_by_epoch"].items(), key=lambda kv: int(kv[0]))]
         out.setdefault(change, {})[int(seed)] = pts

@@ -83,16 +83,19 @@ def angle_sample(test: Dataset, n_samples: int, seed: int) -> tuple[np.ndarray, 
     return flat_q[pick], flat_qd[pick]
 
 
+def snapshots_upto(run: str, best: str, reached: int) -> list[tuple[int, str]]:
+    """(epoch, snapshot name) of every ``epoch_*`` snapshot of ``run`` up to epoch ``reached``, then the evaluated
+    model ``best`` (a later entry of the same epoch replaces an earlier one where a caller builds a dict)."""
+    names = [s for s in available_snapshots(run) if s.startswith("epoch_")] + [best]
+    return [(e, n) for e, n in ((snapshot_epoch(run, n), n) for n in names) if e <= reached]
+
+
 def angles_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum, q: np.ndarray, qd: np.ndarray
                     ) -> dict[int, np.ndarray]:
     """The Riemannian angles (rad) at the states q, qd of every snapshot of ``run`` up to epoch ``reached`` and of
     the evaluated model ``best``, by epoch."""
-    angles = {}
-    for name in [s for s in available_snapshots(run) if s.startswith("epoch_")] + [best]:
-        epoch = snapshot_epoch(run, name)
-        if epoch <= reached:
-            angles[epoch] = riemannian_angles(load_pretrained(run, name), system, q, qd)
-    return angles
+    return {epoch: riemannian_angles(load_pretrained(run, name), system, q, qd)
+            for epoch, name in snapshots_upto(run, best, reached)}
 
 
 def dynamics_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum, test: Dataset, n_states: int,
@@ -107,10 +110,7 @@ def dynamics_by_epoch(run: str, best: str, reached: int, system: AugmentedPendul
     tau = test.tau[:, :-1].reshape(-1, n)  # the force recorded at each sample acts from it on
     pick = np.random.default_rng(seed).choice(q.shape[0], size=min(n_states, q.shape[0]), replace=False)
     out = {}
-    for name in [s for s in available_snapshots(run) if s.startswith("epoch_")] + [best]:
-        epoch = snapshot_epoch(run, name)
-        if epoch > reached:
-            continue
+    for epoch, name in snapshots_upto(run, best, reached):
         model = load_pretrained(run, name)
         p = prediction_check(model, test.q, test.qd, test.tau, DT, PREDICTION_HORIZONS, n_starts=20, seed=seed,
                              coordinates=lambda x: system.h_inv(x)[..., :3])
@@ -139,10 +139,7 @@ def feedforward_by_epoch(run: str, best: str, reached: int, system: AugmentedPen
     problems, _ = tracking_problems(n_circles, seed, n_steps, system, latent_box=LatentBox.of(final, system.variant))
     times = np.arange(n_steps)[::50] * DT
     out = {}
-    for name in [s for s in available_snapshots(run) if s.startswith("epoch_")] + [best]:
-        epoch = snapshot_epoch(run, name)
-        if epoch > reached:
-            continue
+    for epoch, name in snapshots_upto(run, best, reached):
         model = final if name == best else load_pretrained(run, name)
         ff = [feedforward_error(model, system, ref, times) for _, _, ref in problems]
         out[epoch] = {"feedforward_error": float(np.median([f["median_relative"] for f in ff])),

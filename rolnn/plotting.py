@@ -49,7 +49,18 @@ def save_figure(fig: Figure, name: str, directory: Path | None = None, formats: 
     path = directory / name
     for fmt in formats:
         fig.savefig(path.with_suffix(f".{fmt}"), dpi=FIGURE_DPI, bbox_inches="tight")
+    _SAVED[name] = fig
     return path.with_suffix(f".{formats[0]}")
+
+
+_SAVED: dict[str, Figure] = {}
+
+
+def saved_figure(name: str) -> Figure | None:
+    """The figure this process last saved as ``name`` (:func:`save_figure`), None if none: a notebook shows each
+    figure in a cell of its own (``saved_figure("name")``, input hidden) whose cell metadata gives the book its
+    numbered caption (``mystnb.figure``), so that no other output of the computing cell becomes part of it."""
+    return _SAVED.get(name)
 
 
 def finish_time_axes(fig: Figure, axes, title: str = "") -> Figure:
@@ -77,29 +88,49 @@ def plot_loss_curves(log: list[dict]) -> Figure:
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("loss (mean over windows)")
-    ax.set_title("training loss of the RO-LNN, eq. loss_RO_LNN")
+    ax.set_title("training loss of the RO-LNN (each term of paper eq. (10))")
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
 
 
-def plot_angle_histograms(angles: dict[int, np.ndarray] | dict[str, np.ndarray]) -> Figure:
+def plot_angle_histograms(angles: dict[int, np.ndarray] | dict[str, np.ndarray], max_histograms: int = 5) -> Figure:
     """Paper Fig. bd_pend:projection_vs_ns_angle_histogram: residual angle 90 deg - alpha per epoch (int keys,
-    labelled "epoch e") or per named model (str keys, in the given order); alpha in rad, (N,) each."""
-    fig = Figure(figsize=(7, 3.8))
-    ax = fig.subplots()
+    labelled "epoch e") or per named model (str keys, in the given order); alpha in rad, (N,) each. With more than
+    ``max_histograms`` epochs, the histograms of that many (the first, the last and evenly spaced ones between) and,
+    right, the median and quartiles of every epoch against the epoch."""
     res = {e: 90.0 - np.degrees(a) for e, a in angles.items()}
-    hi = max(float(np.percentile(np.concatenate(list(res.values())), 99.5)), 1.0)
+    by_epoch = all(isinstance(k, int) for k in res)
+    items = sorted(res.items()) if by_epoch else list(res.items())
+    curve = by_epoch and len(items) > max_histograms
+    if curve:
+        pick = sorted({round(x) for x in np.linspace(0, len(items) - 1, max_histograms)})
+        shown = [items[i] for i in pick]
+    else:
+        shown = items
+    fig = Figure(figsize=(10, 3.8) if curve else (7, 3.8))
+    ax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.25, 1]}) if curve else [fig.subplots()]
+    hi = max(float(np.percentile(np.concatenate([r for _, r in shown]), 99.5)), 1.0)
     bins = np.linspace(0.0, hi, 50)
-    cmap = colormap(len(res))
-    items = sorted(res.items()) if all(isinstance(k, int) for k in res) else list(res.items())
-    for i, (key, r) in enumerate(items):
+    cmap = colormap(len(shown))
+    for i, (key, r) in enumerate(shown):
         name = f"epoch {key}" if isinstance(key, int) else str(key)
-        ax.hist(r, bins=bins, histtype="step", lw=1.6, color=cmap[i], label=f"{name} (median {np.median(r):.2f} deg)")
-    ax.set_xlabel(r"residual angle $90^\circ - \alpha$ [deg]")
-    ax.set_ylabel("count")
-    ax.set_title(r"Riemannian angle between image and kernel of $P = d\varphi\, d\rho$")
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+        ax[0].hist(r, bins=bins, histtype="step", lw=1.6, color=cmap[i],
+                   label=f"{name} (median {np.median(r):.1f} deg)")
+    ax[0].set_xlabel(r"residual angle $90^\circ - \alpha$ [deg]")
+    ax[0].set_ylabel("count of test samples")
+    ax[0].legend(fontsize=8, loc="upper right")
+    if curve:
+        epochs = np.array([e for e, _ in items])
+        q25, q50, q75 = np.array([np.percentile(r, [25, 50, 75]) for _, r in items]).T
+        ax[1].fill_between(epochs, q25, q75, color="#1f77b4", alpha=0.25, lw=0, label="quartiles")
+        ax[1].plot(epochs, q50, "o-", color="#1f77b4", ms=3, label="median")
+        ax[1].set_xlabel("epoch")
+        ax[1].set_ylabel(r"$90^\circ - \alpha$ [deg]")
+        ax[1].set_ylim(bottom=0)
+        ax[1].legend(fontsize=8)
+        ax[1].set_title("every snapshot", fontsize=10)
+    fig.suptitle(r"residual angle between image and kernel of $P = d\varphi\, d\rho$", fontsize=11)
     fig.tight_layout()
     return fig
 
@@ -111,18 +142,24 @@ def colormap(n: int) -> list:
 
 
 def plot_rollout(t: np.ndarray, q_true: np.ndarray, q_pred: np.ndarray, title: str = "") -> Figure:
-    """Decoded latent rollout against the ground truth: the three pendulum-block and three mesh-block coordinates."""
-    fig = Figure(figsize=(10, 3.2))
+    """Decoded latent rollout against the ground truth (T, n): the first three observed coordinates (the
+    pendulum block's, which the rotation R of the observation map mixes with the mesh's: rad and m together)
+    and three more."""
+    fig = Figure(figsize=(10, 3.4))
     ax = fig.subplots(1, 2)
     for k in range(3):
-        ax[0].plot(t, q_true[:, k], color=PEND_COLORS[k], lw=1.5)
+        ax[0].plot(t, q_true[:, k], color=PEND_COLORS[k], lw=1.5, label=f"$q_{{{k + 1}}}$")
         ax[0].plot(t, q_pred[:, k], color=PEND_COLORS[k], lw=1.2, ls="--")
     for k in range(3, 6):
-        ax[1].plot(t, q_true[:, k], color=f"C{k}", lw=1.5)
+        ax[1].plot(t, q_true[:, k], color=f"C{k}", lw=1.5, label=f"$q_{{{k + 1}}}$")
         ax[1].plot(t, q_pred[:, k], color=f"C{k}", lw=1.2, ls="--")
-    ax[0].set_title("observed pendulum coordinates (solid: truth, dashed: RO-LNN)")
-    ax[1].set_title("three observed mesh coordinates")
-    return finish_time_axes(fig, ax, title)
+    ax[0].set_title("$q_1$ to $q_3$", fontsize=10)
+    ax[1].set_title("$q_4$ to $q_6$", fontsize=10)
+    for a in ax:
+        a.set_ylabel("observed coordinate")
+        a.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    suffix = "solid: truth, dashed: RO-LNN"
+    return finish_time_axes(fig, ax, f"{title} ({suffix})" if title else suffix)
 
 
 CONTROLLER_STYLE = {
@@ -148,22 +185,31 @@ def controller_label(name: str, overrides: dict[str, str] | None = None) -> str:
     return CONTROLLER_STYLE.get(name, (name, None))[0]
 
 
+DIVERGED_RULE = ("a diverged run counts as an infinite error from its divergence on, in the curves as in the "
+                 "claims: the median (line) and quartiles (band) are over all runs and leave the plot once more than "
+                 "half (a quarter) of the runs diverged")
+"""The one rule for diverged runs, shared by the error figures and the claims (which take the median with inf)."""
+
+
 def plot_error_bands(t: np.ndarray, errors: dict[str, np.ndarray], title: str, ylabel: str = r"$\|q - q_d\|$",
-                     log: bool = True) -> Figure:
-    """Median (line) and quartiles (band) over trials of an error (n_trials, T) per controller; diverged
-    trials (NaN) are left out of the statistics and counted in the legend."""
+                     log: bool = True, labels: dict[str, str] | None = None, dashed: tuple[str, ...] = ()) -> Figure:
+    """Median (line) and quartiles (band) over trials of an error (n_trials, T) per controller, by
+    :data:`DIVERGED_RULE` (a NaN, a diverged run, counts as +inf; the count is in the legend). ``labels``
+    replaces a key's legend label (default :data:`CONTROLLER_STYLE`); keys in ``dashed`` are drawn dashed, so that
+    a curve on top of another stays visible."""
     fig = Figure(figsize=(7, 3.8))
     ax = fig.subplots()
     for name, e in errors.items():
         label, color = CONTROLLER_STYLE.get(name, (name, None))
-        ok = np.isfinite(e).all(axis=1)
-        if not ok.any():
-            ax.plot([], [], color=color, label=f"{label} (all {len(ok)} diverged)")
-            continue
-        q25, q50, q75 = np.percentile(e[ok], [25, 50, 75], axis=0)
-        extra = f" ({int((~ok).sum())} of {len(ok)} diverged)" if (~ok).any() else ""
-        ax.plot(t, q50, color=color, lw=1.8, label=label + extra)
-        ax.fill_between(t, q25, q75, color=color, alpha=0.25, lw=0)
+        label = (labels or {}).get(name, label)
+        e = np.where(np.isnan(e), np.inf, np.asarray(e, dtype=float))
+        n_div = int((~np.isfinite(e)).any(axis=1).sum())
+        q25, q50, q75 = np.percentile(e, [25, 50, 75], axis=0, method="nearest")
+        extra = f" ({n_div} of {len(e)} diverged)" if n_div else ""
+        ax.plot(t, np.where(np.isfinite(q50), q50, np.nan), color=color, lw=1.8, ls="--" if name in dashed else "-",
+                label=label + extra)
+        band = np.isfinite(q75)
+        ax.fill_between(t, np.where(band, q25, np.nan), np.where(band, q75, np.nan), color=color, alpha=0.2, lw=0)
     if log:
         ax.set_yscale("log")
         _log_floor(ax, errors)
@@ -226,7 +272,7 @@ def plot_closed_loop_diagram() -> Figure:
     arrow((5.8, 1.45), (5.8, 2.3), "$z, \\dot z, d\\rho$", off=(0.55, 0))
     ax.text(0.2, 0.9, "blue: autoencoder maps\nbrown: latent Lagrangian model\nz: the latent coordinates;\n"
             "the torque is computed in latent space", fontsize=8, color="0.3", va="center")
-    ax.set_title("RO-LNN-based control loop (paper Fig. closedloop)")
+    ax.set_title("RO-LNN-based control loop")
     return fig
 
 
@@ -267,7 +313,7 @@ def plot_submersion_angles(alpha_deg: float = 60.0) -> Figure:
     ax.set_ylim(-0.25, 1.8)
     ax.axis("off")
     ax.legend(fontsize=8, loc="upper right")
-    ax.set_title("learned vs M-orthogonal projection (paper Fig. submersion_angles)", fontsize=10)
+    ax.set_title("learned vs M-orthogonal projection", fontsize=10)
     fig.tight_layout()
     return fig
 

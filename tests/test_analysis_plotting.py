@@ -178,3 +178,36 @@ def test_designed_latent_gains_follow_the_axes(rng):
     np.testing.assert_allclose(pullback_gains(model, q, 10.0 * np.eye(5))[0], np.diag([40.0, 10.0, 90.0]))
     with pytest.raises(ValueError, match="non-positive diagonal"):
         design_latent_gains(model, q, -np.eye(5), 1.0)
+
+
+def test_error_bands_count_a_diverged_run_as_infinite_as_the_claims_do(tmp_path):
+    """plotting.DIVERGED_RULE: the median over all runs, a diverged run (NaN) counted as +inf, not left out."""
+    t = np.linspace(0.0, 1.0, 10)
+    one = np.ones((4, 10))
+    few, most = one.copy(), one.copy()
+    few[0, 5:] = np.nan  # 1 of 4 diverged: the median stays finite
+    most[:3, 5:] = np.nan  # 3 of 4: the median is infinite from t[5] on, so the curve stops there
+    fig = plotting.plot_error_bands(t, {"rolnn": few, "pd": most}, "test", labels={"pd": "baseline"},
+                                    dashed=("pd",))
+    lines = fig.axes[0].get_lines()
+    assert np.all(lines[0].get_ydata() == 1.0)
+    assert np.all(np.isfinite(lines[1].get_ydata()[:5])) and np.all(np.isnan(lines[1].get_ydata()[5:]))
+    assert lines[1].get_linestyle() == "--"
+    names = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
+    assert names == ["RO-LNN (1 of 4 diverged)", "baseline (3 of 4 diverged)"]
+    assert plotting.saved_figure("error_bands_test") is None
+    plotting.save_figure(fig, "error_bands_test", directory=tmp_path)
+    assert plotting.saved_figure("error_bands_test") is fig
+
+
+def test_angle_histograms_show_a_few_epochs_and_the_median_of_every_one():
+    rng = np.random.default_rng(0)
+    angles = {e: np.radians(90.0 - rng.uniform(0, 60.0 / (1 + e / 250), 200)) for e in range(0, 3001, 250)}
+    fig = plotting.plot_angle_histograms(angles)
+    hist, curve = fig.axes
+    assert len(hist.get_legend().get_texts()) == 5  # epochs 0, 750, 1500, 2250, 3000
+    assert hist.get_legend().get_texts()[0].get_text().startswith("epoch 0 ")
+    median = curve.get_lines()[0].get_ydata()
+    assert len(median) == 13 and median[0] > median[-1]
+    two = plotting.plot_angle_histograms({"a": angles[0], "b": angles[3000]})  # named models: one panel
+    assert len(two.axes) == 1 and len(two.axes[0].get_legend().get_texts()) == 2

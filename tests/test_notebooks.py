@@ -266,3 +266,26 @@ def test_committed_paper_scale_results_pass_the_same_checks(path):
         r = json.loads((results / name).read_text())
         assert r.get("quick") is False, f"results/{name} is a quick run; commit the paper-scale one"
         check(r)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_every_saved_figure_has_a_numbered_caption_cell(path):
+    """Each figure a notebook saves is shown by a cell of its own (input hidden) whose ``mystnb.figure`` metadata
+    gives the book its number, name and caption; no figure is shown any other way."""
+    import re
+
+    nb = json.loads(path.read_text())
+    code = [c for c in nb["cells"] if c["cell_type"] == "code"]
+    saved = [n for c in code for n in re.findall(r'save_figure\(\w+, "([^"]+)"\)', "".join(c["source"]))]
+    shown = {}
+    for c in code:
+        m = re.fullmatch(r'saved_figure\("([^"]+)"\)', "".join(c["source"]).strip())
+        if m:
+            shown[m.group(1)] = c["metadata"]
+    assert set(saved) == set(shown), f"{path.name}: saved {sorted(saved)} but captioned {sorted(shown)}"
+    for name, meta in shown.items():
+        fig = meta.get("mystnb", {}).get("figure", {})
+        assert fig.get("name") == "fig-" + name.replace("_", "-") and len(fig.get("caption", "")) > 40, name
+        assert "remove-input" in meta.get("tags", []), f"{path.name}: the cell showing {name} must hide its input"
+    others = [i for i, c in enumerate(code) if re.search(r"display\(fig\b|^fig$", "".join(c["source"]), re.M)]
+    assert not others, f"{path.name}: code cells {others} display a figure outside its caption cell"

@@ -136,3 +136,71 @@ def test_the_verdict_lists_the_papers_claims_in_order_and_keeps_the_rest_as_find
     assert status_badge(measured[2]) == "{bdg-success}`reproduced` reproduced (model at epoch 10)"
     assert status_badge(rows[0]) == "{bdg-secondary}`not measured`"
     assert status_badge(findings[0][1]) == "{bdg-secondary}`undecided`"
+
+
+def test_the_book_check_finds_uncaptioned_figures_and_long_floats():
+    check = _tool("check_book")
+    page = ('<nav><img src="logo.png"></nav><article>'
+            '<p>median max |x| / bound 0.02217951043142432, gain 1.25, 3.14159265; version 2.13.0</p>'
+            '<div class="cell_input docutils container"><pre>x = 0.123456789</pre></div>'
+            '<figure id="fig-a"><img src="a.png"><figcaption><p>Fig. 1: a caption</p></figcaption></figure>'
+            '<div class="cell_output"><img src="b.png"></div>'
+            '<span class="math notranslate">0.1234567890</span></article>')
+    assert check.uncaptioned_images(page) == ["b.png"]  # the logo is outside the article
+    assert check.long_numbers(page) == ["0.02217951043142432", "3.14159265"]  # not the code input, math, version
+    assert check.long_numbers(page, max_digits=9) == ["0.02217951043142432"]
+
+
+PAPER_SNIPPET = r"""
+\newtheorem{theorem}{Theorem}
+\section{Intro}\label{sec:intro}
+\begin{equation}a = b\end{equation}
+\begin{equation}\label{eq:one} c = d % \label{eq:commented}
+\end{equation}
+\subsection{Method}\label{sec:method}
+\begin{align}
+  \label{eq:loss} x &= y \nonumber \\
+  &+ z \\
+  u &= v \label{eq:row}
+\end{align}
+\begin{equation}\begin{aligned} p &= q \\ r &= s \end{aligned}\label{eq:aligned}\end{equation}
+\begin{equation*}\label{eq:starred} e = f\end{equation*}
+\begin{figure}\centering\caption{A loop.}\label{fig:loop}\end{figure}
+\begin{theorem}\label{thm:iss} stable \begin{equation}\label{eq:in_thm} V \le 0\end{equation}\end{theorem}
+\section*{Acknowledgments}
+\appendix
+\subsection{Gains}\label{appendix:gains}
+\subsubsection{Pendulum}\label{appendix:pendulum}
+"""
+
+
+def test_the_paper_map_numbers_labels_as_the_compiled_paper_prints_them():
+    pm = _tool("make_paper_map")
+    got = {k: v["kind"] + " " + v["number"] for k, v in pm.number_labels(PAPER_SNIPPET).items()}
+    assert got == {"sec:intro": "Sec. I", "eq:one": "eq. (2)", "sec:method": "Sec. I-A",
+                   "eq:loss": "eq. (3)",  # a label on a \nonumber row goes to the row that carries the number
+                   "eq:row": "eq. (4)", "eq:aligned": "eq. (5)", "eq:starred": "eq. ", "fig:loop": "Fig. 1",
+                   "thm:iss": "Thm. 1", "eq:in_thm": "eq. (6)", "appendix:gains": "App. A",
+                   "appendix:pendulum": "App. A1"}
+    labels = {"loop": {"kind": "Fig.", "number": "1", "label": "fig:loop", "order": 0},
+              "starred": {"kind": "eq.", "number": "", "label": "eq:starred", "order": 1}}
+    page = pm.map_page(labels, {"loop": ["rolnn.plotting.plot_closed_loop_diagram"]}, {"loop": ["00_geometry"]})
+    assert "(pm-loop)=\n**Fig. 1** `fig:loop`: code: `rolnn.plotting.plot_closed_loop_diagram`; shown in: " \
+           "{doc}`executed/00_geometry`." in page
+    assert "**eq. (unnumbered in the paper)** `eq:starred`: not implemented or shown in this book." in page
+    assert pm.reference("loop", labels["loop"]) == "{ref}`1 <pm-loop>`"
+    assert pm.reference("starred", labels["starred"]) == "{ref}`starred <pm-starred>`"
+
+
+def test_the_committed_paper_label_table_covers_every_label_the_chapters_cite():
+    import re
+
+    table = json.loads((ROOT / "book" / "paper_labels.json").read_text())
+    cited = set()
+    for nb in (ROOT / "notebooks").glob("*.ipynb"):
+        for cell in json.loads(nb.read_text())["cells"]:
+            text = "".join(cell["source"]) if cell["cell_type"] == "markdown" else ""
+            text += cell.get("metadata", {}).get("mystnb", {}).get("figure", {}).get("caption", "")
+            cited |= set(re.findall(r"(?:eq\.|Eqs?\.|Sec\.|App\.|Figs?\.|Thm\.|Cor\.|Prop\.) \*([\w:\-]+)\*", text))
+    assert cited and not cited - set(table), f"cited but not in book/paper_labels.json: {sorted(cited - set(table))}"
+    assert all(v["number"] for k, v in table.items() if v["kind"] in ("Fig.", "Sec.", "Thm."))

@@ -5,7 +5,13 @@ see as broken (run by ``make check-book`` and by .ci/run after the build):
 - a page with math whose DOM has no rendered MathJax element (``mjx-container``);
 - an ``<img>`` or internal link to a file that the build does not have;
 - an output cell that is a bare return value (an int such as the byte count of ``Path.write_text``, ``True``), a
-  traceback or stderr.
+  traceback or stderr;
+- an image of the page's text (its ``<article>``) outside a ``<figure>`` with a ``<figcaption>`` (every figure of the
+  book is numbered and captioned: the notebooks give each one a cell with ``mystnb.figure`` metadata);
+- a number printed with more than :data:`MAX_DIGITS` significant digits in the text a reader sees (code inputs and
+  math left out), such as a raw float repr.
+
+Not detected: a table or block wider than the page (that needs the layout, which ``--dump-dom`` does not give).
 
 Prints one line per page and exits 1 if any page fails. Needs ``chromium`` (Debian package) on the PATH.
 """
@@ -15,6 +21,7 @@ from __future__ import annotations
 import argparse
 import functools
 import html
+import html.parser
 import http.server
 import json
 import re
@@ -33,6 +40,69 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
 BARE_OUTPUT = re.compile(r'<div class="output text_plain[^"]*"><div class="highlight"><pre><span></span>'
                          r"\s*(-?\d+|True|False|None)\s*</pre>")
 TRACEBACK = re.compile(r"Traceback \(most recent call last\)|class=\"output (?:traceback|stderr)")
+MAX_DIGITS = 6
+LONG_NUMBER = re.compile(r"(?<![\w.])-?(\d+\.\d+)(?:[eE][-+]?\d+)?(?![\w.])")
+
+
+class _ReaderText(html.parser.HTMLParser):
+    """The text of an ``<article>`` that a reader sees as prose or output: without scripts, styles, code-cell inputs
+    (``cell_input``), math (``math``, MathJax) and hidden elements."""
+
+    SKIP_CLASSES = ("cell_input", "math", "MathJax", "highlight-python", "highlight-ipython3", "linenos")
+    VOID = {"br", "img", "hr", "meta", "link", "input", "col", "area", "base", "embed", "source", "track", "wbr"}
+
+    def __init__(self) -> None:
+        super().__init__(convert_charrefs=True)
+        self.stack: list[bool] = []
+        self.parts: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        if tag in self.VOID:
+            return
+        classes = (dict(attrs).get("class") or "").split()
+        skip = (tag in ("script", "style", "code", "math") or any(c in self.SKIP_CLASSES for c in classes)
+                or (self.stack and self.stack[-1]))
+        self.stack.append(bool(skip))
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag not in self.VOID and self.stack:
+            self.stack.pop()
+
+    def handle_data(self, data: str) -> None:
+        if not (self.stack and self.stack[-1]):
+            self.parts.append(data)
+
+
+def article(source: str) -> str:
+    """The page's ``<article>`` (its text, without the theme's navigation), or the whole page if it has none."""
+    start = source.find("<article")
+    end = source.rfind("</article>")
+    return source[start:end] if 0 <= start < end else source
+
+
+def uncaptioned_images(source: str) -> list[str]:
+    """The ``src`` of every image of the page's article that is not inside a ``<figure>`` with a caption."""
+    text = article(source)
+    out = []
+    for m in re.finditer(r'<img\b[^>]*?\ssrc="([^"]+)"', text):
+        before = text[: m.start()]
+        opened, closed = before.rfind("<figure"), before.rfind("</figure>")
+        end = text.find("</figure>", m.end())
+        if opened <= closed or end < 0 or "<figcaption" not in text[m.end():end]:
+            out.append(m.group(1))
+    return out
+
+
+def long_numbers(source: str, max_digits: int = MAX_DIGITS) -> list[str]:
+    """Numbers in the reader's text with more than ``max_digits`` significant digits (e.g. ``0.02217951043142432``)."""
+    parser = _ReaderText()
+    parser.feed(article(source))
+    found = []
+    for m in LONG_NUMBER.finditer(" ".join(parser.parts)):
+        digits = m.group(1).replace(".", "").lstrip("0")
+        if len(digits) > max_digits:
+            found.append(m.group(0))
+    return found
 
 
 class _QuietHandler(http.server.SimpleHTTPRequestHandler):
@@ -101,6 +171,12 @@ def check_page(page: Path, build: Path, dom: str, urls: list[str], port: int) ->
         problems.append(f"bare output values {bare[:5]}")
     if TRACEBACK.search(source):
         problems.append("traceback or stderr in an output")
+    images = uncaptioned_images(source)
+    if images:
+        problems.append(f"{len(images)} image(s) without a numbered caption: {images[:3]}")
+    numbers = long_numbers(source)
+    if numbers:
+        problems.append(f"numbers with more than {MAX_DIGITS} significant digits: {numbers[:5]}")
     return problems
 
 

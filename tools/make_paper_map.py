@@ -27,18 +27,132 @@ PREFIXES = {"eq": "eq.", "sec": "Sec.", "fig": "Fig.", "appendix": "App.", "thm"
             "prop": "Prop.", "conj": "Conj.", "remark": "Remark", "lem": "Lemma", "def": "Def.", "tab": "Table"}
 
 
-def paper_labels() -> dict[str, str]:
-    """The paper's labels as the book writes them (without the ``eq:``, ``fig:``, ... prefix) -> their kind."""
-    out: dict[str, str] = {}
-    for path in PAPER:
-        tex = path.read_text(errors="replace")
-        for full in re.findall(r"\\label\{([^}]+)\}", tex):
+LABELS_FILE = ROOT / "book" / "paper_labels.json"
+"""The paper's labels with their printed numbers, committed: the map and the links work where the paper's source is
+not next to the repository (a clean clone, CI). Refreshed from the source at every build where it is."""
+
+ROMAN = ("", "I", "II", "III", "IV", "V", "VI", "VII", "VIII", "IX", "X", "XI", "XII")
+ALPHA = " ABCDEFGHIJKLMNOPQRSTUVWXYZ"
+THEOREMS = {"theorem": "Thm.", "proposition": "Prop.", "corollary": "Cor.", "remark": "Remark", "conjecture": "Conj.",
+            "lemma": "Lemma", "definition": "Def."}
+EQUATIONS = ("equation", "align", "gather", "multline", "eqnarray")
+TOKEN = re.compile(r"\\(?:(sub)?(sub)?section(\*?)\{|appendix\b|begin\{(\w+\*?)\}|end\{(\w+\*?)\}|label\{([^}]+)\}|"
+                   r"caption\b|nonumber\b|notag\b|\\)")
+
+
+def number_labels(tex: str) -> dict[str, dict[str, str]]:
+    """Every ``\\label`` of an IEEEtran LaTeX source -> its kind (``eq.``, ``Fig.``, ``Sec.``, ``App.``, ``Thm.``, ...)
+    and the number the compiled paper prints: equations numbered through the document, one per row of an
+    ``align``-like environment (rows split by ``\\\\`` outside nested environments) unless ``\\nonumber``/``\\notag``;
+    sections in Roman numerals with lettered subsections (II-A, II-A1); appendix subsections A, B, ...; figures and
+    tables after their caption; each theorem-like environment its own counter (``\\newtheorem`` without a shared
+    counter, as in the paper). Comments are ignored."""
+    tex = re.sub(r"(?<!\\)%.*", "", tex)
+    sec = [0, 0, 0]
+    appendix = False
+    eq = fig = tab = 0
+    thm: dict[str, int] = {}
+    stack: list[str] = []
+    row_label: list[str] = []  # labels of the current numbered-environment row
+    row_numbered = [True]
+    current: tuple[str, str] | None = None  # (kind, number) a \label refers to
+    out: dict[str, dict[str, str]] = {}
+
+    def section_number(depth: int) -> str:
+        if appendix:
+            head = ALPHA[sec[1]] if sec[1] else "?"
+            return head + (str(sec[2]) if depth == 2 else "")
+        base = ROMAN[sec[0]] if sec[0] < len(ROMAN) else str(sec[0])
+        return base + (f"-{ALPHA[sec[1]]}" if depth >= 1 else "") + (str(sec[2]) if depth == 2 else "")
+
+    def close_row(last: bool = False) -> None:
+        """End a row: a numbered one takes the next number with its labels; an unnumbered one passes its labels on
+        to the next numbered row of the environment (as the authors mean: the label of a multi-row equation)."""
+        nonlocal eq
+        if row_numbered[0]:
+            eq += 1
+            for lab in row_label:
+                out[lab] = {"kind": "eq.", "number": f"({eq})"}
+            row_label.clear()
+        elif last:
+            row_label.clear()
+        row_numbered[0] = True
+
+    def equation_env() -> str | None:
+        """The innermost equation-like environment open (numbered or starred), if any."""
+        return next((e for e in reversed(stack) if e.rstrip("*") in EQUATIONS), None)
+
+    for m in TOKEN.finditer(tex):
+        text = m.group(0)
+        if text.startswith("\\appendix"):
+            appendix, sec = True, [0, 0, 0]
+        elif m.group(3) is not None:
+            if m.group(3) == "*":
+                continue
+            depth = (m.group(1) is not None) + (m.group(2) is not None)
+            sec[depth] += 1
+            sec[depth + 1:] = [0] * (2 - depth)
+            current = ("App." if appendix else "Sec.", section_number(depth))
+        elif m.group(4):
+            env = m.group(4)
+            if env in EQUATIONS and equation_env() is None:
+                row_label.clear()
+                row_numbered[0] = True
+            elif env.rstrip("*") in ("figure", "table"):
+                current = None
+            elif env in THEOREMS:
+                thm[env] = thm.get(env, 0) + 1
+                current = (THEOREMS[env], str(thm[env]))
+            stack.append(env)
+        elif m.group(5):
+            env = m.group(5)
+            if stack and stack[-1] == env:
+                stack.pop()
+                if env in EQUATIONS and equation_env() is None:
+                    close_row(last=True)
+        elif m.group(6):
+            label, env = m.group(6), equation_env()
+            if env is not None:
+                if env.endswith("*"):  # a label in an unnumbered display: the paper prints no number for it
+                    out[label] = {"kind": "eq.", "number": ""}
+                else:
+                    row_label.append(label)
+            elif current:
+                out[label] = {"kind": current[0], "number": current[1]}
+        elif text.startswith("\\caption"):
+            env = next((e.rstrip("*") for e in reversed(stack) if e.rstrip("*") in ("figure", "table")), None)
+            if env == "figure":
+                fig += 1
+                current = ("Fig.", str(fig))
+            elif env == "table":
+                tab += 1
+                current = ("Table", ROMAN[tab] if tab < len(ROMAN) else str(tab))
+        elif text in ("\\nonumber", "\\notag"):
+            row_numbered[0] = False
+        elif text == "\\\\" and stack and stack[-1] in ("align", "gather", "eqnarray"):
+            close_row()  # a new row of a numbered multi-row environment (not inside a nested aligned or cases)
+    order = {lab: i for i, lab in enumerate(re.findall(r"\\label\{([^}]+)\}", tex))}
+    ranked = sorted(out.items(), key=lambda x: order.get(x[0], 0))
+    return {lab: {**entry, "order": order.get(lab, 0)} for lab, entry in ranked}
+
+
+def paper_labels(refresh: bool = True) -> dict[str, dict[str, str]]:
+    """The paper's labels as the book writes them (without the ``eq:``, ``fig:``, ... prefix) -> their kind and
+    number: from the LaTeX source next to the repository (``../shared/paper``), which also refreshes
+    :data:`LABELS_FILE`, else from that committed file."""
+    if PAPER:
+        numbered: dict[str, dict[str, str]] = {}
+        for path in PAPER:
+            numbered.update(number_labels(path.read_text(errors="replace")))
+        out = {}
+        for full, entry in numbered.items():
             prefix, _, name = full.partition(":")
-            if name and prefix in PREFIXES:
-                out.setdefault(name, PREFIXES[prefix])
-            else:
-                out.setdefault(full, "Sec.")
-    return out
+            key = name if name and prefix in PREFIXES else full
+            out.setdefault(key, {**entry, "label": full})
+        if refresh:
+            LABELS_FILE.write_text(json.dumps(dict(sorted(out.items())), indent=1) + "\n")
+        return out
+    return json.loads(LABELS_FILE.read_text()) if LABELS_FILE.is_file() else {}
 
 
 def implementations(labels: set[str]) -> dict[str, list[str]]:
@@ -72,26 +186,84 @@ def chapters(labels: set[str], notebooks: list[Path]) -> dict[str, list[str]]:
     return out
 
 
-def link_labels(nb_path: Path, labels: dict[str, str]) -> int:
-    """Replace ``*label*`` in the markdown cells of an executed notebook by a link to the paper map."""
+def reference(label: str, entry: dict[str, str]) -> str:
+    """How the chapters' text shows a paper label: its printed number linked to the map (``(10)``, ``5``, ``V-A``),
+    or the label itself where the paper prints none."""
+    return f"{{ref}}`{entry['number'] or label} <{target(label)}>`"
+
+
+LABEL = r"(?<![\w*])\*([A-Za-z][\w:\-]*)\*(?![\w*])"
+_ONE = r"\*[A-Za-z][\w:\-]*\*"
+LABEL_IN_TEXT = re.compile(KIND_WORD + r"[\s(~]*" + _ONE + r"(?:(?:,\s*|\s+and\s+|\s+to\s+)" + _ONE + r")*(?![\w*])")
+"""A paper label as the chapters write it: ``*label*`` after its kind (``eq.``, ``Fig.``, ``Sec.``, ...), or a list
+of them (``eqs. *a*, *b* and *c*``); an emphasised word elsewhere is left alone."""
+
+
+def link_labels(nb_path: Path, labels: dict[str, dict[str, str]]) -> int:
+    """Replace ``*label*`` in the markdown cells, the Markdown outputs and the figure captions
+    (``mystnb.figure.caption``) of an executed notebook by its number, linked to the paper map. Returns the number
+    of references linked."""
     nb = json.loads(nb_path.read_text())
     n = 0
 
-    def repl(m: re.Match) -> str:
+    def one(m: re.Match) -> str:
         nonlocal n
         label = m.group(1)
         if label not in labels:
             return m.group(0)
         n += 1
-        return f"{{ref}}`{label} <{target(label)}>`"
+        return reference(label, labels[label])
+
+    def repl(m: re.Match) -> str:
+        return re.sub(LABEL, one, m.group(0))
 
     for cell in nb["cells"]:
         if cell["cell_type"] == "markdown":
-            src = "".join(cell["source"])
-            new = re.sub(r"(?<![\w*])\*([A-Za-z][\w:\-]*)\*(?![\w*])", repl, src)
-            cell["source"] = new
+            cell["source"] = LABEL_IN_TEXT.sub(repl, "".join(cell["source"]))
+        for out in cell.get("outputs", []):  # tables and text the library writes (display(Markdown(...)))
+            md = out.get("data", {}).get("text/markdown")
+            if md is not None:
+                out["data"]["text/markdown"] = LABEL_IN_TEXT.sub(repl, "".join(md))
+        figure = cell.get("metadata", {}).get("mystnb", {}).get("figure", {})
+        if figure.get("caption"):
+            figure["caption"] = LABEL_IN_TEXT.sub(repl, figure["caption"])
     nb_path.write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n")
     return n
+
+
+GROUPS = (("Sections and appendices", ("Sec.", "App.")), ("Equations", ("eq.",)),
+          ("Figures and tables", ("Fig.", "Table")),
+          ("Propositions, theorems, corollaries, remarks, conjectures",
+           ("Prop.", "Thm.", "Cor.", "Remark", "Conj.", "Lemma", "Def.")))
+
+
+def map_page(labels: dict[str, dict[str, str]], impl: dict[str, list[str]], shown: dict[str, list[str]]) -> str:
+    """book/paper_map.md: every label of the paper, grouped by kind in the paper's order, with its printed number, the
+    code of ``rolnn`` that implements it and the chapters that show it (each entry the target of the links)."""
+    lines = ["# Paper map", "",
+             "Every label of the paper, with the number the paper prints, the code of `rolnn` that implements it (the",
+             "functions and classes whose docstrings name it) and the chapters that show it. The paper's numbers in",
+             "the chapters' text and figure captions link here.", ""]
+    if not labels:
+        return "\n".join(lines + ["The paper's label table (`book/paper_labels.json`) is missing: run",
+                                  "`python tools/make_paper_map.py` next to the paper's source.", ""])
+    n_code = sum(bool(impl.get(k)) for k in labels)
+    n_shown = sum(bool(shown.get(k)) for k in labels)
+    lines += [f"{len(labels)} labels: {n_code} implemented in code, {n_shown} shown in a chapter.", ""]
+    for title, kinds in GROUPS:
+        keys = [k for k in labels if labels[k]["kind"] in kinds]
+        if not keys:
+            continue
+        lines += [f"## {title}", ""]
+        for key in sorted(keys, key=lambda k: labels[k].get("order", 0)):
+            e = labels[key]
+            number = f"{e['kind']} {e['number']}" if e["number"] else f"{e['kind']} (unnumbered in the paper)"
+            code = ", ".join(f"`{o}`" for o in impl.get(key, []))
+            where = ", ".join(f"{{doc}}`executed/{c}`" for c in shown.get(key, []))
+            parts = [f"code: {code}" if code else "", f"shown in: {where}" if where else ""]
+            body = "; ".join(p for p in parts if p) or "not implemented or shown in this book"
+            lines += [f"({target(key)})=", f"**{number}** `{e.get('label', key)}`: {body}.", ""]
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,22 +271,14 @@ def main(argv: list[str] | None = None) -> int:
     notebooks = [Path(a) for a in args] or sorted((ROOT / "book" / "executed").glob("*.ipynb"))
     labels = paper_labels()
     if not labels:
-        print("make_paper_map: no paper source found next to the repository; writing an empty map")
-    sources = [*notebooks, *sorted((ROOT / "notebooks").glob("*.ipynb"))]
-    used = set(chapters(set(labels), sources)) | set(implementations(set(labels)))
-    impl = implementations(used)
-    shown = chapters(used, notebooks)
-    lines = ["# Paper map", "",
-             "Every label of the paper that this book implements or shows, with the code that implements it (from the",
-             "docstrings of `rolnn`) and the chapters where it appears; the labels in the chapters' text link here.",
-             "Generated by `tools/make_paper_map.py` at every book build.", ""]
-    for label in sorted(used, key=lambda x: (labels[x], x)):
-        code = ", ".join(f"`{o}`" for o in impl.get(label, [])) or "(described, not implemented as code)"
-        where = ", ".join(f"[{c}](executed/{c})" for c in shown.get(label, [])) or "not shown in a chapter"
-        lines += [f"({target(label)})=", f"**{labels[label]} {label}**: {code}; {where}.", ""]
-    (ROOT / "book" / "paper_map.md").write_text("\n".join(lines) + "\n")
-    linked = sum(link_labels(nb, {k: labels[k] for k in used}) for nb in notebooks)
-    print(f"book/paper_map.md: {len(used)} labels; {linked} references linked in {len(notebooks)} chapters")
+        print("make_paper_map: neither the paper's source nor book/paper_labels.json found; writing an empty map")
+    impl = implementations(set(labels))
+    shown = chapters(set(labels), notebooks)
+    (ROOT / "book" / "paper_map.md").write_text(map_page(labels, impl, shown))
+    linked = sum(link_labels(nb, labels) for nb in notebooks)
+    source = "the paper's source" if PAPER else LABELS_FILE.relative_to(ROOT).as_posix()
+    print(f"book/paper_map.md: {len(labels)} labels from {source}; {linked} references linked in "
+          f"{len(notebooks)} chapters")
     return 0
 
 

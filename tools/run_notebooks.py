@@ -44,8 +44,8 @@ def _plain(markdown: str, limit: int = 220) -> str:
 
 
 def set_alt_texts(nb: nbformat.NotebookNode) -> None:
-    """Give every figure output an alt text (myst-nb's ``mystnb.image.alt``): the figure's name and the first
-    sentence of the text above it, instead of the image's file path."""
+    """Give every figure output an alt text (myst-nb's ``mystnb.image.alt``): its caption (``mystnb.figure``), else
+    the figure's name and the first sentence of the text above it, instead of the image's file path."""
     last_md = ""
     for cell in nb.cells:
         if cell.cell_type == "markdown":
@@ -53,9 +53,10 @@ def set_alt_texts(nb: nbformat.NotebookNode) -> None:
             continue
         if not any("image/png" in o.get("data", {}) for o in cell.get("outputs", [])):
             continue
-        m = re.search(r'save_figure\([^,]+,\s*[f]?"([^"]+)"', cell.source)
+        caption = cell.metadata.get("mystnb", {}).get("figure", {}).get("caption", "")
+        m = re.search(r'save(?:d)?_figure\((?:[^,()]+,\s*)?[f]?"([^"]+)"', cell.source)
         name = m.group(1).replace("_", " ") if m else "figure"
-        alt = f"{name}: {last_md}" if last_md else name
+        alt = _plain(caption) if caption else f"{name}: {last_md}" if last_md else name
         cell.metadata.setdefault("mystnb", {}).setdefault("image", {})["alt"] = alt
 
 

@@ -94,39 +94,42 @@ def plot_pendulum_sketch(system: object, q_pend: np.ndarray | None = None) -> Fi
 
 
 def plot_trajectory(traj: Trajectory, title: str = "") -> Figure:
-    """One run in augmented coordinates (pendulum angles, mesh displacements) and observed ones."""
+    """One run in augmented coordinates (pendulum angles [rad], mesh displacements [mm]) and observed ones (the
+    rotation of the observation map mixes both in every coordinate)."""
     if traj.q_aug is None:
         raise ValueError("plot_trajectory needs the augmented coordinates of the run (traj.q_aug)")
-    fig = Figure(figsize=(11, 3.2))
+    fig = Figure(figsize=(10, 3.4))
     ax = fig.subplots(1, 3)
     for k in range(3):
         ax[0].plot(traj.t, traj.q_aug[:, k], color=PEND_COLORS[k], label=f"$q_{{pend,{k + 1}}}$")
-    ax[0].set_ylabel("[rad]")
-    ax[0].set_title("pendulum DoFs (augmented)")
-    ax[0].legend(fontsize=7)
+    ax[0].set_ylabel("pendulum angle [rad]")
+    ax[0].set_title("pendulum (augmented)", fontsize=10)
+    ax[0].legend(fontsize=8)
     ax[1].plot(traj.t, 1e3 * traj.q_aug[:, 3:], lw=0.8)
-    ax[1].set_ylabel("[mm]")
-    ax[1].set_title("mesh DoFs (augmented)")
+    ax[1].set_ylabel("mesh displacement [mm]")
+    ax[1].set_title("mesh, 12 DoFs (augmented)", fontsize=10)
     ax[2].plot(traj.t, traj.q[:, 3:], lw=0.6, color="0.6")
     for k in range(3):
         ax[2].plot(traj.t, traj.q[:, k], color=PEND_COLORS[k], lw=1.2)
-    ax[2].set_title("observed $q = h(q_{aug})$ (grey: mesh block)")
+    ax[2].set_ylabel("observed coordinate")
+    ax[2].set_title("observed $q = h(q_{aug})$", fontsize=10)
     return finish_time_axes(fig, ax, title)
 
 
 def plot_energy_balance(balances: dict[str, dict], ) -> Figure:
-    """E(t) - E(0) against work - dissipated energy for a few runs (one panel each)."""
-    fig = Figure(figsize=(4.0 * len(balances), 3.2))
+    """E(t) - E(0) against work - dissipated energy [J] for a few runs (one panel each; one legend below)."""
+    fig = Figure(figsize=(3.4 * len(balances), 3.4))
     axes = np.atleast_1d(fig.subplots(1, len(balances)))
     for ax, (name, b) in zip(axes, balances.items(), strict=True):
         ax.plot(b["t"], b["energy"] - b["energy"][0], color="k", lw=2, label="$E(t) - E(0)$")
         ax.plot(b["t"], b["work"] - b["dissipated"], color="C1", ls="--", lw=1.5, label="work $-$ dissipated")
         ax.plot(b["t"], -b["dissipated"], color="C0", lw=0.8, label="$-\\int \\dot q^T D \\dot q\\, dt$")
-        ax.set_title(f"{name} (defect {b['defect']:.1e})")
+        ax.set_title(f"{name} (defect {b['defect']:.1e})", fontsize=10)
         ax.set_xlabel("t [s]")
-        ax.set_ylabel("[J]")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    axes[0].set_ylabel("energy [J]")
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, fontsize=8, loc="lower center", ncol=3, frameon=False)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     return fig
 
 
@@ -181,11 +184,12 @@ def plot_pendulum_dofs(t: np.ndarray, reference: np.ndarray, runs: dict[str, np.
             ax[k].plot(t[: len(q)], q[:, k], color=color, lw=1.3, label=label)
         ax[k].set_title(f"$q_{{pend,{k + 1}}}$")
         ax[k].set_xlabel("t [s]")
-    ax[0].set_ylabel("[rad]")
-    ax[0].legend(fontsize=7)
+        ax[k].set_ylabel(f"$q_{{pend,{k + 1}}}$ [rad]")
+    handles, names = ax[0].get_legend_handles_labels()
+    fig.legend(handles, names, fontsize=8, loc="lower center", ncol=min(len(names), 5), frameon=False)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     return fig
 
 

@@ -185,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     cv.add_argument("--change", choices=sorted(c for c in STUDY if c != "two_stage"), required=True)
     cv.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
     cv.add_argument("--max-minutes", type=float, required=True, help="wall time per seed; a rerun resumes")
+    cv.add_argument("--limit", type=int, default=CONVERGE_LIMIT,
+                    help="the most epochs the rule may ask for (e.g. 3000, the committed `paper` run's length)")
     cv.add_argument("--workers", type=int, default=None)
     ga = sub.add_parser("gather", help="write results/recipes.json from the finished tasks")
     ga.add_argument("--minutes", type=float, default=BUDGET_MINUTES)
@@ -212,13 +214,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.what == "converge":
         if not args.max_minutes > 0:
             ap.error("--max-minutes must be positive")
-        change, minutes = args.change, args.max_minutes
+        if args.limit < CONVERGE_START:
+            ap.error(f"--limit must be at least the rule's first check, epoch {CONVERGE_START}")
+        change, minutes, limit = args.change, args.max_minutes, args.limit
 
         def converge_task(task: SweepTask, root: str) -> dict:
             import torch
 
             torch.set_num_threads(1)
-            return converge(change, task.seed, minutes)
+            return converge(change, task.seed, minutes, limit=limit)
 
         converge_task.__name__ = "converge"
         out = run_sweep([SweepTask(f"{change}_s{s}", seed=s) for s in args.seeds], ".", n_workers=args.workers,
@@ -252,9 +256,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(summary['results'])} finished tasks -> {path}")
     return 1 if failures else 0
 
-
-if __name__ == "__main__":
-    raise SystemExit(main())
 
 
 # ----------------------------------------------------------------------------- reading the study
@@ -540,3 +541,7 @@ def converge(change: str, seed: int, max_minutes: float, start: int = CONVERGE_S
         if not v["continue"] or target >= limit:
             return {"run": run, "finished": True, **v}
         target = min(limit, target + step)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -138,8 +138,13 @@ def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]],
         a.set_title(ref_labels[r], fontsize=9)
         a.set_ylim(bottom=0)
     axes[0].set_ylabel("mean keypoint distance [mm]")
-    axes[-1].legend(fontsize=6, loc="upper right")
-    return finish_time_axes(fig, axes)
+    handles, names = axes[0].get_legend_handles_labels()  # one legend below the panels, off every curve
+    fig.legend(handles, names, fontsize=8, loc="lower center", ncol=min(len(names), 3), frameon=False)
+    for a in axes:
+        a.set_xlabel("t [s]")
+    fig.set_size_inches(9, 2.8 + 0.25 * ((len(names) + 2) // 3))
+    fig.tight_layout(rect=(0, 0.1 + 0.05 * ((len(names) + 2) // 3), 1, 1))
+    return fig
 
 
 def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[str], command_labels: list[str],
@@ -147,7 +152,8 @@ def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[
     """The learned input model against the simulation (rolnn.systems.puppet.experiments.actuation_check): per start
     (rows) and step command (columns) the cosine between the predicted and the true input effect on the
     keypoints after ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true
-    (log scale); NaN cells (commands that do not move the puppet) are marked "no effect"."""
+    (log scale); NaN cells (commands that do not move the puppet) are marked "n/a" (short: a cell holds a few
+    characters once the figure is shrunk to the page)."""
     cos, ratio = np.asarray(cos, dtype=float), np.asarray(ratio, dtype=float)
     if cos.shape != ratio.shape or cos.shape != (len(start_labels), len(command_labels)):
         raise ValueError(f"cos and ratio must be (starts, commands) = ({len(start_labels)}, {len(command_labels)}); "
@@ -159,7 +165,7 @@ def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[
     for a, (val, cmap, lo, hi, title, fmt) in zip(axes, panels, strict=True):
         im = a.imshow(val, cmap=cmap, vmin=lo, vmax=hi, aspect="auto")
         for (i, j), v in np.ndenumerate(val):
-            a.text(j, i, "no effect" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=7)
+            a.text(j, i, "n/a" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=7)
         a.set_xticks(range(len(command_labels)), command_labels)
         a.set_yticks(range(len(start_labels)), start_labels if a is axes[0] else [""] * len(start_labels))
         a.set_title(title, fontsize=9)
@@ -185,8 +191,13 @@ def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.nda
         a.set_title(lab, fontsize=9)
         a.set_ylim(bottom=0)
     axes[0].set_ylabel("mean keypoint distance [mm]")
-    axes[-1].legend(fontsize=6, loc="upper left")
-    return finish_time_axes(fig, axes)
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, fontsize=8, loc="lower center", ncol=2, frameon=False)
+    for a in axes:
+        a.set_xlabel("t [s]")
+    fig.set_size_inches(9, 3.0)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    return fig
 
 
 def plot_regulation_frames(puppet: object, runs: list, targets: list, times: list[float], record_every: int,

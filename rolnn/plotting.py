@@ -142,9 +142,8 @@ def colormap(n: int) -> list:
 
 
 def plot_rollout(t: np.ndarray, q_true: np.ndarray, q_pred: np.ndarray, title: str = "") -> Figure:
-    """Decoded latent rollout against the ground truth (T, n): the first three observed coordinates (the
-    pendulum block's, which the rotation R of the observation map mixes with the mesh's: rad and m together)
-    and three more."""
+    """Decoded latent rollout against the ground truth (T, n): the three observed pendulum coordinates [rad] (the
+    pendulum block's chart) and three observed mesh coordinates [m] (the rotated mesh block)."""
     fig = Figure(figsize=(10, 3.4))
     ax = fig.subplots(1, 2)
     for k in range(3):
@@ -153,10 +152,11 @@ def plot_rollout(t: np.ndarray, q_true: np.ndarray, q_pred: np.ndarray, title: s
     for k in range(3, 6):
         ax[1].plot(t, q_true[:, k], color=f"C{k}", lw=1.5, label=f"$q_{{{k + 1}}}$")
         ax[1].plot(t, q_pred[:, k], color=f"C{k}", lw=1.2, ls="--")
-    ax[0].set_title("$q_1$ to $q_3$", fontsize=10)
-    ax[1].set_title("$q_4$ to $q_6$", fontsize=10)
+    ax[0].set_title("pendulum block", fontsize=10)
+    ax[1].set_title("three mesh coordinates", fontsize=10)
+    ax[0].set_ylabel("observed coordinate [rad]")
+    ax[1].set_ylabel("observed coordinate [m]")
     for a in ax:
-        a.set_ylabel("observed coordinate")
         a.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     suffix = "solid: truth, dashed: RO-LNN"
     return finish_time_axes(fig, ax, f"{title} ({suffix})" if title else suffix)

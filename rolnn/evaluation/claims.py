@@ -102,6 +102,10 @@ def reducibility_claim(pend: dict) -> Claim:
         "executed/01_augmented_pendulum", "reproduced on our definition" if ok else None)
 
 
+PAPER_EPOCHS = 2000
+"""The pendulum training length the paper states (its Sec. V-A)."""
+
+
 def residual_angle_claim(tr: dict) -> Claim:
     """Chapter 02 (eq. riemannian_angle_between_image_and_nullspace): alpha -> pi/2 after training."""
     res = tr["residual_angle_deg"]
@@ -109,10 +113,15 @@ def residual_angle_claim(tr: dict) -> Claim:
     ok = last["median_deg"] < RESIDUAL_TARGET_DEG
     status = None if ok else ("not reproduced: the residual shrinks but stays far from 0"
                               if last["median_deg"] < 0.5 * first["median_deg"] else None)
+    numbers = (f"median residual {first['median_deg']:.1f} deg at epoch {min(res, key=int)} -> "
+               f"{last['median_deg']:.2f} deg at epoch {max(res, key=int)}")
+    at_paper = res.get(str(PAPER_EPOCHS))
+    if at_paper is not None and max(res, key=int) != str(PAPER_EPOCHS):
+        numbers += f"; {at_paper['median_deg']:.2f} deg at the paper's {PAPER_EPOCHS} epochs"
+        if ok and at_paper["median_deg"] >= RESIDUAL_TARGET_DEG:
+            status = f"reproduced at epoch {max(res, key=int)}, not at the paper's {PAPER_EPOCHS} epochs"
     claim = Claim("alpha -> pi/2 after training (median residual angle 90 deg - alpha below "
-                  f"{RESIDUAL_TARGET_DEG:g} deg)", ok,
-                  f"median residual {first['median_deg']:.1f} deg at epoch {min(res, key=int)} -> "
-                  f"{last['median_deg']:.1f} deg at epoch {max(res, key=int)}", "executed/02_learning", status)
+                  f"{RESIDUAL_TARGET_DEG:g} deg)", ok, numbers, "executed/02_learning", status)
     note = training_note(tr["epochs_reached"], tr["epochs_planned"]).replace("model at", "training at")
     return with_note([claim], note)[0]
 
@@ -143,6 +152,14 @@ def iss_claim(iss: dict) -> Claim:
                  f"held on {iss['n_held']} of {iss['n_computable']} runs with computable constants")
 
 
+def _reader(name: str) -> str:
+    """A controller's name as the book writes it (``rolnn.plotting.CONTROLLER_STYLE``: "linear-intrusive", not
+    ``linear_intrusive``)."""
+    from rolnn.plotting import controller_label
+
+    return controller_label(name)
+
+
 def regulation_claims(med: dict[str, float], settle: dict[str, float], fmt: object) -> list[Claim]:
     """Chapter 03 (Fig. bd_pend:regulation_errors_median_over_time): per controller its median final error
     ``med`` and median settling time ``settle``; ``fmt(name, x, unit="")`` prints a value ("diverged (k of n)")."""
@@ -155,7 +172,7 @@ def regulation_claims(med: dict[str, float], settle: dict[str, float], fmt: obje
     li = settle["linear_intrusive"]
     out.append(Claim("linear-intrusive converges fastest (median time to 10 % of the initial error)",
                      bool(math.isfinite(li) and li <= min(settle.values())),
-                     ", ".join(f"{k} {fmt(k, v, ' s')}" for k, v in settle.items()), src))
+                     ", ".join(f"{_reader(k)} {fmt(k, v, ' s')}" for k, v in settle.items()), src))
     return out
 
 
@@ -178,7 +195,7 @@ def tracking_claims(avg: dict[str, float], projected: float, n_div_projected: in
                  f"{fmt(name, avg[name])} vs PD {fmt('pd', avg['pd'])}", src)
            for name, label in (("rolnn", "paper gains"), ("rolnn_designed", "designed gains"))]
     out.append(Claim("the hybrid controller has the lowest tracking error", bool(avg["hybrid"] <= min(avg.values())),
-                     ", ".join(f"{k} {fmt(k, v)}" for k, v in avg.items()), src))
+                     ", ".join(f"{_reader(k)} {fmt(k, v)}" for k, v in avg.items()), src))
     w = PROJECTED_WITHIN
     ok = bool(math.isfinite(avg["rolnn"]) and 1 / w <= projected / avg["rolnn"] <= w)
     out.append(Claim(f"errors are similar for the original and the projected reference (within {w:g}x)", ok,
@@ -329,4 +346,6 @@ def status_badge(record: dict) -> str:
     kind = {True: "success", False: "danger"}.get(ok, "secondary")
     note = Claim.from_dict(record).verdict
     # the badge stays short (it does not wrap); the qualifier follows as text
-    return f"{{bdg-{kind}}}`{short}`" + (f" {note}" if note != short else "")
+    if note.startswith(short):  # "reproduced at epoch 3000, ...": the badge says the first word
+        note = note[len(short):].lstrip(" :,;")
+    return f"{{bdg-{kind}}}`{short}`" + (f" {note}" if note and note != short else "")

@@ -591,7 +591,7 @@ def holding_force(model: ROLNN, system: AugmentedPendulum, references: list[Tabu
     """Chapter 03's diagnosis: the relative error of the lifted holding force d rho^T g at each set point, for the
     learned model, for the true system pulled back through the learned embedding (nominal) and the floor of any
     lift d rho^T tau, and that floor for the ideal chart (the pendulum angles of h^-1: d rho = (dh^-1)[:3]).
-    Returns the summary (medians and the learned model's range) and a text for the chapter."""
+    Returns the summary (medians and the learned model's range) and a Markdown table for the chapter."""
     hold = [feedforward_error(model, system, ref, np.array([0.0])) for ref in references]
     rel, rel_nom, rel_floor = (np.array([h[k] for h in hold]) for k in
                                ("median_relative", "nominal_median_relative", "floor_median_relative"))
@@ -605,18 +605,18 @@ def holding_force(model: ROLNN, system: AugmentedPendulum, references: list[Tabu
                "nominal_median": float(np.median(rel_nom)), "floor_median": float(np.median(rel_floor)),
                "ideal_chart_floor_median": float(np.median(ideal))}
 
-    def line(label: str, x: np.ndarray, extra: str = "") -> str:
-        rng = f"{100 * x.min():.0f}-{100 * x.max():.0f}"
-        return f"  {label:<29}median {100 * np.median(x):.0f} %, range {rng} %{extra}\n"
+    def row(label: str, x: np.ndarray) -> str:
+        return f"| {label} | {100 * np.median(x):.0f} % | {100 * x.min():.0f}-{100 * x.max():.0f} % |\n"
 
-    text = (f"relative error of the lifted holding force at the {len(hold)} set points (exact |g| median "
-            f"{np.median([h['median_exact_norm'] for h in hold]):.1f}):\n"
-            + line("learned latent model:", rel) + line("true system pulled back (*):", rel_nom)
-            + line("best possible lift (**):", rel_floor)
-            + line("best lift, ideal chart:", ideal, " (the mesh forces a 3-D chart drops)")
-            + "(*) a perfect latent model on the learned embedding: d rho^T d phi^T g(phi(rho(q_d))) against g(q_d)\n"
-            "(**) min over tau of |d rho^T tau - g| / |g|: the part of g outside the range of d rho^T, which no latent "
-            "model can lift")
+    text = (f"Relative error of the lifted holding force at the {len(hold)} set points (median $\\lVert g \\rVert$ "
+            f"{np.median([h['median_exact_norm'] for h in hold]):.1f}):\n\n"
+            "| lift | median | range |\n|---|---|---|\n"
+            + row("learned latent model", rel)
+            + row("true system pulled back through the learned embedding (a perfect latent model)", rel_nom)
+            + row("best possible lift $d\\rho^\\intercal\\tau$ (the part of $g$ outside its range)", rel_floor)
+            + row("best lift of the ideal chart (the mesh forces any 3-D chart drops)", ideal)
+            + "\nThe best possible lift is $\\min_\\tau \\lVert d\\rho^\\intercal\\tau - g\\rVert / \\lVert g\\rVert$: "
+            "no latent model can lift the rest.")
     return summary, text
 
 
@@ -682,10 +682,16 @@ def sampling_text(sampling: dict, max_latent_outside: float) -> str:
             f"outside the model's latent box (rejection rate {100 * sampling['rejection_rate']:.0f} %).")
 
 
-def diverged_text(diverged: dict[str, list[int]], n_trials: int) -> str:
-    """One sentence: the diverged runs of each controller."""
-    return (f"Diverged runs (of {n_trials}): " + ", ".join(
-        f"{k} {len(v)}" + (f" (runs {', '.join(map(str, v))})" if v else "") for k, v in diverged.items()) + ".")
+def diverged_text(diverged: dict[str, list[int]], n_trials: int, item: str = "run") -> str:
+    """One sentence: the diverged runs of each controller (0-based indices in ``diverged``), numbered from 1 as the
+    chapters' tables number their set points and circles (``item``: "set point", "circle")."""
+    from rolnn.plotting import controller_label
+
+    def one(name: str, v: list[int]) -> str:
+        where = f" ({item}s {', '.join(str(i + 1) for i in v)})" if len(v) > 1 else f" ({item} {v[0] + 1})" if v else ""
+        return f"{controller_label(name)} {len(v)}{where}"
+
+    return f"Diverged runs (of {n_trials}): " + ", ".join(one(k, v) for k, v in diverged.items()) + "."
 
 
 def control_claims(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,

@@ -95,7 +95,7 @@ def plot_pendulum_sketch(system: object, q_pend: np.ndarray | None = None) -> Fi
 
 def plot_trajectory(traj: Trajectory, title: str = "") -> Figure:
     """One run in augmented coordinates (pendulum angles [rad], mesh displacements [mm]) and observed ones (the
-    rotation of the observation map mixes both in every coordinate)."""
+    pendulum block's chart in colour, the rotated mesh block in grey)."""
     if traj.q_aug is None:
         raise ValueError("plot_trajectory needs the augmented coordinates of the run (traj.q_aug)")
     fig = Figure(figsize=(10, 3.4))
@@ -111,8 +111,8 @@ def plot_trajectory(traj: Trajectory, title: str = "") -> Figure:
     ax[2].plot(traj.t, traj.q[:, 3:], lw=0.6, color="0.6")
     for k in range(3):
         ax[2].plot(traj.t, traj.q[:, k], color=PEND_COLORS[k], lw=1.2)
-    ax[2].set_ylabel("observed coordinate")
-    ax[2].set_title("observed $q = h(q_{aug})$", fontsize=10)
+    ax[2].set_ylabel("observed coordinate [rad; m]")
+    ax[2].set_title("observed $q = h(q_{aug})$ (grey: mesh)", fontsize=10)
     return finish_time_axes(fig, ax, title)
 
 

@@ -489,9 +489,9 @@ def snapshot_row(label: str, epoch: int, model: ROLNN, step_runs: dict, data: Pu
 # ----------------------------------------------------------------------------- the chapter's tables (markdown)
 def regulation_table_note(settings: PuppetRegulationSettings) -> str:
     """What the columns of :func:`regulation_table` mean."""
-    return (f"final: mean over the last 1 s of the {settings.duration:.0f} s run; first time at 20 %: the first time "
-            f"the distance falls to 20 % of its initial value; saturated: steps at the velocity limit "
-            f"({PUPPET_U_MAX} rad/s); the miscalibrated replay scales the commands by {settings.miscalibration}")
+    return (f"Final: the mean over the last 1 s of the {settings.duration:.0f} s run; first time at 20 %: the first "
+            f"time the distance falls to 20 % of its initial value; saturated: the steps at the velocity limit "
+            f"({PUPPET_U_MAX} rad/s); the miscalibrated replay scales the commands by {settings.miscalibration}.")
 
 
 def gain_sweep_table(sweep: dict, chosen: float | None = None) -> str:
@@ -544,7 +544,7 @@ def snapshot_table(rows: list[dict]) -> str:
         f"| {e['snapshot']} | {e['epoch']} | {e['median_cos']:.2f} | {100 * e['fraction_cos_above_0.5']:.0f} % | "
         f"{e['median_latent_cos']:.2f} | {e['median_potential_force']:.1e} |" for e in rows)
     return ("| snapshot | epoch | median cosine (keypoints) | cosines > 0.5 | median cosine (latent) | "
-            "median potential force |g| |\n|---|---|---|---|---|---|\n" + body)
+            "median potential force $\\lVert g \\rVert$ |\n|---|---|---|---|---|---|\n" + body)
 
 
 def model_checks_text(checks: dict) -> str:
@@ -564,21 +564,22 @@ def model_checks_text(checks: dict) -> str:
 
 
 def data_summary_text(s: dict) -> str:
-    """Two lines with the numbers of :func:`data_summary`."""
+    """Markdown, two bullets with the numbers of :func:`data_summary`."""
     e = s["interpolation_error_mm"]
-    return (f"{s['n_runs']} runs of 10 s simulated in {s['simulation_seconds']} s; largest mean keypoint distance from "
-            f"the start {s['max_mean_keypoint_distance_mm']:.0f} mm; PCA of the motion: {s['pca_components_99']} "
-            f"components for 99 % of the variance\n4 Hz recording interpolated to the training rate vs the simulation: "
-            f"mean keypoint error {e['mean']:.2f} mm, 99th percentile {e['p99']:.1f} mm, max {e['max']:.1f} mm")
+    return (f"- {s['n_runs']} runs of 10 s simulated in {s['simulation_seconds']} s; largest mean keypoint distance "
+            f"from the start {s['max_mean_keypoint_distance_mm']:.0f} mm; PCA of the motion: {s['pca_components_99']} "
+            f"components for 99 % of the variance.\n- The 4 Hz recording interpolated to the training rate against the "
+            f"simulation: mean keypoint error {e['mean']:.2f} mm, 99th percentile {e['p99']:.1f} mm, max "
+            f"{e['max']:.1f} mm.")
 
 
 def model_summary_text(s: dict, snapshot: str, epoch: int, epochs: int) -> str:
-    """Three lines with the numbers of :func:`model_summary`."""
+    """Markdown, three bullets with the numbers of :func:`model_summary`."""
     f, r = s["final_loss"], s["reconstruction_mm"]
     forces = ", ".join(f"{k} {v:.2e}" for k, v in s["latent_term_scales"].items())
-    return (f"model {snapshot}.pt: epoch {epoch} of {epochs}, {s['training_hours']:.2f} h of training on a 2-core CPU; "
-            f"loss {f['total']:.4f} (AE {f['ae']:.4f}, LNN,d {f['lnn_latent']:.2e}, LNN,n {f['lnn_full']:.4f})\n"
-            f"median learned latent forces over the data: {forces} (input: per rad/s of command, the largest singular "
-            f"value of d phi^T B_theta)\nreconstruction of the simulated keypoints: mean {r['mean']:.2f} mm, 95th "
-            f"percentile {r['p95']:.2f} mm (the motion itself: mean {s['motion_mm_mean']:.1f} mm from the initial "
-            "pose)")
+    return (f"- Model `{snapshot}.pt`: epoch {epoch} of {epochs}, {s['training_hours']:.2f} h of training on a 2-core "
+            f"CPU; loss {f['total']:.4f} (AE {f['ae']:.4f}, LNN,d {f['lnn_latent']:.2e}, LNN,n {f['lnn_full']:.4f}).\n"
+            f"- Median learned latent forces over the data: {forces} (input: per rad/s of command, the largest "
+            f"singular value of $d\\varphi^\\intercal B_\\theta$).\n- Reconstruction of the simulated keypoints: mean "
+            f"{r['mean']:.2f} mm, 95th percentile {r['p95']:.2f} mm (the motion itself: mean "
+            f"{s['motion_mm_mean']:.1f} mm from the initial pose).")

@@ -15,6 +15,13 @@ execute:
 parse:
   myst_enable_extensions: [amsmath, colon_fence, deflist, dollarmath]
 
+# No launch or live-code buttons: the book is read offline, and thebe would load its kernel client from a CDN
+launch_buttons:
+  thebe: false
+  binderhub_url: ""
+  jupyterhub_url: ""
+  colab_url: ""
+
 html:
   use_repository_button: false
   use_issues_button: false

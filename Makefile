@@ -31,6 +31,9 @@ test: $(STAMP) ## run the test suite (physics, data, notebooks)
 notebooks: $(STAMP) ## execute every notebook with papermill into book/executed (paper scale; QUICK=1: quick)
 	$(BIN)/python tools/run_notebooks.py $(NB_FLAGS)
 
+revalidate: $(STAMP) ## recompute the choices stored with the models (data/choices/: the puppet's gain scale, snapshot scans) by rerunning the notebooks at paper scale
+	ROLNN_REVALIDATE=1 $(BIN)/python tools/run_notebooks.py
+
 book: notebooks ## execute the notebooks, then build the book (warnings are errors) into book/_build/html
 	$(BIN)/python tools/make_claims.py $(CLAIM_FLAGS)
 	$(BIN)/python tools/make_paper_map.py
@@ -58,7 +61,7 @@ coupled: $(STAMP) ## the coupled stress test at paper scale: chapters 02-04 on v
 train: $(STAMP) ## paper-scale RO-LNN training into data/checkpoints/ (resumes; MINUTES=n stops after n min; SYSTEM=puppet)
 	$(BIN)/python -m rolnn train --system $(or $(SYSTEM),pendulum) $(if $(MINUTES),--max-minutes $(MINUTES),)
 
-sweep: $(STAMP) ## DESIGN section 9 through Dask: exact angles (results/orthogonality.json); SWEEP=coupling trains the sweep
+sweep: $(STAMP) ## the orthogonality sweep through Dask: exact angles (results/orthogonality.json); SWEEP=coupling trains the sweep
 	$(BIN)/python -m rolnn sweep $(or $(SWEEP),exact)
 
 lint: $(STAMP) ## ruff on the library, tests, benchmarks, tools and notebooks
@@ -67,4 +70,4 @@ lint: $(STAMP) ## ruff on the library, tests, benchmarks, tools and notebooks
 clean: ## remove the built book and executed notebooks (keeps .venv and the data cache)
 	rm -rf book/_build book/executed
 
-.PHONY: help venv test notebooks book check-book lab bench train coupled sweep lint clean
+.PHONY: help venv test notebooks revalidate book check-book lab bench train coupled sweep lint clean

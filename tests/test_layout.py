@@ -227,3 +227,16 @@ def test_pendulum_training_entry_runs_and_resumes_at_a_tiny_scale(tmp_path):
     assert [e["epoch"] for e in log3] == [0, 1, 2, 3] and log3[:3] == log
     with pytest.raises(ValueError, match="other settings"):
         train_pendulum(tmp_path / "run", dataclasses.replace(s, lr_ae=1e-3), scale=QUICK_SCALE, progress=False)
+
+
+def test_the_stored_gain_scale_is_the_recomputed_one(puppet, puppet_model, monkeypatch, tmp_path):
+    """rolnn.core.choices: the chapter's gain choice is stored with the model; read back, it equals a recomputation
+    (here at tiny settings; `make revalidate` recomputes the paper-scale ones)."""
+    monkeypatch.setenv("ROLNN_CHOICES", str(tmp_path))
+    q_train = np.asarray(puppet.observe_state(*puppet.initial_state())[0])[None]
+    stored = ex.stored_gain_scale(puppet, puppet_model, q_train, TINY, (0.3, 1.0))
+    assert (tmp_path / "puppet_gain_scale.json").is_file()
+    again = ex.stored_gain_scale(puppet, puppet_model, q_train, TINY, (0.3, 1.0))  # read back, not recomputed
+    assert stored == again == ex.choose_gain_scale(puppet, puppet_model, q_train, TINY, (0.3, 1.0))
+    assert ex.stored_gain_scale(puppet, puppet_model, q_train, TINY, ()) == (PUPPET_KD_FULL, {})  # nothing stored
+    assert len(json.loads((tmp_path / "puppet_gain_scale.json").read_text())) == 1

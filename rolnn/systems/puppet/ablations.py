@@ -47,6 +47,7 @@ from rolnn.systems.puppet.experiments import (
     regulation_summary,
     run_puppet_regulation,
     snapshot_row,
+    stored_gain_scale,
 )
 from rolnn.systems.puppet.scene import Puppet
 from rolnn.systems.puppet.training import PUPPET_MODEL, PUPPET_SETTINGS, make_puppet_windows
@@ -320,6 +321,16 @@ def adopted_snapshot_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dic
     ``step_runs`` as :func:`~rolnn.systems.puppet.experiments.snapshot_scan` does (rows of the same form, sorted
     by epoch; a snapshot whose rollout blows up is recorded as diverged). A diagnostic of how the learned input
     evolves, not a choice of the model (that is fixed by :func:`adopted_model`)."""
+    found = _adopted_snapshots(ab, epoch, root, out_root)
+    return ([snapshot_row(label, e, ROLNN.load(pt, manifest=manifest), step_runs, data)
+             for e, (label, pt, manifest) in sorted(found.items())]
+            + [snapshot_row("adopted", epoch, model, step_runs, data)])
+
+
+def _adopted_snapshots(ab: Ablation, epoch: int, root: str | Path | None = None, out_root: str | Path | None = None
+                       ) -> dict[int, tuple[str, Path, Path]]:
+    """epoch -> (label, file, manifest) of the adopted ablation's snapshots before ``epoch``: its budget run's, then
+    its long run's."""
     from rolnn.core.checkpoints import checkpoint_dir
 
     root = Path(root) if root is not None else default_root()
@@ -331,9 +342,19 @@ def adopted_snapshot_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dic
             e = json.loads(pt.with_suffix(".json").read_text())["epoch"]
             if e < epoch:
                 found[e] = (f"{label}/{pt.stem}", pt, manifest)
-    return ([snapshot_row(label, e, ROLNN.load(pt, manifest=manifest), step_runs, data)
-             for e, (label, pt, manifest) in sorted(found.items())]
-            + [snapshot_row("adopted", epoch, model, step_runs, data)])
+    return found
+
+
+def stored_adopted_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dict, data: object, puppet: object,
+                        settings: object) -> list[dict]:
+    """:func:`adopted_snapshot_scan`, stored with the adopted model
+    (:func:`rolnn.systems.puppet.experiments.stored_snapshot_scan`)."""
+    from rolnn.systems.puppet.experiments import stored_snapshot_scan
+
+    files = [pt for _, pt, _ in _adopted_snapshots(ab, epoch).values()]
+    return stored_snapshot_scan(f"puppet_{ab.name}_snapshot_scan",
+                                lambda: adopted_snapshot_scan(ab, model, epoch, step_runs, data),
+                                puppet, model, settings, data, files)
 
 
 def budget_choice(result: dict) -> tuple[float, dict]:
@@ -354,7 +375,7 @@ def regulate_adopted(ab: Ablation, model: ROLNN, settings: PuppetRegulationSetti
     :class:`PuppetRegulation` and the merged summary."""
     puppet = Puppet(observe_bar=ab.observe_bar)
     q_train = generate_puppet_dataset(observe_bar=ab.observe_bar, progress=False).q_rec.reshape(-1, puppet.n)
-    k, sweep = chosen if chosen is not None else choose_gain_scale(puppet, model, q_train, settings, grid)
+    k, sweep = chosen if chosen is not None else stored_gain_scale(puppet, model, q_train, settings, grid)
     gains = latent_gains(model, q_train, k)
     targets = reachable_references(puppet, settings)
     result = run_puppet_regulation(puppet, model, targets, gains, settings, controllers=("rolnn",), progress=False)

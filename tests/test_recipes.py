@@ -275,3 +275,23 @@ def test_converge_trains_on_while_the_rule_asks_records_each_verdict_and_resumes
                         (out.mkdir(parents=True, exist_ok=True), [{"epoch": s.epochs - 7}]))
     short = recipes.converge("w0", 2, max_minutes=1.0, start=1000)
     assert not short["finished"] and short["stopped"] == "time" and short["epoch_target"] == 1000
+
+
+def test_the_learning_chapter_table_of_the_recipe_over_seeds():
+    from rolnn.systems.pendulum.recipes import seed_table, seed_text
+
+    def run(seed: int, ok: bool, train_on: bool, tracking: float) -> dict:
+        return {"run": "pendulum" if seed == 0 else f"pendulum_recipe_s{seed}", "model": "final", "epoch": 3000,
+                "claims": [{"claim": "RO-LNN tracks better than PD", "reproduced": ok, "numbers": "x"}],
+                "regulation_final_median": {"rolnn": 0.3, "pd": 0.5},
+                "tracking_time_average_median": {"rolnn": tracking, "pd": 0.25, "hybrid": 0.3},
+                "validation": {"epoch": 3000, "continue": train_on, "residual_deg": {"3000": 4.42},
+                               "gravity_acceleration_error": {"3000": 0.3}}}
+
+    data = {"n_trials": 10, "change": "recipe", "n_seeds": 2, "holds": {"RO-LNN tracks better than PD": 1},
+            "runs": {"0": run(0, True, True, 0.2), "1": run(1, False, False, float("inf"))}}
+    table = seed_table(data)
+    assert "| 0 | `pendulum` | 3000 | 4.4 | 30 | train on | 0.60 | 0.80 | RO-LNN |" in table
+    assert "| 1 | `pendulum_recipe_s1` | 3000 | 4.4 | 30 | converged | 0.60 | inf | model-free PD |" in table
+    text = seed_text(data)
+    assert "train on for seed 0." in text and "RO-LNN tracks better than PD: 1 of 2" in text

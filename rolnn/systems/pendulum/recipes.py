@@ -448,7 +448,8 @@ def seed_claims_task(task: SweepTask, root: str) -> dict:
     train = generate_dataset(scale.train_set, pendulum_params("paper"), progress=False, workers=1)
     out = control_claims(load_pretrained(task.name, best), "paper", train.q, n_trials=task.n_control_trials,
                          seed=0, scale=scale)
-    return {"run": task.name, "seed": task.seed, "model": best, "epoch": epoch, **out}
+    verdict = validation_verdict(task.name, n_states=50 if task.quick_data else 200)
+    return {"run": task.name, "seed": task.seed, "model": best, "epoch": epoch, **out, "validation": verdict}
 
 
 def seed_claims(runs: dict[int, str], n_trials: int = 10, quick: bool = False, address: str | None = None,
@@ -463,6 +464,49 @@ def seed_claims(runs: dict[int, str], n_trials: int = 10, quick: bool = False, a
                        for r in per_seed.values()) for name in names}
     return {"quick": quick, "n_trials": n_trials, "runs": {str(k): v for k, v in sorted(per_seed.items())},
             "holds": holds, "n_seeds": len(per_seed), "failures": out["failures"]}
+
+
+def seed_table(summary: dict) -> str:
+    """Markdown: per training seed of :func:`seed_claims` its run and epoch, the residual angle and the gravity-
+    acceleration error on the validation set at that epoch, whether the convergence rule asks to train on, and the
+    headline control ratios (RO-LNN / PD, paper gains) on the chapters' test problems."""
+    rows = []
+    for s, r in summary["runs"].items():
+        v = r.get("validation", {})
+        e = str(r["epoch"])
+        reg, trk = r["regulation_final_median"], r["tracking_time_average_median"]
+        lowest = min(trk, key=trk.get)
+        angle = v.get("residual_deg", {}).get(e)
+        grav = v.get("gravity_acceleration_error", {}).get(e)
+        rows.append(f"| {s} | `{r['run']}` | {r['epoch']} | {'-' if angle is None else f'{angle:.1f}'} | "
+                    f"{'-' if grav is None else f'{100 * grav:.0f}'} | "
+                    f"{'-' if 'continue' not in v else ('train on' if v['continue'] else 'converged')} | "
+                    f"{reg['rolnn'] / reg['pd']:.2f} | {trk['rolnn'] / trk['pd']:.2f} | "
+                    f"{controller_name(lowest)} |")
+    return ("| training seed | run | epoch | residual angle, validation [deg] | $M^{-1}g$ error, validation [%] | "
+            "the rule | regulation RO-LNN / PD | tracking RO-LNN / PD | lowest tracking error |\n"
+            "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows))
+
+
+def seed_text(summary: dict) -> str:
+    """Markdown: what :func:`seed_table` shows and, per control claim of chapters 03-04, on how many training seeds
+    it holds (the claims page lists each seed's numbers)."""
+    seeds = list(summary["runs"])
+    train_on = [s for s, r in summary["runs"].items() if r.get("validation", {}).get("continue")]
+    holds = "; ".join(f"{r['claim']}: {r['holds']} of {r['of']}" for r in seed_claims_rows(summary))
+    return (f"**The recipe over {len(seeds)} training seeds** ({summary.get('change', '?')} set-up; seeds "
+            f"{', '.join(seeds)}; each seed draws its own windows and initialisation, the data are the same). Each "
+            "seed's model is scored on the validation set (angle, gravity acceleration) and on the chapters' test "
+            f"problems ({summary['n_trials']} per task, paper gains in the table). The rule still asks to train on "
+            f"for seed{'s' if len(train_on) != 1 else ''} {', '.join(train_on) or 'none'}. On how many seeds each "
+            f"control claim holds: {holds}.")
+
+
+def controller_name(name: str) -> str:
+    """The reader's name of a controller (``rolnn.plotting.CONTROLLER_STYLE``)."""
+    from rolnn.plotting import controller_label
+
+    return controller_label(name)
 
 
 def seed_claims_rows(summary: dict) -> list[dict]:

@@ -56,6 +56,32 @@ def save_figure(fig: Figure, name: str, directory: Path | None = None, formats: 
 _SAVED: dict[str, Figure] = {}
 
 
+def save_animation(gif: bytes, name: str, directory: Path | None = None) -> Path:
+    """Write an animation (GIF bytes, e.g. :func:`rolnn.systems.pendulum.plots.animate_pendulum`) as
+    ``<directory>/<name>.gif`` (default :func:`rolnn.paths.figures_dir`) and keep it for :func:`saved_animation`."""
+    if not isinstance(gif, bytes) or not gif.startswith(b"GIF8"):
+        raise ValueError(f"save_animation({name!r}) needs the bytes of a GIF")
+    directory = Path(directory) if directory is not None else figures_dir()
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / f"{name}.gif"
+    path.write_bytes(gif)
+    _SAVED_ANIMATIONS[name] = gif
+    return path
+
+
+_SAVED_ANIMATIONS: dict[str, bytes] = {}
+
+
+def saved_animation(name: str) -> object | None:
+    """The animation this process last saved as ``name``, as an IPython image (a notebook shows it in a captioned
+    cell of its own, as :func:`saved_figure`), None if none."""
+    if name not in _SAVED_ANIMATIONS:
+        return None
+    from IPython.display import Image
+
+    return Image(data=_SAVED_ANIMATIONS[name], format="gif")
+
+
 def saved_figure(name: str) -> Figure | None:
     """The figure this process last saved as ``name`` (:func:`save_figure`), None if none: a notebook shows each
     figure in a cell of its own (``saved_figure("name")``, input hidden) whose cell metadata gives the book its

@@ -211,3 +211,20 @@ def test_angle_histograms_show_a_few_epochs_and_the_median_of_every_one():
     assert len(median) == 13 and median[0] > median[-1]
     two = plotting.plot_angle_histograms({"a": angles[0], "b": angles[3000]})  # named models: one panel
     assert len(two.axes) == 1 and len(two.axes[0].get_legend().get_texts()) == 2
+
+
+def test_the_pendulum_animation_is_a_gif_that_survives_a_diverged_run(pendulum, tmp_path):
+    from PIL import Image
+
+    from rolnn.systems.pendulum.plots import animate_pendulum
+
+    t = np.linspace(0.0, 1.0, 1001)
+    q = np.stack([np.sin(t), 0.5 * np.cos(2 * t), 0.2 * t], axis=1)
+    gif = animate_pendulum(pendulum, t, {"rolnn": q, "pd": np.empty((0, 3))}, reference=np.zeros_like(q),
+                           tip_reference=pendulum.end_effector(q), fps=5, max_frames=5)
+    path = plotting.save_animation(gif, "anim", directory=tmp_path)
+    with Image.open(path) as im:
+        assert im.format == "GIF" and im.n_frames == 5
+    assert plotting.saved_animation("anim") is not None and plotting.saved_animation("nothing") is None
+    with pytest.raises(ValueError, match="bytes of a GIF"):
+        plotting.save_animation(b"not a gif", "x", directory=tmp_path)

@@ -270,16 +270,16 @@ def test_committed_paper_scale_results_pass_the_same_checks(path):
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_every_saved_figure_has_a_numbered_caption_cell(path):
-    """Each figure a notebook saves is shown by a cell of its own (input hidden) whose ``mystnb.figure`` metadata
-    gives the book its number, name and caption; no figure is shown any other way."""
+    """Each figure or animation a notebook saves is shown by a cell of its own (input hidden) whose
+    ``mystnb.figure`` metadata gives the book its number, name and caption; no figure is shown any other way."""
     import re
 
     nb = json.loads(path.read_text())
     code = [c for c in nb["cells"] if c["cell_type"] == "code"]
-    saved = [n for c in code for n in re.findall(r'save_figure\(\w+, "([^"]+)"\)', "".join(c["source"]))]
+    saved = [n for c in code for n in re.findall(r'save_(?:figure|animation)\(\w+, "([^"]+)"\)', "".join(c["source"]))]
     shown = {}
     for c in code:
-        m = re.fullmatch(r'saved_figure\("([^"]+)"\)', "".join(c["source"]).strip())
+        m = re.fullmatch(r'saved_(?:figure|animation)\("([^"]+)"\)', "".join(c["source"]).strip())
         if m:
             shown[m.group(1)] = c["metadata"]
     assert set(saved) == set(shown), f"{path.name}: saved {sorted(saved)} but captioned {sorted(shown)}"

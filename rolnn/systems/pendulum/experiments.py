@@ -641,6 +641,17 @@ def tracking_example(model: ROLNN, system: AugmentedPendulum, res: ExperimentRes
             "paths": paths, "t": res.t, "mesh": mesh}
 
 
+def tracking_animation(system: AugmentedPendulum, res: ExperimentResult, i: int = 0,
+                       controllers: tuple[str, ...] = ("rolnn", "pd")) -> dict:
+    """The arguments of :func:`rolnn.systems.pendulum.plots.animate_pendulum` for the ``i``-th circle of a tracking
+    run: the time grid, each controller's pendulum angles (augmented; empty where it diverged), the reference's
+    posture and its tip path."""
+    a_ref = system.h_inv(res.references[i].q)[:, :3]
+    runs = {name: (res.trajectories[name][i].q_aug[:, :3] if res.trajectories[name][i] is not None
+                   else np.empty((0, 3))) for name in controllers}
+    return {"t": res.t, "runs": runs, "reference": a_ref, "tip_reference": system.end_effector(a_ref)}
+
+
 def tracking_coverage(model: ROLNN, system: AugmentedPendulum, res: ExperimentResult, res_d: ExperimentResult,
                       variant: str) -> list[dict]:
     """Chapter 04's diagnosis, per circle: the reference against the training data's latent box

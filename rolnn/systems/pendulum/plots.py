@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
@@ -9,6 +11,9 @@ from matplotlib.patches import Circle
 from rolnn.plotting import CONTROLLER_STYLE, PEND_COLORS, finish_time_axes
 from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum.config import MESH_EDGES
+
+if TYPE_CHECKING:
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 KIND_COLORS = {"unforced": "#7f7f7f", "regulation": "#ff7f0e", "tracking": "#9467bd"}
 
@@ -333,3 +338,68 @@ def plot_recipe_study(curves: dict[str, dict[int, list[tuple[float, dict]]]]) ->
     fig.suptitle("the recipe study on validation states (median over seeds bold, each seed thin)", fontsize=10)
     fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
     return fig
+
+
+def animate_pendulum(system: AugmentedPendulum, t: np.ndarray, runs: dict[str, np.ndarray],
+                     reference: np.ndarray | None = None, tip_reference: np.ndarray | None = None,
+                     fps: int = 12, max_frames: int = 90, title: str = "") -> bytes:
+    """A GIF (bytes) of closed-loop runs side by side, one panel per controller: the three links at each frame
+    (``runs[name]``: augmented pendulum angles (T, 3) on the time grid ``t``; a shorter array is a diverged run,
+    its panel freezes), the set-point posture ``reference`` (T, 3) as a grey ghost and the tip reference
+    ``tip_reference`` (T, 2) as a dashed path with the current target; plays at real time up to ``max_frames``
+    frames. Drawn by matplotlib (no OpenGL needed)."""
+    import tempfile
+
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    t = np.asarray(t, dtype=float)
+    if not runs:
+        raise ValueError("animate_pendulum needs at least one run")
+    n = len(runs)
+    frames = np.unique(np.linspace(0, t.size - 1, int(min(max_frames, max(2, t[-1] * fps)))).round().astype(int))
+    fig = Figure(figsize=(2.6 * n, 3.0))
+    FigureCanvasAgg(fig)  # a canvas to draw the frames on; no backend is chosen
+    axes = np.atleast_1d(fig.subplots(1, n))
+    reach = float(np.sum(system.link_lengths)) * 1.05
+    artists = []
+    for a, (name, q) in zip(axes, runs.items(), strict=True):
+        label, color = CONTROLLER_STYLE.get(name, (name, None))
+        a.set_xlim(-reach, reach)
+        a.set_ylim(-reach, 0.35 * reach)
+        a.set_aspect("equal")
+        a.set_xticks([])
+        a.set_yticks([])
+        a.set_title(label + (" (diverged)" if len(q) < t.size else ""), fontsize=9)
+        if tip_reference is not None:
+            a.plot(tip_reference[:, 0], tip_reference[:, 1], "k--", lw=0.8)
+        ghost, = a.plot([], [], "-o", color="0.75", lw=3, ms=3)
+        arm, = a.plot([], [], "-o", color=color, lw=3, ms=4)
+        target, = a.plot([], [], "kx", ms=7)
+        artists.append((np.asarray(q), ghost, arm, target))
+    clock = fig.text(0.5, 0.02, "", ha="center", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.94 if title else 1))
+
+    def draw(k: int) -> list:
+        out = []
+        for q, ghost, arm, target in artists:
+            if len(q):
+                p = system.joint_positions(q[min(k, len(q) - 1)])
+                arm.set_data(p[:, 0], p[:, 1])
+            if reference is not None:
+                g = system.joint_positions(reference[k])
+                ghost.set_data(g[:, 0], g[:, 1])
+            if tip_reference is not None:
+                target.set_data([tip_reference[k, 0]], [tip_reference[k, 1]])
+            out += [ghost, arm, target]
+        clock.set_text(f"t = {t[k]:.1f} s")
+        return [*out, clock]
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = f"{tmp}/anim.gif"
+        anim.save(path, writer=PillowWriter(fps=fps), dpi=100)
+        with open(path, "rb") as f:
+            return f.read()

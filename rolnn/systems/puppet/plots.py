@@ -261,3 +261,29 @@ def plot_ablations(record: dict, reached_fraction: float, predictive_cos: float)
         a.set_xticks(x, names, rotation=25, ha="right", fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def animate_puppet(puppet: object, run: object, target: object, record_every: int, n_frames: int = 40,
+                   fps: int = 8, ghost: float = 0.35) -> tuple[bytes | None, str]:
+    """A GIF (bytes) of one regulation run (a PuppetRun), rendered offscreen at ``n_frames`` times over the run and
+    blended with the rendered reference ``target`` as a ghost; a frame counter in the corner. Returns (None, why)
+    where no OpenGL works on this machine (the chapter then keeps its still frames), else (gif, "")."""
+    import io
+
+    from PIL import Image, ImageDraw
+
+    duration = (len(run.traj.meta["qpos"]) - 1) * puppet.params.timestep * record_every
+    times = list(np.linspace(0.0, duration, n_frames))
+    qpos, _ = frame_states(run, times, puppet.params.timestep, record_every)
+    rendered, why = render_states(np.concatenate([qpos, target.qpos[None]]))
+    if rendered is None:
+        return None, why
+    ref = rendered.images[-1].astype(float)
+    frames = []
+    for img, tt in zip(rendered.images[:-1], times, strict=True):
+        im = Image.fromarray(((1 - ghost) * img.astype(float) + ghost * ref).clip(0, 255).astype(np.uint8))
+        ImageDraw.Draw(im).text((6, 6), f"t = {tt:.1f} s", fill=(0, 0, 0))
+        frames.append(im)
+    buf = io.BytesIO()
+    frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    return buf.getvalue(), ""

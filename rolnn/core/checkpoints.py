@@ -111,3 +111,149 @@ def best_snapshot(name: str = "pendulum") -> tuple[str, int]:
     """("final", epochs) when the run has finished, else ("latest", the epoch it reached)."""
     snap = "final" if "final" in available_snapshots(name) else "latest"
     return snap, snapshot_epoch(name, snap)
+
+
+# ----------------------------------------------------------------------------- crash-safe commits, one writer
+JOURNAL = "commit.journal.json"
+"""The journal of a checkpoint commit in progress (in the run folder): which staged file becomes which, with its
+sha256. It is written, complete, before the first file is renamed into place and removed after the last is
+recorded in the manifest, so a kill at any point leaves either the previous commit (no journal) or a journal that
+:func:`recover_commit` rolls forward."""
+
+
+def _kill_point(name: str) -> None:
+    """A deterministic crash for the tests (``ROLNN_TEST_KILL_AT=<name>``): the process dies here as a kill -9."""
+    import os
+
+    if os.environ.get("ROLNN_TEST_KILL_AT") == name:
+        os._exit(137)
+
+
+def commit_files(staged: dict[Path, Path], manifest: Path | None) -> None:
+    """Move the staged files into place as one commit (final path -> complete staged file): journal, renames, manifest
+    records, then the journal goes. A process killed anywhere in between leaves a state :func:`recover_commit`
+    completes."""
+    import os
+
+    folder = next(iter(staged)).parent
+    journal = folder / JOURNAL
+    entries = {final.name: {"staged": tmp.name, "sha256": sha256_file(tmp)} for final, tmp in staged.items()}
+    tmp_journal = folder / (JOURNAL + ".tmp")
+    tmp_journal.write_text(json.dumps(entries, indent=1))
+    os.replace(tmp_journal, journal)
+    _kill_point("commit:journal")
+    for i, (final, tmp) in enumerate(staged.items()):
+        os.replace(tmp, final)
+        if i == 0:
+            _kill_point("commit:renamed-first")
+    _kill_point("commit:renamed")
+    if manifest is not None:
+        for final in staged:
+            record_in_manifest(final, manifest)
+    journal.unlink()
+
+
+def recover_commit(folder: Path, manifest: Path | None) -> bool:
+    """Complete a checkpoint commit that a killed process left half done (its journal exists): rename the staged
+    files still waiting, record every file of the commit in the manifest, drop the journal. Staged files without a
+    journal (a kill before the commit began) are removed: the previous commit is intact. Returns whether a commit
+    was completed."""
+    import os
+
+    folder = Path(folder)
+    journal = folder / JOURNAL
+    if not journal.is_file():
+        for stray in folder.glob("*.staged"):
+            stray.unlink()
+        return False
+    entries = json.loads(journal.read_text())
+    for name, e in entries.items():
+        final, tmp = folder / name, folder / e["staged"]
+        if tmp.is_file():
+            os.replace(tmp, final)
+        if not final.is_file() or sha256_file(final) != e["sha256"]:
+            raise ValueError(f"the interrupted checkpoint commit in {folder} cannot be completed: {name} is missing or "
+                             f"differs from its journal ({JOURNAL}); restore the run from git or start afresh "
+                             "(--fresh)")
+    if manifest is not None:
+        for name in entries:
+            record_in_manifest(folder / name, manifest)
+    journal.unlink()
+    return True
+
+
+class FolderLock:
+    """An exclusive lock of a run folder by its one writer (``<folder>/.writer.lock``, fcntl: released by the
+    operating system when the process ends, so a crash leaves no stale lock). A second writer fails at once with the
+    first one's pid and what to do."""
+
+    def __init__(self, folder: Path, what: str = "training") -> None:
+        self.path = Path(folder) / ".writer.lock"
+        self.what = what
+        self.handle = None
+
+    def __enter__(self) -> FolderLock:
+        import fcntl
+        import os
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(self.path, "a+")  # noqa: SIM115 - held until __exit__
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.seek(0)
+            other = handle.read().strip() or "?"
+            handle.close()
+            raise RuntimeError(f"another {self.what} (pid {other}) is writing to {self.path.parent}; wait for it to "
+                               "finish or stop it, or use another output folder") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        self.handle = handle
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.handle is not None:
+            self.handle.close()  # closing releases the lock
+            self.handle = None
+
+
+def remove_from_manifest(paths: list[Path], manifest: Path) -> None:
+    """Drop the entries of ``paths`` from a manifest (under its lock)."""
+    import fcntl
+    import os
+
+    mpath = Path(manifest)
+    if not mpath.is_file():
+        return
+    with open(mpath.with_name(mpath.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        entries = read_manifest(mpath)
+        for p in paths:
+            entries.pop(relative_to_manifest(p, mpath), None)
+        tmp = mpath.with_name(mpath.name + ".tmp")
+        tmp.write_text(json.dumps(dict(sorted(entries.items())), indent=1) + "\n")
+        os.replace(tmp, mpath)
+
+
+def move_run_aside(folder: Path, manifest: Path | None) -> Path | None:
+    """Before a fresh run in ``folder``: move what an earlier run left there to ``<folder>.replaced-<time>/`` and drop
+    its manifest entries, so that nothing of it (snapshots, final model, log) can be read as the new run's. Returns
+    where it went (None if the folder held no run)."""
+    import shutil
+    import time
+
+    folder = Path(folder)
+    keep = {".writer.lock"} | ({Path(manifest).name, Path(manifest).name + ".lock"} if manifest is not None and
+                                Path(manifest).parent.resolve() == folder.resolve() else set())
+    files = [p for p in folder.iterdir() if p.is_file() and p.name not in keep] if folder.is_dir() else []
+    if not files:
+        return None
+    dest = folder.with_name(f"{folder.name}.replaced-{time.strftime('%Y%m%d-%H%M%S')}")
+    dest.mkdir(parents=True, exist_ok=False)
+    if manifest is not None:
+        remove_from_manifest(files, manifest)
+    for p in files:
+        shutil.move(str(p), dest / p.name)
+    return dest

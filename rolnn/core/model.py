@@ -288,13 +288,18 @@ class ROLNN(nn.Module):
         path.parent.mkdir(parents=True, exist_ok=True)
         mpath = manifest_path(path, manifest, must_exist=False)
         relative_to_manifest(path, mpath)  # fail before writing anything if the manifest cannot list the file
-        state = {k: v.detach().clone().contiguous() for k, v in self.state_dict().items()}
-        torch.save(state, path)
-        info = {"config": self.config.to_dict(), "dtype": str(next(self.parameters()).dtype), **(meta or {})}
-        path.with_suffix(".json").write_text(json.dumps(info, indent=2))
+        self.write_files(path, path.with_suffix(".json"), meta)
         record_in_manifest(path, mpath)
         record_in_manifest(path.with_suffix(".json"), mpath)
         return path
+
+    def write_files(self, weights: Path, config: Path, meta: dict | None = None) -> None:
+        """The two files of :meth:`save` (plain tensors; config, dtype and ``meta``) at the given paths, unrecorded
+        (a checkpoint commit stages them under other names first)."""
+        state = {k: v.detach().clone().contiguous() for k, v in self.state_dict().items()}
+        torch.save(state, weights)
+        info = {"config": self.config.to_dict(), "dtype": str(next(self.parameters()).dtype), **(meta or {})}
+        Path(config).write_text(json.dumps(info, indent=2))
 
     @classmethod
     def load(cls, path: str | Path, manifest: str | Path | None = None, verify: bool = True,

@@ -23,7 +23,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from rolnn.core.checkpoints import read_manifest, record_in_manifest, verify_checkpoint
+from rolnn.core.checkpoints import (
+    FolderLock,
+    commit_files,
+    manifest_path,
+    move_run_aside,
+    read_manifest,
+    recover_commit,
+    verify_checkpoint,
+)
 from rolnn.core.model import ROLNN, ModelConfig
 
 DT: float = 1e-3
@@ -121,12 +129,6 @@ def make_optimizer(model: ROLNN, s: TrainSettings) -> geoopt.optim.RiemannianAda
           + (list(model.actuation.parameters()) if model.actuation is not None else []), "lr": s.lr_lnn}],
         stabilize=s.stabilize, amsgrad=s.amsgrad,
     )
-
-
-def _atomic_save(obj: object, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 def _write_log(out_dir: Path, log: list[dict], meta: dict) -> None:
@@ -353,12 +355,30 @@ class _Run:
     :func:`train`), its log and record, and the writing of its checkpoints and snapshots."""
 
     def __init__(self, spec: RunSpec) -> None:
+        self.out_dir = Path(spec.out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.lock = FolderLock(self.out_dir).__enter__()  # one writer per run folder, released by close()
+        try:
+            self._setup(spec)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the run folder for the next writer."""
+        self.lock.__exit__()
+
+    def _setup(self, spec: RunSpec) -> None:
         s = spec.settings or TrainSettings()
         cfg = spec.model_config or ModelConfig(seed=s.seed)
         self.s, self.cfg, self.windows, self.manifest = s, cfg, spec.windows, spec.manifest
-        self.out_dir = Path(spec.out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
         self.ckpt_path = self.out_dir / "checkpoint.pt"
+        if spec.resume:
+            recover_commit(self.out_dir, Path(spec.manifest) if spec.manifest is not None else None)
+        else:
+            moved = move_run_aside(self.out_dir, Path(spec.manifest) if spec.manifest is not None else None)
+            if moved is not None:
+                print(f"a fresh run in {self.out_dir}: the earlier run there was moved to {moved}")
         torch.manual_seed(s.seed)
         self.model = ROLNN.from_config(cfg)
         self.opt = make_optimizer(self.model, s)
@@ -396,13 +416,22 @@ class _Run:
         self.error: str | None = None
 
     def checkpoint(self, epoch: int) -> None:
-        _atomic_save({"model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "epoch": epoch,
-                      "meta": self.meta}, self.ckpt_path)
-        self.model.save(self.out_dir / "latest.pt", manifest=self.manifest, meta={"epoch": epoch})
-        _write_log(self.out_dir, self.log, self.meta)
-        if self.manifest is not None:  # the resumable state and its log are verified on resume
-            record_in_manifest(self.ckpt_path, self.manifest)
-            record_in_manifest(self.out_dir / "log.json", self.manifest)
+        """The resumable state, the latest model and the log as one commit (:func:`commit_files`: staged, journaled,
+        renamed, recorded): a kill at any point leaves the previous checkpoint or one that a resume completes."""
+        d = self.out_dir
+        staged = {self.ckpt_path: d / "checkpoint.pt.staged", d / "latest.pt": d / "latest.pt.staged",
+                  d / "latest.json": d / "latest.json.staged", d / "log.json": d / "log.json.staged"}
+        torch.save({"model": self.model.state_dict(), "optimizer": self.opt.state_dict(), "epoch": epoch,
+                    "meta": self.meta}, staged[self.ckpt_path])
+        self.model.write_files(staged[d / "latest.pt"], staged[d / "latest.json"], meta={"epoch": epoch})
+        staged[d / "log.json"].write_text(json.dumps({"meta": self.meta, "epochs": self.log}, indent=1))
+        manifest = Path(self.manifest) if self.manifest is not None else None
+        if manifest is None:  # the model files are always recorded (in the folder's manifest), as ROLNN.save does
+            commit_files({k: v for k, v in staged.items() if k.name.startswith("latest")},
+                         manifest_path(d / "latest.pt", None, must_exist=False))
+            commit_files({k: v for k, v in staged.items() if not k.name.startswith("latest")}, None)
+        else:
+            commit_files(staged, manifest)
         self.last_ckpt = epoch
 
     def snapshot(self, epoch: int) -> None:
@@ -564,11 +593,17 @@ def train_ensemble(specs: list[RunSpec], *, max_seconds: float | None = None, pr
     while the others train on; the log's ``seconds`` is the wall time of each epoch shared by ``ensemble`` runs."""
     if not specs:
         raise ValueError("train_ensemble needs at least one RunSpec")
-    runs = [_Run(sp) for sp in specs]
-    outs = [r.out_dir.resolve() for r in runs]
+    outs = [Path(sp.out_dir).resolve() for sp in specs]
     if len(set(outs)) != len(outs):
         raise ValueError("the runs of an ensemble need one out_dir each")
-    _train_runs(runs, max_seconds, progress, raise_errors=False)
+    runs: list[_Run] = []
+    try:
+        for sp in specs:
+            runs.append(_Run(sp))
+        _train_runs(runs, max_seconds, progress, raise_errors=False)
+    finally:
+        for r in runs:
+            r.close()
     return [RunResult(r.model, r.log, r.error) for r in runs]
 
 
@@ -608,5 +643,8 @@ def train(
     """
     run = _Run(RunSpec(windows, out_dir, settings, model_config, resume, manifest, system, adopt_unrecorded, init,
                        init_record))
-    _train_runs([run], max_seconds, progress, raise_errors=True)
+    try:
+        _train_runs([run], max_seconds, progress, raise_errors=True)
+    finally:
+        run.close()
     return run.model, run.log

@@ -219,3 +219,22 @@ def test_control_headline_files_a_task_without_test_problems(monkeypatch):
     assert out["tracking"] == {"measure": "time_average", "error": "RuntimeError: no circle stayed inside the "
                                                                     "model's latent box in 400 draws"}
     assert out["regulation"]["ratio_to_pd"]["paper_gains"] == pytest.approx(0.6)  # the mean over t > 0.5 s
+
+
+def test_the_sweep_cli_checks_init_before_any_data_and_fails_when_a_task_fails(tmp_path, monkeypatch, capsys):
+    from rolnn.systems.pendulum import sweep
+
+    with pytest.raises(SystemExit) as stop:  # before the fix: the workers loaded the data, then FAILED, exit 0
+        sweep.main(["coupling", "--values", "0.3", "--epochs", "1", "--init", "data/checkpoints/nosuch/final.pt",
+                    "--root", str(tmp_path)])
+    assert stop.value.code == 2 and "no such model" in capsys.readouterr().err
+
+    def failing(tasks, root, **kw):
+        return {"results": {}, "failures": {t.name: "RuntimeError: boom" for t in tasks}}
+
+    monkeypatch.setattr(sweep, "run_sweep", failing)
+    monkeypatch.setattr(sweep, "merge_into_summary", lambda *a, **k: None)
+    monkeypatch.setenv("ROLNN_RESULTS", str(tmp_path / "results"))
+    code = sweep.main(["coupling", "--values", "0.3", "--epochs", "1", "--root", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 1 and "FAILED" in out and "1 of 1 tasks failed" in out

@@ -560,14 +560,14 @@ def gather(root: Path) -> dict[str, dict]:
 def main(argv: list[str] | None = None) -> int:
     from rolnn.paths import project_root, results_dir
 
-    ap = argparse.ArgumentParser(description="DESIGN section 9: the coupling sweep through Dask.")
+    ap = argparse.ArgumentParser(description="The coupling sweep (does training find M-orthogonal fibres?), Dask.")
     sub = ap.add_subparsers(dest="what", required=True)
     ex = sub.add_parser("exact", help="exact Euclidean-vs-M residual angles, no training (results/orthogonality.json)")
     ex.add_argument("--quick", action="store_true")
     tr = sub.add_parser("coupling", help="train one model per coupling and seed (resumable)")
     tr.add_argument("--values", type=float, nargs="+", default=list(COUPLINGS))
     tr.add_argument("--change", choices=["recipe", *sorted(CHANGES)], nargs="+", default=["recipe"],
-                    help="the recipe and/or training changes of DESIGN section 9, queued in this order (a change's "
+                    help="the recipe and/or training changes of the sweep, queued in this order (a change's "
                          "task names get its prefix)")
     tr.add_argument("--seeds", type=int, nargs="+", default=[0])
     tr.add_argument("--init", default="", help="fine-tune from a committed model (path from the project root)")
@@ -617,6 +617,7 @@ def main(argv: list[str] | None = None) -> int:
         found = gather(root)  # a failed control run is kept apart from the task's (finished) training result
         merge_into_summary(path, update={k: v for k, v in found.items() if k in out["results"]},
                            failures={f"control:{k}": v for k, v in out["failures"].items()})
+        return 1 if out["failures"] else 0
     elif args.what == "gather":
         found = gather(root)
         merge_into_summary(path, update=found)
@@ -624,6 +625,13 @@ def main(argv: list[str] | None = None) -> int:
     else:
         if args.epochs < 1 or args.snapshot_every < 1:
             ap.error("--epochs and --snapshot-every must be positive")
+        if args.init:  # checked here, before any worker loads data
+            from rolnn.paths import project_root
+
+            init = project_root() / args.init
+            if not init.with_suffix(".pt").is_file():
+                ap.error(f"--init {args.init}: no such model ({init.with_suffix('.pt')}); give a committed model's "
+                         "path from the project root, e.g. data/checkpoints/pendulum_coupled/final.pt")
         tasks = [t for change in args.change
                  for t in sweep_tasks(tuple(args.values), tuple(args.seeds), args.epochs, args.snapshot_every,
                                       None if change == "recipe" else change, args.init)]
@@ -633,6 +641,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, err in out["failures"].items():
             print(f"FAILED {name}: {err}")
         merge_into_summary(path, update=out["results"], failures=out["failures"])
+        if out["failures"]:
+            print(f"{len(out['failures'])} of {len(tasks)} tasks failed")
+            return 1
     return 0
 
 

@@ -204,3 +204,16 @@ def test_the_committed_paper_label_table_covers_every_label_the_chapters_cite():
             cited |= set(re.findall(r"(?:eq\.|Eqs?\.|Sec\.|App\.|Figs?\.|Thm\.|Cor\.|Prop\.) \*([\w:\-]+)\*", text))
     assert cited and not cited - set(table), f"cited but not in book/paper_labels.json: {sorted(cited - set(table))}"
     assert all(v["number"] for k, v in table.items() if v["kind"] in ("Fig.", "Sec.", "Thm."))
+
+
+def test_a_run_with_other_parameters_is_never_published_as_paper_scale():
+    run_nb = _tool("run_notebooks")
+    declared = {"quick": {"default": "False"}, "n_samples": {"default": "1000"},
+                "continue_training": {"default": "False"}}
+    assert run_nb.run_scale({}, declared) == ("paper", None, None)
+    assert run_nb.run_scale({"n_samples": 1000, "continue_training": True}, declared)[0] == "paper"
+    scale, banner, results = run_nb.run_scale({"n_samples": 20}, declared)  # before: overwrote results/*.json
+    assert scale == "custom (n_samples=20)" and "not the paper-scale results" in banner
+    assert results == ROOT / "results" / "custom"
+    scale, banner, results = run_nb.run_scale({"quick": True, "n_samples": 20}, declared)
+    assert scale == "quick" and banner == run_nb.QUICK_BANNER and results is None  # quick writes results/quick/

@@ -60,8 +60,32 @@ def set_alt_texts(nb: nbformat.NotebookNode) -> None:
         cell.metadata.setdefault("mystnb", {}).setdefault("image", {})["alt"] = alt
 
 
-def hide_injected_parameters(path: Path, quick: bool = False) -> None:
-    """Tag papermill's injected cell ``remove-cell``; in a quick build, put a visible banner under the title."""
+def run_scale(params: dict, declared: dict) -> tuple[str, str | None, Path | None]:
+    """What a notebook run with the injected ``params`` is (papermill's ``inspect_notebook`` gives the ``declared``
+    defaults): "paper" when every value is the notebook's default (``continue_training`` aside), "quick" with
+    ``quick=True``, else "custom (...)"; the banner its page shows (none at paper scale) and where its results go
+    (None: where the notebook writes them; a custom run writes to results/custom/, never over the committed
+    paper-scale results)."""
+    def default(name: str) -> object:
+        try:
+            return ast.literal_eval(declared[name]["default"])
+        except (KeyError, ValueError, SyntaxError):
+            return object()
+
+    if params.get("quick") is True:
+        return "quick", QUICK_BANNER, None
+    changed = {k: v for k, v in params.items() if k != "continue_training" and v != default(k)}
+    if not changed:
+        return "paper", None, None
+    text = ", ".join(f"{k}={v!r}" for k, v in sorted(changed.items()))
+    banner = (f":::{{warning}}\nCustom parameters ({text}): not the paper-scale results, and not written over "
+              "them (this run's results are in `results/custom/`).\n:::")
+    return f"custom ({text})", banner, ROOT / "results" / "custom"
+
+
+def hide_injected_parameters(path: Path, quick: bool = False, banner: str | None = None) -> None:
+    """Tag papermill's injected cell ``remove-cell``; in a quick or custom build, put a visible banner under the
+    title (``banner``, default the quick build's)."""
     nb = nbformat.read(path, as_version=4)
     for cell in nb.cells:
         tags = cell.get("metadata", {}).get("tags", [])
@@ -70,8 +94,8 @@ def hide_injected_parameters(path: Path, quick: bool = False) -> None:
             tags.append("remove-cell")
     set_alt_texts(nb)
     if quick and not any("quick-banner" in c.get("metadata", {}).get("tags", []) for c in nb.cells):
-        banner = nbformat.v4.new_markdown_cell(QUICK_BANNER, metadata={"tags": ["quick-banner"]})
-        nb.cells.insert(1, banner)
+        cell = nbformat.v4.new_markdown_cell(banner or QUICK_BANNER, metadata={"tags": ["quick-banner"]})
+        nb.cells.insert(1, cell)
     nbformat.write(nb, path)
 
 
@@ -143,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, SyntaxError):
             ap.error(f"-p {item!r}: the value must be a Python literal (True, 3, 0.5, 'paper'); quote strings")
     # each notebook gets the parameters it declares; a name that none declares is an error (papermill only warns)
-    declared = {nb: set(pm.inspect_notebook(str(nb))) for nb in notebooks}
+    inspected = {nb: pm.inspect_notebook(str(nb)) for nb in notebooks}
+    declared = {nb: set(p) for nb, p in inspected.items()}
     unknown = sorted(set(params) - set().union(*declared.values()))
     if unknown:
         valid = {nb.name: sorted(names) for nb, names in declared.items()}
@@ -154,15 +179,23 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out / nb.name
         print(f"[papermill] {nb.name} ({'full' if args.full else 'quick'}) ...", flush=True)
         mine = {k: v for k, v in params.items() if k in declared[nb]}
-        scale = "paper" if args.full and not (set(mine) - {"continue_training"}) else "quick" if not args.full else \
-            "custom (" + ", ".join(f"{k}={v!r}" for k, v in sorted(mine.items())) + ")"
+        scale, banner, results = run_scale(mine, inspected[nb])
+        saved_env = os.environ.get("ROLNN_RESULTS")
+        if results is not None:  # never over the committed paper-scale results
+            os.environ["ROLNN_RESULTS"] = str(results)
         try:
             pm.execute_notebook(str(nb), str(out), parameters=mine, cwd=str(nb.parent), progress_bar=False,
                                 kernel_name="python3")
         except Exception as exc:
             record_status(args.out, nb.stem, time.perf_counter() - t0, scale, False, f"{type(exc).__name__}: {exc}")
             raise
-        hide_injected_parameters(out, quick=not args.full)
+        finally:
+            if results is not None:
+                if saved_env is None:
+                    os.environ.pop("ROLNN_RESULTS", None)
+                else:
+                    os.environ["ROLNN_RESULTS"] = saved_env
+        hide_injected_parameters(out, quick=scale != "paper", banner=banner)
         record_status(args.out, nb.stem, time.perf_counter() - t0, scale, True)
         print(f"[papermill] {nb.name}: {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"[papermill] {len(notebooks)} notebooks in {time.perf_counter() - total:.1f} s")

@@ -217,3 +217,23 @@ def test_a_run_with_other_parameters_is_never_published_as_paper_scale():
     assert results == ROOT / "results" / "custom"
     scale, banner, results = run_nb.run_scale({"quick": True, "n_samples": 20}, declared)
     assert scale == "quick" and banner == run_nb.QUICK_BANNER and results is None  # quick writes results/quick/
+
+
+def test_the_book_refuses_to_quote_results_of_another_scale_or_model(tmp_path, monkeypatch):
+    make_claims = _tool("make_claims")
+    monkeypatch.setenv("ROLNN_RESULTS", str(tmp_path))
+    (tmp_path / "iss.json").write_text(json.dumps({"quick": True, "claims": []}))  # a quick result where paper is due
+    monkeypatch.setattr(make_claims, "QUICK", False)
+    with pytest.raises(SystemExit, match="quick results, but this is a paper-scale build"):
+        make_claims.load("iss")
+    monkeypatch.setattr(make_claims, "QUICK", True)
+    (tmp_path / "quick").mkdir()
+    (tmp_path / "quick" / "iss.json").write_text(json.dumps({"quick": True, "variant": "paper", "claims": []}))
+    assert make_claims.load("iss")[1] == "quick build, paper variant"  # read where the chapters wrote it
+
+    import rolnn.core.checkpoints as ck
+    from rolnn.systems.pendulum import experiments as ex
+
+    monkeypatch.setattr(ck, "best_snapshot", lambda run: ("final", 4000))  # the coupled model trained on since
+    with pytest.raises(ValueError, match=r"quotes the coupled model final.pt \(epoch 2000\).*epoch 4000.*make coupled"):
+        ex.stress_test_claims("regulation")

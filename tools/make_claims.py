@@ -22,17 +22,24 @@ QUICK = "--quick" in sys.argv[1:]
 
 
 def load(name: str) -> tuple[dict | None, str]:
-    """A chapter's results and where they come from (scale and, for the pendulum, the variant of DESIGN section 3:
-    the committed paper-scale pendulum results before December 2026 are of the `coupled` variant)."""
-    sources = ((ROOT / "results" / "quick", "quick build"),) if QUICK else ((ROOT / "results", "paper scale"),)
-    for folder, label in sources:
-        path = folder / f"{name}.json"
-        if path.is_file():
-            data = json.loads(path.read_text())
-            if "variant" in data:
-                label += f", {data['variant']} variant"
-            return data, label
-    return None, "missing"
+    """A chapter's results and where they come from: the folder its chapters wrote them to
+    (``rolnn.paths.results_dir``: ``$ROLNN_RESULTS`` or results/, its quick/ subfolder for a quick build), the scale
+    and, for the pendulum, the variant. A file of the other scale is an error: the page never quotes a quick number
+    as paper scale, or the reverse."""
+    from rolnn.paths import results_dir
+
+    path = results_dir(QUICK) / f"{name}.json"
+    if not path.is_file():
+        return None, "missing"
+    data = json.loads(path.read_text())
+    if "quick" in data and bool(data["quick"]) != QUICK:
+        raise SystemExit(f"{path} holds {'quick' if data['quick'] else 'paper-scale'} results, but this is a "
+                         f"{'quick' if QUICK else 'paper-scale'} build of the claims page; rerun its chapter at the "
+                         "build's scale (make notebooks, or QUICK=1)")
+    label = "quick build" if QUICK else "paper scale"
+    if "variant" in data:
+        label += f", {data['variant']} variant"
+    return data, label
 
 
 CHAPTERS = ("augmented_pendulum", "training", "orthogonality_claims", "regulation", "tracking", "identities",

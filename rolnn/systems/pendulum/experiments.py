@@ -506,10 +506,17 @@ def consecutive_regulation(model: ROLNN, controllers: tuple[str, ...] = REGULATI
 def stress_test_claims(chapter: str) -> str:
     """A markdown table of a chapter's claims measured on the ``coupled`` stress-test variant, from its committed
     paper-scale results (``results/coupled/<chapter>.json``, written by ``make coupled``)."""
+    from rolnn.core.checkpoints import best_snapshot
+
     r = read_results(chapter, variant="coupled")
     if r.get("variant") != "coupled" or r.get("quick"):
         raise ValueError(f"results/coupled/{chapter}.json is not a paper-scale run of the coupled variant: "
                          "rerun `make coupled`")
+    snap, epoch = best_snapshot(PENDULUM_RUNS["coupled"])
+    if (r.get("model"), r.get("model_epoch")) != (snap, epoch):
+        raise ValueError(f"results/coupled/{chapter}.json quotes the coupled model {r.get('model')}.pt (epoch "
+                         f"{r.get('model_epoch')}), but the committed one is {snap}.pt (epoch {epoch}): rerun "
+                         "`make coupled` before the book quotes it")
     rows = "\n".join(f"| {c['claim']} | {verdict(c['reproduced'])} | {c['numbers']} |" for c in r["claims"])
     return (f"Coupled variant, model `{r['model']}.pt` (epoch {r['model_epoch']}), {r['n_trials']} trials "
             f"(`results/coupled/{chapter}.json`):\n\n| claim | status | numbers |\n|---|---|---|\n{rows}")

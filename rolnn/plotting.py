@@ -217,7 +217,8 @@ DIVERGED_RULE = ("a diverged run counts as an infinite error from its divergence
 """The one rule for diverged runs, shared by the error figures and the claims (which take the median with inf)."""
 
 
-def plot_error_bands(t: np.ndarray, errors: dict[str, np.ndarray], title: str, ylabel: str = r"$\|q - q_d\|$",
+def plot_error_bands(t: np.ndarray, errors: dict[str, np.ndarray], title: str,
+                     ylabel: str = r"$\|q - q_d\|$ [rad; m]",
                      log: bool = True, labels: dict[str, str] | None = None, dashed: tuple[str, ...] = ()) -> Figure:
     """Median (line) and quartiles (band) over trials of an error (n_trials, T) per controller, by
     :data:`DIVERGED_RULE` (a NaN, a diverged run, counts as +inf; the count is in the legend). ``labels``

@@ -84,6 +84,7 @@ def test_a_second_writer_of_a_run_folder_is_refused_at_once(tmp_path):
     finally:
         hold.kill()
         hold.wait()
+        hold.stdout.close()
     with FolderLock(tmp_path):  # the killed holder left no stale lock
         pass
 

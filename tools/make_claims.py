@@ -70,13 +70,18 @@ def main() -> int:
                 raise ValueError(f"results {name}.json: the claim {c['claim']!r} names no source chapter; rerun it")
         results[name], labels[name] = recs, src
     paper, findings = paper_claim_rows(results)
+    seeds, seeds_src = load("seed_claims")
+    over_seeds = {c: k for c, k in (seeds or {}).get("holds", {}).items()}
     scale = ("`results/quick/*.json`: a quick build, not the paper-scale results" if QUICK
              else "`results/*.json`, paper scale")
 
     def paper_row(r: dict) -> str:
         if r["claim"] is None:
             return f"| {cell(r['statement'])} | {status_badge(r)} | no chapter has measured it in this build |"
-        return f"| {cell(r['statement'])} | {status_badge(r)} | {cell(r['numbers'])} ({link(r['source'])}) |"
+        seeds_note = (f"; holds on {over_seeds[r['claim']]} of {seeds['n_seeds']} training seeds"
+                      if r["claim"] in over_seeds else "")
+        return (f"| {cell(r['statement'])} | {status_badge(r)} | {cell(r['numbers'])} ({link(r['source'])})"
+                f"{seeds_note} |")
 
     head = "| the paper says | status | our numbers (chapter) |\n|---|---|---|"
     n_ok = sum(r.get("reproduced") is True for r in paper)
@@ -103,9 +108,8 @@ def main() -> int:
                   "| finding | status | numbers |", "|---|---|---|",
                   *[f"| {cell(c['claim'])} | {status_badge(c)} | {cell(c['numbers'])} |" for _, c in items],
                   ":::", ""]
-    seeds, src = load("seed_claims")
     if seeds is not None:
-        lines += seed_section(seeds, src)
+        lines += seed_section(seeds, seeds_src)
     (ROOT / "book" / "claims.md").write_text("\n".join(lines) + "\n")
     (ROOT / "book" / "performance.md").write_text(performance())
     print(f"book/claims.md: {len(paper)} paper claims, {len(findings)} findings; book/verdict.md; "

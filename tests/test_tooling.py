@@ -133,7 +133,7 @@ def test_the_verdict_lists_the_papers_claims_in_order_and_keeps_the_rest_as_find
     assert [r["statement"].endswith("[adopted set-up: b]") for r in measured] == [False, False, True]
     assert findings == [("tracking", results["tracking"][1])]
     assert status_badge(measured[0]) == "{bdg-danger}`not reproduced`"
-    assert status_badge(measured[2]) == "{bdg-success}`reproduced` reproduced (model at epoch 10)"
+    assert status_badge(measured[2]) == "{bdg-success}`reproduced` (model at epoch 10)"
     assert status_badge(rows[0]) == "{bdg-secondary}`not measured`"
     assert status_badge(findings[0][1]) == "{bdg-secondary}`undecided`"
 

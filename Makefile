@@ -32,7 +32,7 @@ notebooks: $(STAMP) ## execute every notebook with papermill into book/executed 
 	$(BIN)/python tools/run_notebooks.py $(NB_FLAGS)
 
 revalidate: $(STAMP) ## recompute the choices stored with the models (data/choices/: the puppet's gain scale, snapshot scans) by rerunning the notebooks at paper scale
-	ROLNN_REVALIDATE=1 $(BIN)/python tools/run_notebooks.py
+	ROLNN_REVALIDATE=1 $(BIN)/python tools/run_notebooks.py --full
 
 book: notebooks ## execute the notebooks, then build the book (warnings are errors) into book/_build/html
 	$(BIN)/python tools/make_claims.py $(CLAIM_FLAGS)

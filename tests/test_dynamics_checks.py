@@ -88,3 +88,27 @@ def test_prediction_check_reads_the_rollout_it_makes(model, pendulum):
     assert got["0.1"]["error"] == pytest.approx(np.linalg.norm(angles(pred[100]) - angles(true[100])), rel=1e-9)
     with pytest.raises(ValueError, match="horizons"):
         prediction_check(model, q, qd, tau, 1e-3, horizons=(1.0,))
+
+
+def test_a_diverged_prediction_counts_as_infinite_and_is_not_mapped(model, pendulum, monkeypatch):
+    """A rollout that blows up (NaN) is an infinite error at that horizon, and the coordinate map (which refuses
+    NaN, as the inverse observation map does) never sees it; the others are scored as usual."""
+    from rolnn.evaluation import prediction_check
+
+    rng = np.random.default_rng(2)
+    q_aug = np.cumsum(1e-3 * rng.normal(size=(3, 120, 15)), axis=1)
+    q = pendulum.h(q_aug)
+    qd = np.gradient(q, 1e-3, axis=1)
+    tau = rng.normal(size=q.shape)
+    rollout = ROLNN.rollout
+
+    def blows_up_late(self, z0, zd0, tau, dt):
+        zs, zds = rollout(self, z0, zd0, tau, dt)
+        zs = zs.clone()
+        zs[0, 50:] = float("nan")  # the first start diverges after 50 steps
+        return zs, zds
+
+    monkeypatch.setattr(ROLNN, "rollout", blows_up_late)
+    got = prediction_check(model, q, qd, tau, 1e-3, horizons=(0.01, 0.1), n_starts=1, seed=3,
+                           coordinates=lambda x: pendulum.h_inv(x)[..., :3])  # h_inv raises on NaN
+    assert np.isfinite(got["0.01"]["error"]) and got["0.1"]["error"] == float("inf")

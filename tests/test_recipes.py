@@ -295,3 +295,16 @@ def test_the_learning_chapter_table_of_the_recipe_over_seeds():
     assert "| 1 | `pendulum_recipe_s1` | 3000 | 4.4 | 30 | converged | 0.60 | inf | model-free PD |" in table
     text = seed_text(data)
     assert "train on for seed 0." in text and "RO-LNN tracks better than PD: 1 of 2" in text
+
+
+def test_a_rerun_of_one_seed_keeps_the_others():
+    from rolnn.systems.pendulum.recipes import claims_summary, merge_claims
+
+    def run(seed: int, ok: bool) -> dict:
+        return {"seed": seed, "claims": [{"claim": "c", "reproduced": ok, "numbers": ""}]}
+
+    old = {**claims_summary({1: run(1, True), 2: run(2, False)}, 10, False), "change": "recipe"}
+    new = {**claims_summary({0: run(0, True)}, 10, False), "change": "recipe"}
+    merged = merge_claims(old, new)
+    assert list(merged["runs"]) == ["0", "1", "2"] and merged["holds"] == {"c": 2} and merged["n_seeds"] == 3
+    assert merge_claims({**old, "n_trials": 3}, new) == new  # other trials: nothing kept

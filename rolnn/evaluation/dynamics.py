@@ -144,10 +144,11 @@ def prediction_check(model: ROLNN, q: np.ndarray, qd: np.ndarray, tau: np.ndarra
                                torch.as_tensor(qd[tr, st], dtype=dtype))
         zs, zds = model.rollout(z0, zd0, torch.as_tensor(tau[tr[:, None], idx[:, :horizon]], dtype=dtype), dt)
         q_pred = model.decode(zs[:, steps].reshape(-1, model.d)).double().numpy().reshape(n_starts, len(steps), n)
-    c_pred = coordinates(q_pred)
+    finite = np.isfinite(q_pred).all(axis=-1)  # (starts, horizons): a diverged rollout is not mapped (it may not be)
     c_true = coordinates(q_true[:, steps])
+    c_pred = coordinates(np.where(finite[..., None], q_pred, q_true[:, steps]))
     err = np.linalg.norm(c_pred - c_true, axis=-1)
-    err = np.where(np.isfinite(err), err, np.inf)
+    err = np.where(finite & np.isfinite(err), err, np.inf)
     motion = np.linalg.norm(c_true - coordinates(q_true[:, :1]), axis=-1)
     return {f"{h:g}": {"error": float(np.median(err[:, i])), "motion": float(np.median(motion[:, i]))}
             for i, h in enumerate(horizons)}

@@ -203,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         out = seed_claims(dict(zip(args.seeds, runs, strict=True)), args.trials, args.quick, n_workers=args.workers)
         out["change"] = args.change
         path = results_dir(args.quick) / "seed_claims.json"
+        out = merge_claims(json.loads(path.read_text()) if path.is_file() else None, out)
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps(out, indent=2))
         os.replace(tmp, path)
@@ -448,7 +449,10 @@ def seed_claims_task(task: SweepTask, root: str) -> dict:
     train = generate_dataset(scale.train_set, pendulum_params("paper"), progress=False, workers=1)
     out = control_claims(load_pretrained(task.name, best), "paper", train.q, n_trials=task.n_control_trials,
                          seed=0, scale=scale)
-    verdict = validation_verdict(task.name, n_states=50 if task.quick_data else 200)
+    try:  # a failure here keeps the control claims above
+        verdict = validation_verdict(task.name, n_states=50 if task.quick_data else 200)
+    except (ValueError, FloatingPointError) as exc:
+        verdict = {"error": f"{type(exc).__name__}: {str(exc)[:300]}"}
     return {"run": task.name, "seed": task.seed, "model": best, "epoch": epoch, **out, "validation": verdict}
 
 
@@ -459,11 +463,27 @@ def seed_claims(runs: dict[int, str], n_trials: int = 10, quick: bool = False, a
     tasks = [SweepTask(run, seed=seed, n_control_trials=n_trials, quick_data=quick) for seed, run in runs.items()]
     out = run_sweep(tasks, ".", address=address, n_workers=n_workers, fn=seed_claims_task)
     per_seed = {int(r["seed"]): r for r in out["results"].values()}
+    return claims_summary(per_seed, n_trials, quick, out["failures"])
+
+
+def claims_summary(per_seed: dict[int, dict], n_trials: int, quick: bool, failures: dict | None = None) -> dict:
+    """The record of :func:`seed_claims` from each seed's result: per claim, on how many seeds it holds."""
     names = [c["claim"] for c in next(iter(per_seed.values()))["claims"]] if per_seed else []
     holds = {name: sum(bool(next(c for c in r["claims"] if c["claim"] == name)["reproduced"])
                        for r in per_seed.values()) for name in names}
     return {"quick": quick, "n_trials": n_trials, "runs": {str(k): v for k, v in sorted(per_seed.items())},
-            "holds": holds, "n_seeds": len(per_seed), "failures": out["failures"]}
+            "holds": holds, "n_seeds": len(per_seed), "failures": failures or {}}
+
+
+def merge_claims(old: dict | None, new: dict) -> dict:
+    """``new`` with the seeds of ``old`` it did not recompute (same set-up, trials and scale; else ``new`` alone):
+    a rerun of one seed keeps the others."""
+    if not old or any(old.get(k) != new.get(k) for k in ("change", "n_trials", "quick")):
+        return new
+    per_seed = {int(s): r for s, r in old["runs"].items()}
+    per_seed.update({int(s): r for s, r in new["runs"].items()})
+    failures = {k: v for k, v in new["failures"].items()}
+    return {**claims_summary(per_seed, new["n_trials"], new["quick"], failures), "change": new["change"]}
 
 
 def seed_table(summary: dict) -> str:

@@ -453,7 +453,8 @@ def seed_claims_task(task: SweepTask, root: str) -> dict:
         verdict = validation_verdict(task.name, n_states=50 if task.quick_data else 200)
     except (ValueError, FloatingPointError) as exc:
         verdict = {"error": f"{type(exc).__name__}: {str(exc)[:300]}"}
-    return {"run": task.name, "seed": task.seed, "model": best, "epoch": epoch, **out, "validation": verdict}
+    out["control_seed"] = out.pop("seed")  # the chapters' test problems; "seed" is the training seed
+    return {"run": task.name, "model": best, "epoch": epoch, **out, "seed": task.seed, "validation": verdict}
 
 
 def seed_claims(runs: dict[int, str], n_trials: int = 10, quick: bool = False, address: str | None = None,

@@ -149,6 +149,9 @@ def test_the_book_check_finds_uncaptioned_figures_and_long_floats():
     assert check.uncaptioned_images(page) == ["b.png"]  # the logo is outside the article
     assert check.long_numbers(page) == ["0.02217951043142432", "3.14159265"]  # not the code input, math, version
     assert check.long_numbers(page, max_digits=9) == ["0.02217951043142432"]
+    out = ('<div class="output text_plain highlight-myst-ansi notranslate"><div class="highlight"><pre><span></span>'
+           "PosixPath('/x/book/figures/a.png')</pre>")
+    assert check.BARE_OUTPUT.findall(out) == ["PosixPath('/x/book/figures/a.png')"]  # save_figure's return value
 
 
 PAPER_SNIPPET = r"""

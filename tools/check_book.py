@@ -4,7 +4,8 @@ see as broken (run by ``make check-book`` and by .ci/run after the build):
 - a request to anything but the local server (Chromium's net log of the page load, after its scripts ran);
 - a page with math whose DOM has no rendered MathJax element (``mjx-container``);
 - an ``<img>`` or internal link to a file that the build does not have;
-- an output cell that is a bare return value (an int such as the byte count of ``Path.write_text``, ``True``), a
+- an output cell that is a bare return value (an int such as the byte count of ``Path.write_text``, ``True``, the
+  ``Path`` that ``save_figure`` returns), a
   traceback or stderr;
 - an image of the page's text (its ``<article>``) outside a ``<figure>`` with a ``<figcaption>`` (every figure of the
   book is numbered and captioned: the notebooks give each one a cell with ``mystnb.figure`` metadata);
@@ -38,7 +39,7 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--disable-default-apps", "--disable-extensions", "--virtual-time-budget=15000"]
 BARE_OUTPUT = re.compile(r'<div class="output text_plain[^"]*"><div class="highlight"><pre><span></span>'
-                         r"\s*(-?\d+|True|False|None)\s*</pre>")
+                         r"\s*(-?\d+|True|False|None|(?:Posix|Windows)?Path\(.*?\))\s*</pre>")
 TRACEBACK = re.compile(r"Traceback \(most recent call last\)|class=\"output (?:traceback|stderr)")
 MAX_DIGITS = 6
 LONG_NUMBER = re.compile(r"(?<![\w.])-?(\d+\.\d+)(?:[eE][-+]?\d+)?(?![\w.])")

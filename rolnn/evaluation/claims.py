@@ -295,7 +295,7 @@ PAPER_CLAIMS: tuple[tuple[str, str, str], ...] = (
     ("augmented_pendulum", "the system is approximately reducible",
      "The 15-DoF augmented pendulum is approximately reducible to its 3 pendulum DoFs."),
     ("pullback_geometry", "the pullback identities",
-     "The pullback dynamics satisfy the identities of Sec. background (eqs. pullback_coriolis, ...)."),
+     "The pullback dynamics satisfy the paper's identities (eqs. (29), (31) and (38))."),
     ("identities", "the AE is a projection",
      "The AE is a projection, and the alignment disturbance vanishes for an M-orthogonal one."),
     ("training", "alpha -> pi/2", "Training drives the Riemannian angle alpha towards pi/2."),

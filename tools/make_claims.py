@@ -71,7 +71,7 @@ def main() -> int:
         results[name], labels[name] = recs, src
     paper, findings = paper_claim_rows(results)
     seeds, seeds_src = load("seed_claims")
-    over_seeds = {c: k for c, k in (seeds or {}).get("holds", {}).items()}
+    over_seeds = (seeds or {}).get("holds", {})
     scale = ("`results/quick/*.json`: a quick build, not the paper-scale results" if QUICK
              else "`results/*.json`, paper scale")
 

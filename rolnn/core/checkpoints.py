@@ -52,21 +52,27 @@ def read_manifest(mpath: Path) -> dict[str, str]:
     return entries
 
 
-def record_in_manifest(path: Path, manifest: str | Path | None = None) -> None:
-    """Add or update the sha256 of ``path`` in the manifest (under a file lock: runs may share a manifest)."""
+def _edit_manifest(mpath: Path, edit: object) -> None:
+    """Read, change (``edit(entries)`` in place) and atomically rewrite a manifest, under its file lock (runs may
+    share a manifest)."""
     import fcntl
     import os
 
-    mpath = manifest_path(path, manifest, must_exist=False)
-    rel = relative_to_manifest(path, mpath)
     mpath.parent.mkdir(parents=True, exist_ok=True)
     with open(mpath.with_name(mpath.name + ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         entries = read_manifest(mpath) if mpath.is_file() else {}
-        entries[rel] = sha256_file(path)
+        edit(entries)
         tmp = mpath.with_name(mpath.name + ".tmp")
         tmp.write_text(json.dumps(dict(sorted(entries.items())), indent=2) + "\n")
         os.replace(tmp, mpath)
+
+
+def record_in_manifest(path: Path, manifest: str | Path | None = None) -> None:
+    """Add or update the sha256 of ``path`` in the manifest (under a file lock: runs may share a manifest)."""
+    mpath = manifest_path(path, manifest, must_exist=False)
+    rel = relative_to_manifest(path, mpath)
+    _edit_manifest(mpath, lambda entries: entries.__setitem__(rel, sha256_file(path)))
 
 
 def verify_checkpoint(path: Path, manifest: str | Path | None = None) -> None:
@@ -221,20 +227,16 @@ class FolderLock:
 
 def remove_from_manifest(paths: list[Path], manifest: Path) -> None:
     """Drop the entries of ``paths`` from a manifest (under its lock)."""
-    import fcntl
-    import os
-
     mpath = Path(manifest)
     if not mpath.is_file():
         return
-    with open(mpath.with_name(mpath.name + ".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        entries = read_manifest(mpath)
-        for p in paths:
-            entries.pop(relative_to_manifest(p, mpath), None)
-        tmp = mpath.with_name(mpath.name + ".tmp")
-        tmp.write_text(json.dumps(dict(sorted(entries.items())), indent=1) + "\n")
-        os.replace(tmp, mpath)
+    rels = [relative_to_manifest(p, mpath) for p in paths]
+
+    def drop(entries: dict) -> None:
+        for rel in rels:
+            entries.pop(rel, None)
+
+    _edit_manifest(mpath, drop)
 
 
 def move_run_aside(folder: Path, manifest: Path | None) -> Path | None:

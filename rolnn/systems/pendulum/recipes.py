@@ -483,14 +483,15 @@ def merge_claims(old: dict | None, new: dict) -> dict:
         return new
     per_seed = {int(s): r for s, r in old["runs"].items()}
     per_seed.update({int(s): r for s, r in new["runs"].items()})
-    failures = {k: v for k, v in new["failures"].items()}
-    return {**claims_summary(per_seed, new["n_trials"], new["quick"], failures), "change": new["change"]}
+    return {**claims_summary(per_seed, new["n_trials"], new["quick"], new["failures"]), "change": new["change"]}
 
 
 def seed_table(summary: dict) -> str:
     """Markdown: per training seed of :func:`seed_claims` its run and epoch, the residual angle and the gravity-
     acceleration error on the validation set at that epoch, whether the convergence rule asks to train on, and the
     headline control ratios (RO-LNN / PD, paper gains) on the chapters' test problems."""
+    from rolnn.plotting import controller_label
+
     rows = []
     for s, r in summary["runs"].items():
         v = r.get("validation", {})
@@ -503,7 +504,7 @@ def seed_table(summary: dict) -> str:
                     f"{'-' if grav is None else f'{100 * grav:.0f}'} | "
                     f"{'-' if 'continue' not in v else ('train on' if v['continue'] else 'converged')} | "
                     f"{reg['rolnn'] / reg['pd']:.2f} | {trk['rolnn'] / trk['pd']:.2f} | "
-                    f"{controller_name(lowest)} |")
+                    f"{controller_label(lowest)} |")
     return ("| training seed | run | epoch | residual angle, validation [deg] | $M^{-1}g$ error, validation [%] | "
             "the rule | regulation RO-LNN / PD | tracking RO-LNN / PD | lowest tracking error |\n"
             "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows))
@@ -521,13 +522,6 @@ def seed_text(summary: dict) -> str:
             f"problems ({summary['n_trials']} per task, paper gains in the table). The rule still asks to train on "
             f"for seed{'s' if len(train_on) != 1 else ''} {', '.join(train_on) or 'none'}. On how many seeds each "
             f"control claim holds: {holds}.")
-
-
-def controller_name(name: str) -> str:
-    """The reader's name of a controller (``rolnn.plotting.CONTROLLER_STYLE``)."""
-    from rolnn.plotting import controller_label
-
-    return controller_label(name)
 
 
 def seed_claims_rows(summary: dict) -> list[dict]:

@@ -53,3 +53,26 @@ def test_fingerprints_follow_the_weights_the_data_and_the_code():
     x = np.arange(6.0).reshape(2, 3)
     assert array_fingerprint(x) == array_fingerprint(x.copy()) != array_fingerprint(x.reshape(3, 2))
     assert code_fingerprint(stored_choice) != code_fingerprint(model_fingerprint)
+
+
+def test_a_model_fingerprint_ignores_the_round_off_of_loading_and_dtype():
+    """The load-time re-projection of the encoder rounds differently with the BLAS threads (~1e-16): the same
+    file must key its stored choices the same in a chapter and in a fresh process."""
+    from rolnn.core.model import load_pretrained
+
+    torch.manual_seed(0)
+    a = torch.nn.Linear(3, 2).double()
+    b = torch.nn.Linear(3, 2).double()
+    b.load_state_dict(a.state_dict())
+    with torch.no_grad():
+        b.weight.mul_(1 + 1e-15)
+    assert model_fingerprint(a) == model_fingerprint(b) == model_fingerprint(a.float())
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = model_fingerprint(load_pretrained("pendulum", "final"))
+        torch.set_num_threads(2)
+        two = model_fingerprint(load_pretrained("pendulum", "final"))
+    finally:
+        torch.set_num_threads(threads)
+    assert one == two

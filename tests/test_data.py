@@ -93,3 +93,25 @@ def test_two_processes_asking_for_the_same_data_build_it_once(tmp_path):
     counts, sums = zip(*[(int(o[0].split()[0]), float(o[0].split()[1])) for o in outs], strict=True)
     assert sorted(counts) == [0, 1] and sums[0] == sums[1]
     assert not list(tmp_path.glob("*.tmp*"))  # no temporary file left behind
+
+
+def _in_a_daemon(directory: str, queue: object) -> None:
+    ds = generate_dataset(SMALL, directory=__import__("pathlib").Path(directory), progress=False, workers=2)
+    queue.put(ds.q.shape)
+
+
+def test_generation_inside_a_daemonic_worker_simulates_in_it(tmp_path):
+    """A Dask worker (a daemonic process) may not start a process pool: the data of a fresh machine is simulated
+    in the worker itself, the same data (the fresh-checkout failure of `recipes converge`, December 2026)."""
+    from multiprocessing import get_context
+
+    ctx = get_context("fork")
+    queue = ctx.Queue()
+    p = ctx.Process(target=_in_a_daemon, args=(str(tmp_path / "d"), queue), daemon=True)
+    p.start()
+    shape = queue.get(timeout=120)
+    p.join(timeout=60)
+    assert p.exitcode == 0 and shape == (3, 200, 15)
+    here = generate_dataset(SMALL, directory=tmp_path / "h", progress=False, workers=2)
+    there = generate_dataset(SMALL, directory=tmp_path / "d", progress=False, workers=1)  # the worker's cache
+    np.testing.assert_array_equal(here.q, there.q)

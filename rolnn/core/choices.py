@@ -30,14 +30,17 @@ def choices_dir() -> Path:
 
 
 def model_fingerprint(model: Any) -> str:
-    """sha256 (16 hex digits) of a torch module's parameters and buffers, name by name, in float64: the same weights
-    give the same fingerprint whichever file or process they came from."""
+    """sha256 (16 hex digits) of a torch module's parameters and buffers, name by name, rounded to float32: the same
+    weights give the same fingerprint whichever file or process they came from. Rounded, because
+    ``ROLNN.load`` re-projects the encoder weights onto the biorthogonal manifold in float64, and that linear algebra
+    rounds differently with the number of BLAS threads (a chapter and a fresh process gave two fingerprints of one
+    file, December 2026); the round-off is ~1e-16, far below float32's 6e-8. (A float32 load re-projects in float32: another model, another fingerprint.)"""
     import torch
 
     h = hashlib.sha256()
     for name, t in sorted(model.state_dict().items()):
         h.update(name.encode())
-        h.update(t.detach().to(torch.float64).cpu().contiguous().numpy().tobytes())
+        h.update(t.detach().to(torch.float32).cpu().contiguous().numpy().tobytes())
     return h.hexdigest()[:16]
 
 

@@ -16,7 +16,7 @@ import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from multiprocessing import get_context
+from multiprocessing import current_process, get_context
 from pathlib import Path
 
 import numpy as np
@@ -202,6 +202,8 @@ def _simulate(settings: DataSettings, params: PendulumParams, key: str, workers:
     """The runs of ``settings``, simulated on ``workers`` processes."""
     specs = plan(settings)
     workers = workers if workers is not None else min(2, os.cpu_count() or 1)
+    if workers > 1 and current_process().daemon:
+        workers = 1  # inside a Dask or multiprocessing worker (daemonic: it may not start processes of its own)
     jobs = [(params.to_dict(), s, settings.duration, settings.dt) for s in specs]
     t0 = time.perf_counter()
     bar = tqdm(total=len(jobs), desc=f"pendulum data ({len(jobs)} runs)", disable=not progress)

@@ -228,3 +228,19 @@ def test_the_pendulum_animation_is_a_gif_that_survives_a_diverged_run(pendulum, 
     assert plotting.saved_animation("anim") is not None and plotting.saved_animation("nothing") is None
     with pytest.raises(ValueError, match="bytes of a GIF"):
         plotting.save_animation(b"not a gif", "x", directory=tmp_path)
+
+
+def test_the_recipe_study_median_uses_only_the_snapshots_every_seed_has():
+    """Runs continued from a study task (snapshots at its quarters, then every 250 epochs) beside the committed run
+    (0, 10, 100, 250, ...): the bold median line is drawn at the shared minutes only, never mixing epochs."""
+    def pts(minutes: list[float], error: float) -> list:
+        return [(m, {"gravity_acceleration_error": error, "gravity_cosine": 0.5, "angle_deg": 10.0}) for m in minutes]
+
+    curves = {"recipe": {0: pts([0.0, 0.3, 2.6, 6.5, 13.1], 1.0), 1: pts([0.0, 1.5, 3.0, 6.5, 13.1], 0.5),
+                         2: pts([0.0, 1.5, 3.0, 6.5, 13.1], 0.7)}}
+    fig = pendulum_plots.plot_recipe_study(curves, title="the longer comparison")
+    assert isinstance(fig, Figure) and "the longer comparison" in fig.texts[0].get_text()
+    bold = [ln for ln in fig.axes[0].lines if ln.get_linewidth() == 2]
+    assert len(bold) == 1
+    np.testing.assert_allclose(bold[0].get_xdata(), [0.0, 6.5, 13.1])
+    np.testing.assert_allclose(bold[0].get_ydata(), [70.0, 70.0, 70.0])

@@ -308,3 +308,45 @@ def test_a_rerun_of_one_seed_keeps_the_others():
     merged = merge_claims(old, new)
     assert list(merged["runs"]) == ["0", "1", "2"] and merged["holds"] == {"c": 2} and merged["n_seeds"] == 3
     assert merge_claims({**old, "n_trials": 3}, new) == new  # other trials: nothing kept
+
+
+def test_the_longer_comparison_reads_the_recipe_seed_0_from_the_committed_run():
+    assert recipes.long_run("recipe", 0) == "pendulum"
+    assert recipes.long_run("recipe", 2) == "pendulum_recipe_s2"
+    assert recipes.long_run("lnn_lr_x10", 0) == "pendulum_lnn_lr_x10_s0"
+    with pytest.raises(ValueError, match="unknown set-up"):
+        recipes.long_run("two_stage", 0)
+    with pytest.raises(FileNotFoundError, match="converge --change w0 --seeds 0 --limit 1000"):
+        recipes.score_run_at("w0", 0, epoch=1000)
+
+
+def test_a_snapshot_scored_in_the_study_format_reads_as_a_study_task():
+    """score_run_at on the committed run's snapshot at epoch 250 (quick validation data, one control problem):
+    the study's reader takes it, its snapshots stop at the epoch, and the time is the log's up to it."""
+    res = recipes.score_run_at("recipe", 0, epoch=250, n_trials=1, quick=True)
+    assert res["epochs"] == 250 and res["split"] == "validation" and res["run"] == "pendulum"
+    assert sorted(int(e) for e in res["dynamics_by_epoch"]) == [0, 10, 100, 250]
+    assert len(res["loss_by_epoch"]) == 251
+    study = {"seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in recipes.SECONDS_PER_EPOCH.items()},
+             "first_stage_epoch": 0, "changes": {"recipe": {}}, "results": {"recipe_s0": res}}
+    m = recipes.task_metrics(res, study)
+    assert m["minutes"] == pytest.approx(250 * recipes.SECONDS_PER_EPOCH[(128, 10)] / 60)
+    assert m["epochs"] == 250 and np.isfinite(m["angle_deg"]) and np.isfinite(m["gravity_acceleration_error"])
+    assert res["control"]["seed"] != 0  # the validation control problems
+
+
+def test_the_committed_longer_comparison_is_complete_at_one_epoch_on_validation():
+    study = json.loads((project_root() / "results" / "recipes_long.json").read_text())
+    rows = recipes.study_rows(study)
+    assert set(rows) == set(recipes.LONG_CHANGES) and all(r["seeds"] == [0, 1, 2] for r in rows.values())
+    assert not study["failures"]
+    for name, r in study["results"].items():
+        assert r["epochs"] == study["epoch"] == recipes.LONG_EPOCH and r["split"] == "validation", name
+        assert r["control"]["seed"] == study["validation_control_seed"], name
+        assert max(int(e) for e in r["dynamics_by_epoch"]) == study["epoch"], name
+    for change, r in rows.items():
+        m = r["metrics"]
+        assert m["minutes"]["min"] == pytest.approx(study["budget_minutes"]), change  # equal epochs, equal time
+        for key in ("angle_deg", "gravity_acceleration_error", "acceleration_error"):
+            assert np.isfinite(m[key]["max"]) and m[key]["min"] >= 0, (change, key)
+    assert recipes.adopted_change(rows) in recipes.LONG_CHANGES

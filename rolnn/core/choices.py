@@ -34,7 +34,8 @@ def model_fingerprint(model: Any) -> str:
     weights give the same fingerprint whichever file or process they came from. Rounded, because
     ``ROLNN.load`` re-projects the encoder weights onto the biorthogonal manifold in float64, and that linear algebra
     rounds differently with the number of BLAS threads (a chapter and a fresh process gave two fingerprints of one
-    file, December 2026); the round-off is ~1e-16, far below float32's 6e-8. (A float32 load re-projects in float32: another model, another fingerprint.)"""
+    file, December 2026); the round-off is ~1e-16, far below float32's 6e-8. (A float32 load re-projects in
+    float32: another model, another fingerprint.)"""
     import torch
 
     h = hashlib.sha256()

@@ -312,10 +312,12 @@ def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[
     return fig
 
 
-def plot_recipe_study(curves: dict[str, dict[int, list[tuple[float, dict]]]]) -> Figure:
+def plot_recipe_study(curves: dict[str, dict[int, list[tuple[float, dict]]]],
+                      title: str = "the recipe study on validation states") -> Figure:
     """The recipe study of issue 30 (``recipes.study_curves``): per change, over training minutes, the median
     gravity-acceleration error M^-1 g [%], the latent gravity's cosine to the true one pulled back, and the median
-    residual angle [deg], on validation states; one thin line per seed, the median over seeds bold."""
+    residual angle [deg], on validation states; one thin line per seed, the median over seeds bold (at the
+    snapshots every seed has: runs continued from a study task have its snapshots and then every 250 epochs)."""
     fig = Figure(figsize=(12, 5.2), layout="constrained")
     axes = fig.subplots(1, 3)
     panels = (("gravity_acceleration_error", 100.0, "error of M^-1 g [%]"),
@@ -326,16 +328,16 @@ def plot_recipe_study(curves: dict[str, dict[int, list[tuple[float, dict]]]]) ->
             for pts in by_seed.values():
                 ax.plot([m for m, _ in pts], [scale * d[key] for _, d in pts], color=colors[change], lw=0.7,
                         alpha=0.45)
-            n = min(len(p) for p in by_seed.values())
-            mins = np.median([[m for m, _ in p[:n]] for p in by_seed.values()], axis=0)
-            vals = np.median([[scale * d[key] for _, d in p[:n]] for p in by_seed.values()], axis=0)
+            at = [{round(m, 6): d for m, d in pts} for pts in by_seed.values()]
+            mins = sorted(set.intersection(*(set(a) for a in at)))
+            vals = [float(np.median([scale * a[m][key] for a in at])) for m in mins]
             ax.plot(mins, vals, "o-", color=colors[change], lw=2, ms=4, label=f"{change} ({len(by_seed)} seeds)")
         ax.set_xlabel("training time [min of one core]")
         ax.set_ylabel(label)
     axes[0].set_ylim(bottom=0)
     axes[1].axhline(1.0, color="0.5", lw=0.8, ls="--")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.suptitle("the recipe study on validation states (median over seeds bold, each seed thin)", fontsize=10)
+    fig.suptitle(f"{title} (median over seeds bold, each seed thin)", fontsize=10)
     fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
     return fig
 

@@ -188,6 +188,15 @@ def main(argv: list[str] | None = None) -> int:
     cv.add_argument("--limit", type=int, default=CONVERGE_LIMIT,
                     help="the most epochs the rule may ask for (e.g. 3000, the committed `paper` run's length)")
     cv.add_argument("--workers", type=int, default=None)
+    lo = sub.add_parser("long", help="score the recipe and the study's two strongest changes at epoch 1000 of their "
+                                      "runs (results/recipes_long.json; train them first with converge --limit 1000)")
+    lo.add_argument("--changes", nargs="+", choices=sorted(c for c in STUDY if c != "two_stage"),
+                    default=list(LONG_CHANGES))
+    lo.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    lo.add_argument("--epoch", type=int, default=LONG_EPOCH)
+    lo.add_argument("--trials", type=int, default=CONTROL_TRIALS)
+    lo.add_argument("--address", default=None, help="a Dask scheduler (default: a LocalCluster)")
+    lo.add_argument("--workers", type=int, default=None)
     ga = sub.add_parser("gather", help="write results/recipes.json from the finished tasks")
     ga.add_argument("--minutes", type=float, default=BUDGET_MINUTES)
     ga.add_argument("--root", type=Path, default=None)
@@ -209,6 +218,22 @@ def main(argv: list[str] | None = None) -> int:
         os.replace(tmp, path)
         for row in seed_claims_rows(out):
             print(f"{row['claim']}: holds on {row['holds']} of {row['of']}")
+        for name, err in out["failures"].items():
+            print(f"FAILED {name}: {err}")
+        return 1 if out["failures"] else 0
+    if args.what == "long":
+        if args.trials < 1 or args.epoch < 1:
+            ap.error("--trials and --epoch must be positive")
+        path = results_dir() / "recipes_long.json"
+        old = json.loads(path.read_text()) if path.is_file() else None  # its scores are reused where they fit
+        out = long_study(tuple(args.changes), tuple(args.seeds), args.epoch, args.trials, old, args.address,
+                         args.workers)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(out, indent=2))
+        os.replace(tmp, path)
+        rows = study_rows(out)
+        if "recipe" in rows:
+            print(f"adopted by the rule at epoch {args.epoch}: {adopted_change(rows)}")
         for name, err in out["failures"].items():
             print(f"FAILED {name}: {err}")
         return 1 if out["failures"] else 0
@@ -428,6 +453,151 @@ def study_text(study: dict, rows: dict[str, dict]) -> str:
         f"{len(rows[adopted]['seeds'])} seeds of {adopted} at this budget. This compares how fast each set-up "
         "moves the dynamics at a budget far below convergence (the committed paper run trained 3000 epochs, "
         "about 66 min); it is not the converged result.")
+
+
+# ----------------------------------------------------------------------------- the longer comparison
+LONG_EPOCH = 1000
+"""The epoch of the longer comparison (:func:`score_run_at`): 26 min of one core at the calibrated
+:data:`SECONDS_PER_EPOCH` (batch 128, H = 10), where the committed `paper` run's gravity-acceleration error starts
+to fall (issue 30: 101 % at epoch 500, 57 % at 1000)."""
+
+
+LONG_CHANGES = ("recipe", "lnn_lr_x10", "ae_lr_5e-2")
+"""The set-ups of the longer comparison: the recipe and the two changes that moved the 6-min study most
+(``lnn_lr_x10``: the lowest median gravity error; ``ae_lr_5e-2``: the residual angle 13 deg against the recipe's
+31), all at the recipe's time per epoch, so equal epochs are equal training time."""
+
+
+def long_run(change: str, seed: int) -> str:
+    """The run of data/checkpoints/ that holds set-up ``change`` and ``seed`` at :data:`LONG_EPOCH`: the committed
+    `paper` run for the recipe's seed 0 (the recipe *is* its settings), else ``pendulum_<change>_s<seed>`` (trained
+    on from the study's task by ``converge``)."""
+    from rolnn.systems.pendulum.training import recipe_run
+
+    if change not in STUDY or change == "two_stage":
+        raise ValueError(f"unknown set-up {change!r} for the longer comparison; one of "
+                         f"{', '.join(c for c in STUDY if c != 'two_stage')}")
+    return "pendulum" if change == "recipe" and seed == 0 else recipe_run(change, seed)
+
+
+def score_run_at(change: str, seed: int, epoch: int = LONG_EPOCH, n_trials: int = CONTROL_TRIALS,
+                 quick: bool = False) -> dict:
+    """The study's scores (validation only, as :func:`run_study_group` computes them: ``sweep.score_models`` and
+    the control headline on the problems of ``config.VALIDATION_CONTROL_SEED``) of set-up ``change`` and ``seed``
+    at snapshot ``epoch`` of its run (:func:`long_run`), in the format of a study task's result, so that
+    :func:`study_rows` and :func:`adopted_change` read it. ``model_sha256``: the snapshot scored."""
+    import torch
+
+    from rolnn.core.checkpoints import checkpoint_dir, sha256_file
+    from rolnn.core.model import ROLNN
+    from rolnn.systems.pendulum.config import VALIDATION_CONTROL_SEED, PendulumParams, pendulum_scale
+    from rolnn.systems.pendulum.data import generate_dataset
+    from rolnn.systems.pendulum.experiments import control_headline
+    from rolnn.systems.pendulum.sweep import score_models
+
+    run = long_run(change, seed)
+    folder = checkpoint_dir() / run
+    snap = folder / f"epoch_{epoch:04d}.pt"
+    if not snap.is_file():
+        raise FileNotFoundError(
+            f"{snap} does not exist: train the run to epoch {epoch} first (python -m rolnn.systems.pendulum.recipes "
+            f"converge --change {change} --seeds {seed} --limit {epoch} --max-minutes 40)")
+    manifest = checkpoint_dir() / "MANIFEST.json"
+    log = [e for e in json.loads((folder / "log.json").read_text())["epochs"] if int(e["epoch"]) <= epoch]
+    if int(log[-1]["epoch"]) != epoch:
+        raise RuntimeError(f"{run}/log.json does not reach epoch {epoch} (last {log[-1]['epoch']}): the run is "
+                           "not the one its snapshot came from")
+    snapshots = [p for p in folder.glob("epoch_*.pt") if int(p.stem.split("_")[1]) <= epoch]
+    scale = pendulum_scale(quick)
+    params = PendulumParams()
+    scores = score_models(snap, snapshots, manifest, params, scale.validation_set, 500, seed)
+    model = ROLNN.load(snap, manifest=manifest, dtype=torch.float64)
+    ds = generate_dataset(scale.train_set, params, progress=False, workers=1)
+    control = control_headline(model, "paper", ds.q, n_trials=n_trials, seed=VALIDATION_CONTROL_SEED, scale=scale)
+    return {"task": {"name": f"{change}_s{seed}", "seed": seed, "settings": STUDY[change][0]}, "run": run,
+            "epochs": epoch, "model_sha256": sha256_file(snap), "n_trials": n_trials, "split": "validation",
+            "training_seconds": float(sum(float(e["seconds"]) for e in log)),
+            "loss_by_epoch": [float(e["total"]) for e in log], **scores, "control": control}
+
+
+def long_study(changes: tuple[str, ...] = LONG_CHANGES, seeds: tuple[int, ...] = SEEDS, epoch: int = LONG_EPOCH,
+               n_trials: int = CONTROL_TRIALS, old: dict | None = None, address: str | None = None,
+               n_workers: int | None = None) -> dict:
+    """The longer comparison at ``epoch`` (``results/recipes_long.json``): :func:`score_run_at` of every set-up and
+    seed, one Dask task each (a result of ``old`` is reused while its snapshot's sha256, epoch and trials match),
+    in the format of :func:`gather` with the budget of ``epoch`` epochs, and the failures."""
+    from rolnn.core.checkpoints import checkpoint_dir, sha256_file
+    from rolnn.systems.pendulum.config import VALIDATION_CONTROL_SEED, VALIDATION_SET
+    from rolnn.systems.pendulum.sweep import run_sweep
+
+    minutes = epoch * SECONDS_PER_EPOCH[(128, 10)] / 60
+    results = {}
+    todo = []
+    for change in changes:
+        for seed in seeds:
+            name = f"{change}_s{seed}"
+            prev = (old or {}).get("results", {}).get(name)
+            snap = checkpoint_dir() / long_run(change, seed) / f"epoch_{epoch:04d}.pt"
+            if (prev and prev.get("epochs") == epoch and prev.get("n_trials") == n_trials and snap.is_file()
+                    and prev.get("model_sha256") == sha256_file(snap)):
+                results[name] = prev
+            else:
+                todo.append(SweepTask(name, seed=seed, settings={"change": change}))
+    failures: dict[str, str] = {}
+    if todo:
+        def score_task(task: SweepTask, root: str) -> dict:
+            import torch
+
+            torch.set_num_threads(1)
+            return score_run_at(task.settings["change"], task.seed, epoch, n_trials)
+
+        score_task.__name__ = "score"
+        out = run_sweep(todo, ".", address=address, n_workers=n_workers, fn=score_task)
+        results.update(out["results"])
+        failures = out["failures"]
+    order = [f"{c}_s{s}" for c in changes for s in seeds]
+    return {"budget_minutes": minutes, "epoch": epoch,
+            "seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in SECONDS_PER_EPOCH.items()},
+            "epochs": {c: epoch for c in changes}, "first_stage_epoch": 0, "seeds": list(seeds),
+            "control_trials": n_trials, "validation_control_seed": VALIDATION_CONTROL_SEED,
+            "validation_set": VALIDATION_SET.to_dict(), "recipe": RECIPE,
+            "changes": {k: {"settings": STUDY[k][0], "what": STUDY[k][1]} for k in changes},
+            "runs": {n: results[n]["run"] for n in order if n in results},
+            "results": {n: results[n] for n in order if n in results}, "failures": failures}
+
+
+def long_text(long: dict, rows: dict[str, dict], short_rows: dict[str, dict] | None = None) -> str:
+    """The verdict of the longer comparison (:func:`long_study` read by :func:`study_rows`) for the learning
+    chapter: the budget, each set-up's gravity-acceleration error and residual angle over seeds, the adoption rule
+    applied at this budget, and (``short_rows``, the 6-min study) how far each moved since."""
+    adopted = adopted_change(rows)
+
+    def g(c: str, rs: dict) -> str:
+        e = rs[c]["metrics"]["gravity_acceleration_error"]
+        return f"{100 * e['median']:.0f} % ({100 * e['min']:.0f}-{100 * e['max']:.0f} %)"
+
+    per = "; ".join(
+        f"{c}: M^-1 g error {g(c, rows)}, residual angle {rows[c]['metrics']['angle_deg']['median']:.1f} deg, "
+        f"regulation / tracking RO-LNN / PD {rows[c]['metrics']['regulation_paper_gains']['median']:.2f} / "
+        f"{rows[c]['metrics']['tracking_paper_gains']['median']:.2f}" for c in rows)
+    since = ""
+    if short_rows:
+        since = " Since the 6-min study the median errors went " + ", ".join(
+            f"{c} {100 * short_rows[c]['metrics']['gravity_acceleration_error']['median']:.0f} -> "
+            f"{100 * rows[c]['metrics']['gravity_acceleration_error']['median']:.0f} %"
+            for c in rows if c in short_rows) + "."
+    n_goal = sum(v["gravity_acceleration_error"] < GRAVITY_GOAL for r in rows.values() for v in r["by_seed"].values())
+    verdict = ("**no change is adopted** at this budget either: none beats the recipe on every seed"
+               if adopted == "recipe" else f"**{adopted}** qualifies at this budget: it beats the recipe on every "
+               "seed with a residual angle within the margin")
+    return (f"**The longer comparison** ({', '.join(rows)} x seeds {', '.join(map(str, long['seeds']))}, at epoch "
+            f"{long['epoch']}: {long['budget_minutes']:.1f} min of one core at the calibrated time per epoch, equal "
+            "for the three; the recipe's seeds are the committed `paper` run and the seed runs at their epoch-"
+            f"{long['epoch']} snapshots, the changes continue their study tasks; scored like the study, on validation "
+            f"data only, {long['control_trials']} control problems per task). Medians over seeds [range]: {per}. By "
+            f"the study's adoption rule {verdict}.{since} The goal of a gravity error below "
+            f"{100 * GRAVITY_GOAL:.0f} % is met by {n_goal} of {sum(len(r['seeds']) for r in rows.values())} runs "
+            "at this budget.")
 
 
 # ----------------------------------------------------------------------------- claims per training seed

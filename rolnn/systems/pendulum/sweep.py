@@ -175,11 +175,15 @@ def _prepare(task: SweepTask, root: str | Path) -> tuple:
     return params, ds, s, spec
 
 
-def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: object, log: list[dict],
-              t0: float) -> dict:
-    """The result of a trained task (written to ``result.json``): the learned residual angle 90 deg - alpha and the
-    exact one of the Euclidean-orthogonal projection on test states, per snapshot too, loss, reconstruction,
-    regulation, epochs, time."""
+def score_models(final: Path, snapshots: list[Path], manifest: Path, params: object, held: object,
+                 n_angle_samples: int, seed: int) -> dict:
+    """The validation or test scores of one trained model ``final`` and its ``snapshots`` (``epoch_NNNN.pt``
+    files, verified by ``manifest``) on the held-out data set ``held`` (DataSettings) of the pendulum ``params``:
+    the learned residual angle 90 deg - alpha at ``n_angle_samples`` states (median etc., per snapshot too), the
+    exact one of the Euclidean-orthogonal projection, the latent dynamics checks per snapshot
+    (``rolnn.evaluation.dynamics_summary`` at 200 of the states), the open-loop joint-angle prediction at 0.1 / 0.5
+    / 1 s and the reconstruction error. The scorer of every sweep task and of the recipe study's longer
+    comparison (``recipes.score_run_at``)."""
     import torch
 
     from rolnn.core.model import ROLNN
@@ -191,47 +195,64 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
         riemannian_angles,
     )
     from rolnn.systems.pendulum.analysis import ideal_projection_residual_angles
-    from rolnn.systems.pendulum.config import pendulum_scale
     from rolnn.systems.pendulum.data import generate_dataset
-    from rolnn.systems.pendulum.experiments import regulation_consequence
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
-    out = Path(root) / task.name
-    if log[-1]["epoch"] < s.epochs:
-        raise RuntimeError(f"task {task.name} stopped at epoch {log[-1]['epoch']} of {s.epochs}")
     system = AugmentedPendulum(params)
-    model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
-    scale = pendulum_scale(task.quick_data)
-    held = scale.validation_set if task.split == "validation" else scale.test_set
+    model64 = ROLNN.load(final, manifest=manifest, dtype=torch.float64)
     test = generate_dataset(held, params, progress=False, workers=1)
     q, qd = test.q.reshape(-1, system.n), test.qd.reshape(-1, system.n)
-    pick = np.random.default_rng(task.seed).choice(q.shape[0], size=min(task.n_angle_samples, q.shape[0]),
-                                                   replace=False)
+    pick = np.random.default_rng(seed).choice(q.shape[0], size=min(n_angle_samples, q.shape[0]), replace=False)
     learned = np.pi / 2 - riemannian_angles(model64, system, q[pick], qd[pick])
     exact = ideal_projection_residual_angles(system, q[pick], qd[pick])
     by_epoch = {}  # the residual angle of every snapshot: whether the angle has plateaued at the end of the run
     dynamics = {}  # and the latent dynamics against the true system pulled back (rolnn.evaluation.dynamics)
     tau = test.tau.reshape(-1, system.n)
     dyn_pick = pick[:200]
-    for snap in sorted(out.glob("epoch_*.pt")):
-        m = ROLNN.load(snap, manifest=out / "MANIFEST.json", dtype=torch.float64)
+    for snap in sorted(snapshots):
+        m = ROLNN.load(snap, manifest=manifest, dtype=torch.float64)
         epoch = str(int(snap.stem.split("_")[1]))
         by_epoch[epoch] = _stats_deg(np.pi / 2 - riemannian_angles(m, system, q[pick], qd[pick]))
         dynamics[epoch] = dynamics_summary(m, system, q[dyn_pick], qd[dyn_pick], tau[dyn_pick])
     horizons = tuple(h for h in (0.1, 0.5, 1.0) if round(h / DT) < test.q.shape[1])
-    prediction = prediction_check(model64, test.q, test.qd, test.tau, DT, horizons, n_starts=20, seed=task.seed,
+    prediction = prediction_check(model64, test.q, test.qd, test.tau, DT, horizons, n_starts=20, seed=seed,
                                   coordinates=lambda x: system.h_inv(x)[..., :3])
     rec_q, rec_qd = reconstruction_rmse(model64, test.q, test.qd)
+    return {"learned_residual_deg": _stats_deg(learned), "learned_residual_deg_by_epoch": by_epoch,
+            "dynamics_by_epoch": dynamics, "final_prediction_joint_angles_rad": prediction,
+            "euclidean_residual_deg": _stats_deg(exact), "test_reconstruction_rmse": {"q": rec_q, "qd": rec_qd}}
+
+
+def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: object, log: list[dict],
+              t0: float) -> dict:
+    """The result of a trained task (written to ``result.json``): :func:`score_models` of its final model and
+    snapshots on test (or validation) states, loss, regulation, epochs, time."""
+    import torch
+
+    from rolnn.core.model import ROLNN
+    from rolnn.systems.pendulum.config import pendulum_scale
+    from rolnn.systems.pendulum.experiments import regulation_consequence
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+
+    out = Path(root) / task.name
+    if log[-1]["epoch"] < s.epochs:
+        raise RuntimeError(f"task {task.name} stopped at epoch {log[-1]['epoch']} of {s.epochs}")
+    scale = pendulum_scale(task.quick_data)
+    held = scale.validation_set if task.split == "validation" else scale.test_set
+    scores = score_models(out / "final.pt", list(out.glob("epoch_*.pt")), out / "MANIFEST.json", params, held,
+                          task.n_angle_samples, task.seed)
     losses = [float(e["total"]) for e in log]
     result = {"task": asdict(task), "task_key": task.key(), "epochs": int(log[-1]["epoch"]), "split": task.split,
-              "final_loss": losses[-1], "learned_residual_deg": _stats_deg(learned),
-              "learned_residual_deg_by_epoch": by_epoch, "loss_by_epoch": losses,
-              "dynamics_by_epoch": dynamics, "final_prediction_joint_angles_rad": prediction,
-              "euclidean_residual_deg": _stats_deg(exact), "test_reconstruction_rmse": {"q": rec_q, "qd": rec_qd},
+              "final_loss": losses[-1], "learned_residual_deg": scores["learned_residual_deg"],
+              "learned_residual_deg_by_epoch": scores["learned_residual_deg_by_epoch"], "loss_by_epoch": losses,
+              **{k: scores[k] for k in ("dynamics_by_epoch", "final_prediction_joint_angles_rad",
+                                        "euclidean_residual_deg", "test_reconstruction_rmse")},
               "seconds": time.perf_counter() - t0,
               "training_seconds": float(sum(e["seconds"] for e in log)),
               "trained_with": max(int(e.get("ensemble", 1)) for e in log)}
     if task.n_control_trials > 0:
+        system = AugmentedPendulum(params)
+        model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
         result["regulation"] = regulation_consequence(model64, system, ds.q, n_trials=task.n_control_trials,
                                                       seed=task.seed, duration=1.0 if task.quick_data else 5.0)
     result_path = out / "result.json"

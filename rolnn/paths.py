@@ -97,12 +97,41 @@ def write_results(name: str, data: dict, scale: object) -> None:
     """Write a chapter's key numbers to ``f"{name}.json"`` in ``variant_results_dir(scale.quick, data["variant"])``
     (numpy scalars as floats; no ``variant`` key: the paper variant's folder). ``scale``: the chapter's
     :class:`rolnn.systems.base.Scale` (a bare bool ``quick`` is accepted for the chapters without a system).
-    Returns None, so that a notebook cell ending with it shows nothing."""
+    Returns None, so that a notebook cell ending with it shows nothing.
+
+    The file records its ``provenance``: the scale, and the sha256 of every checkpoint the process loaded
+    (``rolnn.core.model.loaded_models``), which the book build checks against the committed files
+    (:func:`check_provenance`)."""
+    from rolnn.core.model import loaded_models
+
     quick = scale if isinstance(scale, bool) else getattr(scale, "quick", None)
     if not isinstance(quick, bool):
         raise TypeError(f"write_results needs the chapter's Scale (or a bool quick), got {type(scale).__name__}")
     path = variant_results_dir(quick, data.get("variant", "paper")) / f"{name}.json"
-    path.write_text(json.dumps(data, indent=2, default=float) + "\n")
+    data = {**data, "provenance": {"scale": "quick" if quick else "paper", "models": loaded_models()}}
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=float) + "\n")
+    os.replace(tmp, path)
+
+
+def check_provenance(data: dict, source: str) -> list[str]:
+    """The models a results file ``data`` (read from ``source``) was computed from whose weights file is missing or
+    no longer the one it recorded (``provenance.models``: path -> sha256), as messages that say what to rerun; []
+    where all match. A file without provenance (written before it was recorded) gives one message too."""
+    import hashlib
+
+    prov = data.get("provenance")
+    if not isinstance(prov, dict) or not isinstance(prov.get("models"), dict):
+        return [f"{source} records no provenance (the models it was computed from): rerun its chapter"]
+    out = []
+    for rel, sha in prov["models"].items():
+        p = Path(rel) if Path(rel).is_absolute() else project_root() / rel
+        if not p.is_file():
+            out.append(f"{source} was computed from {rel}, which no longer exists: rerun its chapter")
+        elif hashlib.sha256(p.read_bytes()).hexdigest() != sha:
+            out.append(f"{source} was computed from {rel} with sha256 {sha[:12]}, but that file has changed since "
+                       "(retrained or restored): rerun its chapter")
+    return out
 
 
 def read_results(name: str, variant: str = "paper") -> dict:

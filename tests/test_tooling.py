@@ -231,7 +231,8 @@ def test_the_book_refuses_to_quote_results_of_another_scale_or_model(tmp_path, m
         make_claims.load("iss")
     monkeypatch.setattr(make_claims, "QUICK", True)
     (tmp_path / "quick").mkdir()
-    (tmp_path / "quick" / "iss.json").write_text(json.dumps({"quick": True, "variant": "paper", "claims": []}))
+    (tmp_path / "quick" / "iss.json").write_text(json.dumps({"quick": True, "variant": "paper", "claims": [],
+                                                             "provenance": {"scale": "quick", "models": {}}}))
     assert make_claims.load("iss")[1] == "quick build, paper variant"  # read where the chapters wrote it
 
     import rolnn.core.checkpoints as ck
@@ -240,3 +241,61 @@ def test_the_book_refuses_to_quote_results_of_another_scale_or_model(tmp_path, m
     monkeypatch.setattr(ck, "best_snapshot", lambda run: ("final", 4000))  # the coupled model trained on since
     with pytest.raises(ValueError, match=r"quotes the coupled model final.pt \(epoch 2000\).*epoch 4000.*make coupled"):
         ex.stress_test_claims("regulation")
+
+
+def test_results_record_their_models_and_the_book_refuses_them_once_a_model_changed(tmp_path, monkeypatch):
+    """Issue 33.5: a chapter's results carry the sha256 of every checkpoint it loaded; the claims page refuses a
+    results file whose model has changed since, or that names none, with what to rerun; the page lists each source."""
+    from rolnn.core.model import ROLNN, ModelConfig, loaded_models
+    from rolnn.paths import check_provenance, write_results
+
+    make_claims = _tool("make_claims")
+    monkeypatch.setenv("ROLNN_RESULTS", str(tmp_path / "results"))
+    model = ROLNN.from_config(ModelConfig(), dtype=__import__("torch").float32)
+    weights = model.save(tmp_path / "run" / "final.pt", manifest=tmp_path / "MANIFEST.json")
+    ROLNN.load(weights, manifest=tmp_path / "MANIFEST.json")
+    assert loaded_models()[str(weights.resolve())] == __import__("hashlib").sha256(weights.read_bytes()).hexdigest()
+    write_results("iss", {"quick": True, "claims": []}, True)
+    path = tmp_path / "results" / "quick" / "iss.json"
+    data = json.loads(path.read_text())
+    assert data["provenance"]["scale"] == "quick" and str(weights.resolve()) in data["provenance"]["models"]
+    assert check_provenance(data, "iss.json") == []
+    monkeypatch.setattr(make_claims, "QUICK", True)
+    make_claims.SOURCES.clear()
+    assert make_claims.load("iss")[0] is not None
+    section = "\n".join(make_claims.sources_section())
+    assert "quick" in section and data["provenance"]["models"][str(weights.resolve())][:12] in section
+    # the model is retrained (another file under the same name): the page refuses the old numbers
+    with __import__("torch").no_grad():
+        next(model.parameters()).add_(1.0)
+    model.save(weights, manifest=tmp_path / "MANIFEST.json")
+    assert "has changed since" in check_provenance(data, "iss.json")[0]
+    with pytest.raises(SystemExit, match=r"(?s)refuses to quote stale results.*has changed since.*rerun its chapter"):
+        make_claims.load("iss")
+    weights.unlink()
+    with pytest.raises(SystemExit, match="no longer exists"):
+        make_claims.load("iss")
+    path.write_text(json.dumps({"quick": True, "claims": []}))  # written before provenance was recorded
+    with pytest.raises(SystemExit, match="records no provenance"):
+        make_claims.load("iss")
+
+
+def test_the_claims_page_checks_each_seed_runs_snapshot(tmp_path, monkeypatch):
+    make_claims = _tool("make_claims")
+    import hashlib
+
+    import rolnn.core.checkpoints as ck
+
+    monkeypatch.setattr(ck, "checkpoint_dir", lambda: tmp_path)
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "final.pt").write_bytes(b"weights")
+    (tmp_path / "r" / "final.json").write_text(json.dumps({"epoch": 3000}))
+    sha = hashlib.sha256(b"weights").hexdigest()
+    ok = {"runs": {"1": {"run": "r", "model": "final", "epoch": 3000, "model_sha256": sha}}}
+    assert make_claims.seed_run_problems(ok, Path("s.json")) == []
+    assert make_claims.seed_run_problems({"runs": {"1": {"run": "r", "model": "final", "epoch": 3000}}},
+                                         Path("s.json")) == []  # no sha recorded (older file): by the epoch
+    stale = {"runs": {"1": {"run": "r", "model": "final", "epoch": 2500}}}
+    assert "has changed since" in make_claims.seed_run_problems(stale, Path("s.json"))[0]
+    (tmp_path / "r" / "final.pt").write_bytes(b"retrained")
+    assert "recipes claims" in make_claims.seed_run_problems(ok, Path("s.json"))[0]

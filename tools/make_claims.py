@@ -25,8 +25,10 @@ def load(name: str) -> tuple[dict | None, str]:
     """A chapter's results and where they come from: the folder its chapters wrote them to
     (``rolnn.paths.results_dir``: ``$ROLNN_RESULTS`` or results/, its quick/ subfolder for a quick build), the scale
     and, for the pendulum, the variant. A file of the other scale is an error: the page never quotes a quick number
-    as paper scale, or the reverse."""
-    from rolnn.paths import results_dir
+    as paper scale, or the reverse. So is a file computed from a model that has changed since
+    (``rolnn.paths.check_provenance``: the sha256 of every checkpoint its chapter loaded), or one that does not say
+    which models it came from (``provenance``; ``seed_claims.json``: each run's snapshot and its sha256)."""
+    from rolnn.paths import check_provenance, results_dir
 
     path = results_dir(QUICK) / f"{name}.json"
     if not path.is_file():
@@ -36,10 +38,61 @@ def load(name: str) -> tuple[dict | None, str]:
         raise SystemExit(f"{path} holds {'quick' if data['quick'] else 'paper-scale'} results, but this is a "
                          f"{'quick' if QUICK else 'paper-scale'} build of the claims page; rerun its chapter at the "
                          "build's scale (make notebooks, or QUICK=1)")
+    problems = seed_run_problems(data, path) if name == "seed_claims" else check_provenance(data, str(path))
+    if problems:
+        raise SystemExit("the claims page refuses to quote stale results:\n  " + "\n  ".join(problems))
+    SOURCES[name] = (path, data.get("provenance", {}))
     label = "quick build" if QUICK else "paper scale"
     if "variant" in data:
         label += f", {data['variant']} variant"
     return data, label
+
+
+SOURCES: dict[str, tuple[Path, dict]] = {}
+"""Every results file the page quotes, with its provenance (filled by :func:`load`)."""
+
+
+def seed_run_problems(data: dict, path: Path) -> list[str]:
+    """``seed_claims.json`` records per seed the run, its snapshot and epoch, and (since December 20, 2026) the
+    snapshot's sha256: the runs whose committed snapshot is no longer the one the claims were computed from."""
+    import hashlib
+
+    from rolnn.core.checkpoints import checkpoint_dir
+
+    out = []
+    for seed, r in data.get("runs", {}).items():
+        snap = checkpoint_dir() / r["run"] / f"{r['model']}.pt"
+        if not snap.is_file():
+            out.append(f"{path}: seed {seed}'s model {snap} no longer exists: rerun python -m "
+                       "rolnn.systems.pendulum.recipes claims")
+            continue
+        sha = r.get("model_sha256")
+        meta = json.loads(snap.with_suffix(".json").read_text())
+        if (sha is not None and hashlib.sha256(snap.read_bytes()).hexdigest() != sha) or (
+                sha is None and int(meta.get("epoch", -1)) != int(r["epoch"])):
+            out.append(f"{path}: seed {seed}'s model {snap} has changed since its claims were computed (epoch "
+                       f"{r['epoch']}): rerun python -m rolnn.systems.pendulum.recipes claims")
+    return out
+
+
+def sources_section() -> list[str]:
+    """Where every number of the page comes from: per results file its scale and the sha256 of the models it was
+    computed from, each checked against the committed file at this build."""
+    rows = []
+    for name, (path, prov) in SOURCES.items():
+        models = prov.get("models")
+        if name == "seed_claims":
+            data = json.loads(path.read_text())
+            models = {f"data/checkpoints/{r['run']}/{r['model']}.pt": r.get("model_sha256", f"epoch {r['epoch']}")
+                      for r in data["runs"].values()}
+        shown = "; ".join(f"`{m}` {sha[:12]}" for m, sha in (models or {}).items()) or "none (no trained model)"
+        scale = prov.get("scale", "quick" if QUICK else "paper")
+        rows.append(f"| `{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}` | {scale} | {cell(shown)} |")
+    return ["", "## Where the numbers come from", "",
+            "Each results file this page quotes, the scale it was computed at and the models it was computed from "
+            "(sha256 of the weights file, first 12 digits). The build checks every one against the committed "
+            "file and refuses to quote a file whose model has changed since, or that does not name its models.", "",
+            "| results file | scale | models (sha256) |", "|---|---|---|", *rows]
 
 
 CHAPTERS = ("augmented_pendulum", "training", "orthogonality_claims", "regulation", "tracking", "identities",
@@ -110,6 +163,7 @@ def main() -> int:
                   ":::", ""]
     if seeds is not None:
         lines += seed_section(seeds, seeds_src)
+    lines += sources_section()
     (ROOT / "book" / "claims.md").write_text("\n".join(lines) + "\n")
     (ROOT / "book" / "performance.md").write_text(performance())
     print(f"book/claims.md: {len(paper)} paper claims, {len(findings)} findings; book/verdict.md; "

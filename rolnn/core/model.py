@@ -22,6 +22,7 @@ from rolnn.core.checkpoints import (
     manifest_path,
     record_in_manifest,
     relative_to_manifest,
+    sha256_file,
     verify_checkpoint,
 )
 from rolnn.core.fused import fused_losses, fused_supported
@@ -321,6 +322,7 @@ class ROLNN(nn.Module):
         except (OSError, KeyError, ValueError, TypeError) as exc:
             raise ValueError(f"checkpoint config {meta_path} is missing or unreadable ({exc})") from exc
         state = torch.load(path, map_location="cpu", weights_only=True)
+        _LOADED[str(path.resolve())] = sha256_file(path)
         model = cls.from_config(config, dtype=dtype)
         model.load_state_dict({k: v.to(dtype) for k, v in state.items()})
         # weights trained in float32 satisfy Psi^T Phi = I only to ~1e-7; re-project them at the loading
@@ -329,6 +331,24 @@ class ROLNN(nn.Module):
             for w in model.ae.weights:
                 w.copy_(model.ae.manifold.projx(w))
         return model
+
+
+_LOADED: dict[str, str] = {}
+"""Every checkpoint :meth:`ROLNN.load` read in this process: resolved path -> sha256 of the weights file (the
+provenance a chapter's results record, ``rolnn.paths.write_results``)."""
+
+
+def loaded_models() -> dict[str, str]:
+    """The checkpoints this process has loaded (:data:`_LOADED`), by path relative to the project root where they
+    lie inside it (else absolute), with the sha256 of each weights file when it was read."""
+    from rolnn.paths import project_root
+
+    root = project_root().resolve()
+    out = {}
+    for path, sha in sorted(_LOADED.items()):
+        p = Path(path)
+        out[str(p.relative_to(root)) if p.is_relative_to(root) else path] = sha
+    return out
 
 
 def load_pretrained(name: str = "pendulum", snapshot: str = "final", dtype: torch.dtype = torch.float64) -> ROLNN:

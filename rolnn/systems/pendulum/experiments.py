@@ -505,13 +505,18 @@ def consecutive_regulation(model: ROLNN, controllers: tuple[str, ...] = REGULATI
 
 def stress_test_claims(chapter: str) -> str:
     """A markdown table of a chapter's claims measured on the ``coupled`` stress-test variant, from its committed
-    paper-scale results (``results/coupled/<chapter>.json``, written by ``make coupled``)."""
+    paper-scale results (``results/coupled/<chapter>.json``, written by ``make coupled``). Refused where the
+    committed coupled model is not the one they were computed from: by the sha256 of every model the run loaded
+    (``rolnn.paths.check_provenance``) where the file records them, else by the best snapshot and its epoch."""
     from rolnn.core.checkpoints import best_snapshot
+    from rolnn.paths import check_provenance
 
     r = read_results(chapter, variant="coupled")
     if r.get("variant") != "coupled" or r.get("quick"):
         raise ValueError(f"results/coupled/{chapter}.json is not a paper-scale run of the coupled variant: "
                          "rerun `make coupled`")
+    if "provenance" in r and (problems := check_provenance(r, f"results/coupled/{chapter}.json")):
+        raise ValueError("; ".join(problems) + " (`make coupled`)")
     snap, epoch = best_snapshot(PENDULUM_RUNS["coupled"])
     if (r.get("model"), r.get("model_epoch")) != (snap, epoch):
         raise ValueError(f"results/coupled/{chapter}.json quotes the coupled model {r.get('model')}.pt (epoch "

@@ -624,7 +624,11 @@ def seed_claims_task(task: SweepTask, root: str) -> dict:
     except (ValueError, FloatingPointError) as exc:
         verdict = {"error": f"{type(exc).__name__}: {str(exc)[:300]}"}
     out["control_seed"] = out.pop("seed")  # the chapters' test problems; "seed" is the training seed
-    return {"run": task.name, "model": best, "epoch": epoch, **out, "seed": task.seed, "validation": verdict}
+    from rolnn.core.checkpoints import checkpoint_dir, sha256_file
+
+    sha = sha256_file(checkpoint_dir() / task.name / f"{best}.pt")  # what the claims page checks it against
+    return {"run": task.name, "model": best, "epoch": epoch, "model_sha256": sha, **out, "seed": task.seed,
+            "validation": verdict}
 
 
 def seed_claims(runs: dict[int, str], n_trials: int = 10, quick: bool = False, address: str | None = None,

@@ -246,10 +246,12 @@ def test_notebook_runs_under_papermill(path, tmp_path, monkeypatch):
     nb = json.loads(out.read_text())
     errors = [o for c in nb["cells"] for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors
-    name, check = RESULT_CHECKS[path.name]
-    check(json.loads((tmp_path / "results" / "quick" / name).read_text()))
-    for name, check in EXTRA_RESULTS.get(path.name, ()):
-        check(json.loads((tmp_path / "results" / "quick" / name).read_text()))
+    from rolnn.paths import check_provenance
+
+    for name, check in [RESULT_CHECKS[path.name], *EXTRA_RESULTS.get(path.name, ())]:
+        r = json.loads((tmp_path / "results" / "quick" / name).read_text())
+        check(r)
+        assert r["provenance"]["scale"] == "quick" and check_provenance(r, name) == []
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
@@ -266,6 +268,9 @@ def test_committed_paper_scale_results_pass_the_same_checks(path):
         r = json.loads((results / name).read_text())
         assert r.get("quick") is False, f"results/{name} is a quick run; commit the paper-scale one"
         check(r)
+        from rolnn.paths import check_provenance
+
+        assert check_provenance(r, f"results/{name}") == []  # computed from the models committed now
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)

@@ -154,6 +154,37 @@ def test_the_book_check_finds_uncaptioned_figures_and_long_floats():
     assert check.BARE_OUTPUT.findall(out) == ["PosixPath('/x/book/figures/a.png')"]  # save_figure's return value
 
 
+def test_the_book_check_finds_a_table_or_block_wider_than_its_column(tmp_path):
+    """The layout probe the check's server appends to every page, in real headless Chromium at the check's window:
+    a 30-column table and a long printed line overflow their column, a narrow table and a long code input do not
+    count."""
+    check = _tool("check_book")
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("chromium is not installed (.ci/run installs it)")
+    row = "".join(f"<td>column {i} with words</td>" for i in range(30))
+    pages = {
+        "wide.html": f'<article><div class="table-wrapper" style="overflow-x:auto"><table><tr>{row}</tr></table>'
+                     '</div><div class="cell_output"><div class="output stream"><pre style="overflow-x:auto">'
+                     + "x" * 400 + "</pre></div></div></article>",
+        "narrow.html": '<article><table><tr><td>a</td><td>b</td></tr></table><div class="cell_input">'
+                       '<pre style="overflow-x:auto">' + "y" * 400 + "</pre></div></article>",
+    }
+    for name, body in pages.items():
+        (tmp_path / name).write_text(f"<html><body style='width:800px'>{body}</body></html>")
+    server, port = check.serve(tmp_path)
+    try:
+        wide, _ = check.load(chromium, f"http://127.0.0.1:{port}/wide.html", tmp_path)
+        narrow, _ = check.load(chromium, f"http://127.0.0.1:{port}/narrow.html", tmp_path)
+    finally:
+        server.shutdown()
+        server.server_close()
+    found = check.overflowing(wide)
+    assert len(found) == 2 and found[0].startswith("table ") and found[1].startswith("pre "), found
+    assert check.overflowing(narrow) == []
+    assert check.overflowing("<html></html>") is None  # the probe did not run: the check says so
+
+
 PAPER_SNIPPET = r"""
 \newtheorem{theorem}{Theorem}
 \section{Intro}\label{sec:intro}

@@ -10,9 +10,11 @@ see as broken (run by ``make check-book`` and by .ci/run after the build):
 - an image of the page's text (its ``<article>``) outside a ``<figure>`` with a ``<figcaption>`` (every figure of the
   book is numbered and captioned: the notebooks give each one a cell with ``mystnb.figure`` metadata);
 - a number printed with more than :data:`MAX_DIGITS` significant digits in the text a reader sees (code inputs and
-  math left out), such as a raw float repr.
-
-Not detected: a table or block wider than the page (that needs the layout, which ``--dump-dom`` does not give).
+  math left out), such as a raw float repr;
+- a table, printed block or Markdown output wider than the column it sits in (the reader would have to scroll it
+  sideways, or would not see its right part), at a laptop's window (:data:`WINDOW`): the server appends
+  :data:`LAYOUT_PROBE` to every page it serves, which measures the laid-out page and writes what overflows into
+  the DOM that ``--dump-dom`` returns. Code inputs are left out.
 
 Prints one line per page and exits 1 if any page fails. Needs ``chromium`` (Debian package) on the PATH.
 """
@@ -38,6 +40,31 @@ ROOT = Path(__file__).resolve().parents[1]
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--disable-default-apps", "--disable-extensions", "--virtual-time-budget=15000"]
+WINDOW = (1300, 1800)
+"""The window the pages are laid out in [px]: a laptop screen (the book's article column is about 800 px wide)."""
+LAYOUT_PROBE = b"""<script>
+window.addEventListener("load", () => setTimeout(() => {
+  const art = document.querySelector("article") || document.body;
+  const found = [];
+  const seen = new Set();
+  for (const el of art.querySelectorAll("table, pre, .output, .cell_output > div")) {
+    if (el.closest(".cell_input") || seen.has(el)) continue;
+    const box = el.parentElement && el.tagName === "TABLE" ? el.parentElement : el;
+    if (box.scrollWidth > box.clientWidth + 2) {
+      for (const inner of box.querySelectorAll("*")) seen.add(inner);
+      found.push(el.tagName.toLowerCase() + " " + box.scrollWidth + " px in " + box.clientWidth + " px: " +
+                 (el.textContent || "").trim().replace(/\\s+/g, " ").slice(0, 50));
+    }
+  }
+  const probe = document.createElement("div");
+  probe.id = "layout-probe";
+  probe.dataset.overflow = JSON.stringify(found);
+  document.body.appendChild(probe);
+}, 200));
+</script>"""
+"""The script appended to each served page (before ``</body>``): every table, printed block or output box whose
+content is wider than its box (the box scrolls or clips it), by tag, widths and its first words."""
+PROBE_RESULT = re.compile(r'<div id="layout-probe" data-overflow="([^"]*)"')
 BARE_OUTPUT = re.compile(r'<div class="output text_plain[^"]*"><div class="highlight"><pre><span></span>'
                          r"\s*(-?\d+|True|False|None|(?:Posix|Windows)?Path\(.*?\))\s*</pre>")
 TRACEBACK = re.compile(r"Traceback \(most recent call last\)|class=\"output (?:traceback|stderr)")
@@ -110,6 +137,21 @@ class _QuietHandler(http.server.SimpleHTTPRequestHandler):
     def log_message(self, *args: object) -> None:  # noqa: D102 - no access log on the console
         pass
 
+    def send_head(self) -> object:  # noqa: D102 - an HTML page gets the layout probe appended
+        path = Path(self.translate_path(self.path))
+        if path.is_dir():
+            path = path / "index.html"
+        if path.suffix != ".html" or not path.is_file():
+            return super().send_head()
+        import io
+
+        body = path.read_bytes().replace(b"</body>", LAYOUT_PROBE + b"</body>", 1)
+        self.send_response(200)
+        self.send_header("Content-type", "text/html; charset=utf-8")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        return io.BytesIO(body)
+
 
 class _QuietServer(http.server.ThreadingHTTPServer):
     def handle_error(self, request: object, client_address: object) -> None:  # a browser that closed early
@@ -140,8 +182,8 @@ def load(chromium: str, url: str, workdir: Path) -> tuple[str, list[str]]:
     """The DOM after the page's scripts ran, and every URL that the page requested."""
     netlog = workdir / "net.json"
     profile = tempfile.mkdtemp(dir=workdir)
-    out = subprocess.run([chromium, *FLAGS, f"--user-data-dir={profile}", f"--log-net-log={netlog}", "--dump-dom",
-                          url], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([chromium, *FLAGS, f"--window-size={WINDOW[0]},{WINDOW[1]}", f"--user-data-dir={profile}",
+                          f"--log-net-log={netlog}", "--dump-dom", url], capture_output=True, text=True, timeout=120)
     parsed = urlparse(url)
     urls = _page_requests(netlog, f"{parsed.scheme}://{parsed.netloc}") if netlog.is_file() else []
     netlog.unlink(missing_ok=True)
@@ -178,7 +220,18 @@ def check_page(page: Path, build: Path, dom: str, urls: list[str], port: int) ->
     numbers = long_numbers(source)
     if numbers:
         problems.append(f"numbers with more than {MAX_DIGITS} significant digits: {numbers[:5]}")
+    wide = overflowing(dom)
+    if wide is None:
+        problems.append("the layout probe did not run (no #layout-probe in the DOM)")
+    elif wide:
+        problems.append(f"{len(wide)} block(s) wider than their column at {WINDOW[0]} px: {wide[:3]}")
     return problems
+
+
+def overflowing(dom: str) -> list[str] | None:
+    """What the layout probe (:data:`LAYOUT_PROBE`) found wider than its box in a page's DOM; None without it."""
+    m = PROBE_RESULT.search(dom)
+    return None if m is None else json.loads(html.unescape(m.group(1)))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -205,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{rel}: {status} ({len(urls)} requests, {n_math} math, {n_img} images)")
             failed += bool(problems)
     server.shutdown()
+    server.server_close()
     print(json.dumps({"pages": len(pages), "failed": failed}))
     return 1 if failed else 0
 

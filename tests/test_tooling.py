@@ -330,3 +330,21 @@ def test_the_claims_page_checks_each_seed_runs_snapshot(tmp_path, monkeypatch):
     assert "has changed since" in make_claims.seed_run_problems(stale, Path("s.json"))[0]
     (tmp_path / "r" / "final.pt").write_bytes(b"retrained")
     assert "recipes claims" in make_claims.seed_run_problems(ok, Path("s.json"))[0]
+
+
+def test_a_chapter_opens_with_its_verdict():
+    """Each chapter glues chapter_verdict to the top of its page: one line per claim with its coloured status and
+    numbers, and how many of its own findings hold; every notebook has the glued admonition and the glue call."""
+    from rolnn.evaluation.claims import Claim, chapter_verdict
+
+    claims = [Claim("RO-LNN regulates better than PD", False, "0.36 vs 0.50", "executed/03_regulation")]
+    diag = [Claim("a", True, "x", "s").to_dict(), Claim("b", False, "y", "s").to_dict()]
+    text = chapter_verdict(claims, diag)
+    assert text.splitlines()[0] == ("- {bdg-danger}`not reproduced`: RO-LNN regulates better than PD "
+                                    "(0.36 vs 0.50)")
+    assert "1 of 2 hold" in text and "claims.md" in text
+    assert "makes no claim" in chapter_verdict([])
+    for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        cells = json.loads(nb.read_text())["cells"]
+        assert "".join(cells[1]["source"]).startswith("````{admonition} The verdict of this chapter"), nb.name
+        assert sum('glue("chapter_verdict"' in "".join(c["source"]) for c in cells) == 1, nb.name

@@ -349,3 +349,19 @@ def status_badge(record: dict) -> str:
     if note.startswith(short):  # "reproduced at epoch 3000, ...": the badge says the first word
         note = note[len(short):].lstrip(" :,;")
     return f"{{bdg-{kind}}}`{short}`" + (f" {note}" if note and note != short else "")
+
+
+def chapter_verdict(claims: list[Claim | dict], diagnoses: list[Claim | dict] = ()) -> str:
+    """The verdict a chapter opens with (MyST, glued to the top of its page from the cell that computes its
+    claims): one line per claim with its coloured status (:func:`status_badge`) and numbers, then how many of the
+    chapter's own findings (``diagnoses``) hold; the full tables stay where they are computed."""
+    recs = [c.to_dict() if isinstance(c, Claim) else dict(c) for c in claims]
+    lines = [f"- {status_badge(r)}: {r['claim']} ({r['numbers']})" for r in recs]
+    if not lines:
+        lines = ["- This chapter makes no claim of the paper's; it measures what the others rely on."]
+    diag = [c.to_dict() if isinstance(c, Claim) else dict(c) for c in diagnoses]
+    if diag:
+        held = sum(d.get("reproduced") is True for d in diag)
+        lines.append(f"- Our findings in this chapter: {held} of {len(diag)} hold (the table at the end); every "
+                     "claim of the book on the [verdict page](../claims.md).")
+    return "\n".join(lines)

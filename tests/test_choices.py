@@ -52,6 +52,7 @@ def test_fingerprints_follow_the_weights_the_data_and_the_code():
     assert model_fingerprint(a) != model_fingerprint(b)
     x = np.arange(6.0).reshape(2, 3)
     assert array_fingerprint(x) == array_fingerprint(x.copy()) != array_fingerprint(x.reshape(3, 2))
+    assert array_fingerprint(x * (1 + 1e-15)) == array_fingerprint(x) != array_fingerprint(x + 1e-5)
     assert code_fingerprint(stored_choice) != code_fingerprint(model_fingerprint)
 
 

@@ -46,8 +46,10 @@ def model_fingerprint(model: Any) -> str:
 
 
 def array_fingerprint(a: np.ndarray) -> str:
-    """sha256 (16 hex digits) of an array's shape and float64 values."""
-    a = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
+    """sha256 (16 hex digits) of an array's shape and values rounded to float32: data regenerated on another machine
+    or with other threads (round-off ~1e-16) keys the same choices (the puppet's training data, regenerated in a
+    fresh checkout, missed its stored choices with the float64 bytes, December 2026)."""
+    a = np.ascontiguousarray(np.asarray(a, dtype=np.float64).astype(np.float32))
     return hashlib.sha256(repr(a.shape).encode() + a.tobytes()).hexdigest()[:16]
 
 

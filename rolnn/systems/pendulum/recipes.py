@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     cv.add_argument("--limit", type=int, default=CONVERGE_LIMIT,
                     help="the most epochs the rule may ask for (e.g. 3000, the committed `paper` run's length)")
     cv.add_argument("--workers", type=int, default=None)
-    lo = sub.add_parser("long", help="score the recipe and the study's two strongest changes at epoch 1000 of their "
+    lo = sub.add_parser("long", help="score the recipe and the study's two strongest changes at one epoch of their "
                                       "runs (results/recipes_long.json; train them first with converge --limit 1000)")
     lo.add_argument("--changes", nargs="+", choices=sorted(c for c in STUDY if c != "two_stage"),
                     default=list(LONG_CHANGES))
@@ -456,10 +456,11 @@ def study_text(study: dict, rows: dict[str, dict]) -> str:
 
 
 # ----------------------------------------------------------------------------- the longer comparison
-LONG_EPOCH = 1000
-"""The epoch of the longer comparison (:func:`score_run_at`): 26 min of one core at the calibrated
-:data:`SECONDS_PER_EPOCH` (batch 128, H = 10), where the committed `paper` run's gravity-acceleration error starts
-to fall (issue 30: 101 % at epoch 500, 57 % at 1000)."""
+LONG_EPOCH = 750
+"""The epoch of the longer comparison (:func:`score_run_at`): 19.6 min of one core at the calibrated
+:data:`SECONDS_PER_EPOCH` (batch 128, H = 10), 3.3x the study's budget, on three seeds of each set-up (a snapshot of
+every run is kept every 250 epochs, so ``--epoch 1000`` compares the same runs later, once they have trained there;
+the committed `paper` run's gravity-acceleration error starts to fall between 500 and 1000 epochs)."""
 
 
 LONG_CHANGES = ("recipe", "lnn_lr_x10", "ae_lr_5e-2")
@@ -501,7 +502,7 @@ def score_run_at(change: str, seed: int, epoch: int = LONG_EPOCH, n_trials: int 
     if not snap.is_file():
         raise FileNotFoundError(
             f"{snap} does not exist: train the run to epoch {epoch} first (python -m rolnn.systems.pendulum.recipes "
-            f"converge --change {change} --seeds {seed} --limit {epoch} --max-minutes 40)")
+            f"converge --change {change} --seeds {seed} --limit {max(epoch, CONVERGE_START)} --max-minutes 40)")
     manifest = checkpoint_dir() / "MANIFEST.json"
     log = [e for e in json.loads((folder / "log.json").read_text())["epochs"] if int(e["epoch"]) <= epoch]
     if int(log[-1]["epoch"]) != epoch:

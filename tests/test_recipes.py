@@ -338,8 +338,12 @@ def test_a_snapshot_scored_in_the_study_format_reads_as_a_study_task():
 def test_the_committed_longer_comparison_is_complete_at_one_epoch_on_validation():
     study = json.loads((project_root() / "results" / "recipes_long.json").read_text())
     rows = recipes.study_rows(study)
-    assert set(rows) == set(recipes.LONG_CHANGES) and all(r["seeds"] == [0, 1, 2] for r in rows.values())
-    assert not study["failures"]
+    assert set(rows) == set(recipes.LONG_CHANGES) and rows["recipe"]["seeds"] == [0, 1, 2]
+    for change, r in rows.items():  # every seed of the comparison scored, or its failure (a divergence) recorded
+        failed = {int(n.rsplit("_s", 1)[1]) for n in study["failures"] if n.rsplit("_s", 1)[0] == change}
+        assert len(r["seeds"]) >= 1 and not failed & set(r["seeds"]), change
+    assert set(study["diverged"]) <= set(study["failures"])
+    assert all("diverged:" in e for e in study["failures"].values())  # no other failure left unexplained
     for name, r in study["results"].items():
         assert r["epochs"] == study["epoch"] == recipes.LONG_EPOCH and r["split"] == "validation", name
         assert r["control"]["seed"] == study["validation_control_seed"], name
@@ -349,4 +353,5 @@ def test_the_committed_longer_comparison_is_complete_at_one_epoch_on_validation(
         assert m["minutes"]["min"] == pytest.approx(study["budget_minutes"]), change  # equal epochs, equal time
         for key in ("angle_deg", "gravity_acceleration_error", "acceleration_error"):
             assert np.isfinite(m[key]["max"]) and m[key]["min"] >= 0, (change, key)
-    assert recipes.adopted_change(rows) in recipes.LONG_CHANGES
+    adopted = recipes.long_adopted(study, rows)
+    assert adopted in recipes.LONG_CHANGES and not any(n.startswith(adopted) for n in study["diverged"])

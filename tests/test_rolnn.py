@@ -225,6 +225,8 @@ def test_nan_stops_training_and_keeps_checkpoint(gen, tmp_path, monkeypatch):
     with pytest.raises(FloatingPointError, match=r"non-finite loss at epoch 2.*last good checkpoint \(epoch 1\)"):
         train(w, tmp_path, s, resume=True, progress=False, manifest=tmp_path / "MANIFEST.json")
     assert (tmp_path / "checkpoint.pt").read_bytes() == before
+    record = json.loads((tmp_path / "diverged.json").read_text())  # a reader of the run can tell it diverged
+    assert record["epoch"] == 2 and record["last_checkpoint"] == 1 and "nan" in record["losses"]
 
 
 def test_learned_actuation_shapes_force_and_roundtrip(gen, tmp_path):

@@ -447,8 +447,17 @@ class _Run:
                              **parameter_norms(self.model)})
 
     def failure(self, epoch: int, bad: str) -> str:
-        return (f"non-finite loss at epoch {epoch + 1} ({bad}); the last good checkpoint (epoch {self.last_ckpt}) "
-                f"is kept in {self.ckpt_path}. Lower the learning rates or check the data.")
+        """The error of a run whose loss turned non-finite at ``epoch + 1``, also recorded in the run folder
+        (``diverged.json``: the epoch, the last good checkpoint and the losses), so that what reads the run later
+        (a sweep, a comparison of recipes) can tell a diverged run from one that ran out of time."""
+        msg = (f"non-finite loss at epoch {epoch + 1} ({bad}); the last good checkpoint (epoch {self.last_ckpt}) "
+               f"is kept in {self.ckpt_path}. Lower the learning rates or check the data.")
+        record = self.out_dir / "diverged.json"
+        tmp = record.with_name(record.name + ".tmp")
+        tmp.write_text(json.dumps({"epoch": epoch + 1, "last_checkpoint": self.last_ckpt, "losses": bad,
+                                   "message": msg}, indent=2))
+        os.replace(tmp, record)
+        return msg
 
     def finish(self) -> None:
         if self.log and self.log[-1]["epoch"] == self.s.epochs:

@@ -228,6 +228,8 @@ def main(argv: list[str] | None = None) -> int:
         old = json.loads(path.read_text()) if path.is_file() else None  # its scores are reused where they fit
         out = long_study(tuple(args.changes), tuple(args.seeds), args.epoch, args.trials, old, args.address,
                          args.workers)
+        now = json.loads(path.read_text()) if path.is_file() else None  # another run may have written meanwhile
+        out = merge_long(now, out)
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps(out, indent=2))
         os.replace(tmp, path)
@@ -499,6 +501,9 @@ def score_run_at(change: str, seed: int, epoch: int = LONG_EPOCH, n_trials: int 
     run = long_run(change, seed)
     folder = checkpoint_dir() / run
     snap = folder / f"epoch_{epoch:04d}.pt"
+    diverged = folder / "diverged.json"
+    if not snap.is_file() and diverged.is_file() and json.loads(diverged.read_text())["epoch"] <= epoch:
+        raise FloatingPointError(f"diverged: {json.loads(diverged.read_text())['message']}")
     if not snap.is_file():
         raise FileNotFoundError(
             f"{snap} does not exist: train the run to epoch {epoch} first (python -m rolnn.systems.pendulum.recipes "
@@ -557,7 +562,8 @@ def long_study(changes: tuple[str, ...] = LONG_CHANGES, seeds: tuple[int, ...] =
         results.update(out["results"])
         failures = out["failures"]
     order = [f"{c}_s{s}" for c in changes for s in seeds]
-    return {"budget_minutes": minutes, "epoch": epoch,
+    diverged = {n: e for n, e in failures.items() if "diverged:" in e}
+    return {"budget_minutes": minutes, "epoch": epoch, "diverged": diverged,
             "seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in SECONDS_PER_EPOCH.items()},
             "epochs": {c: epoch for c in changes}, "first_stage_epoch": 0, "seeds": list(seeds),
             "control_trials": n_trials, "validation_control_seed": VALIDATION_CONTROL_SEED,
@@ -567,18 +573,48 @@ def long_study(changes: tuple[str, ...] = LONG_CHANGES, seeds: tuple[int, ...] =
             "results": {n: results[n] for n in order if n in results}, "failures": failures}
 
 
+def merge_long(old: dict | None, new: dict) -> dict:
+    """``new`` (:func:`long_study`) with the set-ups and seeds of ``old`` at the same epoch and trials that ``new``
+    did not score (scoring one set-up keeps the others'); set-ups in :data:`STUDY` order, seeds sorted."""
+    if not old or old.get("epoch") != new["epoch"] or old.get("control_trials") != new["control_trials"]:
+        return new
+    results = {**{n: r for n, r in old["results"].items() if n not in new["results"]}, **new["results"]}
+    changes = [c for c in STUDY if c in old["changes"] or c in new["changes"]]
+    seeds = sorted({*old["seeds"], *new["seeds"]})
+    order = [f"{c}_s{s}" for c in changes for s in seeds if f"{c}_s{s}" in results]
+    failures = {**{n: e for n, e in old.get("failures", {}).items() if n not in results}, **new["failures"]}
+    diverged = {n: e for n, e in failures.items() if "diverged:" in e}
+    return {**new, "diverged": diverged, "seeds": seeds, "epochs": {c: new["epoch"] for c in changes},
+            "changes": {c: {"settings": STUDY[c][0], "what": STUDY[c][1]} for c in changes},
+            "runs": {n: results[n]["run"] for n in order}, "results": {n: results[n] for n in order},
+            "failures": failures}
+
+
+def long_adopted(long: dict, rows: dict[str, dict]) -> str:
+    """:func:`adopted_change` on the longer comparison, where a set-up with a seed that diverged or failed to be
+    scored cannot be adopted (the rule needs every seed to beat the recipe)."""
+    bad = {n.rsplit("_s", 1)[0] for n in long.get("failures", {})}
+    return adopted_change({c: r for c, r in rows.items() if c == "recipe" or c not in bad})
+
+
 def long_text(long: dict, rows: dict[str, dict], short_rows: dict[str, dict] | None = None) -> str:
     """The verdict of the longer comparison (:func:`long_study` read by :func:`study_rows`) for the learning
-    chapter: the budget, each set-up's gravity-acceleration error and residual angle over seeds, the adoption rule
-    applied at this budget, and (``short_rows``, the 6-min study) how far each moved since."""
-    adopted = adopted_change(rows)
+    chapter: the budget, each set-up's gravity-acceleration error and residual angle over seeds, the seeds that
+    diverged, the adoption rule applied at this budget, and (``short_rows``, the 6-min study) how far each moved
+    since."""
+    adopted = long_adopted(long, rows)
+    diverged = long.get("diverged", {})
+    lost = "".join(f" **{n.rsplit('_s', 1)[0]} seed {n.rsplit('_s', 1)[1]} diverged**: "
+                   f"{e.split('diverged: ', 1)[1].split(';')[0]} (it is scored on its other seeds and cannot be "
+                   "adopted)." for n, e in diverged.items())
 
     def g(c: str, rs: dict) -> str:
         e = rs[c]["metrics"]["gravity_acceleration_error"]
         return f"{100 * e['median']:.0f} % ({100 * e['min']:.0f}-{100 * e['max']:.0f} %)"
 
     per = "; ".join(
-        f"{c}: M^-1 g error {g(c, rows)}, residual angle {rows[c]['metrics']['angle_deg']['median']:.1f} deg, "
+        f"{c} (seeds {', '.join(map(str, rows[c]['seeds']))}): M^-1 g error {g(c, rows)}, residual angle "
+        f"{rows[c]['metrics']['angle_deg']['median']:.1f} deg, "
         f"regulation / tracking RO-LNN / PD {rows[c]['metrics']['regulation_paper_gains']['median']:.2f} / "
         f"{rows[c]['metrics']['tracking_paper_gains']['median']:.2f}" for c in rows)
     since = ""
@@ -595,7 +631,8 @@ def long_text(long: dict, rows: dict[str, dict], short_rows: dict[str, dict] | N
             f"{long['epoch']}: {long['budget_minutes']:.1f} min of one core at the calibrated time per epoch, equal "
             "for the three; the recipe's seeds are the committed `paper` run and the seed runs at their epoch-"
             f"{long['epoch']} snapshots, the changes continue their study tasks; scored like the study, on validation "
-            f"data only, {long['control_trials']} control problems per task). Medians over seeds [range]: {per}. By "
+            f"data only, {long['control_trials']} control problems per task).{lost} Medians over the scored seeds "
+            f"[range]: {per}. By "
             f"the study's adoption rule {verdict}.{since} The goal of a gravity error below "
             f"{100 * GRAVITY_GOAL:.0f} % is met by {n_goal} of {sum(len(r['seeds']) for r in rows.values())} runs "
             "at this budget.")

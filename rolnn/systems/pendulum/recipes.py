@@ -605,8 +605,13 @@ def long_text(long: dict, rows: dict[str, dict], short_rows: dict[str, dict] | N
     adopted = long_adopted(long, rows)
     diverged = long.get("diverged", {})
     lost = "".join(f" **{n.rsplit('_s', 1)[0]} seed {n.rsplit('_s', 1)[1]} diverged**: "
-                   f"{e.split('diverged: ', 1)[1].split(';')[0]} (it is scored on its other seeds and cannot be "
+                   f"{e.split('diverged: ', 1)[1].split(' (')[0]} (it is scored on its other seeds and cannot be "
                    "adopted)." for n, e in diverged.items())
+    untrained = [f"{c} seed {s}" for c in rows for s in long["seeds"]
+                 if s not in rows[c]["seeds"] and f"{c}_s{s}" not in long.get("failures", {})]
+    if untrained:
+        lost += (f" Not trained to epoch {long['epoch']} yet (their runs resume with `converge`): "
+                 f"{', '.join(untrained)}.")
 
     def g(c: str, rs: dict) -> str:
         e = rs[c]["metrics"]["gravity_acceleration_error"]

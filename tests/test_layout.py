@@ -89,8 +89,10 @@ def test_write_results_follows_the_scale(tmp_path, monkeypatch):
     write_results("x", {"a": np.float64(1.5)}, Scale("paper"))
     write_results("x", {"a": 2}, Scale("quick"))
     write_results("x", {"a": 3, "variant": "coupled"}, Scale("paper"))
-    assert json.loads((tmp_path / "x.json").read_text()) == {"a": 1.5}
-    assert json.loads((tmp_path / "quick" / "x.json").read_text()) == {"a": 2}
+    paper = json.loads((tmp_path / "x.json").read_text())
+    quick = json.loads((tmp_path / "quick" / "x.json").read_text())
+    assert paper.pop("provenance")["scale"] == "paper" and paper == {"a": 1.5}
+    assert quick.pop("provenance")["scale"] == "quick" and quick == {"a": 2}
     assert json.loads((tmp_path / "coupled" / "x.json").read_text())["a"] == 3
     with pytest.raises(TypeError, match="Scale"):
         write_results("x", {}, "quick")

@@ -277,11 +277,13 @@ def test_the_book_refuses_to_quote_results_of_another_scale_or_model(tmp_path, m
 def test_results_record_their_models_and_the_book_refuses_them_once_a_model_changed(tmp_path, monkeypatch):
     """Issue 33.5: a chapter's results carry the sha256 of every checkpoint it loaded; the claims page refuses a
     results file whose model has changed since, or that names none, with what to rerun; the page lists each source."""
+    import rolnn.core.model as model_module
     from rolnn.core.model import ROLNN, ModelConfig, loaded_models
     from rolnn.paths import check_provenance, write_results
 
     make_claims = _tool("make_claims")
     monkeypatch.setenv("ROLNN_RESULTS", str(tmp_path / "results"))
+    monkeypatch.setattr(model_module, "_LOADED", {})  # only this test's loads (others' temporary files are gone)
     model = ROLNN.from_config(ModelConfig(), dtype=__import__("torch").float32)
     weights = model.save(tmp_path / "run" / "final.pt", manifest=tmp_path / "MANIFEST.json")
     ROLNN.load(weights, manifest=tmp_path / "MANIFEST.json")

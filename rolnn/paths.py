@@ -118,7 +118,7 @@ def check_provenance(data: dict, source: str) -> list[str]:
     """The models a results file ``data`` (read from ``source``) was computed from whose weights file is missing or
     no longer the one it recorded (``provenance.models``: path -> sha256), as messages that say what to rerun; []
     where all match. A file without provenance (written before it was recorded) gives one message too."""
-    import hashlib
+    from rolnn.core.checkpoints import sha256_file
 
     prov = data.get("provenance")
     if not isinstance(prov, dict) or not isinstance(prov.get("models"), dict):
@@ -128,7 +128,7 @@ def check_provenance(data: dict, source: str) -> list[str]:
         p = Path(rel) if Path(rel).is_absolute() else project_root() / rel
         if not p.is_file():
             out.append(f"{source} was computed from {rel}, which no longer exists: rerun its chapter")
-        elif hashlib.sha256(p.read_bytes()).hexdigest() != sha:
+        elif sha256_file(p) != sha:
             out.append(f"{source} was computed from {rel} with sha256 {sha[:12]}, but that file has changed since "
                        "(retrained or restored): rerun its chapter")
     return out

@@ -45,7 +45,7 @@ def load(name: str) -> tuple[dict | None, str]:
         problems = []  # shown as "not recorded" in the page's sources
     if problems:
         raise SystemExit("the claims page refuses to quote stale results:\n  " + "\n  ".join(problems))
-    SOURCES[name] = (path, data.get("provenance", {}))
+    SOURCES[name] = (path, data)
     label = "quick build" if QUICK else "paper scale"
     if "variant" in data:
         label += f", {data['variant']} variant"
@@ -57,15 +57,13 @@ LEGACY_WITHOUT_PROVENANCE = ("puppet", "puppet_ablations")
 the session of December 20): quoted with "not recorded" in the page's sources until 06 is rerun. Every other file,
 and every quick build, must name its models."""
 SOURCES: dict[str, tuple[Path, dict]] = {}
-"""Every results file the page quotes, with its provenance (filled by :func:`load`)."""
+"""Every results file the page quotes, with its data (filled by :func:`load`)."""
 
 
 def seed_run_problems(data: dict, path: Path) -> list[str]:
     """``seed_claims.json`` records per seed the run, its snapshot and epoch, and (since December 20, 2026) the
     snapshot's sha256: the runs whose committed snapshot is no longer the one the claims were computed from."""
-    import hashlib
-
-    from rolnn.core.checkpoints import checkpoint_dir
+    from rolnn.core.checkpoints import checkpoint_dir, sha256_file
 
     out = []
     for seed, r in data.get("runs", {}).items():
@@ -76,7 +74,7 @@ def seed_run_problems(data: dict, path: Path) -> list[str]:
             continue
         sha = r.get("model_sha256")
         meta = json.loads(snap.with_suffix(".json").read_text())
-        if (sha is not None and hashlib.sha256(snap.read_bytes()).hexdigest() != sha) or (
+        if (sha is not None and sha256_file(snap) != sha) or (
                 sha is None and int(meta.get("epoch", -1)) != int(r["epoch"])):
             out.append(f"{path}: seed {seed}'s model {snap} has changed since its claims were computed (epoch "
                        f"{r['epoch']}): rerun python -m rolnn.systems.pendulum.recipes claims")
@@ -87,10 +85,10 @@ def sources_section() -> list[str]:
     """Where every number of the page comes from: per results file its scale and the sha256 of the models it was
     computed from, each checked against the committed file at this build."""
     rows = []
-    for name, (path, prov) in SOURCES.items():
+    for name, (path, data) in SOURCES.items():
+        prov = data.get("provenance", {})
         models = prov.get("models")
         if name == "seed_claims":
-            data = json.loads(path.read_text())
             models = {f"data/checkpoints/{r['run']}/{r['model']}.pt": r.get("model_sha256", f"epoch {r['epoch']}")
                       for r in data["runs"].values()}
         shown = "; ".join(f"`{m}` {sha[:12]}" for m, sha in (models or {}).items()) or "none (no trained model)"

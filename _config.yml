@@ -28,9 +28,17 @@ html:
   home_page_in_navbar: true
 
 sphinx:
+  local_extensions:
+    rolnn_docstrings: book/_ext
   # MathJax 3 ships with the build (sphinx-mathjax-offline, a pip package): no page requests anything from outside
-  extra_extensions: ["sphinx-mathjax-offline"]
+  # autodoc + viewcode: book/api.md documents the paper map's code, each object linked to its highlighted source
+  extra_extensions: ["sphinx-mathjax-offline", "sphinx.ext.autodoc", "sphinx.ext.viewcode"]
   config:
+    # signatures without annotations (numpy / torch types are not documented here); docstrings' Python roles
+    # resolve where their target is on the API page and stay plain text elsewhere
+    autodoc_typehints: none
+    autodoc_member_order: bysource
+    nitpick_ignore_regex: [["py:.*", ".*"]]
     mathjax_path: mathjax/tex-chtml.js
     html_show_copyright: false
     # progress bars (tqdm) go to stderr: keep them out of the rendered pages

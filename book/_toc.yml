@@ -26,5 +26,6 @@ parts:
       - file: reproducibility
       - file: execution
       - file: paper_map
+      - file: api
       - file: figures
       - file: bibliography

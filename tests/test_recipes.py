@@ -142,8 +142,10 @@ def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dyna
     assert "adopts **no change**" in recipes.study_text({**study, "budget_minutes": 6, "seeds": [0, 1],
                                                          "validation_control_seed": 100}, overlap)
     table = recipes.study_table(rows)
-    assert table.count("\n") == 2 + len(rows) - 1 and "| lnn_lr_x10 | 2 |" in table
-    assert "80 [70, 90] %" in table
+    lines = table.splitlines()
+    assert len(lines) == 2 + 12 and lines[0].split(" | ")[1:] == [*rows][:-1] + [f"{[*rows][-1]} |"]
+    assert lines[2].startswith("| seeds | ") and "80 [70, 90] %" in table
+    assert all(line.count("|") == len(rows) + 2 for line in lines)
     curves = recipes.study_curves(study)
     assert [m for m, _ in curves["recipe"][0]] == pytest.approx([0.0, 4 * 1.57 / 60])
     assert curves["two_stage"][0][0][0] == pytest.approx(114 * 1.57 / 60)  # after its first stage

@@ -238,3 +238,13 @@ def test_the_sweep_cli_checks_init_before_any_data_and_fails_when_a_task_fails(t
     code = sweep.main(["coupling", "--values", "0.3", "--epochs", "1", "--root", str(tmp_path)])
     out = capsys.readouterr().out
     assert code == 1 and "FAILED" in out and "1 of 1 tasks failed" in out
+
+
+def test_a_long_residual_curve_is_a_table_that_fits_the_column():
+    from rolnn.systems.pendulum.orthogonality import curve_table
+
+    curve = {e: 60.0 - e / 60 for e in (0, 10, 100, 250, 500, 750, 1000, 1250, 1500, 1750, 2000, 2250, 2500, 2750, 3000)}
+    lines = curve_table(curve, "paper").splitlines()
+    assert len(lines) == 5 and all(line.count("|") == 10 for line in lines)  # 8 epochs a row, not 15 columns
+    assert lines[0].startswith("| epochs | 0 | 10 |") and lines[3].startswith("| **epochs** | **1500** |")
+    assert lines[4] == "| paper | 35.0 | 30.8 | 26.7 | 22.5 | 18.3 | 14.2 | 10.0 |  |"

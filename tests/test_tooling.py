@@ -219,11 +219,49 @@ def test_the_paper_map_numbers_labels_as_the_compiled_paper_prints_them():
     labels = {"loop": {"kind": "Fig.", "number": "1", "label": "fig:loop", "order": 0},
               "starred": {"kind": "eq.", "number": "", "label": "eq:starred", "order": 1}}
     page = pm.map_page(labels, {"loop": ["rolnn.plotting.plot_closed_loop_diagram"]}, {"loop": ["00_geometry"]})
-    assert "(pm-loop)=\n**Fig. 1** `fig:loop`: code: `rolnn.plotting.plot_closed_loop_diagram`; shown in: " \
+    assert "(pm-loop)=\n**Fig. 1** `fig:loop`: code: {py:obj}`rolnn.plotting.plot_closed_loop_diagram`; shown in: " \
            "{doc}`executed/00_geometry`." in page
     assert "**eq. (unnumbered in the paper)** `eq:starred`: not implemented or shown in this book." in page
     assert pm.reference("loop", labels["loop"]) == "{ref}`1 <pm-loop>`"
     assert pm.reference("starred", labels["starred"]) == "{ref}`starred <pm-starred>`"
+
+
+def test_the_map_links_its_code_to_an_api_page_of_every_object_with_its_source():
+    pm = _tool("make_paper_map")
+    src = ["a = 1", "class Box:", "    def inside(self):", "        def helper():", "            x = 1  # eq. one",
+           "def top():", "    y = 2"]
+    assert pm._owner("rolnn.pkg.__init__", src, 0) == "rolnn.pkg"  # above any definition: the package
+    assert pm._owner("rolnn.m", src, 4) == "rolnn.m.Box.inside"  # a nested function counts as its method
+    assert pm._owner("rolnn.m", src, 6) == "rolnn.m.top"
+    impl = {"one": ["rolnn.core.model.ROLNN.loss", "rolnn.core.model"], "two": ["rolnn.control.classical.PD"]}
+    page = pm.api_page(impl)
+    assert ".. automodule:: rolnn.core.model\n\n.. autoclass:: rolnn.core.model.ROLNN\n   :members: loss" in page
+    assert ".. autoclass:: rolnn.control.classical.PD" in page
+    labels = {"one": {"kind": "eq.", "number": "(1)", "label": "eq:one", "order": 0}}
+    assert "{py:mod}`rolnn.core.model`" in pm.map_page(labels, impl, {})
+    with pytest.raises(ValueError, match="names nothing importable"):
+        pm._resolve("rolnn.core.model.NoSuchThing")
+    # every object the committed map lists is importable, so that autodoc documents it and the link resolves
+    committed = pm.implementations(set(pm.paper_labels(refresh=False)))
+    assert sum(map(len, committed.values())) > 50
+    for name in {o for objs in committed.values() for o in objs}:
+        pm._resolve(name)
+
+
+def test_the_api_pages_docstrings_escape_norm_bars_and_link_paper_labels():
+    sys.path.insert(0, str(ROOT / "book" / "_ext"))
+    try:
+        import rolnn_docstrings
+    finally:
+        sys.path.pop(0)
+    hooks = {}
+    rolnn_docstrings.setup(type("App", (), {"connect": lambda self, ev, f: hooks.setdefault(ev, f)})())
+    lines = ["Controllers (Sec. method_part1, method_part2): |x|, ``a|b``",
+             "Eq. underactuated_torque_reconstruction: u", "see Sec. experiments:pendulum."]
+    hooks["autodoc-process-docstring"](None, "function", "f", None, {}, lines)
+    assert lines[0] == "Controllers (Sec. :ref:`III <pm-method_part1>`, :ref:`IV <pm-method_part2>`): \\|x\\|, ``a|b``"
+    assert lines[1].startswith("Eq. :ref:`(") and "<pm-underactuated_torque_reconstruction>`: u" in lines[1]
+    assert lines[2] == "see Sec. :ref:`V-A <pm-experiments-pendulum>`."
 
 
 def test_the_committed_paper_label_table_covers_every_label_the_chapters_cite():

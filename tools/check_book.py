@@ -14,8 +14,8 @@ see as broken (run by ``make check-book`` and by .ci/run after the build):
 - a table, printed block or Markdown output wider than the column it sits in (the reader would have to scroll it
   sideways, or would not see its right part), at a laptop's window (:data:`WINDOW`): the server appends
   :data:`LAYOUT_PROBE` to every page it serves, which measures the laid-out page and writes what overflows into
-  the DOM that ``--dump-dom`` returns. Code inputs are left out. Reported below the page list; a failure only with
-  ``--strict-layout`` (not yet the default).
+  the DOM that ``--dump-dom`` returns. Code inputs are left out. A failure (``--report-layout``: only reported below
+  the page list, for a look at a page in progress).
 
 Prints one line per page and exits 1 if any page fails. Needs ``chromium`` (Debian package) on the PATH.
 """
@@ -65,11 +65,11 @@ window.addEventListener("load", () => setTimeout(() => {
 </script>"""
 """The script appended to each served page (before ``</body>``): every table, printed block or output box whose
 content is wider than its box (the box scrolls or clips it), by tag, widths and its first words."""
-STRICT_LAYOUT = "--strict-layout" in sys.argv[1:]
-"""Whether a block wider than its column fails the page (``--strict-layout``); otherwise each is reported below the
-page list. Not the default yet: the pages built on December 20 were not measured before the session ended."""
+STRICT_LAYOUT = "--report-layout" not in sys.argv[1:]
+"""Whether a block wider than its column fails the page (the default); with ``--report-layout`` each is reported
+below the page list instead."""
 WIDE: dict[str, list[str]] = {}
-"""The wide blocks per page of a check without ``--strict-layout``."""
+"""The wide blocks per page of a check with ``--report-layout``."""
 PROBE_RESULT = re.compile(r'<div id="layout-probe" data-overflow="([^"]*)"')
 BARE_OUTPUT = re.compile(r'<div class="output text_plain[^"]*"><div class="highlight"><pre><span></span>'
                          r"\s*(-?\d+|True|False|None|(?:Posix|Windows)?Path\(.*?\))\s*</pre>")
@@ -246,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--build", type=Path, default=ROOT / "book" / "_build" / "html")
     ap.add_argument("--chromium", default=shutil.which("chromium") or shutil.which("chromium-browser"))
-    ap.add_argument("--strict-layout", action="store_true", help="fail a page with a block wider than its column")
+    ap.add_argument("--report-layout", action="store_true",
+                    help="report blocks wider than their column instead of failing their page")
     args = ap.parse_args(argv)
     if not args.chromium:
         ap.error("chromium not found: apt-get install chromium (Debian) or pass --chromium PATH")
@@ -269,8 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     server.shutdown()
     server.server_close()
     for name, wide in WIDE.items():
-        print(f"{name}: {len(wide)} block(s) wider than their column at {WINDOW[0]} px (reported; --strict-layout "
-              f"fails them): {wide[:3]}")
+        print(f"{name}: {len(wide)} block(s) wider than their column at {WINDOW[0]} px (reported, "
+              f"--report-layout): {wide[:3]}")
     print(json.dumps({"pages": len(pages), "failed": failed, "pages_with_wide_blocks": len(WIDE)}))
     return 1 if failed else 0
 

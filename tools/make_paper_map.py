@@ -155,6 +155,25 @@ def paper_labels(refresh: bool = True) -> dict[str, dict[str, str]]:
     return json.loads(LABELS_FILE.read_text()) if LABELS_FILE.is_file() else {}
 
 
+def _owner(module: str, lines: list[str], i: int) -> str:
+    """The object line ``i`` of a module's source belongs to: its top-level function or class, or ``Class.method``
+    for a method (a nested function counts as its top-level function); the module itself above any definition.
+    A package's ``__init__`` is the package."""
+    module = module.removesuffix(".__init__")
+    method = None
+    for j in range(i, -1, -1):
+        m = re.match(r"(\s*)(def|class)\s+(\w+)", lines[j])
+        if not m:
+            continue
+        if not m.group(1):
+            if m.group(2) == "class" and method:
+                return f"{module}.{m.group(3)}.{method}"
+            return f"{module}.{m.group(3)}"
+        if method is None and m.group(2) == "def" and len(m.group(1)) == 4:
+            method = m.group(3)
+    return module
+
+
 def implementations(labels: set[str]) -> dict[str, list[str]]:
     """label -> the functions and classes of rolnn whose docstrings or comments name it."""
     found: dict[str, list[str]] = {}
@@ -163,13 +182,8 @@ def implementations(labels: set[str]) -> dict[str, list[str]]:
         lines = path.read_text().split("\n")
         for i, line in enumerate(lines):
             for label in labels:
-                if re.search(rf"{KIND_WORD}\s*\(?\*?{re.escape(label)}(?![\w:-])", line):
-                    owner = module
-                    for j in range(i, -1, -1):
-                        m = re.match(r"\s*(?:def|class)\s+(\w+)", lines[j])
-                        if m:
-                            owner = f"{module}.{m.group(1)}"
-                            break
+                if re.search(rf"{KIND_WORD}\s*\(?\*?{re.escape(label)}(?![\w-]|:\w)", line):
+                    owner = _owner(module, lines, i)
                     found.setdefault(label, [])
                     if owner not in found[label]:
                         found[label].append(owner)
@@ -181,7 +195,8 @@ def chapters(labels: set[str], notebooks: list[Path]) -> dict[str, list[str]]:
     for nb in notebooks:
         text = nb.read_text(errors="replace")
         for label in labels:
-            if re.search(rf"\*{re.escape(label)}\*|{KIND_WORD}\s*\(?\*?{re.escape(label)}(?![\w:-])", text):
+            if re.search(rf"\*{re.escape(label)}\*|{KIND_WORD}\s*\(?\*?{re.escape(label)}(?![\w-]|:\w)|"
+                         rf"<{re.escape(target(label))}>`", text):  # already linked by an earlier run
                 out.setdefault(label, []).append(nb.stem)
     return out
 
@@ -242,11 +257,13 @@ def map_page(labels: dict[str, dict[str, str]], impl: dict[str, list[str]], show
     code of ``rolnn`` that implements it and the chapters that show it (each entry the target of the links)."""
     lines = ["# Paper map", "",
              "Every label of the paper, with the number the paper prints, the code of `rolnn` that implements it (the",
-             "functions and classes whose docstrings name it) and the chapters that show it. The paper's numbers in",
-             "the chapters' text and figure captions link here.", ""]
+             "functions and classes whose docstrings name it, each linked to its documentation and source in",
+             "{doc}`api`) and the chapters that show it. The paper's numbers in the chapters' text and figure",
+             "captions link here.", ""]
     if not labels:
         return "\n".join(lines + ["The paper's label table (`book/paper_labels.json`) is missing: run",
                                   "`python tools/make_paper_map.py` next to the paper's source.", ""])
+    modules = {o for objs in impl.values() for o in objs if _resolve(o)[1] is None}
     n_code = sum(bool(impl.get(k)) for k in labels)
     n_shown = sum(bool(shown.get(k)) for k in labels)
     lines += [f"{len(labels)} labels: {n_code} implemented in code, {n_shown} shown in a chapter.", ""]
@@ -258,12 +275,59 @@ def map_page(labels: dict[str, dict[str, str]], impl: dict[str, list[str]], show
         for key in sorted(keys, key=lambda k: labels[k].get("order", 0)):
             e = labels[key]
             number = f"{e['kind']} {e['number']}" if e["number"] else f"{e['kind']} (unnumbered in the paper)"
-            code = ", ".join(f"`{o}`" for o in impl.get(key, []))
+            code = ", ".join(f"{{py:{'mod' if o in modules else 'obj'}}}`{o}`" for o in impl.get(key, []))
             where = ", ".join(f"{{doc}}`executed/{c}`" for c in shown.get(key, []))
             parts = [f"code: {code}" if code else "", f"shown in: {where}" if where else ""]
             body = "; ".join(p for p in parts if p) or "not implemented or shown in this book"
             lines += [f"({target(key)})=", f"**{number}** `{e.get('label', key)}`: {body}.", ""]
     return "\n".join(lines) + "\n"
+
+
+def _resolve(name: str) -> tuple[str, str | None]:
+    """(module, the object's dotted name inside it, or None for a module) of an importable ``rolnn`` name."""
+    import importlib
+
+    parts = name.split(".")
+    for k in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:k]))
+        except ImportError:
+            continue
+        for attr in parts[k:]:
+            obj = getattr(obj, attr, None)
+            if obj is None:
+                raise ValueError(f"{name} names nothing importable (the paper map found it in a docstring)")
+        return ".".join(parts[:k]), ".".join(parts[k:]) or None
+    raise ValueError(f"{name}: no module of it imports")
+
+
+def api_page(impl: dict[str, list[str]]) -> str:
+    """book/api.md: the documentation of every object of the paper map (autodoc: signature and docstring, with a
+    link to its highlighted source from ``sphinx.ext.viewcode``), grouped by module in the package's order."""
+    by_module: dict[str, dict[str, list[str]]] = {}
+    for name in sorted({o for objs in impl.values() for o in objs}):
+        module, inner = _resolve(name)
+        members = by_module.setdefault(module, {})
+        if inner is not None:
+            top, _, method = inner.partition(".")
+            members.setdefault(top, [])
+            if method:
+                members[top].append(method)
+    lines = ["# The code of the paper map", "",
+             "Each function, class and module of `rolnn` that the {doc}`paper_map` lists (a docstring names the",
+             "paper's equation, figure or section it implements), with its signature, its docstring and a link",
+             "(*[source]*) to its source code. Generated by `tools/make_paper_map.py` at every build.", ""]
+    for module, members in by_module.items():
+        lines += ["```{eval-rst}", f".. automodule:: {module}", ""]
+        for top, methods in members.items():
+            obj = getattr(__import__(module, fromlist=[top]), top)
+            kind = "autoclass" if isinstance(obj, type) else "autofunction" if callable(obj) else "autodata"
+            lines += [f".. {kind}:: {module}.{top}"]
+            if methods:
+                lines += [f"   :members: {', '.join(sorted(set(methods)))}"]
+            lines += [""]
+        lines += ["```", ""]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -275,6 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     impl = implementations(set(labels))
     shown = chapters(set(labels), notebooks)
     (ROOT / "book" / "paper_map.md").write_text(map_page(labels, impl, shown))
+    (ROOT / "book" / "api.md").write_text(api_page(impl))
     linked = sum(link_labels(nb, labels) for nb in notebooks)
     source = "the paper's source" if PAPER else LABELS_FILE.relative_to(ROOT).as_posix()
     print(f"book/paper_map.md: {len(labels)} labels from {source}; {linked} references linked in "

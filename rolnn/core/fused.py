@@ -13,12 +13,14 @@ The AE's reconstruction term and the lift of the predicted velocities stay torch
 Shapes: K models, B windows, H steps, n observed and d latent coordinates. Stacked parameters come from
 :func:`stack_parameters` (``torch.stack`` of the models' own parameters: the gradients flow back to them).
 
-RK4 and its adjoint (one step of length h from (z, v); f the latent acceleration):
+RK4 and its adjoint (one step of length h from (z, v); f the latent acceleration)::
+
     v1 = v,            a1 = f(z, v1)
     v2 = v + h/2 a1,   a2 = f(z + h/2 v1, v2)
     v3 = v + h/2 a2,   a3 = f(z + h/2 v2, v3)
     v4 = v + h a3,     a4 = f(z + h v3, v4)
     z' = z + h/6 (v1 + 2 v2 + 2 v3 + v4),  v' = v + h/6 (a1 + 2 a2 + 2 a3 + a4).
+
 Given the cotangents (Z, V) of (z', v'): the stage velocities get h/6 (1, 2, 2, 1) Z and the stage accelerations
 h/6 (1, 2, 2, 1) V; stages are visited 4 -> 1, each stage's VJP giving the cotangents of its position and velocity
 inputs, which pass to z, v and (through the h/2, h/2, h factors) to the previous stage's velocity and acceleration.

@@ -101,11 +101,21 @@ def committed_curves(paper: dict, coupled: dict) -> dict[str, dict[int, float]]:
     return {"paper (coupling 0), committed run": curve(paper), "coupled (coupling 0.4), committed run": curve(coupled)}
 
 
-def curve_table(curve: dict[int, float], label: str) -> str:
-    """Markdown: one row of a curve (epoch -> median residual [deg])."""
+def curve_table(curve: dict[int, float], label: str, per_row: int = 8) -> str:
+    """Markdown: a curve (epoch -> median residual [deg]) as rows of epochs and values, ``per_row`` epochs a row (so
+    that a long curve fits the book's column)."""
     e = sorted(curve)
-    return ("| epochs | " + " | ".join(str(k) for k in e) + " |\n|---|" + "---|" * len(e) + f"\n| {label} | "
-            + " | ".join(f"{curve[k]:.1f}" for k in e) + " |")
+    chunks = [e[i:i + per_row] for i in range(0, len(e), per_row)] or [[]]
+    width = max(len(c) for c in chunks)
+
+    def row(first: str, cells: list[str]) -> str:
+        return f"| {first} | " + " | ".join(cells + [""] * (width - len(cells))) + " |"
+
+    lines = [row("epochs", [str(k) for k in chunks[0]]), "|---|" + "---|" * width,
+             row(label, [f"{curve[k]:.1f}" for k in chunks[0]])]
+    for c in chunks[1:]:
+        lines += [row("**epochs**", [f"**{k}**" for k in c]), row(label, [f"{curve[k]:.1f}" for k in c])]
+    return "\n".join(lines)
 
 
 class Baselines:

@@ -379,26 +379,28 @@ def _cell(m: dict[str, float], fmt: str, scale: float = 1.0) -> str:
 
 
 def study_table(rows: dict[str, dict]) -> str:
-    """Markdown: one row per change, median over seeds [min, max]: the scores of :func:`task_metrics` (a control
-    ratio of inf: that seed's median RO-LNN run diverged)."""
-    head = ("| change | seeds | minutes (budget / measured) | epochs | residual angle [deg] | (a) gravity norm ratio "
-            "| (a) cosine | (a) error of M^-1 g | (b) acceleration error | (c) feedforward error on the circles | "
-            "(d) joint-angle error after 0.1 / 0.5 / 1 s [rad] | regulation RO-LNN / PD (paper gains) | "
-            "tracking RO-LNN / PD (paper gains) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
-    lines = []
+    """Markdown: one column per change, one row per score, median over seeds [min, max]: the scores of
+    :func:`task_metrics` (a control ratio of inf: that seed's median RO-LNN run diverged). Transposed (scores as
+    rows) so that a study of many scores fits the book's column."""
+    cols: dict[str, list[str]] = {}
     for change, r in rows.items():
         m = r["metrics"]
         pred = " / ".join(f"{m[f'prediction_{h}']['median']:.2f}" for h in PREDICTION_HORIZONS
                           if f"prediction_{h}" in m)
-        lines.append(f"| {change} | {len(r['seeds'])} | {m['minutes']['median']:.1f} / "
-                     f"{m['wall_minutes']['median']:.1f} | {m['epochs']['median']:.0f} | "
-                     f"{_cell(m['angle_deg'], '.1f')} | {_cell(m['gravity_norm_ratio'], '.2f')} | "
-                     f"{_cell(m['gravity_cosine'], '.2f')} | {_cell(m['gravity_acceleration_error'], '.0f', 100)} % | "
-                     f"{_cell(m['acceleration_error'], '.0f', 100)} % | "
-                     f"{_cell(m['feedforward_error'], '.0f', 100)} % | "
-                     f"{pred} | {_cell(m['regulation_paper_gains'], '.2f')} | "
-                     f"{_cell(m['tracking_paper_gains'], '.2f')} |")
-    return head + "\n".join(lines)
+        cols[change] = [str(len(r["seeds"])), f"{m['minutes']['median']:.1f} / {m['wall_minutes']['median']:.1f}",
+                        f"{m['epochs']['median']:.0f}", _cell(m["angle_deg"], ".1f"),
+                        _cell(m["gravity_norm_ratio"], ".2f"), _cell(m["gravity_cosine"], ".2f"),
+                        f"{_cell(m['gravity_acceleration_error'], '.0f', 100)} %",
+                        f"{_cell(m['acceleration_error'], '.0f', 100)} %",
+                        f"{_cell(m['feedforward_error'], '.0f', 100)} %", pred,
+                        _cell(m["regulation_paper_gains"], ".2f"), _cell(m["tracking_paper_gains"], ".2f")]
+    names = ["seeds", "minutes (budget / measured)", "epochs", "residual angle [deg]", "(a) gravity norm ratio",
+             "(a) cosine", "(a) error of M^-1 g", "(b) acceleration error", "(c) feedforward error on the circles",
+             "(d) joint-angle error after 0.1 / 0.5 / 1 s [rad]", "regulation RO-LNN / PD (paper gains)",
+             "tracking RO-LNN / PD (paper gains)"]
+    head = "| score | " + " | ".join(cols) + " |\n|---|" + "---|" * len(cols) + "\n"
+    return head + "\n".join(f"| {name} | " + " | ".join(c[i] for c in cols.values()) + " |"
+                             for i, name in enumerate(names))
 
 
 def study_curves(study: dict) -> dict[str, dict[int, list[tuple[float, dict]]]]:

@@ -254,18 +254,6 @@ def test_notebook_runs_under_papermill(path, tmp_path, monkeypatch):
         assert r["provenance"]["scale"] == "quick" and check_provenance(r, name) == []
 
 
-def _tool_legacy() -> tuple[str, ...]:
-    """tools/make_claims.py's LEGACY_WITHOUT_PROVENANCE: the committed results allowed to predate provenance."""
-    import importlib.util
-
-    from rolnn.paths import project_root
-
-    spec = importlib.util.spec_from_file_location("make_claims", project_root() / "tools" / "make_claims.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.LEGACY_WITHOUT_PROVENANCE
-
-
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_committed_paper_scale_results_pass_the_same_checks(path):
     """The committed results/*.json (paper scale, what the book quotes) pass the checks of the smoke run."""
@@ -282,8 +270,6 @@ def test_committed_paper_scale_results_pass_the_same_checks(path):
         check(r)
         from rolnn.paths import check_provenance
 
-        if "provenance" not in r and name.removesuffix(".json") in _tool_legacy():
-            continue  # named on the claims page as "not recorded" until chapter 06 is rerun at paper scale
         assert check_provenance(r, f"results/{name}") == []  # computed from the models committed now
 
 

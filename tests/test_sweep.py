@@ -243,7 +243,8 @@ def test_the_sweep_cli_checks_init_before_any_data_and_fails_when_a_task_fails(t
 def test_a_long_residual_curve_is_a_table_that_fits_the_column():
     from rolnn.systems.pendulum.orthogonality import curve_table
 
-    curve = {e: 60.0 - e / 60 for e in (0, 10, 100, 250, 500, 750, 1000, 1250, 1500, 1750, 2000, 2250, 2500, 2750, 3000)}
+    epochs = (0, 10, 100, 250, 500, 750, 1000, 1250, 1500, 1750, 2000, 2250, 2500, 2750, 3000)
+    curve = {e: 60.0 - e / 60 for e in epochs}
     lines = curve_table(curve, "paper").splitlines()
     assert len(lines) == 5 and all(line.count("|") == 10 for line in lines)  # 8 epochs a row, not 15 columns
     assert lines[0].startswith("| epochs | 0 | 10 |") and lines[3].startswith("| **epochs** | **1500** |")

@@ -39,10 +39,6 @@ def load(name: str) -> tuple[dict | None, str]:
                          f"{'quick' if QUICK else 'paper-scale'} build of the claims page; rerun its chapter at the "
                          "build's scale (make notebooks, or QUICK=1)")
     problems = seed_run_problems(data, path) if name == "seed_claims" else check_provenance(data, str(path))
-    if problems and "provenance" not in data and name in LEGACY_WITHOUT_PROVENANCE and not QUICK:
-        print(f"warning: {path} names no models (computed before provenance was recorded): rerun its chapter",
-              file=sys.stderr)
-        problems = []  # shown as "not recorded" in the page's sources
     if problems:
         raise SystemExit("the claims page refuses to quote stale results:\n  " + "\n  ".join(problems))
     SOURCES[name] = (path, data)
@@ -52,10 +48,6 @@ def load(name: str) -> tuple[dict | None, str]:
     return data, label
 
 
-LEGACY_WITHOUT_PROVENANCE = ("puppet", "puppet_ablations")
-"""Committed paper-scale results computed before provenance was recorded (chapter 06's paper-scale rerun did not fit
-the session of December 20): quoted with "not recorded" in the page's sources until 06 is rerun. Every other file,
-and every quick build, must name its models."""
 SOURCES: dict[str, tuple[Path, dict]] = {}
 """Every results file the page quotes, with its data (filled by :func:`load`)."""
 
@@ -92,8 +84,6 @@ def sources_section() -> list[str]:
             models = {f"data/checkpoints/{r['run']}/{r['model']}.pt": r.get("model_sha256", f"epoch {r['epoch']}")
                       for r in data["runs"].values()}
         shown = "; ".join(f"`{m}` {sha[:12]}" for m, sha in (models or {}).items()) or "none (no trained model)"
-        if models is None:
-            shown = "**not recorded** (computed before provenance existed; rerun the chapter)"
         scale = prov.get("scale", "quick" if QUICK else "paper")
         rows.append(f"| `{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}` | {scale} | {cell(shown)} |")
     return ["", "## Where the numbers come from", "",

@@ -37,6 +37,10 @@ def train(argv: list[str]) -> int:
         ap.error(f"--epochs must be a positive number of epochs, got {args.epochs}")
     if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
         ap.error(f"--max-minutes must be a positive finite number, got {args.max_minutes}")
+    if args.out is not None:  # before any data is loaded or simulated
+        bad = next((p for p in (args.out, *args.out.parents) if p.exists() and not p.is_dir()), None)
+        if bad is not None:
+            ap.error(f"--out {args.out}: {bad} is a file, not a folder; name a folder for the run")
     try:
         epochs, log = systems.train_entry(args.system)(args)
     except ValueError as exc:  # a bad variant or a checkpoint that cannot be resumed: say what to do

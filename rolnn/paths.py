@@ -23,6 +23,43 @@ def project_root() -> Path:
     return Path.cwd()
 
 
+def root_hint() -> str:
+    """Why an artefact of the repository may be missing where :func:`project_root` looks: for an install that is
+    not editable the root is the current folder, which may not be the repository."""
+    if (_PKG_ROOT / "pyproject.toml").is_file():
+        return ""
+    return (f" (rolnn is installed from {_PKG_ROOT}, not as an editable install of the repository, so the repository "
+            f"is looked for in the current folder, {Path.cwd()}: run from the repository root or install it with "
+            "`pip install -e .`)")
+
+
+def env_dir(var: str, default: Path) -> Path:
+    """The folder ``$var`` names (an empty value counts as unset: ``default``), created; a clear error where it is
+    a file."""
+    raw = os.environ.get(var, "")
+    path = Path(raw) if raw.strip() else default
+    return ensure_folder(path, f"${var} ({path})" if raw.strip() else "")
+
+
+def ensure_folder(path: Path, named: str = "") -> Path:
+    """``path`` created as a folder; a clear error where it (or a parent) is a file. ``named``: how the error
+    names it (e.g. the option or variable that gave it)."""
+    for p in (path, *path.parents):
+        if p.exists() and not p.is_dir():
+            raise NotADirectoryError(f"{named or path}: {p} is a file, not a folder; point it at a folder")
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def read_json(path: Path, what: str = "") -> dict:
+    """A JSON file of the project, with an error that names it and what to do where it is truncated or damaged."""
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not valid JSON ({err}): it was truncated or edited; restore it "
+                         f"(git checkout -- {path}) or {what or 'rerun what writes it'}") from None
+
+
 @contextmanager
 def cache_entry_lock(path: Path) -> Iterator[None]:
     """Hold an exclusive lock on the cache entry ``path`` (``<path>.lock``, fcntl): a second process asking for the
@@ -30,6 +67,10 @@ def cache_entry_lock(path: Path) -> Iterator[None]:
     releases the lock when its process ends, so a crashed writer leaves no stale lock."""
     import fcntl
 
+    for p in (path, path.with_suffix(".json")):
+        if p.is_dir():  # before minutes of simulation whose save would then fail
+            raise IsADirectoryError(f"the cache entry {p} is a folder, not a file: move it away (the cache holds "
+                                    "generated data only) and rerun")
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.with_name(path.name + ".lock"), "w") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
@@ -53,9 +94,7 @@ def save_npz_atomically(path: Path, meta: dict, **arrays: object) -> None:
 
 def cache_dir() -> Path:
     """Generated data (git-ignored): ``$ROLNN_CACHE`` or ``<root>/data/generated``."""
-    path = Path(os.environ.get("ROLNN_CACHE", project_root() / "data" / "generated"))
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    return env_dir("ROLNN_CACHE", project_root() / "data" / "generated")
 
 
 def results_dir(quick: bool = False) -> Path:
@@ -64,18 +103,13 @@ def results_dir(quick: bool = False) -> Path:
     Paper-scale runs write ``results/*.json`` (committed); quick runs write ``results/quick/*.json``
     (git-ignored), so a quick build never overwrites the paper-scale numbers.
     """
-    path = Path(os.environ.get("ROLNN_RESULTS", project_root() / "results"))
-    if quick:
-        path = path / "quick"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    path = env_dir("ROLNN_RESULTS", project_root() / "results")
+    return ensure_folder(path / "quick") if quick else path
 
 
 def figures_dir() -> Path:
     """Saved figures: ``$ROLNN_FIGURES`` or ``<root>/book/figures``."""
-    path = Path(os.environ.get("ROLNN_FIGURES", project_root() / "book" / "figures"))
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    return env_dir("ROLNN_FIGURES", project_root() / "book" / "figures")
 
 
 def variant_results_dir(quick: bool = False, variant: str = "paper") -> Path:
@@ -143,5 +177,5 @@ def read_results(name: str, variant: str = "paper") -> dict:
         hint = {"coupled": "make coupled", "paper": "make book"}.get(variant, "the chapter")
         if name == "orthogonality":
             hint = "make sweep"
-        raise FileNotFoundError(f"{path} is missing: run {hint} first (variant {variant!r})")
-    return json.loads(path.read_text())
+        raise FileNotFoundError(f"{path} is missing: run {hint} first (variant {variant!r}){root_hint()}")
+    return read_json(path, f"rerun {name}'s chapter")

@@ -63,7 +63,8 @@ class SineReference:
 
 class TabulatedReference:
     """A reference given on a time grid t_k = k dt: q, qd, qdd (T, n); t is rounded to the nearest sample
-    (controllers run at the same 1 kHz grid) and held at the last sample beyond the end."""
+    (controllers run at the same 1 kHz grid). Beyond the end the reference holds its last configuration at rest
+    (q of the last sample, qd = qdd = 0), as a set point; before t = 0 it is the first sample."""
 
     def __init__(self, dt: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
         self.q = np.asarray(q, dtype=float)
@@ -75,6 +76,8 @@ class TabulatedReference:
         if not np.all(np.isfinite(self.q)) or not np.all(np.isfinite(self.qd)) or not np.all(np.isfinite(self.qdd)):
             raise ValueError("tabulated reference contains NaN or Inf")
         self.dt = float(dt)
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a positive finite sampling period [s], got {dt!r}")
         self.n = self.q.shape[1]
         self.t = np.arange(self.q.shape[0]) * self.dt
 
@@ -83,6 +86,9 @@ class TabulatedReference:
 
     def __call__(self, t: float) -> RefSample:
         k = self.index(t)
+        if k == self.q.shape[0] - 1 and t > self.t[-1] + 0.5 * self.dt:  # past the end: held at rest
+            zero = np.zeros(self.n)
+            return self.q[k], zero, zero
         return self.q[k], self.qd[k], self.qdd[k]
 
     @classmethod

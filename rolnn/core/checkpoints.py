@@ -115,7 +115,18 @@ def snapshot_epoch(name: str, snapshot: str) -> int:
 
 def best_snapshot(name: str = "pendulum") -> tuple[str, int]:
     """("final", epochs) when the run has finished, else ("latest", the epoch it reached)."""
-    snap = "final" if "final" in available_snapshots(name) else "latest"
+    snaps = available_snapshots(name)
+    if not snaps:
+        from rolnn.paths import root_hint
+
+        runs = sorted(p.name for p in checkpoint_dir().glob("*") if p.is_dir() and any(p.glob("*.pt")))
+        raise FileNotFoundError(f"no run {name!r} with snapshots in {checkpoint_dir()}: the committed runs are "
+                                f"{runs or 'none'}; train it (python -m rolnn train) or restore data/checkpoints "
+                                f"from git{root_hint()}")
+    snap = "final" if "final" in snaps else "latest"
+    if snap not in snaps:
+        raise FileNotFoundError(f"run {name!r} has neither final.pt nor latest.pt in {checkpoint_dir() / name} "
+                                f"(only {snaps[:5]}...): name a snapshot, or resume its training")
     return snap, snapshot_epoch(name, snap)
 
 

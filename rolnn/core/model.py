@@ -97,9 +97,27 @@ class ROLNN(nn.Module):
         return cls(ae, lnn, config, act)
 
     # ------------------------------------------------------------------ maps
+    def _states(self, q: torch.Tensor, qd: torch.Tensor | None = None) -> None:
+        """Clear errors for observed states of the wrong shape (..., n). (NaN states pass: a diverged run's NaN
+        propagates to its code and is counted as diverged downstream.)"""
+        for name, x in (("q", q), ("qd", qd)):
+            if x is None:
+                continue
+            if x.ndim < 1 or x.shape[-1] != self.n:
+                raise ValueError(f"{name} must have shape (batch, {self.n}) (n = {self.n} observed coordinates), "
+                                 f"got {tuple(x.shape)}")
+        if qd is not None and qd.shape != q.shape:
+            raise ValueError(f"q and qd must have the same shape, got {tuple(q.shape)} and {tuple(qd.shape)}")
+
     def encode(self, q: torch.Tensor) -> torch.Tensor:
-        """rho(q), (B, n) -> (B, d)."""
-        return self.ae.encode(q)
+        """rho(q), (B, n) -> (B, d). A finite q whose code overflows (e.g. |q| ~ 1e300, far outside the training
+        data) raises instead of returning NaN."""
+        self._states(q)
+        z = self.ae.encode(q)
+        if not torch.isfinite(z).all() and (torch.isfinite(q).all(-1) & ~torch.isfinite(z).all(-1)).any():
+            raise ValueError(f"the encoder overflows on q (max |q| = {q.abs().max().item():.3g}): the code of a state "
+                             "this far outside the training data is not a number; check the state's units")
+        return z
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """phi(z), (B, d) -> (B, n)."""
@@ -114,7 +132,8 @@ class ROLNN(nn.Module):
         return self.ae.decoder_jacobian(z)
 
     def reduce(self, q: torch.Tensor, qd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """rho(q, qd) = (rho(q), d rho qd)."""
+        """rho(q, qd) = (rho(q), d rho qd), q and qd (B, n) -> z and zd (B, d)."""
+        self._states(q, qd)
         z, _, zd, _ = self.ae.encode_jet(q, qd, jacobian=False)
         return z, zd
 
@@ -308,10 +327,16 @@ class ROLNN(nn.Module):
         """Load a checkpoint written by :meth:`save` (``weights_only=True``), checking the sha256 of the weights
         and of the config against the manifest (default: the MANIFEST.json of the checkpoint's folder or of a
         folder above it) unless ``verify=False``."""
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype must be torch.float64 (analysis, identity checks) or torch.float32 (training), "
+                             f"got {dtype}: the encoder's re-projection and the SPD networks need a float of at least "
+                             "single precision")
         path = Path(path).with_suffix(".pt")
         if not path.is_file():
+            from rolnn.paths import root_hint
+
             raise FileNotFoundError(f"checkpoint {path} does not exist; train a model (rolnn.core.training) or "
-                                    "restore data/checkpoints from git")
+                                    f"restore data/checkpoints from git{root_hint()}")
         meta_path = path.with_suffix(".json")
         if verify:
             verify_checkpoint(path, manifest)

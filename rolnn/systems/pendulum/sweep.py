@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rolnn.paths import read_json
+
 COUPLINGS = (0.0, 0.05, 0.1, 0.2, 0.4)
 """The coupling values of the sweep (the amplitude of the pendulum in the observed mesh coordinates)."""
 
@@ -544,7 +546,7 @@ def merge_into_summary(path: Path, update: dict | None = None, failures: dict | 
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.with_name(path.name + ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        summary = json.loads(path.read_text()) if path.is_file() else {}
+        summary = read_json(path, "rerun `python -m rolnn sweep gather` on the task folders") if path.is_file() else {}
         if exact is not None:
             summary["exact"] = exact
         if update or failures:
@@ -570,10 +572,10 @@ def gather(root: Path) -> dict[str, dict]:
     ``control.json`` under ``"control"`` where :func:`run_control` wrote one), by task name."""
     out = {}
     for f in sorted(Path(root).glob("*/result.json")):
-        r = json.loads(f.read_text())
+        r = read_json(f, "rerun its task (delete the file first)")
         control = f.with_name("control.json")
         if control.is_file():
-            r["control"] = json.loads(control.read_text())
+            r["control"] = read_json(control, "rerun its task's control headline (delete the file first)")
         out[r["task"]["name"]] = r
     return out
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -206,16 +208,23 @@ def plot_regulation_frames(puppet: object, runs: list, targets: list, times: lis
     ``times`` [s] next to each reference, rendered offscreen (``render`` and every run finished), else drawn as
     keypoints (no OpenGL on the machine)."""
     frames = [frame_states(r, times, puppet.params.timestep, record_every) for r in runs]
-    if render and all(r.error is None for r in runs):
-        rendered, _ = render_states(np.concatenate([f[0] for f in frames] + [np.stack([x.qpos for x in targets])]))
+    why = "" if render else "rendering off (render=False: no OpenGL renderer found on this machine)"
+    if render and any(r.error is not None for r in runs):
+        why = "a run diverged (its frames are NaN)"
+    elif render:
+        rendered, why = render_states(np.concatenate([f[0] for f in frames] + [np.stack([x.qpos for x in targets])]))
         if rendered is not None:
             k = len(times)
             imgs = rendered.images[: k * len(runs)].reshape(len(runs), k, *rendered.images.shape[1:])
             return plot_puppet_frames(imgs, rendered.images[k * len(runs):], times, ref_labels)
+        warnings.warn(f"the puppet frames could not be rendered ({why}); drawing its keypoints instead", stacklevel=2)
     nb = puppet.n_body
     kps = np.stack([f[1][:, :nb].reshape(len(times), puppet.n_points, 3) for f in frames])
-    return plot_puppet_keypoint_frames(kps, np.stack([x.q[:nb].reshape(puppet.n_points, 3) for x in targets]), times,
-                                       ref_labels)
+    fig = plot_puppet_keypoint_frames(kps, np.stack([x.q[:nb].reshape(puppet.n_points, 3) for x in targets]), times,
+                                      ref_labels)
+    fig.text(0.5, 0.0, f"keypoints, not a rendering: {why}", ha="center", va="bottom", fontsize=7, color="0.4")
+    fig.render_failure = why  # for the caller (and the tests): why these are keypoints
+    return fig
 
 
 def plot_setting(puppet: object) -> tuple[Figure | None, str | None, str | None]:

@@ -77,6 +77,7 @@ def _tool(name: str) -> object:
 
     spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
 
@@ -95,6 +96,43 @@ def test_execution_status_records_each_run_and_the_page_shows_it(tmp_path):
     assert "| [02_learning](executed/02_learning) | paper | passed | 70 |" in page
     assert "FAILED: ValueError: bad gain" in page and "Total: 75 s" in page and "torch 2.13" in page
     assert "missing" in make_status.status_page({})
+    run = {"wall_seconds": 41.0, "workers": 2, "notebooks": ["02_learning", "03_regulation"]}
+    assert "2 notebooks on 2 workers side by side (Dask, one thread each) in 41 s" in make_status.status_page(
+        status, run)
+
+
+def _tiny_notebook(path: Path, code: str) -> None:
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell("quick = False", metadata={"tags": ["parameters"]}),
+                nbformat.v4.new_code_cell(code)]
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, path)
+
+
+def test_notebooks_run_side_by_side_in_dependency_order_and_a_failure_fails_the_run(tmp_path, monkeypatch):
+    """tools/run_notebooks.py --workers 2: Dask workers, one thread per library in each kernel, a notebook after
+    those it reads (DEPENDS), every notebook run although one fails, and the run exits non-zero naming it."""
+    run_nb = _tool("run_notebooks")
+    log = tmp_path / "order.txt"
+    stamp = ("import os, time\n"
+             f"open({str(log)!r}, 'a').write(f\"{{NAME}} {{os.environ['OMP_NUM_THREADS']}}\\n\")\n")
+    _tiny_notebook(tmp_path / "01_augmented_pendulum.ipynb", "import time; time.sleep(2)\n" +
+                   stamp.replace("{NAME}", "01"))
+    _tiny_notebook(tmp_path / "02_learning.ipynb", stamp.replace("{NAME}", "02"))
+    _tiny_notebook(tmp_path / "03_regulation.ipynb", "raise ValueError('bad gain')")
+    monkeypatch.setattr(run_nb, "hide_injected_parameters", lambda *a, **k: None)
+    out = tmp_path / "executed"
+    with pytest.raises(SystemExit, match="failed: 03_regulation.ipynb"):
+        run_nb.main(["--full", "--workers", "2", "--out", str(out),
+                     *(str(tmp_path / f) for f in ("01_augmented_pendulum.ipynb", "02_learning.ipynb",
+                                                  "03_regulation.ipynb"))])
+    assert log.read_text().split("\n")[:2] == ["01 1", "02 1"]  # 02 waited for 01; one thread in each kernel
+    status = json.loads((out / "status.json").read_text())
+    assert status["01_augmented_pendulum"]["passed"] and status["02_learning"]["passed"]
+    assert not status["03_regulation"]["passed"] and "bad gain" in status["03_regulation"]["error"]
+    assert json.loads((out / "run.json").read_text())["workers"] == 2
 
 
 def test_the_claims_page_counts_each_control_claim_over_the_seeds():

@@ -11,8 +11,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def status_page(status: dict) -> str:
-    """The page's Markdown for a status record (notebook stem -> run)."""
+def status_page(status: dict, run: dict | None = None) -> str:
+    """The page's Markdown for a status record (notebook stem -> run) and the last run as a whole (``run.json``:
+    its wall time and the notebooks executed side by side)."""
     head = ("# Execution status\n\nEvery chapter of this book is a notebook executed by papermill "
             "(`tools/run_notebooks.py`); this page is written from that run's record, not by hand.\n\n")
     if not status:
@@ -30,9 +31,16 @@ def status_page(status: dict) -> str:
         versions = ", ".join(f"{k} {v}" for k, v in d["versions"].items())
         env_rows.append(f"- Python {d['python']}; {versions}; {d['cores']} cores ({d['cpu']}); {d['platform']}")
     return (head + "| notebook | scale | status | seconds | date | commit |\n|---|---|---|---|---|---|\n" + rows
-            + f"\n\nTotal: {total:.0f} s of notebook execution.\n\n**Environment**"
+            + f"\n\nTotal: {total:.0f} s of notebook execution" + _wall(run) + ".\n\n**Environment**"
             + (" (the notebooks ran in more than one)" if len(envs) > 1 else "") + ":\n\n" + "\n".join(env_rows)
             + "\n")
+
+
+def _wall(run: dict | None) -> str:
+    if not run or run.get("workers", 1) <= 1:
+        return ""
+    return (f"; the last run executed {len(run['notebooks'])} notebooks on {run['workers']} workers side by side "
+            f"(Dask, one thread each) in {run['wall_seconds']:.0f} s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     executed = Path(args[0]) if args else ROOT / "book" / "executed"
     path = executed / "status.json"
     status = json.loads(path.read_text()) if path.is_file() else {}
-    (ROOT / "book" / "execution.md").write_text(status_page(status))
+    run = json.loads((executed / "run.json").read_text()) if (executed / "run.json").is_file() else None
+    (ROOT / "book" / "execution.md").write_text(status_page(status, run))
     return 0
 
 

@@ -16,6 +16,7 @@ import re
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
@@ -99,6 +100,8 @@ def hide_injected_parameters(path: Path, quick: bool = False, banner: str | None
     nbformat.write(nb, path)
 
 
+RUN = "run.json"
+"""The last run as a whole (``--out``): its wall time, workers and notebooks, for the execution-status page."""
 STATUS = "status.json"
 """The execution record of the notebooks in ``--out`` (the book's execution-status page, tools/make_status.py)."""
 
@@ -153,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "book" / "executed")
     ap.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE",
                     help="extra papermill parameter (a Python literal), e.g. -p continue_training=False")
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                    help="notebooks executed side by side (Dask LocalCluster; 1: one after the other in this "
+                         "process). Default: min(2, cores)")
     ap.add_argument("notebooks", nargs="*", type=Path, help="default: notebooks/*.ipynb")
     args = ap.parse_args(argv)
     notebooks = args.notebooks or sorted((ROOT / "notebooks").glob("[0-9]*.ipynb"))
@@ -176,32 +182,134 @@ def main(argv: list[str] | None = None) -> int:
         valid = {nb.name: sorted(names) for nb, names in declared.items()}
         ap.error(f"no notebook has the parameter(s) {unknown}; the parameters are {valid}")
     total = time.perf_counter()
+    jobs = []
     for nb in notebooks:
-        t0 = time.perf_counter()
-        out = args.out / nb.name
-        print(f"[papermill] {nb.name} ({'full' if args.full else 'quick'}) ...", flush=True)
         mine = {k: v for k, v in params.items() if k in declared[nb]}
         scale, banner, results = run_scale(mine, inspected[nb])
-        saved_env = os.environ.get("ROLNN_RESULTS")
-        if results is not None:  # never over the committed paper-scale results
-            os.environ["ROLNN_RESULTS"] = str(results)
-        try:
-            pm.execute_notebook(str(nb), str(out), parameters=mine, cwd=str(nb.parent), progress_bar=False,
-                                kernel_name="python3")
-        except Exception as exc:
-            record_status(args.out, nb.stem, time.perf_counter() - t0, scale, False, f"{type(exc).__name__}: {exc}")
-            raise
-        finally:
-            if results is not None:
-                if saved_env is None:
-                    os.environ.pop("ROLNN_RESULTS", None)
-                else:
-                    os.environ["ROLNN_RESULTS"] = saved_env
-        hide_injected_parameters(out, quick=scale != "paper", banner=banner)
-        record_status(args.out, nb.stem, time.perf_counter() - t0, scale, True)
-        print(f"[papermill] {nb.name}: {time.perf_counter() - t0:.1f} s", flush=True)
-    print(f"[papermill] {len(notebooks)} notebooks in {time.perf_counter() - total:.1f} s")
+        jobs.append(Job(nb, args.out / nb.name, mine, scale, banner, None if results is None else str(results)))
+    workers = max(1, min(args.workers, len(jobs)))
+    label = "full" if args.full else "quick"
+    failed = run_jobs(jobs, workers, label) if workers > 1 else run_in_process(jobs, label)
+    wall = time.perf_counter() - total
+    print(f"[papermill] {len(notebooks)} notebooks in {wall:.1f} s on {workers} worker{'s' * (workers > 1)}")
+    (args.out / RUN).write_text(json.dumps({"wall_seconds": round(wall, 1), "workers": workers,
+                                            "notebooks": [nb.stem for nb in notebooks]}, indent=2) + "\n")
+    if failed:
+        raise SystemExit(f"[papermill] failed: {', '.join(failed)} (see book/executed/{STATUS})")
     return 0
+
+
+@dataclass
+class Job:
+    """One notebook to execute: where its executed copy goes, its parameters, its scale and banner, and the results
+    folder of a custom run (None: where the notebook's scale writes)."""
+
+    nb: Path
+    out: Path
+    params: dict
+    scale: str
+    banner: str | None
+    results: str | None
+
+
+DEPENDS = {"02_learning": ("01_augmented_pendulum",), "02b_orthogonality": ("02_learning",)}
+"""Notebooks that read results another writes in the same build: chapter 02 quotes 01's data table
+(augmented_pendulum.json), 02b reads 02's training.json. A parallel run starts them after those."""
+
+
+def execute(job: Job, env: dict[str, str], *after: object) -> tuple[float, str]:
+    """Execute one notebook with papermill (in a Dask worker, or in this process): (seconds, the error or "").
+    ``env`` is set for its kernel (one thread per library where notebooks run side by side); ``after``: the
+    results of the jobs it waits for (Dask passes them, unused)."""
+    failed = [e for _, e in after if e]
+    if failed:
+        return 0.0, f"skipped: a notebook it reads failed ({failed[0].splitlines()[-1][:200]})"
+    saved = {k: os.environ.get(k) for k in [*env, "ROLNN_RESULTS"]}
+    os.environ.update(env)
+    if job.results is not None:  # never over the committed paper-scale results
+        os.environ["ROLNN_RESULTS"] = job.results
+    t0 = time.perf_counter()
+    try:
+        pm.execute_notebook(str(job.nb), str(job.out), parameters=job.params, cwd=str(job.nb.parent),
+                            progress_bar=False, kernel_name="python3")
+        return time.perf_counter() - t0, ""
+    except Exception as exc:  # noqa: BLE001 - reported per notebook, the run fails at the end
+        return time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def finish(job: Job, seconds: float, error: str, label: str) -> bool:
+    """Record a finished notebook (hide its injected cell, its status) and print it; True if it passed."""
+    out = job.out.parent
+    if error:
+        record_status(out, job.nb.stem, seconds, job.scale, False, error)
+        print(f"[papermill] {job.nb.name} ({label}) FAILED after {seconds:.1f} s: {error.splitlines()[-1][:300]}",
+              flush=True)
+        return False
+    hide_injected_parameters(job.out, quick=job.scale != "paper", banner=job.banner)
+    record_status(out, job.nb.stem, seconds, job.scale, True)
+    print(f"[papermill] {job.nb.name} ({label}): {seconds:.1f} s", flush=True)
+    return True
+
+
+def run_in_process(jobs: list[Job], label: str) -> list[str]:
+    """One notebook after the other in this process; stops at the first failure (its name returned)."""
+    for job in jobs:
+        print(f"[papermill] {job.nb.name} ({label}) ...", flush=True)
+        if not finish(job, *execute(job, {}), label):
+            return [job.nb.name]
+    return []
+
+
+def run_jobs(jobs: list[Job], workers: int, label: str) -> list[str]:
+    """The notebooks as Dask tasks on a LocalCluster of ``workers`` single-threaded processes (each kernel gets
+    one thread per library, :data:`rolnn.systems.pendulum.sweep.SINGLE_THREAD_ENV`), the longest first by the last
+    run's record (``execution_status.json``), each after the notebooks it reads (:data:`DEPENDS`). Every notebook
+    runs (one failing does not stop the others, except those that wait for it); returns the names that failed."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    from rolnn.systems.pendulum.sweep import SINGLE_THREAD_ENV
+
+    try:
+        last = json.loads((jobs[0].out.parent / STATUS).read_text())
+    except (OSError, ValueError):
+        last = {}
+    names = {j.nb.stem for j in jobs}
+
+    def weight(stem: str) -> float:  # its own last time plus the longest chain of notebooks that wait for it
+        after = [d for d, deps in DEPENDS.items() if stem in deps and d in names]
+        return last.get(stem, {}).get("seconds", 60.0) + max((weight(d) for d in after), default=0.0)
+
+    futures, by_name = {}, {}
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        # imported from its file (not as a script) this module pickles by name: the workers must find it too
+        client.run(exec, f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})")
+        pending = list(jobs)
+        while pending:  # submit each after the notebooks it depends on (present in this run)
+            ready = [j for j in pending if all(d in by_name or d not in names for d in DEPENDS.get(j.nb.stem, ()))]
+            for job in ready:
+                deps = [by_name[d] for d in DEPENDS.get(job.nb.stem, ()) if d in by_name]
+                fut = client.submit(execute, job, SINGLE_THREAD_ENV, *deps, key=f"nb-{job.nb.stem}",
+                                    priority=int(weight(job.nb.stem)), pure=False)  # the longest chain first
+                futures[fut], by_name[job.nb.stem] = job, fut
+                pending.remove(job)
+                print(f"[papermill] {job.nb.name} ({label}) queued", flush=True)
+        failed = []
+        for fut in as_completed(list(futures)):
+            job = futures[fut]
+            try:
+                seconds, error = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker lost, or a notebook it waited for failed
+                seconds, error = 0.0, f"{type(exc).__name__}: {exc}"
+            if not finish(job, seconds, error, label):
+                failed.append(job.nb.name)
+    return failed
 
 
 if __name__ == "__main__":

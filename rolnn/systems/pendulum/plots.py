@@ -202,7 +202,7 @@ def plot_task_space_tracking(reference: np.ndarray, projected: np.ndarray | None
                              t: np.ndarray, mesh: dict[str, np.ndarray]) -> Figure:
     """Paper Fig. bd_pend:ns_dof_tracking. Left: task-space reference (dashed black), projected reference
     (dashed purple) and the controllers' end-effector paths. Right: a mesh DoF over time."""
-    fig = Figure(figsize=(10, 4))
+    fig = Figure(figsize=(10, 4.8))
     ax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.3]})
     ax[0].plot(reference[:, 0], reference[:, 1], "k--", lw=1.5, label="reference")
     if projected is not None:
@@ -213,7 +213,7 @@ def plot_task_space_tracking(reference: np.ndarray, projected: np.ndarray | None
     ax[0].set_aspect("equal")
     ax[0].set_xlabel("x [m]")
     ax[0].set_ylabel("z [m]")
-    ax[0].legend(fontsize=7)
+    ax[0].set_title("end-effector path", fontsize=9)
     styles = {"reference": ("k", "--"), "projected reference": ("0.5", "--"),
               "RO-LNN on the submanifold": ("#9ecae1", "-")}
     for name, v in mesh.items():
@@ -222,7 +222,10 @@ def plot_task_space_tracking(reference: np.ndarray, projected: np.ndarray | None
         ax[1].plot(t[: len(v)], 1e3 * v, color=color, ls=ls, lw=1.2, label=label if name in CONTROLLER_STYLE else name)
     ax[1].set_xlabel("t [s]")
     ax[1].set_ylabel("mesh DoF $q_{ms,1}$ [mm]")
-    ax[1].legend(fontsize=7)
+    ax[1].set_title("a mesh coordinate over time", fontsize=9)
+    # legends below the panels, outside the data (each panel shows other curves)
+    for a in ax:
+        a.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
     fig.tight_layout()
     return fig
 

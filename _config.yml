@@ -38,6 +38,7 @@ sphinx:
     # resolve where their target is on the API page and stay plain text elsewhere
     autodoc_typehints: none
     autodoc_member_order: bysource
+    autodoc_preserve_defaults: true
     nitpick_ignore_regex: [["py:.*", ".*"]]
     mathjax_path: mathjax/tex-chtml.js
     html_show_copyright: false

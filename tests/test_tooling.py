@@ -264,7 +264,7 @@ def test_the_paper_map_numbers_labels_as_the_compiled_paper_prints_them():
     assert pm.reference("starred", labels["starred"]) == "{ref}`starred <pm-starred>`"
 
 
-def test_the_map_links_its_code_to_an_api_page_of_every_object_with_its_source():
+def test_the_map_links_its_code_to_an_api_page_of_every_object_with_its_source(tmp_path):
     pm = _tool("make_paper_map")
     src = ["a = 1", "class Box:", "    def inside(self):", "        def helper():", "            x = 1  # eq. one",
            "def top():", "    y = 2"]
@@ -279,6 +279,12 @@ def test_the_map_links_its_code_to_an_api_page_of_every_object_with_its_source()
     assert "{py:mod}`rolnn.core.model`" in pm.map_page(labels, impl, {})
     with pytest.raises(ValueError, match="names nothing importable"):
         pm._resolve("rolnn.core.model.NoSuchThing")
+    nb = tmp_path / "ch.ipynb"
+    nb.write_text(json.dumps({"cells": [{"cell_type": "markdown", "source": ["see `rolnn.core.model.ROLNN`, the data "
+                                                                              "folder `rolnn.no.such`"]}]}))
+    named = pm.named_in_book([nb])
+    assert "rolnn.core.model.ROLNN" in named and "rolnn.no.such" not in named
+    assert ".. autoclass:: rolnn.core.model.ROLNN\n" in pm.api_page({}, named)
     # every object the committed map lists is importable, so that autodoc documents it and the link resolves
     committed = pm.implementations(set(pm.paper_labels(refresh=False)))
     assert sum(map(len, committed.values())) > 50

@@ -80,9 +80,10 @@ LONG_NUMBER = re.compile(r"(?<![\w.])-?(\d+\.\d+)(?:[eE][-+]?\d+)?(?![\w.])")
 
 class _ReaderText(html.parser.HTMLParser):
     """The text of an ``<article>`` that a reader sees as prose or output: without scripts, styles, code-cell inputs
-    (``cell_input``), math (``math``, MathJax) and hidden elements."""
+    (``cell_input``), API signatures (``sig``), math (``math``, MathJax) and hidden elements."""
 
-    SKIP_CLASSES = ("cell_input", "math", "MathJax", "highlight-python", "highlight-ipython3", "linenos")
+    SKIP_CLASSES = ("cell_input", "math", "MathJax", "highlight-python", "highlight-ipython3", "linenos",
+                    "sig")  # "sig": an API signature on the code page (its defaults are code, as in the source)
     VOID = {"br", "img", "hr", "meta", "link", "input", "col", "area", "base", "embed", "source", "track", "wbr"}
 
     def __init__(self) -> None:
@@ -251,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not args.chromium:
         ap.error("chromium not found: apt-get install chromium (Debian) or pass --chromium PATH")
-    pages = sorted(p for p in args.build.glob("*.html") if p.name not in ("genindex.html", "search.html"))
+    pages = sorted(p for p in args.build.glob("*.html") if p.name not in ("genindex.html", "search.html", "py-modindex.html"))
     pages += sorted((args.build / "executed").glob("*.html")) if (args.build / "executed").is_dir() else []
     if not pages:
         ap.error(f"no pages in {args.build}; build the book first (make book)")

@@ -2,6 +2,8 @@
 
 - ``rolnn``'s docstrings write norms as ``|x|`` (plain text, as a reader of the source expects), which
   reStructuredText reads as substitution references: they are escaped outside literals;
+- a ``rolnn`` name written as inline code anywhere in the book (``rolnn.core.model.ROLNN``) becomes a link to its
+  entry on the API page (a Python cross-reference; one the page does not document stays plain code);
 - a paper label after its kind (``eq. loss_RO_LNN``, ``Sec. method_part1``) becomes the number the paper prints,
   linked to the paper map, as in the chapters (``tools/make_paper_map.py``, whose table ``book/paper_labels.json``
   this reads).
@@ -46,6 +48,24 @@ def _rewrite(line: str, labels: dict[str, dict[str, str]], pattern: re.Pattern |
     return "".join(out)
 
 
+NAME = re.compile(r"rolnn(?:\.\w+)+")
+
+
+def link_names(app, doctree) -> None:  # noqa: ANN001 - Sphinx's hook
+    """Every inline literal that is a ``rolnn`` name becomes a cross-reference to its API entry."""
+    from docutils import nodes
+    from sphinx import addnodes
+
+    for lit in list(doctree.findall(nodes.literal)):
+        text = lit.astext()
+        if not NAME.fullmatch(text) or isinstance(lit.parent, (addnodes.pending_xref, nodes.reference)):
+            continue
+        ref = addnodes.pending_xref("", refdomain="py", reftype="obj", reftarget=text, refexplicit=True,
+                                    refwarn=False, refdoc=app.env.docname)
+        lit.replace_self(ref)
+        ref += lit
+
+
 def setup(app):  # noqa: ANN001, ANN201 - Sphinx's entry point
     labels = _labels()
     names = "|".join(re.escape(k) for k in sorted(labels, key=len, reverse=True))
@@ -57,4 +77,5 @@ def setup(app):  # noqa: ANN001, ANN201 - Sphinx's entry point
         lines[:] = [_rewrite(line, labels, pattern, one) for line in lines]
 
     app.connect("autodoc-process-docstring", process)
+    app.connect("doctree-read", link_names)
     return {"parallel_read_safe": True}

@@ -252,7 +252,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not args.chromium:
         ap.error("chromium not found: apt-get install chromium (Debian) or pass --chromium PATH")
-    pages = sorted(p for p in args.build.glob("*.html") if p.name not in ("genindex.html", "search.html", "py-modindex.html"))
+    generated = ("genindex.html", "search.html", "py-modindex.html")  # Sphinx's indexes
+    pages = sorted(p for p in args.build.glob("*.html") if p.name not in generated)
     pages += sorted((args.build / "executed").glob("*.html")) if (args.build / "executed").is_dir() else []
     if not pages:
         ap.error(f"no pages in {args.build}; build the book first (make book)")

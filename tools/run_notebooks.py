@@ -217,6 +217,12 @@ DEPENDS = {"02_learning": ("01_augmented_pendulum",), "02b_orthogonality": ("02_
 (augmented_pendulum.json), 02b reads 02's training.json. A parallel run starts them after those."""
 
 
+EXPECTED_SECONDS = {"00_pullback_geometry": 28, "00b_identities": 19, "01_augmented_pendulum": 23, "02_learning": 134,
+                    "02b_orthogonality": 10, "03_regulation": 88, "04_tracking": 156, "05_iss": 95, "06_puppet": 211}
+"""Seconds per notebook at paper scale on a fresh clone (2 cores, two side by side, measured): the order of a run
+where ``--out`` holds no record of an earlier one (the longest first)."""
+
+
 def execute(job: Job, env: dict[str, str], *after: object) -> tuple[float, str]:
     """Execute one notebook with papermill (in a Dask worker, or in this process): (seconds, the error or "").
     ``env`` is set for its kernel (one thread per library where notebooks run side by side); ``after``: the
@@ -283,7 +289,8 @@ def run_jobs(jobs: list[Job], workers: int, label: str) -> list[str]:
 
     def weight(stem: str) -> float:  # its own last time plus the longest chain of notebooks that wait for it
         after = [d for d, deps in DEPENDS.items() if stem in deps and d in names]
-        return last.get(stem, {}).get("seconds", 60.0) + max((weight(d) for d in after), default=0.0)
+        own = last.get(stem, {}).get("seconds", EXPECTED_SECONDS.get(stem, 60.0))
+        return own + max((weight(d) for d in after), default=0.0)
 
     futures, by_name = {}, {}
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \

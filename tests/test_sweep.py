@@ -183,7 +183,7 @@ def test_run_control_refuses_unnamed_couplings_and_untrained_tasks(tmp_path):
 def test_sweep_workers_are_single_threaded(tmp_path, monkeypatch):
     """Numba reads NUMBA_NUM_THREADS at import: an idle pool of spinning OpenMP threads made each worker's steps
     2.5-3.5x slower on two cores; the LocalCluster's workers must start with one thread everywhere."""
-    from rolnn.systems.pendulum.sweep import SINGLE_THREAD_ENV
+    from rolnn.runner import SINGLE_THREAD_ENV
 
     def environment(task: SweepTask, root: str) -> dict:
         import os

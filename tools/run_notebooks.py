@@ -274,12 +274,12 @@ def run_in_process(jobs: list[Job], label: str) -> list[str]:
 
 def run_jobs(jobs: list[Job], workers: int, label: str) -> list[str]:
     """The notebooks as Dask tasks on a LocalCluster of ``workers`` single-threaded processes (each kernel gets
-    one thread per library, :data:`rolnn.systems.pendulum.sweep.SINGLE_THREAD_ENV`), the longest first by the last
+    one thread per library, :data:`rolnn.runner.SINGLE_THREAD_ENV`), the longest first by the last
     run's record (``execution_status.json``), each after the notebooks it reads (:data:`DEPENDS`). Every notebook
     runs (one failing does not stop the others, except those that wait for it); returns the names that failed."""
     from dask.distributed import Client, LocalCluster, as_completed
 
-    from rolnn.systems.pendulum.sweep import SINGLE_THREAD_ENV
+    from rolnn.runner import SINGLE_THREAD_ENV
 
     try:
         last = json.loads((jobs[0].out.parent / STATUS).read_text())

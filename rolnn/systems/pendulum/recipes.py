@@ -9,7 +9,8 @@ tracking (``experiments.control_headline``) on the validation control problems o
 The chapters' test states and problems are never looked at here.
 
 Each task is a :class:`rolnn.systems.pendulum.sweep.SweepTask` in ``data/sweeps/recipes/<change>_s<seed>/``, run
-through Dask by :func:`rolnn.systems.pendulum.sweep.run_sweep` (a LocalCluster, or ``--address`` a scheduler):
+through Dask by :func:`rolnn.systems.pendulum.sweep.run_sweep` (:mod:`rolnn.runner`: a LocalCluster, or
+``--address`` a scheduler):
 resumable, its result reused while its definition is unchanged. A longer budget (``--minutes``) continues the same
 folders from their checkpoints (epochs and snapshots may change on a resume). ``two_stage`` starts from the
 recipe task's own snapshot at half the budget (the recipe's first half *is* its first stage) and waits for it.
@@ -536,7 +537,6 @@ def long_study(changes: tuple[str, ...] = LONG_CHANGES, seeds: tuple[int, ...] =
     in the format of :func:`gather` with the budget of ``epoch`` epochs, and the failures."""
     from rolnn.core.checkpoints import checkpoint_dir, sha256_file
     from rolnn.systems.pendulum.config import VALIDATION_CONTROL_SEED, VALIDATION_SET
-    from rolnn.systems.pendulum.sweep import run_sweep
 
     minutes = epoch * SECONDS_PER_EPOCH[(128, 10)] / 60
     results = {}

@@ -2,16 +2,10 @@
 
 Each :class:`SweepTask` is one independent, resumable training: it writes its own folder (checkpoints, log, a
 manifest) and, when done, ``result.json`` keyed by a hash of the task; a rerun skips tasks whose result matches and
-resumes unfinished ones from their last checkpoint. :func:`run_sweep` submits the tasks to a Dask cluster: by
-default a ``LocalCluster`` with one single-threaded worker process per core; with ``address`` a running scheduler,
-e.g. one started by dask-jobqueue on a SLURM cluster::
-
-    from dask_jobqueue import SLURMCluster
-    cluster = SLURMCluster(cores=1, processes=1, memory="4GB", walltime="04:00:00")
-    cluster.scale(jobs=20)
-    run_sweep(tasks, root, address=cluster.scheduler_address)
-
-A task that fails is reported in the returned ``failures`` (with its error), never dropped.
+resumes unfinished ones from their last checkpoint. :func:`run_sweep` groups the tasks that can share an
+optimiser step and submits the groups through the generic runner (:mod:`rolnn.runner`: a ``LocalCluster`` of
+single-threaded worker processes by default, or a running scheduler at ``address``, e.g. dask-jobqueue's on a
+SLURM cluster). A task that fails is reported in the returned ``failures`` (with its error), never dropped.
 
 ``python -m rolnn sweep exact`` writes the part that needs no training: the exact residual angle of the
 Euclidean-orthogonal projection onto the ideal manifold against the coupling (``results/orthogonality.json``).
@@ -31,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from rolnn.paths import read_json
+from rolnn.runner import Unit, run_each, run_units, single_threaded
 
 COUPLINGS = (0.0, 0.05, 0.1, 0.2, 0.4)
 """The coupling values of the sweep (the amplitude of the pendulum in the observed mesh coordinates)."""
@@ -110,25 +105,6 @@ def _stats_deg(rad: np.ndarray) -> dict[str, float]:
     deg = np.degrees(np.asarray(rad, dtype=float))
     return {"median": float(np.median(deg)), "q25": float(np.percentile(deg, 25)),
             "q75": float(np.percentile(deg, 75))}
-
-
-SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-                     "NUMBA_NUM_THREADS": "1"}
-"""The environment of a sweep worker: one thread for torch, BLAS and numba. Numba reads NUMBA_NUM_THREADS once, at
-import; a pool of two OpenMP threads left idle by ``numba.set_num_threads(1)`` still spins, and on a 2-core
-machine with two workers it made every training step 2.5-3.5x slower (0.6-0.9 s against 0.23 s at batch 128,
-measured December 2026)."""
-
-
-def _single_threaded() -> None:
-    """Ask for one thread everywhere before torch or numba is imported in this process (a worker of a cluster the
-    sweep did not start). Where numba is already imported, NUMBA_NUM_THREADS is left alone: the kernels then run
-    on as many numba threads as torch has (``kernels.set_threads``), one here."""
-    import sys
-
-    for k, v in SINGLE_THREAD_ENV.items():
-        if k != "NUMBA_NUM_THREADS" or "numba" not in sys.modules:
-            os.environ.setdefault(k, v)
 
 
 def _settings_of(task: SweepTask) -> object:
@@ -271,7 +247,7 @@ def run_group(tasks: list[SweepTask], root: str | Path, max_seconds: float | Non
     task that failed (its data, its training or its evaluation), the error as a string: one task's failure leaves
     the others' results. ``max_seconds``: stop the training cleanly after this long (checkpointed; the unfinished
     tasks are reported as failures that a rerun resumes)."""
-    _single_threaded()
+    single_threaded()
     import torch
 
     from rolnn.core.training import train_ensemble
@@ -353,7 +329,7 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
     model, written to ``root / task.name / control.json``; reused while the model file and the settings match.
     Only for couplings that are a named variant (0: paper, 0.4: coupled), whose training sets the tracking
     references are drawn inside."""
-    _single_threaded()
+    single_threaded()
     import torch
 
     from rolnn.core.checkpoints import sha256_file
@@ -395,12 +371,6 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
     return {**res, "skipped": False}
 
 
-def _run_group_after(group_fn: object, tasks: list[SweepTask], root: str, *_after: object) -> dict:
-    """``group_fn(tasks, root)``; the extra arguments are the results of the groups these tasks wait for (Dask
-    starts a task once its arguments exist: that is the dependency)."""
-    return group_fn(tasks, root)
-
-
 def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = None,
               n_workers: int | None = None, fn: object = None, ensemble: int | None = None,
               after: dict[str, str] | None = None, group_fn: object = None) -> dict:
@@ -412,8 +382,6 @@ def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = No
     known here). ``after``: task name -> the name of an earlier task whose group must finish first (e.g. a task
     that starts from another's snapshot). Returns ``{"results": {name: result}, "failures": {name: error}}``; every
     task appears in exactly one."""
-    from dask.distributed import Client, LocalCluster, as_completed
-
     names = [t.name for t in tasks]
     if len(set(names)) != len(names):
         raise ValueError(f"task names must be unique, got {names}")
@@ -423,57 +391,19 @@ def run_sweep(tasks: list[SweepTask], root: str | Path, address: str | None = No
             raise ValueError(f"after: {name!r} waits for {first!r}, but both must be tasks and {first!r} earlier")
     if fn is not None and after:
         raise ValueError("after orders training groups; it does not apply to a per-task fn")
+    if fn is not None:
+        return run_each(tasks, fn, str(root), address=address, n_workers=n_workers)
     group_fn = group_fn or run_group
-    cluster = None
-    if address is None:
-        # dashboard on a free port: None does not switch it off (dask/distributed#8136), and a fixed 8787 fails
-        # when a second sweep runs beside the first
-        cluster = LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", env=SINGLE_THREAD_ENV)
-    client = Client(address if address is not None else cluster)
-    results: dict[str, dict] = {}
-    failures: dict[str, str] = {}
-    try:
-        if fn is not None:
-            label = getattr(fn, "__name__", "task")
-            futures = {client.submit(fn, t, str(root), key=f"rolnn-{label}-{t.name}-{t.key()[:12]}", pure=False): [t]
-                       for t in tasks}
-        else:
-            if ensemble is None:
-                workers = n_workers or (os.cpu_count() or 1) if address is None else len(tasks)
-                ensemble = max(1, min(ENSEMBLE_MAX, -(-len(tasks) // max(workers, 1))))
-            groups = group_tasks([t for t in tasks if t.name not in after], ensemble)
-            groups += group_tasks([t for t in tasks if t.name in after], 1)  # each waits for its own first task
-            futures = {}
-            future_of: dict[str, object] = {}
-            for g in groups:
-                waits = [future_of[after[t.name]] for t in g if t.name in after]
-                fut = client.submit(_run_group_after, group_fn, g, str(root), *waits, pure=False,
-                                    key=f"rolnn-train-{'+'.join(t.name for t in g)[:80]}-"
-                                        f"{hashlib.sha256(''.join(t.key() for t in g).encode()).hexdigest()[:12]}")
-                futures[fut] = g
-                future_of.update({t.name: fut for t in g})
-        for fut in as_completed(futures):
-            group = futures[fut]
-            try:
-                got = fut.result()
-            except Exception as exc:  # noqa: BLE001 - every failure is reported with its task
-                for task in group:
-                    failures[task.name] = f"{type(exc).__name__}: {exc}"
-                continue
-            if fn is not None:
-                results[group[0].name] = got
-                continue
-            for task in group:
-                if isinstance(got[task.name], str):
-                    failures[task.name] = got[task.name]
-                else:
-                    results[task.name] = got[task.name]
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-    return {"results": results, "failures": failures}
+    if ensemble is None:
+        workers = n_workers or (os.cpu_count() or 1) if address is None else len(tasks)
+        ensemble = max(1, min(ENSEMBLE_MAX, -(-len(tasks) // max(workers, 1))))
+    groups = group_tasks([t for t in tasks if t.name not in after], ensemble)
+    groups += group_tasks([t for t in tasks if t.name in after], 1)  # each waits for its own first task
+    units = [Unit(f"rolnn-train-{'+'.join(t.name for t in g)[:80]}-"
+                  f"{hashlib.sha256(''.join(t.key() for t in g).encode()).hexdigest()[:12]}",
+                  group_fn, (g, str(root)), tuple(t.name for t in g),
+                  tuple(after[t.name] for t in g if t.name in after)) for g in groups]
+    return run_units(units, address=address, n_workers=n_workers, grouped=True)
 
 
 def exact_angles(couplings: tuple[float, ...] = COUPLINGS, quick: bool = False, n_samples: int = 1000,

@@ -29,6 +29,7 @@ from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 from rolnn.core.training import TrainSettings, train
 from rolnn.evaluation.claims import PREDICTIVE_COS, Claim
 from rolnn.paths import project_root
+from rolnn.runner import run_each
 from rolnn.systems.puppet.config import (
     PUPPET_KD_FULL_GRID,
     PUPPET_PREDICTION_HORIZONS,
@@ -458,7 +459,6 @@ def predictive_diagnosis(results: dict[str, dict], source: str = "executed/06_pu
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    from rolnn.systems.pendulum.sweep import run_sweep  # the Dask runner of the sweep, reused
 
     ap = argparse.ArgumentParser(prog="python -m rolnn.systems.puppet.ablations",
                                  description="the puppet ablations: train (resumable) and score through Dask")
@@ -489,7 +489,7 @@ def main(argv: list[str] | None = None) -> int:
         return run_task(ab, r, max_seconds, adopt_unrecorded=args.adopt_unrecorded)
 
     fn.__name__ = "ablation"
-    out = run_sweep([ABLATIONS[n] for n in args.names], root, n_workers=args.workers, fn=fn)
+    out = run_each([ABLATIONS[n] for n in args.names], fn, str(root), n_workers=args.workers)
     for name, r in out["results"].items():
         print(name, f"stopped at epoch {r['stopped']} of {r['of']}" if "stopped" in r else
               f"median cosine {r['actuation']['median_cos']:.2f}")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from rolnn.control import LatentPDPlus
+from rolnn.control import make_controller
 from rolnn.core.geometry import m_orthogonal_inverse, riemannian_angle
 from rolnn.core.model import ROLNN
 from rolnn.systems.base import Trajectory
@@ -267,7 +267,7 @@ def feedforward_error(model: ROLNN, system: object, reference: object, times: np
 
     Returns the median and 90th percentile of the relative error |learned - exact| / |exact|, the medians of
     |nominal - exact| / |exact| and of the floor, and the median |exact| (generalized force in q-coordinates)."""
-    ctrl = LatentPDPlus(model, np.eye(model.d), np.eye(model.d), reference)
+    ctrl = make_controller("rolnn", reference, np.eye(model.d), np.eye(model.d), model=model)
     rel, rel_nom, floor, mag = [], [], [], []
     for t in np.asarray(times, dtype=float):
         q_d, qd_d, qdd_d = reference(float(t))

@@ -23,11 +23,11 @@ import numpy as np
 from tqdm import tqdm
 
 from rolnn import __version__
-from rolnn.control import ConstantReference, Reference, SineReference
+from rolnn.control import ConstantReference, Reference, SineReference, make_controller
 from rolnn.paths import CACHE_ERRORS, cache_dir, cache_entry_lock, save_npz_atomically
 from rolnn.systems.base import Trajectory
+from rolnn.systems.pendulum import controllers as _registers  # noqa: F401 - registers augmented_pd_plus
 from rolnn.systems.pendulum.config import DATA_GAINS, DataSettings, PendulumParams, SamplingRanges
-from rolnn.systems.pendulum.controllers import AugmentedPDPlus
 from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 DATA_FORMAT_VERSION = 2
@@ -116,7 +116,7 @@ def simulate_spec(system: AugmentedPendulum, spec: TrajectorySpec, duration: flo
     """Run one spec: PD+ with the exact model in augmented coordinates and the scenario's gains
     (config.DATA_GAINS) for controlled runs."""
     ref = reference_for(spec)
-    ctrl = None if ref is None else AugmentedPDPlus(system, *DATA_GAINS[spec.kind], ref)
+    ctrl = None if ref is None else make_controller("augmented_pd_plus", ref, *DATA_GAINS[spec.kind], system=system)
     q0, qd0 = system.from_aug(spec.q0_aug, spec.qd0_aug)
     return system.simulate(ctrl, duration=duration, dt=dt, initial=(q0, qd0))
 

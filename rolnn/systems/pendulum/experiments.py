@@ -8,6 +8,7 @@ A controller whose closed loop diverges is recorded with NaN errors and listed i
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import dataclass, field
@@ -110,11 +111,13 @@ class ExperimentResult:
 
 def make_controller(name: str, reference: TabulatedReference, gains: Gains, model: ROLNN,
                     system: AugmentedPendulum, backend: str = "fast") -> Controller:
-    """The controller ``name`` of the registry (:data:`rolnn.control.CONTROLLERS`) with the gains of its space."""
+    """The controller ``name`` of the registry (:data:`rolnn.control.CONTROLLERS`) with the chapter's gains of its
+    space (``gains.for_space``) and, for a class that has one, the numerical ``backend``."""
     if name not in TRACKING_CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; choose from {', '.join(TRACKING_CONTROLLERS)}")
-    kp, kd = gains.for_space(CONTROLLERS[name].gain_space)
-    options = {"backend": backend} if CONTROLLERS[name].gain_space == "latent" or name == "hybrid" else {}
+    cls = CONTROLLERS[name]
+    kp, kd = gains.for_space(cls.gain_space)
+    options = {"backend": backend} if "backend" in inspect.signature(cls.__init__).parameters else {}
     return control.make_controller(name, reference, kp, kd, model=model, system=system, **options)
 
 

@@ -10,6 +10,7 @@ deterministic) and the same replay through a miscalibrated wrist (commands scale
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import time
 from collections.abc import Callable
@@ -20,7 +21,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from rolnn.control import ConstantReference, Diverged, UnderactuatedLatentPDPlus, design_latent_gains
+from rolnn import control
+from rolnn.control import ConstantReference, Diverged, design_latent_gains
 from rolnn.core.checkpoints import available_snapshots, snapshot_epoch
 from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.evaluation import displacement_agreement, latent_term_scales, open_loop_prediction
@@ -39,10 +41,6 @@ from rolnn.systems.puppet.config import (
 )
 from rolnn.systems.puppet.data import PuppetDataset
 from rolnn.systems.puppet.scene import Puppet
-
-CONTROLLERS = ("rolnn", "rolnn_paper_gains", "zero", "replay", "replay_miscalibrated")
-
-
 
 LABELS = {"rolnn": "RO-LNN, designed gains"}
 """The puppet's names that say more than rolnn.plotting.CONTROLLER_STYLE (its ``rolnn`` uses the designed gains)."""
@@ -64,6 +62,56 @@ class Pulse:
 
     def to_dict(self) -> dict:
         return {"direction": self.direction.tolist(), "amplitude": self.amplitude, "seconds": self.seconds}
+
+
+class ZeroInput:
+    """The puppet left alone: u = 0 (3,) [rad/s] (the baseline that shows how far the puppet drifts by itself)."""
+
+    gain_space = "none"
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        return np.zeros(3)
+
+    @classmethod
+    def build(cls, reference: object, kp: object = None, kd: object = None, **_: object) -> ZeroInput:
+        return cls()
+
+
+class ReplayCommand:
+    """Open loop: the wrist command that reached the reference, replayed (``scale`` != 1: miscalibrated), a
+    :class:`Pulse` [rad/s]."""
+
+    gain_space = "none"
+
+    @classmethod
+    def build(cls, reference: object, kp: object = None, kd: object = None, *, command: Pulse, scale: float = 1.0,
+              **_: object) -> Pulse:
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a positive factor of the command, got {scale}")
+        return dataclasses.replace(command, scale=command.scale * scale)
+
+
+control.register("zero", ZeroInput)
+control.register("replay", ReplayCommand)
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """One controller of the chapter: the registered controller (``kind``, :data:`rolnn.control.CONTROLLERS`), its
+    gains (``"designed"``: the chapter's validation choice; ``"paper"``: App. gains; None: an open-loop policy) and
+    whether a replay is miscalibrated."""
+
+    kind: str
+    gains: str | None = None
+    miscalibrated: bool = False
+
+
+PUPPET_CONTROLLERS = {"rolnn": ControllerSpec("underactuated", "designed"),
+                      "rolnn_paper_gains": ControllerSpec("underactuated", "paper"),
+                      "zero": ControllerSpec("zero"), "replay": ControllerSpec("replay"),
+                      "replay_miscalibrated": ControllerSpec("replay", miscalibrated=True)}
+"""The chapter's controllers, by the name its tables and figures use: data the regulation runs are built from."""
+CONTROLLERS = tuple(PUPPET_CONTROLLERS)
 
 
 @dataclass
@@ -130,20 +178,18 @@ def latent_gains(model: ROLNN, q_data: np.ndarray, kd_full: float = PUPPET_KD_FU
 
 def make_puppet_controller(name: str, model: ROLNN, target: PuppetTarget, gains: tuple[np.ndarray, np.ndarray],
                            settings: PuppetRegulationSettings, u_max: float | None = PUPPET_U_MAX) -> object:
-    if name == "rolnn":
-        return UnderactuatedLatentPDPlus(model, np.diag(gains[0]), np.diag(gains[1]), ConstantReference(target.q),
-                                         u_max=u_max)
-    if name == "rolnn_paper_gains":
-        return UnderactuatedLatentPDPlus(model, np.diag(PUPPET_PAPER_KP), np.diag(PUPPET_PAPER_KD),
-                                         ConstantReference(target.q), u_max=u_max)
-    if name == "zero":
-        return lambda t, q, qd: np.zeros(3)
-    if name == "replay":
-        return target.command
-    if name == "replay_miscalibrated":
-        c = target.command
-        return Pulse(c.direction, c.amplitude, c.seconds, scale=settings.miscalibration)
-    raise ValueError(f"unknown controller {name!r}; choose from {CONTROLLERS}")
+    """The chapter's controller ``name`` (:data:`PUPPET_CONTROLLERS`: which registered controller, which gains,
+    which options) for ``target``, built by the registry (:func:`rolnn.control.make_controller`)."""
+    if name not in PUPPET_CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; choose from {CONTROLLERS}")
+    spec = PUPPET_CONTROLLERS[name]
+    kp, kd = {"designed": gains, "paper": (PUPPET_PAPER_KP, PUPPET_PAPER_KD), None: (None, None)}[spec.gains]
+    if kp is not None:
+        kp, kd = np.diag(kp), np.diag(kd)
+    options: dict = {"u_max": u_max} if spec.kind == "underactuated" else {}
+    if spec.kind == "replay":
+        options = {"command": target.command, "scale": settings.miscalibration if spec.miscalibrated else 1.0}
+    return control.make_controller(spec.kind, ConstantReference(target.q), kp, kd, model=model, **options)
 
 
 @dataclass

@@ -294,3 +294,36 @@ def test_every_saved_figure_has_a_numbered_caption_cell(path):
         assert "remove-input" in meta.get("tags", []), f"{path.name}: the cell showing {name} must hide its input"
     others = [i for i, c in enumerate(code) if re.search(r"display\(fig\b|^fig$", "".join(c["source"]), re.M)]
     assert not others, f"{path.name}: code cells {others} display a figure outside its caption cell"
+
+
+MAX_CODE_LINES = 120
+"""The most lines of code a chapter's notebook may hold (blank lines, comments, magics and import statements not
+counted): anything longer belongs in the library, where it is tested and reused."""
+
+
+def _code_lines_and_definitions(path: Path) -> tuple[int, list[str]]:
+    import ast
+
+    n, defs = 0, []
+    for cell in json.loads(path.read_text())["cells"]:
+        if cell["cell_type"] != "code":
+            continue
+        lines = [ln for ln in "".join(cell["source"]).split("\n") if not ln.lstrip().startswith("%")]
+        tree = ast.parse("\n".join(lines))
+        imports = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                imports |= set(range(node.lineno, node.end_lineno + 1))
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef | ast.Lambda):
+                defs.append(f"{type(node).__name__} at line {node.lineno}: {lines[node.lineno - 1].strip()[:60]}")
+        n += sum(1 for i, ln in enumerate(lines, 1)
+                 if ln.strip() and not ln.strip().startswith("#") and i not in imports)
+    return n, defs
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebooks_are_thin_and_define_nothing(path):
+    """Thin notebooks, fat library: at most MAX_CODE_LINES lines of code, and no function, class or lambda."""
+    n, defs = _code_lines_and_definitions(path)
+    assert not defs, f"{path.name} defines {defs}: move it into rolnn/"
+    assert n <= MAX_CODE_LINES, f"{path.name} has {n} lines of code (> {MAX_CODE_LINES}): move the logic into rolnn/"

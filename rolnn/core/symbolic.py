@@ -143,6 +143,13 @@ def is_zero(expr: sp.Matrix | sp.Expr) -> bool:
     return all(sp.simplify(sp.expand_trig(e)) == 0 for e in mat)
 
 
+def show(label: str, expr: sp.Matrix | sp.Expr) -> None:
+    """Display ``label = expr`` as typeset math in a notebook (IPython's ``Math``, the LaTeX of ``expr``)."""
+    from IPython.display import Math, display
+
+    display(Math(label + " = " + sp.latex(expr)))
+
+
 def numeric(expr: sp.Matrix | sp.Expr, values: dict) -> sp.Matrix:
     """Evaluate at a point (to show that an expression is *not* identically zero, cheaply)."""
     mat = sp.Matrix([expr]) if not isinstance(expr, sp.MatrixBase) else expr

@@ -208,6 +208,21 @@ def convergence_text(v: dict) -> str:
     return f"Convergence rule at epoch {v['epoch']}: {'; '.join(parts)}: {verdict}."
 
 
+def dynamics_text(final: dict[str, float], epoch: int, n_states: int) -> str:
+    """Markdown: checks (a)-(c) of the latent dynamics at the model's ``epoch`` (``final``: one entry of
+    :func:`dynamics_by_epoch` with :func:`feedforward_by_epoch`'s), medians over ``n_states`` test samples."""
+    return (f"At epoch {epoch} the learned latent gravity has {final['gravity_norm_ratio']:.2f} times the size of the "
+            f"true gravity pulled back through the same embedding, at a cosine of {final['gravity_cosine']:.2f} "
+            f"(medians over {n_states} test samples); the gravity acceleration $M^{{-1}} g$ errs by "
+            f"{100 * final['gravity_acceleration_error']:.0f} % and the latent acceleration under the recorded forces "
+            f"by {100 * final['acceleration_error']:.0f} % (median); the feedforward it lifts onto the first "
+            f"{FEEDFORWARD_CIRCLES} tracking circles of chapter 04 errs by {100 * final['feedforward_error']:.0f} % "
+            f"(the true system pulled back through the same embedding: {100 * final['feedforward_nominal']:.0f} %). "
+            + ("The loss and the angle do not show this: the latent dynamics are far from the true ones where the "
+               "training stopped." if final["gravity_acceleration_error"] > 0.1 else
+               "The latent dynamics are close to the true ones pulled back (below 10 %)."))
+
+
 def dynamics_table(dyn: dict[int, dict[str, float]]) -> str:
     """Markdown: :func:`dynamics_by_epoch`."""
     hs = list(next(iter(dyn.values()))["prediction_error_rad"]) if dyn else []

@@ -1,0 +1,169 @@
+"""Chapter 06's report steps that are more than a call: the adopted ablation's section (its regulation, frames,
+training and learned-input checks) and the chapter's results record. The notebook calls these and shows what they
+return (figures are saved under their names; Markdown is displayed in order)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from rolnn.evaluation.claims import Claim, puppet_diagnosis, puppet_regulation_claims, training_note, with_note
+from rolnn.plotting import plot_loss_curves, plot_parameter_norms
+from rolnn.systems.puppet import ablations as abl
+from rolnn.systems.puppet import experiments as ex
+from rolnn.systems.puppet import plots as pp
+
+
+@dataclass
+class AdoptedSection:
+    """What the adopted ablation's section shows: its name, model (epoch, source, planned epochs), regulation run
+    (:func:`rolnn.systems.puppet.ablations.regulate_adopted`), model summary and checks, the figures by the name
+    they are saved under, its closed-loop animation (GIF bytes, None without OpenGL) and the Markdown to display."""
+
+    name: str | None
+    epoch: int | None = None
+    source: str | None = None
+    planned: int | None = None
+    run: dict | None = None
+    summary: dict | None = None
+    checks: dict | None = None
+    figures: dict[str, Figure] = field(default_factory=dict)
+    animation: bytes | None = None
+    markdown: list[str] = field(default_factory=list)
+
+
+def adopted_section(record: dict, results: dict, settings: object, scale: object, baseline_summary: list[dict],
+                    distances: dict[str, list[np.ndarray]], t_run: np.ndarray, ref_labels: list[str],
+                    times: list[float], render: bool) -> AdoptedSection:
+    """The section of the ablation adopted by the rule fixed in advance (``record["adopted"]``,
+    :func:`rolnn.systems.puppet.ablations.record`): its model regulated on the chapter's test references with the
+    gains chosen on validation (its budget run's choice when the model is that run's, else a new validation sweep
+    on ``scale.gain_grid``), against the baseline's ``distances``; its training log; the checks of its learned
+    input (with the snapshot scan where ``scale.snapshot_scan``). None adopted: only the sentence that says so."""
+    adopted = record["adopted"]
+    if adopted in (None, "baseline"):
+        return AdoptedSection(None, markdown=["No ablation was adopted over the baseline." if adopted == "baseline"
+                                              else "No ablation has been scored yet."])
+    ad = abl.ABLATIONS[adopted]
+    model, epoch, source = abl.adopted_model(ad)
+    budget = epoch == ad.n_epochs and scale.gain_grid == tuple(results[adopted]["grid"])
+    run = abl.regulate_adopted(ad, model, settings, scale.gain_grid, baseline_summary,
+                               abl.budget_choice(results[adopted]) if budget else None)
+    out = AdoptedSection(adopted, epoch, source, run=run)
+    edge = " (at the grid's edge)" if run["at_grid_edge"] else ""
+    out.markdown.append(f"Adopted: `{adopted}`, `{source}` (epoch {epoch}); gain scale k = {run['kd_full']}{edge}.")
+    runs = [r["rolnn"] for r in run["result"].runs]
+    both = {"RO-LNN, baseline": distances["rolnn"], f"RO-LNN, {adopted}": [r.distance_mm for r in runs],
+            "replay_miscalibrated": distances["replay_miscalibrated"]}
+    out.figures["puppet_adopted_distance"] = pp.plot_puppet_distances(t_run, both, ref_labels)
+    out.figures["puppet_adopted_frames"] = pp.plot_regulation_frames(run["puppet"], runs, run["targets"], times,
+                                                                     settings.record_every, ref_labels, render)
+    out.figures["puppet_adopted_controls"] = pp.plot_puppet_controls(t_run, [r.traj.tau for r in runs], ref_labels)
+    closest = int(np.argmin([r.distance_mm[-1] / r.distance_mm[0] for r in runs]))
+    out.animation, _ = pp.animate_puppet(run["puppet"], runs[closest], run["targets"][closest], settings.record_every)
+    out.markdown.append(ex.regulation_table(run["summary"]))
+    # its training (loss terms, parameter norms: no weight-decay collapse) and the checks of its learned input
+    log, out.planned = abl.adopted_log(ad, epoch)
+    out.figures["puppet_adopted_loss"] = plot_loss_curves(log)
+    out.figures["puppet_adopted_parameter_norms"] = plot_parameter_norms(log)
+    data = abl.data_for(ad)
+    out.summary = ex.model_summary(model, data, log)
+    out.markdown.append(ex.model_summary_text(out.summary, source.rsplit("/", 1)[-1][:-3], epoch, out.planned))
+    checks, act, _ = ex.model_checks(run["puppet"], model, run["targets"], settings)
+    checks["by_snapshot"] = (abl.stored_adopted_scan(ad, model, epoch, act["runs"], data, run["puppet"], settings)
+                             if scale.snapshot_scan else [])
+    if checks["by_snapshot"]:
+        out.markdown.append(ex.snapshot_table(checks["by_snapshot"]))
+    out.markdown.append(ex.model_checks_text(checks))
+    out.checks = checks
+    return out
+
+
+def chapter_claims(summary: list[dict], model_checks: dict, model_summary: dict, epoch: int, planned: int,
+                   adopted: AdoptedSection) -> tuple[list[Claim], list[Claim]]:
+    """The chapter's claims (Sec. experiments:monkey: regulation of 3 unseen references, u -> 0) and diagnoses
+    (the learned input's checks) for the baseline model and, where one is adopted, the adopted set-up; each with
+    the note of its model's epoch."""
+    note = training_note(epoch, planned)
+    claims = with_note(puppet_regulation_claims(summary), note)
+    diagnoses = with_note([puppet_diagnosis(model_checks, model_summary["latent_term_scales"])], note)
+    if adopted.run is not None:
+        ad_note = training_note(adopted.epoch, adopted.planned) or f" (model at epoch {adopted.epoch})"
+        qualifier = f" [adopted set-up: {adopted.name}]"
+        claims += with_note(puppet_regulation_claims(adopted.run["summary"], qualifier=qualifier), ad_note)
+        diagnoses += with_note([puppet_diagnosis(adopted.checks, adopted.summary["latent_term_scales"], qualifier)],
+                               ad_note)
+    return claims, diagnoses
+
+
+def adopted_record(adopted: AdoptedSection) -> dict | None:
+    """The adopted set-up's part of ``results/puppet.json`` (None where none is adopted)."""
+    if adopted.run is None:
+        return None
+    run = adopted.run
+    return {"ablation": adopted.name, "source": adopted.source, "epoch": adopted.epoch,
+            "epochs_planned": adopted.planned, "references": run["summary"], "model": adopted.summary,
+            "model_checks": adopted.checks, "gains": ex.gains_record(run["kd_full"], run["sweep"], *run["gains"])}
+
+
+@dataclass
+class Section:
+    """A section's computed record, its figures (by the name they are saved under) and its Markdown, in order."""
+
+    record: dict
+    figures: dict[str, Figure] = field(default_factory=dict)
+    markdown: list[str] = field(default_factory=list)
+
+
+def gains_text(kp: np.ndarray, kd: np.ndarray, kd_full: float) -> str:
+    """Markdown: the paper's latent gains (App. gains) beside the designed ones (the pullback of ``kd_full`` I)."""
+    from rolnn.systems.puppet.config import PUPPET_PAPER_KD, PUPPET_PAPER_KP
+
+    return ("| gains | latent Kp | latent Kd |\n|---|---|---|\n"
+            f"| paper | {PUPPET_PAPER_KP} | {PUPPET_PAPER_KD} |\n"
+            f"| designed, k = {kd_full} | {tuple(round(float(x), 3) for x in kp)} | "
+            f"{tuple(round(float(x), 4) for x in kd)} |")
+
+
+def model_checks_section(puppet: object, model: object, targets: list, settings: object, run: str, snapshot: str,
+                         epoch: int, data: object, scale: object) -> tuple[Section, dict]:
+    """The checks of the learned input (:func:`rolnn.systems.puppet.experiments.model_checks`: step responses of
+    the wrist, open-loop prediction of the references' pulses) with their figures, and the same step-response check
+    along the training run (each committed snapshot up to the model, stored with it) where ``scale.snapshot_scan``.
+    Returns the section (its record: the checks) and the step responses (``act``)."""
+    from rolnn.systems.puppet.config import PUPPET_STEP_SECONDS
+
+    checks, act, pred = ex.model_checks(puppet, model, targets, settings)
+    a = checks["actuation"]
+    out = Section(checks)
+    out.figures["puppet_actuation_check"] = pp.plot_actuation_check(act["cos"], act["ratio"], a["start_labels"],
+                                                                    a["command_labels"], PUPPET_STEP_SECONDS)
+    out.figures["puppet_prediction_check"] = pp.plot_prediction_check(
+        pred["t"], pred["error_curve_mm"], pred["motion_curve_mm"],
+        [f"pulse of reference {i + 1}" for i in range(len(targets))])
+    checks["by_snapshot"] = (ex.stored_run_scan(run, snapshot, epoch, model, act["runs"], data, puppet, settings)
+                             if scale.snapshot_scan else [])
+    if checks["by_snapshot"]:
+        out.markdown.append(ex.snapshot_table(checks["by_snapshot"]))
+    out.markdown.append(ex.model_checks_text(checks))
+    return out, act
+
+
+def ablations_section(root: object = None) -> tuple[Section, dict]:
+    """The ablations' budget runs (:mod:`rolnn.systems.puppet.ablations`) as scored, with the adoption by the rule
+    fixed in advance: the record (``results/puppet_ablations.json`` less its scale), the summary figure, the table,
+    the status and the diagnosis claim; and the scored results by ablation."""
+    from rolnn.evaluation.claims import PREDICTIVE_COS, PUPPET_REACHED_FRACTION, claims_table
+
+    results = abl.gather(root or abl.default_root())
+    record = abl.record(results)
+    missing = [n for n in abl.ABLATIONS if n not in results]
+    diagnosis = abl.predictive_diagnosis(results)
+    out = Section({**record, "missing": missing, "diagnoses": [diagnosis.to_dict()]})
+    if results:
+        out.figures["puppet_ablations"] = pp.plot_ablations(record, PUPPET_REACHED_FRACTION, PREDICTIVE_COS)
+        out.markdown.append(abl.table(results))
+    out.markdown += [abl.status_text(record, missing), claims_table([diagnosis])]
+    return out, results

@@ -20,6 +20,9 @@ parts:
   - caption: The underactuated puppet
     chapters:
       - file: executed/06_puppet
+  - caption: Your own system
+    chapters:
+      - file: executed/07_your_own_system
   - caption: Engineering
     chapters:
       - file: performance

@@ -98,6 +98,17 @@ def check_identities(r: dict) -> None:
     assert 0 <= r["alpha_min_deg"]["min"] <= r["alpha_min_deg"]["median"] <= 90
 
 
+def check_own_system(r: dict) -> None:
+    assert r["epochs"] >= 1 and r["training_seconds"] > 0 and np.isfinite(r["final_loss"])
+    assert 0 <= r["identity_residual"] < 1e-5  # rho o phi = id by construction (float32 weights)
+    assert r["reconstruction_rmse"]["q"] >= 0 and r["motion_0.1s"] > 0 and r["rollout_rmse_q_0.1s"] >= 0
+    assert len(r["latent_gains"]["Kp"]) == len(r["latent_gains"]["Kd"]) == 2
+    assert all(k > 0 for k in r["latent_gains"]["Kp"] + r["latent_gains"]["Kd"])
+    assert r["initial_error"] > 0 and set(r["final_error"]) == {"rolnn", "pd"}
+    assert [c["reproduced"] for c in r["claims"]] == [r["rollout_rmse_q_0.1s"] < r["motion_0.1s"],
+                                                       r["final_error"]["rolnn"] < r["final_error"]["pd"]]
+
+
 def check_iss(r: dict) -> None:
     assert r["n_runs"] == len(r["runs"]) >= 2
     assert 0 <= r["n_held"] <= r["n_computable"] <= r["n_runs"] - r["n_diverged"]
@@ -209,6 +220,7 @@ RESULT_CHECKS = {
     "04_tracking.ipynb": ("tracking.json", check_tracking),
     "05_iss.ipynb": ("iss.json", check_iss),
     "06_puppet.ipynb": ("puppet.json", check_puppet),
+    "07_your_own_system.ipynb": ("own_system.json", check_own_system),
 }
 
 
@@ -287,7 +299,13 @@ def test_every_saved_figure_has_a_numbered_caption_cell(path):
         m = re.fullmatch(r'saved_(?:figure|animation)\("([^"]+)"\)', "".join(c["source"]).strip())
         if m:
             shown[m.group(1)] = c["metadata"]
-    assert set(saved) == set(shown), f"{path.name}: saved {sorted(saved)} but captioned {sorted(shown)}"
+    # a section the library builds saves its figures by the names it returns (save_figure(fig, name) in a loop),
+    # which this static check cannot read: every figure saved by a literal name must still have its caption cell
+    dynamic = any(re.search(r"save_(?:figure|animation)\(\w+, name\)", "".join(c["source"])) for c in code)
+    if dynamic:
+        assert set(saved) <= set(shown), f"{path.name}: saved {sorted(set(saved) - set(shown))} without a caption"
+    else:
+        assert set(saved) == set(shown), f"{path.name}: saved {sorted(saved)} but captioned {sorted(shown)}"
     for name, meta in shown.items():
         fig = meta.get("mystnb", {}).get("figure", {})
         assert fig.get("name") == "fig-" + name.replace("_", "-") and len(fig.get("caption", "")) > 40, name

@@ -1,6 +1,6 @@
-"""A third system from outside the package (tests/toy_system/: a 2-link pendulum observed in R^4) through the
-whole pipeline: the System protocol, its physics, a data set, RO-LNN training, latent control and the training
-command line, with no change to rolnn."""
+"""A third system that only uses the public API (rolnn/examples/toy2link/: a 2-link pendulum observed in R^4)
+through the whole pipeline: the System protocol, its physics, a data set, RO-LNN training, latent control and the
+training command line, with no change to rolnn."""
 
 from __future__ import annotations
 
@@ -19,9 +19,9 @@ from rolnn.core.latent import LatentTerms
 from rolnn.core.model import ROLNN
 from rolnn.core.training import TrainSettings, make_windows, train
 from rolnn.evaluation import energy_balance
+from rolnn.examples.toy2link import ToyDataset, ToyPendulum, ToyScale, generate_dataset
+from rolnn.examples.toy2link.training import TOY_MODEL, toy_settings, train_cli
 from rolnn.systems.base import System, Trajectory
-from toy_system import ToyDataset, ToyPendulum, ToyScale, generate_dataset
-from toy_system.training import TOY_MODEL, toy_settings, train_cli
 
 EPS = 1e-6
 SCALE = ToyScale()

@@ -94,7 +94,7 @@ def sources_section() -> list[str]:
 
 
 CHAPTERS = ("augmented_pendulum", "training", "orthogonality_claims", "regulation", "tracking", "identities",
-            "pullback_geometry", "puppet", "puppet_ablations", "iss")
+            "pullback_geometry", "puppet", "puppet_ablations", "iss", "own_system")
 """The results whose Claim records the claims page lists, in this order (each chapter writes its own)."""
 
 

@@ -218,7 +218,8 @@ DEPENDS = {"02_learning": ("01_augmented_pendulum",), "02b_orthogonality": ("02_
 
 
 EXPECTED_SECONDS = {"00_pullback_geometry": 28, "00b_identities": 19, "01_augmented_pendulum": 23, "02_learning": 134,
-                    "02b_orthogonality": 10, "03_regulation": 88, "04_tracking": 156, "05_iss": 95, "06_puppet": 211}
+                    "02b_orthogonality": 10, "03_regulation": 88, "04_tracking": 156, "05_iss": 95, "06_puppet": 211,
+                    "07_your_own_system": 80}
 """Seconds per notebook at paper scale on a fresh clone (2 cores, two side by side, measured): the order of a run
 where ``--out`` holds no record of an earlier one (the longest first)."""
 

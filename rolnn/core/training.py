@@ -48,6 +48,45 @@ class RunArrays(Protocol):
 
 
 @dataclass(frozen=True)
+class Runs:
+    """Recorded runs of any mechanical system, the training data of an RO-LNN: observed ``q, qd, qdd`` and the
+    applied generalized force ``tau`` (in q-coordinates), each (N runs, K samples, n), sampled every ``dt`` s."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    dt: float
+
+
+def runs_from_arrays(q: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: float,
+                     qdd: np.ndarray | None = None) -> Runs:
+    """Your own data as training runs: ``q, qd, tau`` (N, K, n) or one run (K, n), sampled every ``dt`` s; ``qdd``
+    from the velocities by central differences (``np.gradient``, second order) unless given. Clear errors for
+    shapes that differ, too few samples, NaN or inf, or a bad ``dt``."""
+    if not (isinstance(dt, int | float) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be the positive sampling period [s], got {dt!r}")
+    arrays = {"q": q, "qd": qd, "tau": tau, **({"qdd": qdd} if qdd is not None else {})}
+    out = {}
+    for name, a in arrays.items():
+        a = np.asarray(a, dtype=float)
+        a = a[None] if a.ndim == 2 else a
+        if a.ndim != 3:
+            raise ValueError(f"{name} must have shape (runs, samples, n) or (samples, n), got {np.shape(arrays[name])}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"{name} holds NaN or inf: drop or repair those samples first")
+        out[name] = a
+    shapes = {k: v.shape for k, v in out.items()}
+    if len(set(shapes.values())) != 1:
+        raise ValueError(f"q, qd, tau (and qdd) must share one shape (runs, samples, n), got {shapes}")
+    if out["q"].shape[1] < 3:
+        raise ValueError(f"each run needs at least 3 samples, got {out['q'].shape[1]}")
+    if "qdd" not in out:
+        out["qdd"] = np.gradient(out["qd"], dt, axis=1)
+    return Runs(out["q"], out["qd"], out["qdd"], out["tau"], float(dt))
+
+
+@dataclass(frozen=True)
 class TrainSettings:
     """Paper settings (App. datasets-models-pendulum) where it gives them; ours otherwise (marked)."""
 
@@ -657,3 +696,23 @@ def train(
     finally:
         run.close()
     return run.model, run.log
+
+
+def train_cached(windows: Windows, settings: TrainSettings, model_config: ModelConfig, name: str = "run",
+                 progress: bool = False, system: dict | None = None) -> tuple[ROLNN, list[dict], Path]:
+    """:func:`train` into a folder of the data cache keyed by the content of the windows, the settings and the
+    model (``<cache>/runs/<name>-<key>``): the same training asked for again resumes its finished run at once
+    instead of training again, and a changed one gets a folder of its own. Returns the model (float32, as
+    trained), its log and the folder."""
+    import hashlib
+
+    from rolnn.paths import cache_dir
+
+    h = hashlib.sha256()
+    for t in (windows.q, windows.qd, windows.qdd, windows.tau):
+        h.update(np.ascontiguousarray(t.numpy(), dtype=np.float32).tobytes())
+    h.update(json.dumps({"settings": settings.to_dict(), "model": model_config.to_dict()}, sort_keys=True,
+                        default=list).encode())
+    out = cache_dir() / "runs" / f"{name}-{h.hexdigest()[:16]}"
+    model, log = train(windows, out, settings, model_config, progress=progress, system=system)
+    return model, log, out

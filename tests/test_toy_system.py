@@ -197,3 +197,29 @@ def test_registered_training_entry(tmp_path: Path, capsys: pytest.CaptureFixture
     finally:
         systems.unregister("toy")
     assert "toy" not in systems.names()
+
+
+def test_your_own_arrays_become_runs_and_a_cached_training(dataset: ToyDataset, tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """runs_from_arrays: (runs, samples, n) or one run, qdd by central differences (second order: exact for a
+    quadratic), clear errors; train_cached: the same training asked again reuses its folder, a changed one not."""
+    from rolnn.core.training import runs_from_arrays, train_cached
+
+    t = np.arange(50) * 0.01
+    q = np.stack([t**2, t], axis=1)
+    runs = runs_from_arrays(q, np.stack([2 * t, np.ones_like(t)], axis=1), np.zeros_like(q), 0.01)
+    assert runs.q.shape == (1, 50, 2) and np.allclose(runs.qdd[0, 1:-1], [2.0, 0.0])
+    with pytest.raises(ValueError, match="dt must be the positive sampling period"):
+        runs_from_arrays(q, q, q, 0.0)
+    with pytest.raises(ValueError, match="must share one shape"):
+        runs_from_arrays(q, q[:-1], q, 0.01)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        runs_from_arrays(np.where(q > 0.2, np.nan, q), q, q, 0.01)
+    monkeypatch.setenv("ROLNN_CACHE", str(tmp_path))
+    s = toy_settings(SCALE, epochs=2, checkpoint_every=2)
+    windows = make_windows(runs_from_arrays(dataset.q, dataset.qd, dataset.tau, 1e-3), s.n_windows, s.horizon)
+    _, log, out = train_cached(windows, s, TOY_MODEL, name="mine")
+    _, again, out_again = train_cached(windows, s, TOY_MODEL, name="mine")
+    assert out_again == out and out.parent == tmp_path / "runs" and len(again) == len(log) == 3
+    _, _, other = train_cached(windows, toy_settings(SCALE, epochs=3, checkpoint_every=3), TOY_MODEL, name="mine")
+    assert other != out

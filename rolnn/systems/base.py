@@ -40,6 +40,30 @@ class Trajectory:
         return float(self.t[1] - self.t[0]) if len(self) > 1 else float("nan")
 
 
+@dataclass
+class RunSet:
+    """Runs of a system sampled at ``t`` (K,): observed ``q, qd, qdd, tau`` (N, K, n), the physical (augmented)
+    ``q_aug, qd_aug`` (N, K, n_aug) and each run's ``kind`` (e.g. ``"unforced"``, ``"regulation"``): the record a
+    system's data set extends (:class:`rolnn.systems.pendulum.data.Dataset`, the toy example's)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    q_aug: np.ndarray
+    qd_aug: np.ndarray
+    kind: np.ndarray
+
+    @property
+    def n_trajectories(self) -> int:
+        return int(self.q.shape[0])
+
+    def trajectory(self, i: int) -> Trajectory:
+        return Trajectory(t=self.t, q=self.q[i], qd=self.qd[i], qdd=self.qdd[i], tau=self.tau[i],
+                          q_aug=self.q_aug[i], qd_aug=self.qd_aug[i], meta={"kind": str(self.kind[i])})
+
+
 @runtime_checkable
 class System(Protocol):
     """A simulated mechanical system: ``n`` observed coordinates q, ``m`` inputs (``m == n`` for a generalized force

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rolnn.control import PD, ConstantReference
-from rolnn.systems.base import Scale, Trajectory
+from rolnn.systems.base import RunSet, Scale
 
 from .mechanics import ToyPendulum
 
@@ -32,27 +32,9 @@ class ToyScale(Scale):
     epochs: int = 6
 
 
-@dataclass
-class ToyDataset:
+class ToyDataset(RunSet):
     """Runs sampled at ``t`` (K,): observed ``q, qd, qdd, tau`` (N, K, 4), the physical ``q_aug, qd_aug``
-    (N, K, 2) and each run's ``kind`` (``"unforced"`` or ``"regulation"``)."""
-
-    t: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    qdd: np.ndarray
-    tau: np.ndarray
-    q_aug: np.ndarray
-    qd_aug: np.ndarray
-    kind: np.ndarray
-
-    @property
-    def n_trajectories(self) -> int:
-        return int(self.q.shape[0])
-
-    def trajectory(self, i: int) -> Trajectory:
-        return Trajectory(t=self.t, q=self.q[i], qd=self.qd[i], qdd=self.qdd[i], tau=self.tau[i],
-                          q_aug=self.q_aug[i], qd_aug=self.qd_aug[i], meta={"kind": str(self.kind[i])})
+    (N, K, 2) and each run's ``kind`` (``"unforced"`` or ``"regulation"``): a :class:`rolnn.systems.base.RunSet`."""
 
 
 def sample_state(system: ToyPendulum, rng: np.random.Generator, angle: float = 1.0,

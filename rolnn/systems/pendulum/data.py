@@ -25,7 +25,7 @@ from tqdm import tqdm
 from rolnn import __version__
 from rolnn.control import ConstantReference, Reference, SineReference, make_controller
 from rolnn.paths import CACHE_ERRORS, cache_dir, cache_entry_lock, save_npz_atomically
-from rolnn.systems.base import Trajectory
+from rolnn.systems.base import RunSet, Trajectory
 from rolnn.systems.pendulum import controllers as _registers  # noqa: F401 - registers augmented_pd_plus
 from rolnn.systems.pendulum.config import DATA_GAINS, DataSettings, PendulumParams, SamplingRanges
 from rolnn.systems.pendulum.mechanics import AugmentedPendulum
@@ -51,27 +51,12 @@ class TrajectorySpec:
 
 
 @dataclass
-class Dataset:
-    """Runs sampled at ``t`` (K,): arrays ``q, qd, qdd, tau, q_aug, qd_aug`` of shape (N, K, 15)."""
+class Dataset(RunSet):
+    """Runs sampled at ``t`` (K,): arrays ``q, qd, qdd, tau, q_aug, qd_aug`` of shape (N, K, 15) (a
+    :class:`rolnn.systems.base.RunSet`), with the settings that generated them and their metadata."""
 
-    t: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    qdd: np.ndarray
-    tau: np.ndarray
-    q_aug: np.ndarray
-    qd_aug: np.ndarray
-    kind: np.ndarray
     settings: DataSettings
     meta: dict = field(default_factory=dict)
-
-    @property
-    def n_trajectories(self) -> int:
-        return int(self.q.shape[0])
-
-    def trajectory(self, i: int) -> Trajectory:
-        return Trajectory(t=self.t, q=self.q[i], qd=self.qd[i], qdd=self.qdd[i], tau=self.tau[i],
-                          q_aug=self.q_aug[i], qd_aug=self.qd_aug[i], meta={"kind": str(self.kind[i])})
 
 
 def sample_initial_state(rng: np.random.Generator, ranges: SamplingRanges) -> tuple[np.ndarray, np.ndarray]:

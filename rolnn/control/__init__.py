@@ -9,6 +9,8 @@ controllers (the pendulum's linear-intrusive baseline) register themselves with 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from rolnn.control.base import (
     Controller,
     Diverged,
@@ -24,6 +26,9 @@ from rolnn.control.classical import PD, PDPlus
 from rolnn.control.gains import design_latent_gains, pullback_gains
 from rolnn.control.latent import HybridLatentPD, LatentPDPlus, UnderactuatedLatentPDPlus, numpy_mlp
 from rolnn.control.references import ConstantReference, Reference, RefSample, SineReference, TabulatedReference
+
+if TYPE_CHECKING:
+    from rolnn.systems.base import System
 
 CONTROLLERS: dict[str, type] = {
     "pd": PD,
@@ -46,7 +51,7 @@ def register(name: str, cls: type) -> type:
 
 
 def make_controller(name: str, reference: Reference, kp: object, kd: object, *, model: LatentModel | None = None,
-                    system: object | None = None, **options: object) -> Controller:
+                    system: System | None = None, **options: object) -> Controller:
     """Build the controller ``name`` of :data:`CONTROLLERS` for ``reference`` with gains ``kp``, ``kd`` (in its
     ``gain_space``), the learned ``model`` and/or the ``system`` where it needs them, and its own ``options``."""
     if name not in CONTROLLERS:

@@ -9,10 +9,13 @@ model (:class:`rolnn.core.model.ROLNN` is one).
 from __future__ import annotations
 
 import math
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from rolnn.systems.base import System
 
 
 class Diverged(FloatingPointError):
@@ -53,7 +56,7 @@ class SystemController:
     needs = "the system (its exact model)"
 
     @classmethod
-    def build(cls, reference: object, kp: object, kd: object, *, system: object | None = None,
+    def build(cls, reference: object, kp: object, kd: object, *, system: System | None = None,
               **_: object) -> Controller:
         """The registry's constructor (:func:`rolnn.control.make_controller`)."""
         if system is None:

@@ -4,10 +4,15 @@ a system's exact model. Both are ``controller(t, q, qd) -> tau`` (a generalized 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from rolnn.control.base import SystemController, check_state, reference_at, validate_gain
 from rolnn.control.references import Reference
+
+if TYPE_CHECKING:
+    from rolnn.systems.base import ExactModel
 
 
 class PD:
@@ -39,7 +44,7 @@ class PDPlus(SystemController, PD):
     :class:`rolnn.systems.pendulum.AugmentedPendulum`.
     """
 
-    def __init__(self, system: object, Kp: object, Kd: object, reference: Reference) -> None:
+    def __init__(self, system: ExactModel, Kp: object, Kd: object, reference: Reference) -> None:
         super().__init__(Kp, Kd, reference)
         if getattr(system, "n", None) != self.n:
             raise ValueError(f"system has n = {getattr(system, 'n', None)}, the reference n = {self.n}")

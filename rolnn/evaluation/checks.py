@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
@@ -11,8 +13,11 @@ from rolnn.core.geometry import m_orthogonal_inverse, riemannian_angle
 from rolnn.core.model import ROLNN
 from rolnn.systems.base import Trajectory
 
+if TYPE_CHECKING:
+    from rolnn.systems.base import EnergySystem, ExactModel
 
-def energy_balance(system: object, traj: Trajectory) -> dict[str, np.ndarray | float]:
+
+def energy_balance(system: EnergySystem, traj: Trajectory) -> dict[str, np.ndarray | float]:
     """Energy bookkeeping of a simulated run of any system with ``energy(q, qd)`` (the augmented pendulum, the toy
     system of the tests), all (T,) arrays.
 
@@ -57,7 +62,7 @@ def projection_matrices(model: ROLNN, q: np.ndarray) -> tuple[np.ndarray, np.nda
     return drho, dphi, dphi @ drho
 
 
-def riemannian_angles(model: ROLNN, system: object, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+def riemannian_angles(model: ROLNN, system: ExactModel, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """Eq. riemannian_angle_between_image_and_nullspace with the system's true M(q): alpha (N,) in [0, pi/2]."""
 
     q = np.asarray(q, dtype=float).reshape(-1, model.n)
@@ -118,7 +123,7 @@ def min_m_angle(dphi: np.ndarray, drho: np.ndarray, mass: np.ndarray) -> np.ndar
     return out
 
 
-def projection_identities(model: ROLNN, system: object, z: np.ndarray, zd: np.ndarray) -> dict[str, np.ndarray]:
+def projection_identities(model: ROLNN, system: ExactModel, z: np.ndarray, zd: np.ndarray) -> dict[str, np.ndarray]:
     """Numerical checks (float64) of the geometry of App. latent_convergence_bounds at the embedded states
     q = phi(z), qd = d phi zd of a learned RO-LNN, with the system's true M, C, D, g. Returns per-sample arrays:
     residuals that must vanish, the three terms of Delta_perp with their bounds, and the angles."""
@@ -205,7 +210,7 @@ def latent_structure_residuals(model: ROLNN, z: np.ndarray, zd: np.ndarray, seed
 
 
 # ------------------------------------------------------------ ISS measured (Thm. latentISS)
-def nominal_latent_terms(model: ROLNN, system: object, z: np.ndarray, zd: np.ndarray, h: float = 1e-6
+def nominal_latent_terms(model: ROLNN, system: ExactModel, z: np.ndarray, zd: np.ndarray, h: float = 1e-6
                          ) -> dict[str, np.ndarray]:
     """Nominal (pullback) latent parameters through the learned embedding and the true system
     (eqs. pullback_dynamic_parameters, pullback_dissipation): Mc(z) = dphi^T M(phi(z)) dphi, Dc, gc, and the
@@ -254,7 +259,7 @@ def lift_floor(drho: np.ndarray, force: np.ndarray) -> float:
     return float(np.linalg.norm(drho.T @ best - force) / max(np.linalg.norm(force), 1e-12))
 
 
-def feedforward_error(model: ROLNN, system: object, reference: object, times: np.ndarray) -> dict[str, float]:
+def feedforward_error(model: ROLNN, system: ExactModel, reference: object, times: np.ndarray) -> dict[str, float]:
     """How well the learned model knows the force a reference needs: at the reference states (q_d, qd_d, qdd_d)
     at ``times``, the RO-LNN feedforward lifted by the encoder pullback, d rho^T [M zdd_d + (C + D) zd_d + g]
     (eqs. reduced_pd_ff_controllaw and torque_reconstruction without feedback), against the exact full-order

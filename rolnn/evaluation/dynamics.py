@@ -12,12 +12,16 @@ themselves give zero error).
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from rolnn.core.model import ROLNN
 from rolnn.evaluation.checks import nominal_latent_terms
+
+if TYPE_CHECKING:
+    from rolnn.systems.base import ExactModel
 
 Terms = Callable[[np.ndarray, np.ndarray], dict[str, np.ndarray]]
 
@@ -47,7 +51,7 @@ def _summary(x: np.ndarray) -> dict[str, float]:
     return {"median": float(np.median(x)), "q25": float(np.percentile(x, 25)), "q75": float(np.percentile(x, 75))}
 
 
-def gravity_check(model: ROLNN, system: object, q: np.ndarray, learned: Terms | None = None) -> dict:
+def gravity_check(model: ROLNN, system: ExactModel, q: np.ndarray, learned: Terms | None = None) -> dict:
     """(a) The latent gravity at z = rho(q) (q (N, n), at rest) against the nominal gc: per state the norm ratio
     |g| / |gc|, the cosine of the angle between them, and the relative error of the gravity acceleration
     |M^-1 g - Mc^-1 gc| / |Mc^-1 gc| (what a state at rest does first). Medians and quartiles over the states, and
@@ -68,7 +72,7 @@ def gravity_check(model: ROLNN, system: object, q: np.ndarray, learned: Terms | 
                                                         "acceleration_error": err}}
 
 
-def acceleration_check(model: ROLNN, system: object, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
+def acceleration_check(model: ROLNN, system: ExactModel, q: np.ndarray, qd: np.ndarray, tau: np.ndarray,
                        learned: Terms | None = None) -> dict:
     """(b) The latent acceleration under recorded forces: at (z, zd) = rho(q, qd), with the pulled-back force
     tau_c = dphi(z)^T tau (eq. pullback_dynamic_parameters), the learned M^-1 (tau_c - C zd - D zd - g) against
@@ -93,7 +97,8 @@ def acceleration_check(model: ROLNN, system: object, q: np.ndarray, qd: np.ndarr
             "n_states": int(z.shape[0]), "per_state": err}
 
 
-def dynamics_summary(model: ROLNN, system: object, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> dict[str, float]:
+def dynamics_summary(model: ROLNN, system: ExactModel, q: np.ndarray, qd: np.ndarray, tau: np.ndarray
+                     ) -> dict[str, float]:
     """The medians of :func:`gravity_check` at q and of :func:`acceleration_check` at (q, qd, tau) (N, n) as one
     flat record (norm ratio, cosine, gravity-acceleration error, acceleration error and its 90th percentile): the
     row of a snapshot in the learning chapter and in a sweep task's result."""
@@ -105,7 +110,7 @@ def dynamics_summary(model: ROLNN, system: object, q: np.ndarray, qd: np.ndarray
             "acceleration_error_p90": a["acceleration_error"]["p90"]}
 
 
-def nominal_terms(model: ROLNN, system: object) -> Terms:
+def nominal_terms(model: ROLNN, system: ExactModel) -> Terms:
     """The nominal latent terms of ``system`` through ``model``'s embedding as a ``learned`` function (the known
     answer: every check gives zero error with it)."""
 

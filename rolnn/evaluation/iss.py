@@ -4,6 +4,8 @@ disturbances Delta_theta and Delta_perp along the run.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
@@ -11,12 +13,15 @@ from rolnn.core.latent import encode_reference
 from rolnn.core.model import ROLNN
 from rolnn.evaluation.checks import nominal_latent_terms
 
+if TYPE_CHECKING:
+    from rolnn.systems.base import ExactModel
+
 
 def _t(x: np.ndarray) -> torch.Tensor:
     return torch.tensor(np.asarray(x, dtype=np.float64))
 
 
-def iss_measurement(model: ROLNN, system: object, traj: object, reference: object, kp: np.ndarray, kd: np.ndarray,
+def iss_measurement(model: ROLNN, system: ExactModel, traj: object, reference: object, kp: np.ndarray, kd: np.ndarray,
                     stride: int = 10, xi: float = 0.5) -> dict:
     """Thm. latentISS measured along one closed-loop run of the RO-LNN controller (every ``stride`` samples):
     the latent error x = (e, ed), the disturbance Delta = Mc edd + (Cc + Dc + Kd) ed + Kp e (the residual of
@@ -89,7 +94,7 @@ def iss_measurement(model: ROLNN, system: object, traj: object, reference: objec
     return out
 
 
-def iss_records(model: ROLNN, system: object, runs: dict, kp: np.ndarray, kd: np.ndarray
+def iss_records(model: ROLNN, system: ExactModel, runs: dict, kp: np.ndarray, kd: np.ndarray
                 ) -> tuple[list[dict], tuple | None]:
     """Thm. latentISS measured on closed-loop runs: ``runs`` maps a task name to an experiment result whose
     ``trajectories["rolnn"]`` and ``references`` are the RO-LNN runs (None: diverged). Per run a record (bound held,

@@ -82,6 +82,33 @@ class System(Protocol):
                  initial: tuple[np.ndarray, np.ndarray] | None = None) -> Trajectory: ...
 
 
+class EnergySystem(Protocol):
+    """What an energy-balance check needs of a system (:func:`rolnn.evaluation.energy_balance`): its energy and
+    damping in the observed coordinates and the Jacobian ``dh`` of its observation map (physical -> observed)."""
+
+    def energy(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray: ...
+
+    def damping(self, q: np.ndarray) -> np.ndarray: ...
+
+    def dh(self, q_aug: np.ndarray) -> np.ndarray: ...
+
+
+class ExactModel(Protocol):
+    """A system whose exact dynamics are known in the observed coordinates, as the geometric checks and the
+    full-order PD+ baseline need them: ``mass_matrix(q)`` (n, n), ``dynamics_terms(q, qd) -> (M, C, g, D)`` and the
+    inverse dynamics ``feedforward(q, qd, qd_d, qdd_d)`` of eq. pd_ff_controllaw (n,). The pendulum
+    (:class:`rolnn.systems.pendulum.AugmentedPendulum`) is one; the puppet has none."""
+
+    n: int
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray: ...
+
+    def dynamics_terms(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                      np.ndarray]: ...
+
+    def feedforward(self, q: np.ndarray, qd: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray) -> np.ndarray: ...
+
+
 @dataclass(frozen=True)
 class Scale:
     """How large an experiment is, resolved once from a notebook's ``quick`` flag and passed down: ``name`` is

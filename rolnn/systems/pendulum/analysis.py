@@ -4,12 +4,17 @@ angle of the exact Euclidean-orthogonal projection (DESIGN section 9).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from rolnn.core.geometry import riemannian_angle
 
+if TYPE_CHECKING:
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
-def mesh_floor_rmse(system: object, q_aug: np.ndarray) -> float:
+
+def mesh_floor_rmse(system: AugmentedPendulum, q_aug: np.ndarray) -> float:
     """RMSE of reconstructing q = h(q_aug) from the pendulum DoFs alone, h(q_pend, 0): the error of
     the ideal 3-D nonlinear reduction, set by the mesh motion (the 'noise' of the paper)."""
     a = np.asarray(q_aug, dtype=float).reshape(-1, 15)
@@ -18,7 +23,7 @@ def mesh_floor_rmse(system: object, q_aug: np.ndarray) -> float:
     return float(np.sqrt(np.mean((system.h(a) - system.h(a0)) ** 2)))
 
 
-def ideal_projection_residual_angles(system: object, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+def ideal_projection_residual_angles(system: AugmentedPendulum, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
     """DESIGN section 9: how far apart the Euclidean-orthogonal and the M-orthogonal fibres of the ideal 3-D
     submanifold {h(q_pend, 0)} are, with no training. At the foot point a0 = (q_pend, 0) of each state q (N, n)
     (q_pend from h^-1(q)), with T = dh(a0)[:, :3] its tangent, the Euclidean-orthogonal projection

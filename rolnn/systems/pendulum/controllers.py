@@ -4,6 +4,8 @@ coordinates and the paper's linear-intrusive baseline. Both register themselves 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from rolnn.control import (
@@ -15,6 +17,9 @@ from rolnn.control import (
     register,
     validate_gain,
 )
+
+if TYPE_CHECKING:
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 
 class AugmentedPDPlus(SystemController):
@@ -29,7 +34,7 @@ class AugmentedPDPlus(SystemController):
     gain_space = "augmented"  # ``reference`` in augmented coordinates, gains (15,) on the physical DoFs
     needs = "the pendulum"
 
-    def __init__(self, system: object, Kp: object, Kd: object, aug_reference: Reference) -> None:
+    def __init__(self, system: AugmentedPendulum, Kp: object, Kd: object, aug_reference: Reference) -> None:
         self.n = aug_reference.n
         if getattr(system, "n", None) != self.n:
             raise ValueError(f"system has n = {getattr(system, 'n', None)}, the reference n = {self.n}")
@@ -61,7 +66,7 @@ class LinearIntrusive(SystemController):
     gain_space = "pendulum"  # gains (3,) on its angles
     needs = "the pendulum (h^-1 and its exact model)"
 
-    def __init__(self, system: object, Kp: object, Kd: object, reference: Reference) -> None:
+    def __init__(self, system: AugmentedPendulum, Kp: object, Kd: object, reference: Reference) -> None:
         self.n, self.system = system.n, system
         if reference.n != self.n:
             raise ValueError(f"reference has n = {reference.n}, the system n = {self.n}")

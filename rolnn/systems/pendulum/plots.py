@@ -15,6 +15,9 @@ from rolnn.systems.pendulum.config import MESH_EDGES
 if TYPE_CHECKING:
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
+if TYPE_CHECKING:
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+
 KIND_COLORS = {"unforced": "#7f7f7f", "regulation": "#ff7f0e", "tracking": "#9467bd"}
 
 
@@ -30,7 +33,7 @@ def _zigzag(p0: np.ndarray, p1: np.ndarray, n: int = 8, width: float = 0.03) -> 
     return np.vstack([p0, pts, p1])
 
 
-def plot_pendulum_sketch(system: object, q_pend: np.ndarray | None = None) -> Figure:
+def plot_pendulum_sketch(system: AugmentedPendulum, q_pend: np.ndarray | None = None) -> Figure:
     """Paper Fig. sketch_bd_pend, drawn from the model's geometry: the 3-link pendulum (x-z plane)
     and the decoupled 2 x 3 mass-spring-damper mesh (horizontal x-y plane, top view)."""
     q_pend = np.array([0.6, 0.5, 0.4]) if q_pend is None else np.asarray(q_pend, dtype=float)
@@ -157,7 +160,7 @@ def plot_amplitudes(kind: np.ndarray, q_aug: np.ndarray) -> Figure:
     return fig
 
 
-def plot_dataset(system: object, kind: np.ndarray, q_aug: np.ndarray) -> Figure:
+def plot_dataset(system: AugmentedPendulum, kind: np.ndarray, q_aug: np.ndarray) -> Figure:
     """Overview of a data set: end-effector paths per kind of run."""
     kinds = [k for k in KIND_COLORS if np.any(np.asarray(kind) == k)]
     fig = Figure(figsize=(3.6 * len(kinds), 3.6))

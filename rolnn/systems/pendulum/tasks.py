@@ -6,17 +6,21 @@ d2h (:class:`ObservedReference`, :func:`observed_from_aug`).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rolnn.control.references import Reference, RefSample
+
+if TYPE_CHECKING:
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 
 class ObservedReference:
     """Maps a reference in augmented coordinates to observed ones:
     q_d = h(a_d), qd_d = dh ad_d, qdd_d = dh add_d + d2h[ad_d, ad_d]."""
 
-    def __init__(self, system: object, aug_reference: Reference) -> None:
+    def __init__(self, system: AugmentedPendulum, aug_reference: Reference) -> None:
         self.system = system
         self.aug_reference = aug_reference
         self.n = aug_reference.n
@@ -35,8 +39,8 @@ def circle(t: np.ndarray, centre: np.ndarray, radius: float, frequency: float) -
     return x, xd, xdd
 
 
-def dls_ik(system: object, x_target: np.ndarray, q_init: np.ndarray, damping: float = 1e-3, tol: float = 1e-9,
-           max_iter: int = 200) -> np.ndarray:
+def dls_ik(system: AugmentedPendulum, x_target: np.ndarray, q_init: np.ndarray, damping: float = 1e-3,
+           tol: float = 1e-9, max_iter: int = 200) -> np.ndarray:
     """Damped least-squares IK of the pendulum tip: q <- q + J^T (J J^T + lambda^2 I)^-1 (x_d - x(q)), (3,)."""
     q = np.array(q_init, dtype=float)
     for _ in range(max_iter):
@@ -53,7 +57,7 @@ def wrap_angle(q: np.ndarray) -> np.ndarray:
     return (np.asarray(q, dtype=float) + np.pi) % (2 * np.pi) - np.pi
 
 
-def ik_posture(system: object, x_target: np.ndarray, n_starts: int = 64, seed: int = 0, tol: float = 1e-9
+def ik_posture(system: AugmentedPendulum, x_target: np.ndarray, n_starts: int = 64, seed: int = 0, tol: float = 1e-9
                ) -> np.ndarray:
     """The IK solution of the pendulum tip closest to the hanging posture q = 0: damped least squares from
     ``n_starts`` start postures (q = 0 and uniform ones in [-pi, pi)^3), each solution wrapped to [-pi, pi), the
@@ -73,7 +77,7 @@ def ik_posture(system: object, x_target: np.ndarray, n_starts: int = 64, seed: i
     return best
 
 
-def task_space_to_joints(system: object, x: np.ndarray, xd: np.ndarray, xdd: np.ndarray, q_init: np.ndarray,
+def task_space_to_joints(system: AugmentedPendulum, x: np.ndarray, xd: np.ndarray, xdd: np.ndarray, q_init: np.ndarray,
                          dt_grid: float | None = 1e-3, posture_gain: float = 0.0
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Joint-space pendulum reference from a task-space one (App. datasets-models-pendulum): positions by
@@ -121,7 +125,7 @@ def sine_block(t: np.ndarray, amplitude: np.ndarray, frequency: np.ndarray, phas
     return amplitude * np.sin(arg), amplitude * w * np.cos(arg), -amplitude * w**2 * np.sin(arg)
 
 
-def observed_from_aug(system: object, a: np.ndarray, ad: np.ndarray, add: np.ndarray
+def observed_from_aug(system: AugmentedPendulum, a: np.ndarray, ad: np.ndarray, add: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Map a tabulated augmented reference to observed coordinates: h, dh ad, dh add + d2h[ad, ad]."""
     j = system.dh(a)

@@ -24,6 +24,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 from rolnn.core.training import TrainSettings, train
@@ -52,6 +53,9 @@ from rolnn.systems.puppet.experiments import (
 )
 from rolnn.systems.puppet.scene import Puppet
 from rolnn.systems.puppet.training import PUPPET_MODEL, PUPPET_SETTINGS, make_puppet_windows
+
+if TYPE_CHECKING:
+    from rolnn.systems.puppet.scene import Puppet
 
 BUDGET = 1000 * 10
 """The training budget of every ablation, in epochs x window steps (the baseline: 1000 epochs of H = 10)."""
@@ -346,7 +350,7 @@ def _adopted_snapshots(ab: Ablation, epoch: int, root: str | Path | None = None,
     return found
 
 
-def stored_adopted_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dict, data: object, puppet: object,
+def stored_adopted_scan(ab: Ablation, model: ROLNN, epoch: int, step_runs: dict, data: object, puppet: Puppet,
                         settings: object) -> list[dict]:
     """:func:`adopted_snapshot_scan`, stored with the adopted model
     (:func:`rolnn.systems.puppet.experiments.stored_snapshot_scan`)."""

@@ -5,6 +5,7 @@ return (figures are saved under their names; Markdown is displayed in order)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -14,6 +15,9 @@ from rolnn.plotting import plot_loss_curves, plot_parameter_norms
 from rolnn.systems.puppet import ablations as abl
 from rolnn.systems.puppet import experiments as ex
 from rolnn.systems.puppet import plots as pp
+
+if TYPE_CHECKING:
+    from rolnn.systems.puppet.scene import Puppet
 
 
 @dataclass
@@ -127,7 +131,7 @@ def gains_text(kp: np.ndarray, kd: np.ndarray, kd_full: float) -> str:
             f"{tuple(round(float(x), 4) for x in kd)} |")
 
 
-def model_checks_section(puppet: object, model: object, targets: list, settings: object, run: str, snapshot: str,
+def model_checks_section(puppet: Puppet, model: object, targets: list, settings: object, run: str, snapshot: str,
                          epoch: int, data: object, scale: object) -> tuple[Section, dict]:
     """The checks of the learned input (:func:`rolnn.systems.puppet.experiments.model_checks`: step responses of
     the wrist, open-loop prediction of the references' pulses) with their figures, and the same step-response check

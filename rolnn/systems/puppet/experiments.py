@@ -126,7 +126,7 @@ class PuppetTarget:
     residual_speed_mm_s: float
 
 
-def _n_body(puppet: object, n: int | None = None) -> int:
+def _n_body(puppet: Puppet, n: int | None = None) -> int:
     """The coordinates of the puppet's body in q: ``puppet.n_body``, else all of q (``n``, default ``puppet.n``) for
     a system without one (e.g. a test stand-in)."""
     return int(getattr(puppet, "n_body", puppet.n if n is None else n))
@@ -149,7 +149,7 @@ def draw_pulses(n: int, seed: int, settings: PuppetRegulationSettings) -> list[P
     return out
 
 
-def reachable_references(puppet: object, settings: PuppetRegulationSettings, seed: int | None = None,
+def reachable_references(puppet: Puppet, settings: PuppetRegulationSettings, seed: int | None = None,
                          progress: bool = False) -> list[PuppetTarget]:
     """Simulate ``n_candidates`` new pulse commands for ``settle`` s and keep the ``n_references`` rest states
     farthest from the initial pose (farthest first)."""
@@ -210,7 +210,7 @@ class PuppetRegulation:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def run_puppet_regulation(puppet: object, model: ROLNN, targets: list[PuppetTarget],
+def run_puppet_regulation(puppet: Puppet, model: ROLNN, targets: list[PuppetTarget],
                           gains: tuple[np.ndarray, np.ndarray], settings: PuppetRegulationSettings,
                           controllers: tuple[str, ...] = CONTROLLERS, u_max: float | None = PUPPET_U_MAX,
                           progress: bool = True) -> PuppetRegulation:
@@ -284,7 +284,7 @@ def step_commands(amplitude: float = PUPPET_STEP_AMPLITUDE) -> np.ndarray:
     return np.stack([s * amplitude * e for e in np.eye(3) for s in (1.0, -1.0)])
 
 
-def step_response_runs(puppet: object, starts: list[tuple[np.ndarray, np.ndarray]],
+def step_response_runs(puppet: Puppet, starts: list[tuple[np.ndarray, np.ndarray]],
                        amplitude: float = PUPPET_STEP_AMPLITUDE, seconds: float = PUPPET_STEP_SECONDS
                        ) -> dict[str, np.ndarray]:
     """Simulate, from each start (qpos, qvel), u = 0 and each of the 6 step commands (:func:`step_commands`)
@@ -343,7 +343,7 @@ def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm
             "true_drift_mm": mean_keypoint_distance(q_true[:, 0], runs["q"][:, 0, 0, :nb])}
 
 
-def actuation_check(puppet: object, model: ROLNN, starts: list[tuple[np.ndarray, np.ndarray]],
+def actuation_check(puppet: Puppet, model: ROLNN, starts: list[tuple[np.ndarray, np.ndarray]],
                     amplitude: float = PUPPET_STEP_AMPLITUDE, seconds: float = PUPPET_STEP_SECONDS
                     ) -> dict[str, np.ndarray]:
     """Does the learned model know what the wrist does? :func:`step_response_runs` then
@@ -367,7 +367,7 @@ def actuation_summary(check: dict[str, np.ndarray]) -> dict[str, float | int]:
             "median_ratio": float(np.median(check["ratio"][ok]))}
 
 
-def prediction_check(puppet: object, model: ROLNN, commands: list[object], duration: float,
+def prediction_check(puppet: Puppet, model: ROLNN, commands: list[object], duration: float,
                      horizons: tuple[float, ...] = PUPPET_PREDICTION_HORIZONS) -> dict[str, np.ndarray]:
     """Open-loop prediction of new commands (e.g. the pulses that made the references) from the initial pose:
     the mean keypoint distance [mm] between the decoded RO-LNN rollout and the simulation, and how far the

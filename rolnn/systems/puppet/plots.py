@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -11,6 +12,9 @@ from rolnn.plotting import CONTROLLER_STYLE, PEND_COLORS, colormap, controller_l
 from rolnn.systems.puppet.ablations import final_ratios
 from rolnn.systems.puppet.experiments import LABELS, frame_states
 from rolnn.systems.puppet.render import render_states
+
+if TYPE_CHECKING:
+    from rolnn.systems.puppet.scene import Puppet
 
 
 def plot_speed_profiles(t: np.ndarray, profiles: np.ndarray) -> Figure:
@@ -202,7 +206,7 @@ def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.nda
     return fig
 
 
-def plot_regulation_frames(puppet: object, runs: list, targets: list, times: list[float], record_every: int,
+def plot_regulation_frames(puppet: Puppet, runs: list, targets: list, times: list[float], record_every: int,
                            ref_labels: list[str], render: bool = True) -> Figure:
     """Paper Fig. monkey:frames_regulation: frames of the regulation ``runs`` (PuppetRun, one per reference) at
     ``times`` [s] next to each reference, rendered offscreen (``render`` and every run finished), else drawn as
@@ -227,7 +231,7 @@ def plot_regulation_frames(puppet: object, runs: list, targets: list, times: lis
     return fig
 
 
-def plot_setting(puppet: object) -> tuple[Figure | None, str | None, str | None]:
+def plot_setting(puppet: Puppet) -> tuple[Figure | None, str | None, str | None]:
     """Paper Fig. monkey_setting: the settled puppet from the front and the side, rendered offscreen. Returns the
     figure, the GL backend that drew it and, where no OpenGL works on this machine, (None, None, the reason)."""
     qpos0, _ = puppet.initial_state()
@@ -272,7 +276,7 @@ def plot_ablations(record: dict, reached_fraction: float, predictive_cos: float)
     return fig
 
 
-def animate_puppet(puppet: object, run: object, target: object, record_every: int, n_frames: int = 40,
+def animate_puppet(puppet: Puppet, run: object, target: object, record_every: int, n_frames: int = 40,
                    fps: int = 8, ghost: float = 0.35) -> tuple[bytes | None, str]:
     """A GIF (bytes) of one regulation run (a PuppetRun), rendered offscreen at ``n_frames`` times over the run and
     blended with the rendered reference ``target`` as a ghost; a frame counter in the corner. Returns (None, why)

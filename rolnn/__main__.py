@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from rolnn import systems
+from rolnn.paths import file_in_the_way
 
 
 def train_parser() -> argparse.ArgumentParser:
@@ -38,7 +39,7 @@ def train(argv: list[str]) -> int:
     if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
         ap.error(f"--max-minutes must be a positive finite number, got {args.max_minutes}")
     if args.out is not None:  # before any data is loaded or simulated
-        bad = next((p for p in (args.out, *args.out.parents) if p.exists() and not p.is_dir()), None)
+        bad = file_in_the_way(args.out)
         if bad is not None:
             ap.error(f"--out {args.out}: {bad} is a file, not a folder; name a folder for the run")
     try:

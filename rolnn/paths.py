@@ -41,12 +41,17 @@ def env_dir(var: str, default: Path) -> Path:
     return ensure_folder(path, f"${var} ({path})" if raw.strip() else "")
 
 
+def file_in_the_way(path: Path) -> Path | None:
+    """The file (``path`` itself or a parent) that keeps ``path`` from being a folder; None where there is none."""
+    return next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), None)
+
+
 def ensure_folder(path: Path, named: str = "") -> Path:
     """``path`` created as a folder; a clear error where it (or a parent) is a file. ``named``: how the error
     names it (e.g. the option or variable that gave it)."""
-    for p in (path, *path.parents):
-        if p.exists() and not p.is_dir():
-            raise NotADirectoryError(f"{named or path}: {p} is a file, not a folder; point it at a folder")
+    bad = file_in_the_way(path)
+    if bad is not None:
+        raise NotADirectoryError(f"{named or path}: {bad} is a file, not a folder; point it at a folder")
     path.mkdir(parents=True, exist_ok=True)
     return path
 

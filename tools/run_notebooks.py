@@ -23,6 +23,8 @@ from pathlib import Path
 import nbformat
 import papermill as pm
 
+from rolnn.paths import ensure_folder
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -162,9 +164,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("notebooks", nargs="*", type=Path, help="default: notebooks/*.ipynb")
     args = ap.parse_args(argv)
     notebooks = args.notebooks or sorted((ROOT / "notebooks").glob("[0-9]*.ipynb"))
-    if args.out.exists() and not args.out.is_dir():
-        ap.error(f"--out {args.out} is a file, not a folder")
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        ensure_folder(args.out, f"--out {args.out}")
+    except NotADirectoryError as err:
+        ap.error(str(err))
     params = {} if args.full else {"quick": True}
     for item in args.param:
         name, sep, value = item.partition("=")

@@ -5,34 +5,29 @@
 - a ``rolnn`` name written as inline code anywhere in the book (``rolnn.core.model.ROLNN``) becomes a link to its
   entry on the API page (a Python cross-reference; one the page does not document stays plain code);
 - a paper label after its kind (``eq. loss_RO_LNN``, ``Sec. method_part1``) becomes the number the paper prints,
-  linked to the paper map, as in the chapters (``tools/make_paper_map.py``, whose table ``book/paper_labels.json``
-  this reads).
+  linked to the paper map, as in the chapters (with the label table, kind words and link targets of
+  ``tools/make_paper_map.py``).
 """
 
 from __future__ import annotations
 
-import json
 import re
+import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
+from make_paper_map import KIND_WORD, paper_labels, target  # noqa: E402 - the map's own definitions
+
+sys.path.pop(0)
+
 LITERAL = re.compile(r"(``.+?``|`[^`]+`)")
-KIND_WORD = r"(?:eqs?\.|Eqs?\.|Sec\.|Secs\.|App\.|Figs?\.|Thm\.|Cor\.|Lemma|Prop\.|Conj\.|Remark)"
-LABELS_FILE = Path(__file__).resolve().parents[1] / "paper_labels.json"
-
-
-def _labels() -> dict[str, dict[str, str]]:
-    return json.loads(LABELS_FILE.read_text()) if LABELS_FILE.is_file() else {}
-
-
-def _target(label: str) -> str:
-    return "pm-" + re.sub(r"[^a-z0-9_-]", "-", label.lower())
 
 
 def _rewrite(line: str, labels: dict[str, dict[str, str]], pattern: re.Pattern | None,
              one: re.Pattern | None) -> str:
     def link_one(m: re.Match) -> str:
         label = m.group(1)
-        return f":ref:`{labels[label]['number'] or label} <{_target(label)}>`"
+        return f":ref:`{labels[label]['number'] or label} <{target(label)}>`"
 
     def link_run(m: re.Match) -> str:  # "eq. a", "Secs. a, b and c": every label of the run
         return one.sub(link_one, m.group(0))
@@ -67,7 +62,7 @@ def link_names(app, doctree) -> None:  # noqa: ANN001 - Sphinx's hook
 
 
 def setup(app):  # noqa: ANN001, ANN201 - Sphinx's entry point
-    labels = _labels()
+    labels = paper_labels(refresh=False)
     names = "|".join(re.escape(k) for k in sorted(labels, key=len, reverse=True))
     label = rf"\*?(?:{names})\*?(?![\w-]|:\w)"
     pattern = re.compile(rf"{KIND_WORD}\s*\(?{label}(?:(?:,\s*|\s+and\s+){label})*") if labels else None

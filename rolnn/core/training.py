@@ -32,7 +32,9 @@ from rolnn.core.checkpoints import (
     recover_commit,
     verify_checkpoint,
 )
+from rolnn.core.choices import array_fingerprint, key_hash
 from rolnn.core.model import ROLNN, ModelConfig
+from rolnn.paths import cache_dir
 
 DT: float = 1e-3
 """The training (and simulation) time step [s] of App. datasets-models-pendulum; the systems' data use it."""
@@ -704,15 +706,9 @@ def train_cached(windows: Windows, settings: TrainSettings, model_config: ModelC
     model (``<cache>/runs/<name>-<key>``): the same training asked for again resumes its finished run at once
     instead of training again, and a changed one gets a folder of its own. Returns the model (float32, as
     trained), its log and the folder."""
-    import hashlib
-
-    from rolnn.paths import cache_dir
-
-    h = hashlib.sha256()
-    for t in (windows.q, windows.qd, windows.qdd, windows.tau):
-        h.update(np.ascontiguousarray(t.numpy(), dtype=np.float32).tobytes())
-    h.update(json.dumps({"settings": settings.to_dict(), "model": model_config.to_dict()}, sort_keys=True,
-                        default=list).encode())
-    out = cache_dir() / "runs" / f"{name}-{h.hexdigest()[:16]}"
+    key = key_hash({"windows": [array_fingerprint(t.numpy()) for t in (windows.q, windows.qd, windows.qdd,
+                                                                         windows.tau)],
+                    "settings": settings.to_dict(), "model": model_config.to_dict()})
+    out = cache_dir() / "runs" / f"{name}-{key}"
     model, log = train(windows, out, settings, model_config, progress=progress, system=system)
     return model, log, out

@@ -10,11 +10,21 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib.figure import Figure
 
-from rolnn.evaluation.claims import Claim, puppet_diagnosis, puppet_regulation_claims, training_note, with_note
+from rolnn.evaluation.claims import (
+    PREDICTIVE_COS,
+    PUPPET_REACHED_FRACTION,
+    Claim,
+    claims_table,
+    puppet_diagnosis,
+    puppet_regulation_claims,
+    training_note,
+    with_note,
+)
 from rolnn.plotting import plot_loss_curves, plot_parameter_norms
 from rolnn.systems.puppet import ablations as abl
 from rolnn.systems.puppet import experiments as ex
 from rolnn.systems.puppet import plots as pp
+from rolnn.systems.puppet.config import PUPPET_PAPER_KD, PUPPET_PAPER_KP, PUPPET_STEP_SECONDS
 
 if TYPE_CHECKING:
     from rolnn.systems.puppet.scene import Puppet
@@ -123,8 +133,6 @@ class Section:
 
 def gains_text(kp: np.ndarray, kd: np.ndarray, kd_full: float) -> str:
     """Markdown: the paper's latent gains (App. gains) beside the designed ones (the pullback of ``kd_full`` I)."""
-    from rolnn.systems.puppet.config import PUPPET_PAPER_KD, PUPPET_PAPER_KP
-
     return ("| gains | latent Kp | latent Kd |\n|---|---|---|\n"
             f"| paper | {PUPPET_PAPER_KP} | {PUPPET_PAPER_KD} |\n"
             f"| designed, k = {kd_full} | {tuple(round(float(x), 3) for x in kp)} | "
@@ -137,8 +145,6 @@ def model_checks_section(puppet: Puppet, model: object, targets: list, settings:
     the wrist, open-loop prediction of the references' pulses) with their figures, and the same step-response check
     along the training run (each committed snapshot up to the model, stored with it) where ``scale.snapshot_scan``.
     Returns the section (its record: the checks) and the step responses (``act``)."""
-    from rolnn.systems.puppet.config import PUPPET_STEP_SECONDS
-
     checks, act, pred = ex.model_checks(puppet, model, targets, settings)
     a = checks["actuation"]
     out = Section(checks)
@@ -159,8 +165,6 @@ def ablations_section(root: object = None) -> tuple[Section, dict]:
     """The ablations' budget runs (:mod:`rolnn.systems.puppet.ablations`) as scored, with the adoption by the rule
     fixed in advance: the record (``results/puppet_ablations.json`` less its scale), the summary figure, the table,
     the status and the diagnosis claim; and the scored results by ablation."""
-    from rolnn.evaluation.claims import PREDICTIVE_COS, PUPPET_REACHED_FRACTION, claims_table
-
     results = abl.gather(root or abl.default_root())
     record = abl.record(results)
     missing = [n for n in abl.ABLATIONS if n not in results]

@@ -407,3 +407,35 @@ def test_fused_rollout_over_several_chunks_and_threads(monkeypatch):
     assert results[1][0] == pytest.approx(results[0][0], rel=1e-13)
     for a, b in zip(results[0][1], results[1][1], strict=True):
         torch.testing.assert_close(b, a, rtol=1e-11, atol=1e-14)
+
+
+@pytest.mark.parametrize("hold", ["force", "latent"])
+def test_rollout_without_gradients_runs_fused_with_the_stagewise_numbers(hold, monkeypatch):
+    """Under no_grad a rollout runs by the compiled kernels in pieces (each continuing from the last state of the
+    one before): the stage-wise numbers to round-off, with and without forces; with gradients on it stays
+    stage-wise (and differentiable); a model with learned actuation is refused by the fused helper."""
+    from rolnn.core import fused as fused_mod
+
+    monkeypatch.setattr(fused_mod, "ROLLOUT_PIECE", 7)  # 20 steps: pieces of 7, 7, 6
+    g = torch.Generator().manual_seed(5)
+    model = ROLNN.from_config(ModelConfig(seed=5), dtype=F64)
+    z0 = 0.4 * torch.randn(9, 3, generator=g, dtype=F64)
+    zd0 = torch.randn(9, 3, generator=g, dtype=F64)
+    tau = torch.randn(9, 20, 15, generator=g, dtype=F64)
+    with torch.no_grad():
+        for force in (tau, None):
+            ref = model.rollout(z0, zd0, force, 1e-3, steps=20, hold=hold, fused=False)
+            calls = []
+            real = fused_mod.FusedRollout.apply
+            monkeypatch.setattr(fused_mod.FusedRollout, "apply", lambda *a: calls.append(1) or real(*a))
+            out = model.rollout(z0, zd0, force, 1e-3, steps=20, hold=hold)
+            monkeypatch.setattr(fused_mod.FusedRollout, "apply", real)
+            assert len(calls) == 3
+            for a, b in zip(out, ref, strict=True):
+                assert a.shape == (9, 21, 3)
+                torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+    z, _ = model.rollout(z0.requires_grad_(), zd0, tau, 1e-3)
+    z[:, -1].sum().backward()
+    assert z0.grad is not None and torch.isfinite(z0.grad).all()
+    with pytest.raises(ValueError, match="learned actuation"):
+        fused_mod.fused_rollout(ROLNN.from_config(ModelConfig(n_inputs=2), dtype=F64), z0.detach(), zd0, tau[..., :2], 1e-3)

@@ -255,3 +255,105 @@ def test_underactuated_lift_with_hand_made_actuation(model, rng):
     bad = UnderactuatedLatentPDPlus(model, np.ones(3), np.ones(3), ref, actuation=lambda q: np.zeros((14, 3)))
     with pytest.raises(ValueError, match=r"shape \(15, m\)"):
         bad(0.0, q, qd)
+
+
+def test_compiled_ik_equals_its_numpy_form(pendulum):
+    """The compiled IK (rolnn.systems.pendulum.ik_kernels) against the numpy transcription of the same steps,
+    from the system's own end_effector and Jacobians: damped least squares, the wrapped least-norm posture and the
+    warm-started path with the posture term, to round-off."""
+    def dls_np(x_t, q, damping=1e-3, tol=1e-9, max_iter=200):
+        q = np.array(q, dtype=float)
+        for _ in range(max_iter):
+            err = x_t - pendulum.end_effector(q)
+            if np.linalg.norm(err) < tol:
+                break
+            j = pendulum.end_effector_jacobian(q)
+            q = q + j.T @ np.linalg.solve(j @ j.T + damping**2 * np.eye(2), err)
+        return q
+
+    target = np.array([0.7, -0.9])
+    for q0 in np.random.default_rng(1).uniform(-np.pi, np.pi, (5, 3)):
+        np.testing.assert_allclose(dls_ik(pendulum, target, q0, damping=1e-2, max_iter=500),
+                                   dls_np(target, q0, damping=1e-2, max_iter=500), atol=1e-10)
+    starts = np.vstack([np.zeros(3), np.random.default_rng(0).uniform(-np.pi, np.pi, (63, 3))])
+    sols = [dls_np(target, (dls_np(target, s, 1e-2, 1e-9, 500) + np.pi) % (2 * np.pi) - np.pi) for s in starts]
+    ok = [s for s in sols if np.linalg.norm(target - pendulum.end_effector(s)) < 1e-6]
+    np.testing.assert_allclose(ik_posture(pendulum, target), min(ok, key=np.linalg.norm), atol=1e-10)
+    t = np.arange(400) * 1e-3
+    x, xd, xdd = circle(t, np.array([0.58, -0.46]), 0.53, 0.8)
+    q0 = ik_posture(pendulum, x[0])
+    q, qd, qdd = task_space_to_joints(pendulum, x, xd, xdd, q_init=q0, posture_gain=5.0)
+    qk = q0
+    for k in range(0, 400, 37):  # the numpy form of a step, from the kernel's own warm start
+        if k > 0:
+            qk = q[k - 1] + 1e-3 * qd[k - 1] + 0.5e-6 * qdd[k - 1]
+        qk = dls_np(x[k], qk)
+        j = pendulum.end_effector_jacobian(qk)
+        gi = np.linalg.inv(j @ j.T)
+        jp = j.T @ gi
+        null = np.eye(3) - jp @ j
+        qd_k = jp @ xd[k] - 5.0 * null @ qk
+        jd = pendulum.end_effector_jacobian_dot(qk, qd_k)
+        jp_dot = jd.T @ gi - jp @ (jd @ j.T + j @ jd.T) @ gi
+        qdd_k = jp @ xdd[k] + jp_dot @ xd[k] - 5.0 * (null @ qd_k - (jp_dot @ j + jp @ jd) @ qk)
+        np.testing.assert_allclose(q[k], qk, atol=1e-10)
+        np.testing.assert_allclose(qd[k], qd_k, atol=1e-9)
+        np.testing.assert_allclose(qdd[k], qdd_k, atol=1e-8)
+    with pytest.raises(ValueError, match="shape"):
+        task_space_to_joints(pendulum, x, xd[:-1], xdd, q_init=q0)
+    with pytest.raises(ValueError, match="tip target"):
+        dls_ik(pendulum, np.array([np.nan, 0.0]), q0)
+
+
+@pytest.mark.parametrize("name", ["pd", "pd_plus", "rolnn", "hybrid", "linear_intrusive"])
+def test_trials_stepped_together_equal_each_trial_alone(name, pendulum, model):
+    """simulate_many (the experiments' batched closed loop) gives each trial the run simulate gives it alone, to
+    round-off, and the same outcome where a loop diverges (one trial with absurd gains); a law that does not stack
+    (a plain callable) is called trial by trial. FastLatent.batch equals the one-state terms."""
+    from rolnn.control import CONTROLLERS, make_controller
+    from rolnn.control.base import stack_controllers
+
+    rng = np.random.default_rng(4)
+    cls = CONTROLLERS[name]
+    space = {"full": 15, "latent": model.d, "pendulum": 3}[cls.gain_space]
+    trials, refs = [], []
+    for i in range(3):
+        a = np.concatenate([rng.uniform(-0.3, 0.3, 3), np.zeros(12)])
+        q0, qd0 = pendulum.from_aug(a, np.zeros(15))
+        target = pendulum.from_aug(np.concatenate([rng.uniform(-0.5, 0.5, 3), np.zeros(12)]), np.zeros(15))[0]
+        refs.append(TabulatedReference(1e-3, np.tile(target, (300, 1)), np.zeros((300, 15)), np.zeros((300, 15))))
+        trials.append((q0, qd0))
+    gains = [(np.full(space, 20.0), np.full(space, 4.0))] * 2 + [(np.full(space, 1e12), np.full(space, 1e12))]
+
+    def build():
+        return [make_controller(name, r, kp, kd, model=model, system=pendulum) for r, (kp, kd) in zip(refs, gains)]
+
+    assert stack_controllers(build()) is not None
+    runs, why = pendulum.simulate_many(build(), 0.3, trials)
+    for ctrl, trial, run, reason in zip(build(), trials, runs, why, strict=True):
+        try:
+            alone = pendulum.simulate(ctrl, 0.3, trial)
+        except Diverged:
+            alone = None
+        assert (run is None) == (alone is None) == bool(reason)
+        if run is not None:
+            np.testing.assert_allclose(run.q, alone.q, rtol=0, atol=1e-11)
+            np.testing.assert_allclose(run.tau, alone.tau, rtol=0, atol=1e-8 * np.abs(alone.tau).max())
+    assert runs[0] is not None and runs[2] is None
+    plain = [lambda t, q, qd, c=c: c(t, q, qd) for c in build()[:2]]
+    assert stack_controllers(plain) is None
+    runs_plain, _ = pendulum.simulate_many(plain, 0.3, trials[:2])
+    np.testing.assert_allclose(runs_plain[1].q, runs[1].q, rtol=0, atol=1e-11)
+    if name == "rolnn":
+        fast = FastLatent(model)
+        q = np.stack([r.q[0] for r in refs]) + 0.1 * rng.standard_normal((3, 15))
+        qd = rng.standard_normal((3, 15))
+        q[1, 0] = 1e4  # far outside the data: not ok, NaN terms
+        lt, ok = fast.batch(q, qd)
+        assert ok.tolist() == [True, False, True] and np.isnan(lt.M[1]).all()
+        for i in (0, 2):
+            one = fast(q[i], qd[i])
+            for f in ("z", "drho", "zd", "M", "C", "D", "g"):
+                np.testing.assert_allclose(getattr(lt, f)[i], getattr(one, f), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="initial states"):
+        pendulum.simulate_many(build(), 0.3, trials[:2])

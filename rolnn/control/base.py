@@ -49,6 +49,64 @@ class LatentModel(Protocol):
     def decode(self, z: torch.Tensor) -> torch.Tensor: ...
 
 
+class BatchLaw(Protocol):
+    """K controllers of one kind stepped together (the batched closed loop of several trials of an experiment):
+    ``law(t, q, qd, rows) -> tau``, q, qd (R, n) the states of the trials ``rows`` (indices into the stacked
+    controllers), tau (R, n) (or (R, m)); a NaN row marks a trial whose loop diverged (what the controller alone
+    raises :class:`Diverged` for). Built by a controller class's ``stack(controllers)``."""
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray) -> np.ndarray: ...
+
+
+def stack_controllers(controllers: list) -> BatchLaw | None:
+    """The batched law of ``controllers`` where all are of one class with a ``stack`` classmethod and it accepts
+    them (same model, same kind of reference); None otherwise (the caller then calls each alone)."""
+    kinds = {type(c) for c in controllers}
+    if len(kinds) != 1:
+        return None
+    stack = getattr(next(iter(kinds)), "stack", None)
+    return stack(controllers) if callable(stack) else None
+
+
+def stacked_gains(controllers: list, name: str) -> np.ndarray:
+    """The gain ``name`` (``"Kp"``/``"Kd"``) of each controller, (K, a, a)."""
+    return np.stack([getattr(c, name) for c in controllers])
+
+
+class StackedReference:
+    """K references read together: ``ref(t, rows) -> (q_d, qd_d, qdd_d)``, each (R, n). Tables of one grid and
+    length (:class:`rolnn.control.references.TabulatedReference`, the experiments' references) are stacked once
+    and indexed; any other references are read one by one and checked as :func:`reference_at` checks one."""
+
+    def __init__(self, references: list, n: int) -> None:
+        from rolnn.control.references import TabulatedReference
+
+        self.references, self.n = references, n
+        self.table = None
+        first = references[0]
+        if all(isinstance(r, TabulatedReference) and r.dt == first.dt and r.q.shape == first.q.shape
+               and r.n == n for r in references):
+            self.table = first
+            self.q = np.stack([r.q for r in references])
+            self.qd = np.stack([r.qd for r in references])
+            self.qdd = np.stack([r.qdd for r in references])
+
+    def __call__(self, t: float, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.table is not None:
+            k = self.table.index(t)
+            if k == self.q.shape[1] - 1 and t > self.table.t[-1] + 0.5 * self.table.dt:  # past the end: at rest
+                zero = np.zeros((len(rows), self.n))
+                return self.q[rows, k], zero, zero
+            return self.q[rows, k], self.qd[rows, k], self.qdd[rows, k]
+        samples = [reference_at(self.references[i], t, self.n) for i in rows]
+        return tuple(np.stack([s[j] for s in samples]) for j in range(3))
+
+
+def batch_mv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Row-wise matrix-vector products: a (R, p, q), x (R, q) -> (R, p)."""
+    return (a @ x[:, :, None])[:, :, 0]
+
+
 class SystemController:
     """A controller built from a system's exact model: ``cls(system, Kp, Kd, reference)``. One registry
     constructor for all of them, which says what is missing (``needs``) when no system is given."""

@@ -8,7 +8,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rolnn.control.base import SystemController, check_state, reference_at, validate_gain
+from rolnn.control.base import (
+    StackedReference,
+    SystemController,
+    batch_mv,
+    check_state,
+    reference_at,
+    stacked_gains,
+    validate_gain,
+)
 from rolnn.control.references import Reference
 
 if TYPE_CHECKING:
@@ -35,6 +43,23 @@ class PD:
         q, qd = check_state(q, qd, self.n, t)
         q_d, qd_d, _ = reference_at(self.reference, t, self.n)
         return -self.Kp @ (q - q_d) - self.Kd @ (qd - qd_d)
+
+    @classmethod
+    def stack(cls, controllers: list[PD]) -> object:
+        """The batched law of K of these controllers (:class:`rolnn.control.base.BatchLaw`)."""
+        n = controllers[0].n
+        kp, kd = stacked_gains(controllers, "Kp"), stacked_gains(controllers, "Kd")
+        ref = StackedReference([c.reference for c in controllers], n)
+        system = getattr(controllers[0], "system", None)
+        if system is not None and any(c.system is not system for c in controllers):
+            return None
+
+        def law(t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            q_d, qd_d, qdd_d = ref(t, rows)
+            tau = -batch_mv(kp[rows], q - q_d) - batch_mv(kd[rows], qd - qd_d)
+            return tau if system is None else tau + system.feedforward(q, qd, qd_d, qdd_d)
+
+        return law
 
 
 class PDPlus(SystemController, PD):

@@ -9,7 +9,16 @@ import math
 
 import numpy as np
 
-from rolnn.control.base import Diverged, LatentModel, check_state, reference_at, validate_gain
+from rolnn.control.base import (
+    Diverged,
+    LatentModel,
+    StackedReference,
+    batch_mv,
+    check_state,
+    reference_at,
+    stacked_gains,
+    validate_gain,
+)
 from rolnn.control.references import ConstantReference, Reference, TabulatedReference
 from rolnn.core.latent import FastLatent, TorchLatent, encode_reference
 
@@ -73,6 +82,7 @@ class LatentPDPlus:
     def __init__(self, model: LatentModel, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
                  latent: object | None = None, latent_reference: object | None = None) -> None:
         self.n, self.d = model.n, model.d
+        self.model = model
         if reference.n != self.n:
             raise ValueError(f"reference has n = {reference.n}, the model n = {self.n}")
         self.Kp = validate_gain(Kp, self.d, "Kp")
@@ -99,6 +109,44 @@ class LatentPDPlus:
         tau, lt = self.latent_torque(t, q, qd)
         return lt.drho.T @ tau
 
+    @classmethod
+    def _stack_parts(cls, controllers: list[LatentPDPlus]) -> tuple | None:
+        """The shared fast latent path and the stacked latent references of K controllers of one model, or None
+        (another model, an injected latent path)."""
+        first = controllers[0]
+        if not all(type(c) is cls and c.model is first.model and isinstance(c.latent, FastLatent)
+                   for c in controllers):
+            return None
+        lat_refs = [getattr(c.latent_reference, "table", None) or c.latent_reference for c in controllers]
+        return first.latent, StackedReference(lat_refs, first.d)
+
+    def _batch_torque(self, fast: FastLatent, lat_ref: StackedReference, kp: np.ndarray | None,
+                      kd: np.ndarray | None, t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray
+                      ) -> tuple[np.ndarray, object]:
+        lt, _ = fast.batch(q, qd)  # rows outside the data come back NaN: those loops diverged
+        z_d, zd_d, zdd_d = lat_ref(t, rows)
+        tau = batch_mv(lt.M, zdd_d) + batch_mv(lt.C + lt.D, zd_d) + lt.g
+        if kp is not None:
+            tau = tau - batch_mv(kp[rows], lt.z - z_d) - batch_mv(kd[rows], lt.zd - zd_d)
+        return tau, lt
+
+    @classmethod
+    def stack(cls, controllers: list[LatentPDPlus]) -> object:
+        """The batched law of K of these controllers (:class:`rolnn.control.base.BatchLaw`): one
+        :meth:`rolnn.core.latent.FastLatent.batch` call per step for all trials."""
+        parts = cls._stack_parts(controllers)
+        if parts is None:
+            return None
+        fast, lat_ref = parts
+        kp, kd = stacked_gains(controllers, "Kp"), stacked_gains(controllers, "Kd")
+        first = controllers[0]
+
+        def law(t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            tau, lt = first._batch_torque(fast, lat_ref, kp, kd, t, q, qd, rows)
+            return batch_mv(np.swapaxes(lt.drho, -1, -2), tau)
+
+        return law
+
 
 class HybridLatentPD(LatentPDPlus):
     """Eq. fom_pd_lat_ff_controllaw: the RO-LNN feedforward lifted by d rho^T plus a full-order PD,
@@ -116,6 +164,25 @@ class HybridLatentPD(LatentPDPlus):
         tau_ff, lt = self.latent_torque(t, q, qd, feedback=False)
         q_d, qd_d, _ = reference_at(self.reference, t, self.n)
         return lt.drho.T @ tau_ff - self.Kp @ (q - q_d) - self.Kd @ (qd - qd_d)
+
+    @classmethod
+    def stack(cls, controllers: list[HybridLatentPD]) -> object:
+        """The batched law of K of these controllers (:class:`rolnn.control.base.BatchLaw`)."""
+        parts = cls._stack_parts(controllers)
+        if parts is None:
+            return None
+        fast, lat_ref = parts
+        kp, kd = stacked_gains(controllers, "Kp"), stacked_gains(controllers, "Kd")
+        ref = StackedReference([c.reference for c in controllers], controllers[0].n)
+        first = controllers[0]
+
+        def law(t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            tau_ff, lt = first._batch_torque(fast, lat_ref, None, None, t, q, qd, rows)
+            q_d, qd_d, _ = ref(t, rows)
+            return (batch_mv(np.swapaxes(lt.drho, -1, -2), tau_ff) - batch_mv(kp[rows], q - q_d)
+                    - batch_mv(kd[rows], qd - qd_d))
+
+        return law
 
 
 def numpy_mlp(net: object) -> callable:
@@ -140,6 +207,8 @@ class UnderactuatedLatentPDPlus(LatentPDPlus):
 
     ``u_max`` (optional) scales u down to that Euclidean norm, as a robot's velocity limit would; the
     number of saturated steps is counted in ``self.saturated``."""
+
+    stack = None  # not batched: its loops (the puppet's) run one at a time
 
     def __init__(self, model: LatentModel, Kp: object, Kd: object, reference: Reference, backend: str = "fast",
                  actuation: object | None = None, u_max: float | None = None) -> None:

@@ -238,6 +238,39 @@ def _return_tapes(key: tuple, tapes: tuple) -> None:
         pool.append(tapes)
 
 
+# ----------------------------------------------------------------------------- a rollout without gradients
+ROLLOUT_PIECE = 250
+"""Steps per call of the compiled rollout in :func:`fused_rollout`: the tapes of one call hold ~14 KB per stage and
+window (pendulum), so a 1000-step rollout of 20 windows in one call would take ~1 GB; pieces of 250 steps, each
+continuing from the last state of the one before, give the same numbers in ~70 MB."""
+
+
+def fused_rollout(model: object, z0: torch.Tensor, zd0: torch.Tensor, tau: torch.Tensor, dt: float,
+                  hold: str = "force") -> tuple[torch.Tensor, torch.Tensor]:
+    """The RK4 latent rollout of :meth:`rolnn.core.model.ROLNN.rollout` (z0, zd0 (B, d), tau (B, H, n)) by the
+    compiled kernels, without gradients (evaluation: open-loop prediction checks): the same numbers to round-off,
+    ~10x faster at batch 20 than the stage-wise path (measured on the pendulum, one thread). Returns z, zd
+    (B, H + 1, d), the initial state first."""
+    if not fused_supported(model):
+        raise ValueError("fused_rollout covers models without learned actuation on the CPU; use ROLNN.rollout")
+    first = model
+    act = first.ae.act
+    d = first.d
+    lay = Layout(d=d, n_mlp=len(first.lnn.mass_net.layers), n_ae=len(first.ae.weights), alpha=act.alpha,
+                 beta=act.beta, a=act.a, c=act.c, shift=act.shift, hold=hold, dt=dt)
+    zs, zds = [z0[:, None]], [zd0[:, None]]
+    z, zd = z0, zd0
+    with torch.no_grad():
+        lnn, phi, _, bias = stack_parameters([model])
+        for k in range(0, tau.shape[1], ROLLOUT_PIECE):
+            piece = tau[None, :, k:k + ROLLOUT_PIECE]
+            zp, zdp = FusedRollout.apply(lay, z[None], zd[None], piece, *lnn, *phi, *bias)
+            zs.append(zp[0, :, 1:])
+            zds.append(zdp[0, :, 1:])
+            z, zd = zp[0, :, -1], zdp[0, :, -1]
+    return torch.cat(zs, dim=1), torch.cat(zds, dim=1)
+
+
 # ----------------------------------------------------------------------------- the loss of K models
 def fused_losses(models: list, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor, dt: float,
                  weight_decay: float | list[float] = 0.0, hold: str = "force") -> list:

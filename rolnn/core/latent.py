@@ -148,6 +148,63 @@ class FastLatent:
                                      "the training data (a diverging closed loop?)")
         return LatentTerms(z, drho, zd, m, cor, damp, g)
 
+    def batch(self, q: np.ndarray, qd: np.ndarray) -> tuple[LatentTerms, np.ndarray]:
+        """The terms of :meth:`__call__` at K states at once (q, qd (K, n)): LatentTerms with a leading K on every
+        field (z (K, d), drho (K, d, n), M (K, d, d), ...) and ``ok`` (K,) bool. A row whose state is far outside
+        the data or whose terms are not finite (what :meth:`__call__` raises for) is not ok, its terms NaN; the
+        other rows equal the one-state numbers to round-off (the batched closed loop of several trials)."""
+        q = np.asarray(q, dtype=np.float64)
+        qd = np.asarray(qd, dtype=np.float64)
+        with np.errstate(all="ignore"):
+            ok = np.all(np.isfinite(q), axis=-1) & (np.abs(q).max(axis=-1) < 1e3) & np.all(np.isfinite(qd), axis=-1)
+            q = np.where(ok[:, None], q, 0.0)
+            qd = np.where(ok[:, None], qd, 0.0)
+            a, c, alpha, _, _ = self._act
+            two_a, inv_a, c_a, alpha_a = 2 * a, 1 / a, c / a, alpha / a
+            # Jacobians kept tangent-major, (K, n, width): each layer's product is one (K n, width) matrix product
+            k_, n_ = q.shape
+            x, jac_t = q, None
+            for amat, c0, psi_t in self._fast_layers:
+                w = x @ amat.T + c0
+                r = np.sqrt(w * w + two_a)
+                x = self._k1 * w + self._k0 - inv_a * r
+                dy = c_a - alpha_a * w / r
+                prod = psi_t.T[None] if jac_t is None else (jac_t.reshape(-1, psi_t.shape[1]) @ psi_t.T
+                                                            ).reshape(k_, n_, -1)
+                jac_t = dy[:, None, :] * prod
+            z, drho = x, np.swapaxes(jac_t, -1, -2)
+            ok &= np.abs(z).max(axis=-1) < 1e2
+            z = np.where(ok[:, None], z, 0.0)
+            zd = (drho @ qd[:, :, None])[:, :, 0]
+            d_ = z.shape[1]
+            h, jn_t = z, None
+            for w, b in self.mlp[:-1]:
+                pre = h @ w.T + b
+                h = _softplus(pre)
+                prod = w.T[None] if jn_t is None else (jn_t.reshape(-1, w.shape[1]) @ w.T).reshape(k_, d_, -1)
+                jn_t = (1.0 / (1.0 + np.exp(-pre)))[:, None, :] * prod
+            w, b = self.mlp[-1]
+            out = h @ w.T + b
+            jn = np.swapaxes((jn_t.reshape(-1, w.shape[1]) @ w.T).reshape(k_, d_, -1), -1, -2)  # (K, out, d)
+            p1, p2 = self._split
+            idx = self.sym_idx
+            sm, sd = out[:, idx], out[:, idx + p1]
+            ds = np.moveaxis(jn[:, idx], -1, 1)  # (K, d, d, d): ds[:, k] = dS/dz_k
+            lam, u = np.linalg.eigh(sm)
+            ut = np.swapaxes(u, -1, -2)
+            m = (u * np.exp(lam)[:, None, :]) @ ut
+            dm = u[:, None] @ (divided_difference_exp(lam)[:, None] * (ut[:, None] @ ds @ u[:, None])) @ ut[:, None]
+            t = np.einsum("bkij,bj->bki", dm, zd)
+            cor = 0.5 * (np.einsum("bk,bkij->bij", zd, dm) + np.swapaxes(t, -1, -2) - t)
+            lam_d, u_d = np.linalg.eigh(sd)
+            damp = (u_d * np.exp(lam_d)[:, None, :]) @ np.swapaxes(u_d, -1, -2)
+            g = jn[:, p2]
+            ok &= np.isfinite(cor.sum(axis=(1, 2)) + damp.sum(axis=(1, 2)) + g.sum(axis=1) + drho.sum(axis=(1, 2)))
+        bad = ~ok
+        for arr in (z, drho, zd, m, cor, damp, g):
+            arr[bad] = np.nan
+        return LatentTerms(z, drho, zd, m, cor, damp, g), ok
+
 
 def encode_reference(model: ROLNN, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

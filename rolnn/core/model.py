@@ -25,7 +25,7 @@ from rolnn.core.checkpoints import (
     sha256_file,
     verify_checkpoint,
 )
-from rolnn.core.fused import fused_losses, fused_supported
+from rolnn.core.fused import fused_losses, fused_rollout, fused_supported
 from rolnn.core.lagrangian import ActuationNet, LatentLNN
 
 
@@ -188,8 +188,8 @@ class ROLNN(nn.Module):
 
     # ------------------------------------------------------------------ rollouts
     def rollout(self, z0: torch.Tensor, zd0: torch.Tensor, tau: torch.Tensor | None, dt: float,
-                steps: int | None = None, hold: str = "force", reference: bool = False
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+                steps: int | None = None, hold: str = "force", reference: bool = False,
+                fused: bool | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """RK4 latent rollout from (z0, zd0); tau (B, H, n), or inputs (B, H, m) for a model with learned
         actuation, held constant over each step (or None with ``steps``).
 
@@ -198,6 +198,10 @@ class ROLNN(nn.Module):
         decoder Jacobians (and actuation evaluations), an O(dt) change of the model of the input.
 
         ``reference=True`` evaluates the latent dynamics by the oracle path (see :meth:`LatentLNN.acceleration`).
+
+        ``fused`` (default: where gradients are off and the model has no learned actuation) runs the rollout by
+        the compiled kernels of the training path (:func:`rolnn.core.fused.fused_rollout`), the same numbers to
+        round-off and ~10x faster; ``fused=False`` asks for the stage-wise path.
 
         Returns z, zd of shape (B, H + 1, d), the initial state first."""
         if hold not in ("force", "latent"):
@@ -209,6 +213,12 @@ class ROLNN(nn.Module):
             steps = tau.shape[1]
         if steps is None:
             raise ValueError("give tau (B, H, n) or the number of steps")
+        if fused is None:
+            fused = not (reference or torch.is_grad_enabled()) and fused_supported(self)
+        if fused and not reference:
+            if tau is None:
+                tau = z0.new_zeros((z0.shape[0], steps, self.n))
+            return fused_rollout(self, z0, zd0, tau, dt, hold)
         zs, zds = [z0], [zd0]
         z, zd = z0, zd0
         warm: dict = {}  # eigenvectors from stage to stage (fast path)

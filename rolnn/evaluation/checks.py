@@ -273,13 +273,18 @@ def feedforward_error(model: ROLNN, system: ExactModel, reference: object, times
     Returns the median and 90th percentile of the relative error |learned - exact| / |exact|, the medians of
     |nominal - exact| / |exact| and of the floor, and the median |exact| (generalized force in q-coordinates)."""
     ctrl = make_controller("rolnn", reference, np.eye(model.d), np.eye(model.d), model=model)
-    rel, rel_nom, floor, mag = [], [], [], []
+    rows = []
     for t in np.asarray(times, dtype=float):
         q_d, qd_d, qdd_d = reference(float(t))
         tau, lt = ctrl.latent_torque(float(t), q_d, qd_d, feedback=False)
-        z_d, zd_d, zdd_d = ctrl.latent_reference(float(t))
-        nom = nominal_latent_terms(model, system, lt.z[None], lt.zd[None])
-        tau_nom = nom["M"][0] @ zdd_d + (nom["C"][0] + nom["D"][0]) @ zd_d + nom["g"][0]
+        rows.append((q_d, qd_d, qdd_d, tau, lt, ctrl.latent_reference(float(t))))
+    if not rows:
+        raise ValueError("feedforward_error needs at least one time")
+    # the nominal terms of all reference states in one batch (their finite differences are per state)
+    nom = nominal_latent_terms(model, system, np.stack([r[4].z for r in rows]), np.stack([r[4].zd for r in rows]))
+    rel, rel_nom, floor, mag = [], [], [], []
+    for i, (q_d, qd_d, qdd_d, tau, lt, (_, zd_d, zdd_d)) in enumerate(rows):
+        tau_nom = nom["M"][i] @ zdd_d + (nom["C"][i] + nom["D"][i]) @ zd_d + nom["g"][i]
         exact = system.feedforward(q_d, qd_d, qd_d, qdd_d)
         scale = max(np.linalg.norm(exact), 1e-12)
         rel.append(np.linalg.norm(lt.drho.T @ tau - exact) / scale)

@@ -17,6 +17,7 @@ from rolnn.control import (
     register,
     validate_gain,
 )
+from rolnn.control.base import StackedReference, batch_mv, stacked_gains
 
 if TYPE_CHECKING:
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
@@ -104,6 +105,33 @@ class LinearIntrusive(SystemController):
         tau_aug = np.zeros(self.n)
         tau_aug[:3] = tau_p
         return np.linalg.solve(j.T, tau_aug)
+
+    @classmethod
+    def stack(cls, controllers: list[LinearIntrusive]) -> object:
+        """The batched law of K of these controllers (:class:`rolnn.control.base.BatchLaw`), for tabulated
+        references of one system."""
+        first = controllers[0]
+        s = first.system
+        if not all(type(c) is cls and c.system is s and c.table is not None for c in controllers):
+            return None
+        ref = StackedReference([c.table for c in controllers], 3)
+        kp, kd = stacked_gains(controllers, "Kp"), stacked_gains(controllers, "Kd")
+
+        def law(t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            z_d, zd_d, zdd_d = ref(t, rows)
+            a = s.h_inv(q)
+            j = s.dh(a)
+            ad = np.linalg.solve(j, qd[:, :, None])[:, :, 0]
+            m = s.mass_matrix_aug(a)[:, :3, :3]
+            c = s.coriolis_aug(a, ad)[:, :3, :3]
+            d = s.damping_aug(a)[:, :3, :3]
+            tau_p = (batch_mv(m, zdd_d) + batch_mv(c + d, zd_d) + s.gravity_aug(a)[:, :3]
+                     - batch_mv(kp[rows], a[:, :3] - z_d) - batch_mv(kd[rows], ad[:, :3] - zd_d))
+            tau_aug = np.zeros((len(rows), s.n))
+            tau_aug[:, :3] = tau_p
+            return np.linalg.solve(np.swapaxes(j, -1, -2), tau_aug[:, :, None])[:, :, 0]
+
+        return law
 
 
 register("linear_intrusive", LinearIntrusive)

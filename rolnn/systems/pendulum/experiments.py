@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from rolnn import control
 from rolnn.control import (
@@ -143,11 +142,12 @@ def _run(problems: list[tuple[np.ndarray, np.ndarray, TabulatedReference]], cont
     for name in controllers:
         errs, lats, mans, trajs, bad = [], [], [], [], []
         t0 = time.perf_counter()
-        for i, (q0, qd0, ref) in enumerate(tqdm(problems, desc=name, disable=not progress, leave=False)):
-            ctrl = make_controller(name, ref, gains, model, system)
-            try:
-                traj = system.simulate(ctrl, duration=duration, initial=(q0, qd0))
-            except Diverged:  # a malformed controller (ValueError) is a bug and propagates
+        ctrls = [make_controller(name, ref, gains, model, system) for _, _, ref in problems]
+        # all trials of one controller stepped together (their laws batched); a diverged loop is an outcome, a
+        # malformed controller (ValueError) is a bug and propagates
+        runs, _ = system.simulate_many(ctrls, duration, [(q0, qd0) for q0, qd0, _ in problems], progress=progress)
+        for i, ((_, _, ref), traj) in enumerate(zip(problems, runs, strict=True)):
+            if traj is None:
                 bad.append(i)
                 nan = np.full(n_steps, np.nan)
                 errs.append(nan)

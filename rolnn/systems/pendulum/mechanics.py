@@ -43,7 +43,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rolnn.control import Diverged
-from rolnn.control.base import Controller, as_state
+from rolnn.control.base import Controller, as_state, stack_controllers
 from rolnn.control.base import controller_output as _controller_output
 from rolnn.core.training import DT
 from rolnn.systems.base import Trajectory
@@ -349,50 +349,129 @@ class AugmentedPendulum(ObservationMap):
 
         ``controller(t, q, qd) -> tau`` (q-coordinates, held over each step) is applied as dh^T tau;
         ``None`` means unforced. Returns ``round(duration / dt)`` samples, in q-coordinates, with the
-        augmented run alongside.
+        augmented run alongside. Raises :class:`rolnn.control.Diverged` when the loop diverges.
         """
-        q0, qd0 = initial if initial is not None else self.initial_state()
+        initial = initial if initial is not None else self.initial_state()
+        (traj,), (why,) = self._simulate([controller], duration, [initial], dt, progress)
+        if traj is None:
+            raise Diverged(why)
+        return traj
+
+    def simulate_many(self, controllers: list[Controller | None], duration: float,
+                      initials: list[tuple[np.ndarray, np.ndarray]], dt: float = DT, progress: bool = False
+                      ) -> tuple[list[Trajectory | None], list[str]]:
+        """K closed loops stepped together (the trials of an experiment): trial i runs ``controllers[i]`` from
+        ``initials[i]``, exactly as :meth:`simulate` runs it alone (each in its own MuJoCo data), but the
+        controllers, where they stack (:func:`rolnn.control.base.stack_controllers`: one class, one model), are
+        evaluated for all trials in one batched call, and the observation map once for all (measured: ~3x
+        fewer seconds per trial for the RO-LNN law at K = 10). Returns the trajectories (None for a trial whose
+        loop diverged) and, per trial, why it diverged ("" if it did not)."""
+        if len(controllers) != len(initials):
+            raise ValueError(f"{len(controllers)} controllers for {len(initials)} initial states")
+        if not controllers:
+            raise ValueError("simulate_many needs at least one trial")
+        return self._simulate(list(controllers), duration, list(initials), dt, progress)
+
+    def _simulate(self, controllers: list, duration: float, initials: list, dt: float, progress: bool
+                  ) -> tuple[list[Trajectory | None], list[str]]:
         if not (math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration must be a positive number of seconds, got {duration}")
         if not (math.isfinite(dt) and 0 < dt <= 0.01):
             raise ValueError(f"dt must lie in (0, 0.01] s, got {dt}")
-        q0 = as_state(q0, self.n, "q0", batch=False)
-        qd0 = as_state(qd0, self.n, "qd0", batch=False)
+        n, kk = self.n, len(controllers)
         n_steps = max(1, int(round(duration / dt)))
         model = self._model(dt)
-        data = mujoco.MjData(model)
-        a0, ad0 = self.to_aug(q0, qd0)
-        data.qpos[:] = a0
-        data.qvel[:] = ad0
-        n = self.n
-        aa = np.empty((n_steps, n))
-        aad = np.empty((n_steps, n))
-        aadd = np.empty((n_steps, n))
-        taus = np.zeros((n_steps, n))
-        qs = np.empty((n_steps, n))
-        qds = np.empty((n_steps, n))
+        datas = []
+        for q0, qd0 in initials:
+            q0 = as_state(q0, n, "q0", batch=False)
+            qd0 = as_state(qd0, n, "qd0", batch=False)
+            data = mujoco.MjData(model)
+            data.qpos[:], data.qvel[:] = self.to_aug(q0, qd0)
+            datas.append(data)
+        forced = [c is not None for c in controllers]
+        if any(forced) and not all(forced):
+            raise ValueError("simulate_many: all trials forced or all unforced, not a mix")
+        forced = forced[0]
+        law = stack_controllers(controllers) if forced and kk > 1 else None
+        aa, aad, aadd = np.empty((kk, n_steps, n)), np.empty((kk, n_steps, n)), np.empty((kk, n_steps, n))
+        taus, qs, qds = np.zeros((kk, n_steps, n)), np.empty((kk, n_steps, n)), np.empty((kk, n_steps, n))
+        why = [""] * kk
+        live = np.arange(kk)
+        rows = slice(None)  # the live trials' rows of the buffers: all of them until one diverges
         forward, rk4 = mujoco.mj_forward, mujoco.mj_RungeKutta
         steps = tqdm(range(n_steps), desc="simulate", leave=False) if progress else range(n_steps)
         for k in steps:
-            a = data.qpos.copy()
-            ad = data.qvel.copy()
-            if not (math.isfinite(a.sum()) and math.isfinite(ad.sum())):
-                raise Diverged(f"simulation diverged at t = {k * dt:.4f} s (NaN/Inf state); lower the gains or dt")
-            aa[k], aad[k] = a, ad
-            if controller is not None:
+            t = k * dt
+            a = np.array([datas[i].qpos for i in live])
+            ad = np.array([datas[i].qvel for i in live])
+            if not math.isfinite(a.sum() + ad.sum()):
+                bad = ~(np.isfinite(a).all(axis=1) & np.isfinite(ad).all(axis=1))
+                for i in live[bad]:
+                    why[i] = f"simulation diverged at t = {t:.4f} s (NaN/Inf state); lower the gains or dt"
+                live, a, ad = live[~bad], a[~bad], ad[~bad]
+                rows = live
+                if not live.size:
+                    break
+            aa[rows, k], aad[rows, k] = a, ad
+            if forced:
                 q, j = self._h_dh(a)
-                qd = j @ ad
-                qs[k], qds[k] = q, qd
-                tau = _controller_output(controller(k * dt, q, qd), n, k * dt)
-                taus[k] = tau
-                data.qfrc_applied[:] = tau @ j
-            forward(model, data)
-            aadd[k] = data.qacc
-            rk4(model, data, 4)
-        j_all = self._dh(aa)
-        if controller is None:
-            qs = self._h(aa)
-            qds = mv(j_all, aad)
-        qdd = mv(j_all, aadd) + self._d2h(aa, aad, aad)
-        t = np.arange(n_steps) * dt
-        return Trajectory(t=t, q=qs, qd=qds, qdd=qdd, tau=taus, q_aug=aa, qd_aug=aad, qdd_aug=aadd)
+                qd = (j @ ad[:, :, None])[:, :, 0]
+                qs[rows, k], qds[rows, k] = q, qd
+                tau, failed = self._forces(controllers, law, t, q, qd, live)
+                if failed is not None:
+                    keep = np.array([not f for f in failed], dtype=bool)
+                    for row in np.flatnonzero(~keep):
+                        why[live[row]] = failed[row]
+                    live, tau, j = live[keep], tau[keep], j[keep]
+                    rows = live
+                    if not live.size:
+                        break
+                taus[rows, k] = tau
+                force = (tau[:, None, :] @ j)[:, 0]
+            for row, i in enumerate(live):
+                data = datas[i]
+                if forced:
+                    data.qfrc_applied[:] = force[row]
+                forward(model, data)
+                aadd[i, k] = data.qacc
+                rk4(model, data, 4)
+        out = []
+        t_grid = np.arange(n_steps) * dt
+        for i in range(kk):
+            if why[i]:
+                out.append(None)
+                continue
+            j_all = self._dh(aa[i])
+            q_i, qd_i = (qs[i], qds[i]) if forced else (self._h(aa[i]), mv(j_all, aad[i]))
+            qdd = mv(j_all, aadd[i]) + self._d2h(aa[i], aad[i], aad[i])
+            out.append(Trajectory(t=t_grid, q=q_i, qd=qd_i, qdd=qdd, tau=taus[i], q_aug=aa[i], qd_aug=aad[i],
+                                  qdd_aug=aadd[i]))
+        return out, why
+
+    def _forces(self, controllers: list, law: object, t: float, q: np.ndarray, qd: np.ndarray, live: np.ndarray
+                ) -> tuple[np.ndarray, list[str] | None]:
+        """The forces (R, n) of the live trials and, if a controller failed, per row why ("" where it did not;
+        None when none failed): by the batched law (a NaN row: that loop diverged), else one controller at a time
+        (its Diverged)."""
+        n = self.n
+        if law is not None:
+            tau = np.asarray(law(t, q, qd, live))
+            if tau.dtype.kind not in "biuf" or tau.shape != (len(live), n):
+                raise ValueError(f"batched controller returned {tau.dtype} of shape {tau.shape} at t = {t:.4f} s; "
+                                 f"it must return a real array of shape ({len(live)}, {n})")
+            tau = tau.astype(np.float64, copy=False)
+            if math.isfinite(tau.sum()):
+                return tau, None
+            bad = ~np.isfinite(tau).all(axis=1)
+            return tau, [f"controller returned a non-finite force at t = {t:.4f} s (the closed loop diverged)"
+                         if b else "" for b in bad]
+        tau = np.empty((len(live), n))
+        failed = None
+        for row, i in enumerate(live):
+            try:
+                tau[row] = _controller_output(controllers[i](t, q[row], qd[row]), n, t)
+            except Diverged as exc:
+                failed = failed or [""] * len(live)
+                failed[row] = str(exc)
+                tau[row] = np.nan
+        return tau, failed

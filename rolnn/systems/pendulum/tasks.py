@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rolnn.control.references import Reference, RefSample
+from rolnn.systems.pendulum import ik_kernels as ik
 
 if TYPE_CHECKING:
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
@@ -41,15 +42,24 @@ def circle(t: np.ndarray, centre: np.ndarray, radius: float, frequency: float) -
 
 def dls_ik(system: AugmentedPendulum, x_target: np.ndarray, q_init: np.ndarray, damping: float = 1e-3,
            tol: float = 1e-9, max_iter: int = 200) -> np.ndarray:
-    """Damped least-squares IK of the pendulum tip: q <- q + J^T (J J^T + lambda^2 I)^-1 (x_d - x(q)), (3,)."""
+    """Damped least-squares IK of the pendulum tip: q <- q + J^T (J J^T + lambda^2 I)^-1 (x_d - x(q)), (3,)
+    (compiled: :func:`rolnn.systems.pendulum.ik_kernels.dls`)."""
     q = np.array(q_init, dtype=float)
-    for _ in range(max_iter):
-        err = x_target - system.end_effector(q)
-        if np.linalg.norm(err) < tol:
-            break
-        j = system.end_effector_jacobian(q)
-        q = q + j.T @ np.linalg.solve(j @ j.T + damping**2 * np.eye(2), err)
+    if q.shape != (3,):
+        raise ValueError(f"q_init must have shape (3,), got {q.shape}")
+    ik.dls(_lengths(system), _target(x_target), q, float(damping), float(tol), int(max_iter))
     return q
+
+
+def _lengths(system: AugmentedPendulum) -> np.ndarray:
+    return np.ascontiguousarray(system.link_lengths, dtype=np.float64)
+
+
+def _target(x_target: np.ndarray) -> np.ndarray:
+    x = np.ascontiguousarray(x_target, dtype=np.float64)
+    if x.shape != (2,) or not np.all(np.isfinite(x)):
+        raise ValueError(f"the tip target must be a finite (x, z) of shape (2,), got {x_target!r}")
+    return x
 
 
 def wrap_angle(q: np.ndarray) -> np.ndarray:
@@ -66,13 +76,8 @@ def ik_posture(system: AugmentedPendulum, x_target: np.ndarray, n_starts: int = 
     observation map does not identify with the wrapped posture. (2,) -> (3,)."""
     rng = np.random.default_rng(seed)
     starts = np.vstack([np.zeros(3), rng.uniform(-np.pi, np.pi, (n_starts - 1, 3))])
-    best, best_norm = None, np.inf
-    for q0 in starts:
-        q = wrap_angle(dls_ik(system, x_target, q0, damping=1e-2, tol=tol, max_iter=500))
-        q = dls_ik(system, x_target, q, tol=tol)  # polish after wrapping (the tip does not change with 2 pi turns)
-        if np.linalg.norm(x_target - system.end_effector(q)) < 1e3 * tol and np.linalg.norm(q) < best_norm:
-            best, best_norm = q, float(np.linalg.norm(q))
-    if best is None:
+    best = ik.posture(_lengths(system), _target(x_target), starts, float(tol))
+    if not np.all(np.isfinite(best)):
         raise ValueError(f"no IK solution reaches the tip target {np.asarray(x_target).tolist()}: is it in reach?")
     return best
 
@@ -92,28 +97,17 @@ def task_space_to_joints(system: AugmentedPendulum, x: np.ndarray, xd: np.ndarra
     J^+ xdd + (d/dt J^+) xd - k0 (N qd + (dN/dt) q), N = I - J^+ J, still exactly d/dt qd."""
     if not (isinstance(posture_gain, int | float) and math.isfinite(posture_gain) and posture_gain >= 0):
         raise ValueError(f"posture_gain must be a finite number >= 0 (1/s), got {posture_gain!r}")
+    x, xd, xdd = (np.ascontiguousarray(a, dtype=np.float64) for a in (x, xd, xdd))
+    if x.ndim != 2 or x.shape[1] != 2 or xd.shape != x.shape or xdd.shape != x.shape:
+        raise ValueError(f"x, xd, xdd must have one shape (T, 2), got {x.shape}, {xd.shape}, {xdd.shape}")
+    q_init = np.asarray(q_init, dtype=np.float64)
+    if q_init.shape != (3,):
+        raise ValueError(f"q_init must have shape (3,), got {q_init.shape}")
     n_steps = x.shape[0]
-    q = np.empty((n_steps, 3))
-    qd = np.empty((n_steps, 3))
-    qdd = np.empty((n_steps, 3))
-    qk = np.asarray(q_init, dtype=float)
-    for k in range(n_steps):
-        if k > 0:  # warm start along the min-norm motion, so that the positions integrate qd = J^+ xd
-            dt = dt_grid if dt_grid is not None else 1.0
-            qk = q[k - 1] + dt * qd[k - 1] + 0.5 * dt**2 * qdd[k - 1]
-        qk = dls_ik(system, x[k], qk)
-        j = system.end_effector_jacobian(qk)
-        gram_inv = np.linalg.inv(j @ j.T)
-        jp = j.T @ gram_inv
-        null = np.eye(3) - jp @ j
-        q[k] = qk
-        qd[k] = jp @ xd[k] - posture_gain * (null @ qk)
-        jd = system.end_effector_jacobian_dot(qk, qd[k])
-        # d/dt J^+ = Jd^T G^-1 - J^+ (Jd J^T + J Jd^T) G^-1 with G = J J^T; then qdd = J^+ xdd + (d/dt J^+) xd
-        # equals the paper's J^+ (xdd - Jd qd) plus the null-space term that makes qdd = d/dt qd exactly
-        jp_dot = jd.T @ gram_inv - jp @ (jd @ j.T + j @ jd.T) @ gram_inv
-        null_dot = -(jp_dot @ j + jp @ jd)
-        qdd[k] = jp @ xdd[k] + jp_dot @ xd[k] - posture_gain * (null @ qd[k] + null_dot @ qk)
+    q, qd, qdd = np.empty((n_steps, 3)), np.empty((n_steps, 3)), np.empty((n_steps, 3))
+    # warm start along the min-norm motion, so that the positions integrate qd = J^+ xd
+    dt = dt_grid if dt_grid is not None else 1.0
+    ik.path(_lengths(system), x, xd, xdd, q_init, float(dt), float(posture_gain), q, qd, qdd)
     return q, qd, qdd
 
 

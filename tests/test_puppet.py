@@ -84,3 +84,23 @@ def test_puppet_training_windows(tmp_path):
     run, start = w.source[0]
     q, _, u = ds.interpolate(np.array([start * 1e-3]), runs=np.array([run]))
     np.testing.assert_allclose(w.q[0, 0].numpy(), q[0, 0], atol=1e-3)  # float32 windows, ms-rounded start
+
+
+@pytest.mark.parametrize("observe_bar", [False, True])
+def test_observed_velocities_are_mujocos_site_velocities(observe_bar):
+    """observe() moves each site's body velocity to the site for all sites at once: the numbers of
+    mj_objectVelocity (world frame) site by site, on a moving state (with and without the bar points)."""
+    p = Puppet(observe_bar=observe_bar)
+    m = p.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = p.initial_state()[0]
+    d.qvel[:] = 0.5 * np.random.default_rng(0).standard_normal(m.nv)
+    mujoco.mj_forward(m, d)
+    q, qd = p.observe(d)
+    ref, res = np.empty(p.n), np.empty(6)
+    for i, sid in enumerate(p._site_ids):
+        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, int(sid), res, 0)
+        ref[3 * i:3 * i + 3] = res[3:]
+    assert np.abs(ref).max() > 0.1
+    np.testing.assert_allclose(qd, ref, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(q, d.site_xpos[p._site_ids].reshape(-1))

@@ -87,6 +87,8 @@ class Puppet:
         self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf())
         sites = [f"kp{i}" for i in range(self.n_points)] + (list(self.BAR_SITES) if self.observe_bar else [])
         self._site_ids = np.array([mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_SITE, s) for s in sites])
+        self._site_bodies = self.mj_model.site_bodyid[self._site_ids]
+        self._site_roots = self.mj_model.body_rootid[self._site_bodies]
         self._initial: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ scene
@@ -198,14 +200,18 @@ class Puppet:
 
     def observe(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """q (n,) = the 117 keypoints (351 coordinates; with ``observe_bar`` then the 3 bar points, 360), qd (n,)
-        their velocities (world frame)."""
-        q = data.site_xpos[self._site_ids].reshape(-1).copy()
-        qd = np.empty(self.n)
-        res = np.empty(6)
-        for i, sid in enumerate(self._site_ids):
-            mujoco.mj_objectVelocity(self.mj_model, data, mujoco.mjtObj.mjOBJ_SITE, int(sid), res, 0)
-            qd[3 * i:3 * i + 3] = res[3:]
-        return q, qd
+        their velocities (world frame).
+
+        The velocities are those of ``mj_objectVelocity`` (world frame) for all sites at once: each site's body's
+        spatial velocity ``cvel`` (about the subtree centre of mass of its tree's root) moved to the site,
+        v = v_com - (p_site - c) x omega (one site at a time took ~0.25 ms a step, most of the closed loop)."""
+        sites = self._site_ids
+        q = data.site_xpos[sites]
+        bodies = self._site_bodies
+        cvel = data.cvel[bodies]
+        dif = q - data.subtree_com[self._site_roots]
+        qd = cvel[:, 3:] - np.cross(dif, cvel[:, :3])
+        return q.reshape(-1).copy(), qd.reshape(-1)
 
     def observe_state(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """q, qd (n,) of a MuJoCo state (qpos (nq,), qvel (nv,), default at rest)."""

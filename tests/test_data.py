@@ -18,9 +18,13 @@ def test_generation_is_deterministic_and_cached(tmp_path):
     assert ds.q.shape == (3, 200, 15) and ds.t.shape == (200,)
     assert list(ds.kind) == ["unforced", "regulation", "tracking"]
     assert np.all(ds.tau[0] == 0) and np.abs(ds.tau[1]).max() > 0
+    # one process steps the runs of a kind together (their controllers batched): the same runs to round-off
     again = generate_dataset(SMALL, directory=tmp_path / "other", progress=False, workers=1)
     for name in ("q", "qd", "qdd", "tau", "q_aug", "qd_aug"):
-        np.testing.assert_array_equal(getattr(ds, name), getattr(again, name))
+        x = getattr(ds, name)
+        np.testing.assert_allclose(getattr(again, name), x, rtol=0, atol=1e-12 * max(1.0, np.abs(x).max()))
+    np.testing.assert_array_equal(again.q, generate_dataset(SMALL, directory=tmp_path / "third", progress=False,
+                                                            workers=1).q)  # and deterministic
     t0 = time.perf_counter()
     cached = generate_dataset(SMALL, directory=tmp_path, progress=False)
     assert time.perf_counter() - t0 < 1.0
@@ -114,4 +118,4 @@ def test_generation_inside_a_daemonic_worker_simulates_in_it(tmp_path):
     assert p.exitcode == 0 and shape == (3, 200, 15)
     here = generate_dataset(SMALL, directory=tmp_path / "h", progress=False, workers=2)
     there = generate_dataset(SMALL, directory=tmp_path / "d", progress=False, workers=1)  # the worker's cache
-    np.testing.assert_array_equal(here.q, there.q)
+    np.testing.assert_allclose(there.q, here.q, rtol=0, atol=1e-12)  # one process: runs stepped together

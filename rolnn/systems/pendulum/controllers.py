@@ -55,6 +55,26 @@ class AugmentedPDPlus(SystemController):
                    + s.gravity_aug(a) - self.Kp @ (a - a_d) - self.Kd @ (ad - ad_d))
         return np.linalg.solve(j.T, tau_aug)
 
+    @classmethod
+    def stack(cls, controllers: list[AugmentedPDPlus]) -> object:
+        """The batched law of K of these controllers (:class:`rolnn.control.base.BatchLaw`), of one system."""
+        s = controllers[0].system
+        if not all(type(c) is cls and c.system is s for c in controllers):
+            return None
+        ref = StackedReference([c.reference for c in controllers], s.n)
+        kp, kd = stacked_gains(controllers, "Kp"), stacked_gains(controllers, "Kd")
+
+        def law(t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            a_d, ad_d, add_d = ref(t, rows)
+            a = s.h_inv(q)
+            j = s.dh(a)
+            ad = np.linalg.solve(j, qd[:, :, None])[:, :, 0]
+            tau_aug = (batch_mv(s.mass_matrix_aug(a), add_d) + batch_mv(s.coriolis_aug(a, ad) + s.damping_aug(a), ad_d)
+                       + s.gravity_aug(a) - batch_mv(kp[rows], a - a_d) - batch_mv(kd[rows], ad - ad_d))
+            return np.linalg.solve(np.swapaxes(j, -1, -2), tau_aug[:, :, None])[:, :, 0]
+
+        return law
+
 
 class LinearIntrusive(SystemController):
     """The paper's linear-intrusive baseline: latent coordinates are the 3 pendulum DoFs of q_aug, i.e. the

@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rolnn import __version__
-from rolnn.control import ConstantReference, Reference, SineReference, make_controller
+from rolnn.control import ConstantReference, Diverged, Reference, SineReference, make_controller
 from rolnn.paths import CACHE_ERRORS, cache_dir, cache_entry_lock, save_npz_atomically
 from rolnn.systems.base import RunSet, Trajectory
 from rolnn.systems.pendulum import controllers as _registers  # noqa: F401 - registers augmented_pd_plus
@@ -163,7 +163,8 @@ def generate_dataset(
 ) -> Dataset:
     """Generate (or load from the cache) the data set of ``settings``.
 
-    ``workers`` processes (default: min(2, cpus)) simulate the runs; results do not depend on it.
+    ``workers`` processes (default: min(2, cpus)) simulate the runs (one process: the runs of a kind stepped
+    together, :meth:`AugmentedPendulum.simulate_many`); results do not depend on it (to round-off).
     """
     if not isinstance(settings, DataSettings):
         raise TypeError(f"settings must be a rolnn.systems.pendulum.config.DataSettings, got {type(settings).__name__}")
@@ -198,10 +199,24 @@ def _simulate(settings: DataSettings, params: PendulumParams, key: str, workers:
             for traj in pool.map(_worker, jobs):
                 trajs.append(traj)
                 bar.update()
-    else:
-        for job in jobs:
-            trajs.append(_worker(job))
-            bar.update()
+    else:  # one process: the runs of each kind stepped together (simulate_many), the numbers of one at a time
+        system = AugmentedPendulum(params)
+        trajs = [None] * len(specs)
+        for forced in (False, True):
+            idx = [i for i, s in enumerate(specs) if (reference_for(s) is not None) == forced]
+            if not idx:
+                continue
+            ctrls = [make_controller("augmented_pd_plus", reference_for(specs[i]), *DATA_GAINS[specs[i].kind],
+                                     system=system) if forced else None for i in idx]
+            runs, why = system.simulate_many(ctrls, settings.duration,
+                                             [system.from_aug(specs[i].q0_aug, specs[i].qd0_aug) for i in idx],
+                                             dt=settings.dt)
+            for i, traj, reason in zip(idx, runs, why, strict=True):
+                if traj is None:
+                    raise Diverged(f"data run {i} ({specs[i].kind}) diverged: {reason}")
+                traj.qdd_aug = None
+                trajs[i] = traj
+                bar.update()
     bar.close()
     elapsed = time.perf_counter() - t0
 

@@ -21,7 +21,7 @@ def test_ablations_share_the_budget_and_differ_in_one_property():
         assert s.epochs * s.horizon == ab.BUDGET and s.n_windows == base.n_windows
         assert 0 in s.snapshots and s.epochs in s.snapshots
         assert {k for k, v in dataclasses.asdict(a).items() if v != dataclasses.asdict(base)[k]} <= {
-            "name", "record_hz", "horizon", "observe_bar"}
+            "name", "record_hz", "horizon", "observe_bar", "exciting"}
     assert ab.ABLATIONS["bar_observed"].model_config().dims[0] == 360
     assert len({a.key() for a in ab.ABLATIONS.values()}) == len(ab.ABLATIONS)
     with pytest.raises(ValueError, match="identifier"):
@@ -128,3 +128,36 @@ def test_an_adopted_ablation_continues_into_its_own_run_as_one_uninterrupted_tra
         ("budget/epoch_0000", 0), ("budget/epoch_0001", 1), ("budget/epoch_0002", 2), ("long/epoch_0004", 4),
         ("adopted", 6)]
     assert all(-1 <= r["median_cos"] <= 1 and r["median_potential_force"] >= 0 for r in scan)
+
+
+def test_exciting_commands_stay_in_range_and_the_older_tasks_keep_their_keys(tmp_path):
+    """The exciting set-up (issue: the puppet's input map): random steps and multisines within the paper's speed
+    range, deterministic, after the paper's 18 runs in the data; the tasks scored before it keep their keys (a
+    new field counts only where it is set), so their stored results stay valid."""
+    from rolnn.systems.puppet.commands import EXCITING_MAX_SPEED, exciting_command
+    from rolnn.systems.puppet.data import exciting_combos, generate_puppet_dataset, run_command
+
+    assert {k: a.key() for k, a in ab.ABLATIONS.items() if k != "exciting"} == {
+        "baseline": "53f92017374d9a86", "bar_observed": "b923e5c26d8d81e0", "horizon_100": "b3876576d0fbe49d",
+        "horizon_250": "7480400228e75f00", "native_100hz": "2ecf6fd6c9718138"}  # the keys before the field existed
+    t = np.arange(0.0, 10.0, 0.01)
+    for kind in ("steps", "multisine"):
+        u = np.array([exciting_command(kind, 3)(x, None, None) for x in t])
+        again = np.array([exciting_command(kind, 3)(x, None, None) for x in t])
+        np.testing.assert_array_equal(u, again)
+        speed = np.linalg.norm(u, axis=1)
+        assert speed.max() <= EXCITING_MAX_SPEED + 1e-12 and speed.max() > 0.3
+        assert np.linalg.matrix_rank(u[::50], tol=1e-3) == (3 if kind == "steps" else 1)  # directions
+    steps = np.array([exciting_command("steps", 3)(x, None, None) for x in t])
+    assert len(np.unique(steps[:, 0])) >= 5  # several holds in 10 s
+    with pytest.raises(ValueError, match="kind"):
+        exciting_command("chirp", 0)
+    assert exciting_combos(2) == [(-1, 0), (-1, 1), (-2, 0), (-2, 1)]
+    with pytest.raises(ValueError, match="combo"):
+        run_command((-3, 0), 1.0)
+    ds = generate_puppet_dataset(duration=0.5, combos=[(0, 1)], directory=tmp_path, progress=False, exciting=1)
+    assert ds.combos.tolist() == [[0, 1], [-1, 0], [-2, 0]] and ds.q_rec.shape[0] == 3
+    np.testing.assert_allclose(ds.u_native[1, 0], exciting_command("steps", 0, 0.5)(0.0, None, None), atol=1e-6)
+    plain = generate_puppet_dataset(duration=0.5, combos=[(0, 1)], directory=tmp_path, progress=False)
+    assert plain.meta["hash"] != ds.meta["hash"] and plain.q_rec.shape[0] == 1
+    assert ab.ABLATIONS["exciting"].exciting == 9 and ab.ABLATIONS["exciting"].settings().epochs == 1000

@@ -8,6 +8,9 @@ set-up each, scored with the checks of the learned input (issue: the puppet abla
   instead of 10, over 1/10 and 1/25 of the epochs (equal compute);
 - ``native_100hz`` (the recording rate): the simulation recorded at 100 Hz instead of the camera's 4 Hz, both
   interpolated to the 1 ms training grid.
+- ``exciting`` (is the input map unidentifiable from the paper's data?, ours): the paper's 18 smooth profiles plus 9
+  random-step and 9 multisine wrist commands along random directions within the paper's speed range
+  (:mod:`rolnn.systems.puppet.commands`), recorded the same way.
 
 Each task trains resumably into ``data/ablations/puppet/<name>/`` (through Dask, as the sweep does) and is scored
 by :func:`score`: the step-response cosines (:func:`~rolnn.systems.puppet.experiments.actuation_check`) from the
@@ -73,6 +76,7 @@ class Ablation:
     seed: int = 0
     epochs: int | None = None
     n_windows: int = PUPPET_SETTINGS.n_windows
+    exciting: int = 0
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
@@ -96,8 +100,12 @@ class Ablation:
         return dataclasses.replace(PUPPET_MODEL, dims=(n, *PUPPET_MODEL.dims[1:]), seed=self.seed)
 
     def key(self) -> str:
-        """sha256 (16 hex digits) of everything that defines the task."""
-        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        """sha256 (16 hex digits) of everything that defines the task (a field added later counts only where it
+        differs from its default, so that the tasks scored before keep their keys)."""
+        d = dataclasses.asdict(self)
+        if d["exciting"] == 0:
+            d.pop("exciting")
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
 ABLATIONS: dict[str, Ablation] = {a.name: a for a in (
@@ -106,6 +114,7 @@ ABLATIONS: dict[str, Ablation] = {a.name: a for a in (
     Ablation("horizon_100", horizon=100),
     Ablation("horizon_250", horizon=250),
     Ablation("native_100hz", record_hz=100.0),
+    Ablation("exciting", exciting=9),
 )}
 """The ablations of the issue; ``baseline`` is the committed run's training (its snapshot at the budget)."""
 
@@ -115,8 +124,11 @@ def default_root() -> Path:
 
 
 def data_for(ab: Ablation, progress: bool = False) -> object:
-    """The command runs of an ablation (the default 18 runs of 10 s, at its rate, with or without the bar)."""
-    return generate_puppet_dataset(record_hz=ab.record_hz, observe_bar=ab.observe_bar, progress=progress)
+    """The command runs of an ablation (the default 18 runs of 10 s, at its rate, with or without the bar, and its
+    exciting runs: ``exciting`` random-step and ``exciting`` multisine commands, :mod:`rolnn.systems.puppet.commands`).
+    """
+    return generate_puppet_dataset(record_hz=ab.record_hz, observe_bar=ab.observe_bar, progress=progress,
+                                   exciting=ab.exciting)
 
 
 def train_task(ab: Ablation, root: str | Path, max_seconds: float | None = None, progress: bool = False,
@@ -204,6 +216,17 @@ def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
     out.mkdir(parents=True, exist_ok=True)
     (out / "result.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
     return result
+
+
+def seed_variants(tasks: list[Ablation], seed: int) -> list[Ablation]:
+    """The ablations ``tasks`` with another seed (data windows and initial weights), named ``<name>_seed<N>``."""
+    return [dataclasses.replace(a, name=f"{a.name}_seed{seed}", seed=seed) for a in tasks]
+
+
+def seed_root(root: str | Path) -> Path:
+    """Where the seed runs of ``root``'s ablations live (``root/seeds``): :func:`gather` of ``root``, and so the
+    adoption, does not see them."""
+    return Path(root) / "seeds"
 
 
 def gather(root: str | Path) -> dict[str, dict]:
@@ -472,6 +495,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-minutes", type=float, default=None, help="stop each training cleanly after this long")
     ap.add_argument("--adopt-unrecorded", action="store_true",
                     help="resume, once, checkpoints written before the windows fingerprint existed")
+    ap.add_argument("--seed", type=int, default=None,
+                    help="train and score the ablations with this seed instead (the seed check of an adoption): "
+                         "into <root>/seeds/<name>_seed<N>/, which the adoption does not read")
     ap.add_argument("--continue-to", type=int, default=None, metavar="EPOCHS",
                     help=f"train one adopted ablation on to EPOCHS (e.g. {CONVERGED_EPOCHS}) into "
                          "data/checkpoints/puppet_<name>/ (resumable), instead of the budget runs")
@@ -493,7 +519,13 @@ def main(argv: list[str] | None = None) -> int:
         return run_task(ab, r, max_seconds, adopt_unrecorded=args.adopt_unrecorded)
 
     fn.__name__ = "ablation"
-    out = run_each([ABLATIONS[n] for n in args.names], fn, str(root), n_workers=args.workers)
+    tasks = [ABLATIONS[n] for n in args.names]
+    if args.seed is not None:
+        if args.seed < 0 or "baseline" in args.names:
+            ap.error("--seed needs a seed >= 0 and ablations other than the baseline (the committed run)")
+        tasks = seed_variants(tasks, args.seed)
+        root = seed_root(root)
+    out = run_each(tasks, fn, str(root), n_workers=args.workers)
     for name, r in out["results"].items():
         print(name, f"stopped at epoch {r['stopped']} of {r['of']}" if "stopped" in r else
               f"median cosine {r['actuation']['median_cos']:.2f}")

@@ -99,12 +99,14 @@ def main() -> None:
     out["puppet"] = puppet_latency()
     if args.experiments:
         from rolnn.systems.pendulum.experiments import run_regulation, run_tracking
+        from rolnn.systems.pendulum.setup import PendulumSetup
 
+        setup = PendulumSetup.load("paper")
         t0 = time.perf_counter()
-        run_regulation(progress=False)
+        run_regulation(setup, progress=False)
         out["regulation_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        run_tracking(progress=False)
+        run_tracking(setup, progress=False)
         out["tracking_seconds"] = time.perf_counter() - t0
         print(f"full regulation experiment {out['regulation_seconds']:.1f} s, tracking {out['tracking_seconds']:.1f} s")
     (results_dir() / "bench_control.json").write_text(json.dumps(out, indent=2))

@@ -425,9 +425,14 @@ def test_rollout_without_gradients_runs_fused_with_the_stagewise_numbers(hold, m
     with torch.no_grad():
         for force in (tau, None):
             ref = model.rollout(z0, zd0, force, 1e-3, steps=20, hold=hold, fused=False)
-            calls = []
+            calls: list[int] = []
             real = fused_mod.FusedRollout.apply
-            monkeypatch.setattr(fused_mod.FusedRollout, "apply", lambda *a: calls.append(1) or real(*a))
+
+            def counted(*a, calls=calls, real=real):
+                calls.append(1)
+                return real(*a)
+
+            monkeypatch.setattr(fused_mod.FusedRollout, "apply", counted)
             out = model.rollout(z0, zd0, force, 1e-3, steps=20, hold=hold)
             monkeypatch.setattr(fused_mod.FusedRollout, "apply", real)
             assert len(calls) == 3
@@ -438,4 +443,5 @@ def test_rollout_without_gradients_runs_fused_with_the_stagewise_numbers(hold, m
     z[:, -1].sum().backward()
     assert z0.grad is not None and torch.isfinite(z0.grad).all()
     with pytest.raises(ValueError, match="learned actuation"):
-        fused_mod.fused_rollout(ROLNN.from_config(ModelConfig(n_inputs=2), dtype=F64), z0.detach(), zd0, tau[..., :2], 1e-3)
+        fused_mod.fused_rollout(ROLNN.from_config(ModelConfig(n_inputs=2), dtype=F64), z0.detach(), zd0,
+                                tau[..., :2], 1e-3)

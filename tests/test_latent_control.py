@@ -174,7 +174,7 @@ def test_posture_term_keeps_the_ik_consistent_and_cyclic(pendulum):
 
 def test_tracking_circles_are_redrawn_until_inside_the_data(pendulum):
     from rolnn.systems.pendulum.config import CircleRanges
-    from rolnn.systems.pendulum.experiments import JointBox, reference_sampling_summary, tracking_problems
+    from rolnn.systems.pendulum.problems import JointBox, reference_sampling_summary, tracking_problems
 
     box = JointBox(np.full(3, -2.5), np.full(3, 2.5), np.full(3, -4.0), np.full(3, 4.0))
     problems, circles = tracking_problems(4, 0, 400, pendulum, box=box)
@@ -224,19 +224,23 @@ def test_latent_controller_input_checks(model):
 @pytest.mark.slow
 def test_quick_regulation_and_tracking_smoke(model):
     from rolnn.evaluation import error_statistics
+    from rolnn.systems.pendulum.config import QUICK_SCALE, pendulum_params
     from rolnn.systems.pendulum.experiments import run_regulation, run_tracking
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.setup import PendulumSetup
 
-    reg = run_regulation(n_trials=2, duration=0.3, model=model, progress=False)
+    setup = PendulumSetup.of(AugmentedPendulum(pendulum_params("paper")), model, QUICK_SCALE)
+    reg = run_regulation(setup, n_trials=2, duration=0.3, progress=False)
     assert set(reg.errors) == {"rolnn", "linear_intrusive", "pd"}
     assert reg.errors["pd"].shape == (2, 300) and reg.t.shape == (300,)
     assert np.all(np.isfinite(reg.errors["pd"]))
-    trk = run_tracking(n_trials=1, duration=0.3, model=model, progress=False)
+    trk = run_tracking(setup, n_trials=1, duration=0.3, progress=False)
     assert set(trk.errors) == {"rolnn", "hybrid", "linear_intrusive", "pd"}
     assert trk.errors["linear_intrusive"][0, 0] == pytest.approx(0.0, abs=1e-9)  # starts on the reference
     stats = error_statistics(trk.errors["pd"], trk.t)
     assert stats["final"]["q25"] <= stats["final"]["median"] <= stats["final"]["q75"]
     with pytest.raises(ValueError, match="unknown controllers"):
-        run_regulation(n_trials=1, duration=0.01, model=model, controllers=("mpc",), progress=False)
+        run_regulation(setup, n_trials=1, duration=0.01, controllers=("mpc",), progress=False)
 
 
 def test_underactuated_lift_with_hand_made_actuation(model, rng):
@@ -317,7 +321,7 @@ def test_trials_stepped_together_equal_each_trial_alone(name, pendulum, model):
     cls = CONTROLLERS[name]
     space = {"full": 15, "latent": model.d, "pendulum": 3}[cls.gain_space]
     trials, refs = [], []
-    for i in range(3):
+    for _ in range(3):
         a = np.concatenate([rng.uniform(-0.3, 0.3, 3), np.zeros(12)])
         q0, qd0 = pendulum.from_aug(a, np.zeros(15))
         target = pendulum.from_aug(np.concatenate([rng.uniform(-0.5, 0.5, 3), np.zeros(12)]), np.zeros(15))[0]
@@ -326,7 +330,8 @@ def test_trials_stepped_together_equal_each_trial_alone(name, pendulum, model):
     gains = [(np.full(space, 20.0), np.full(space, 4.0))] * 2 + [(np.full(space, 1e12), np.full(space, 1e12))]
 
     def build():
-        return [make_controller(name, r, kp, kd, model=model, system=pendulum) for r, (kp, kd) in zip(refs, gains)]
+        return [make_controller(name, r, kp, kd, model=model, system=pendulum)
+                for r, (kp, kd) in zip(refs, gains, strict=True)]
 
     assert stack_controllers(build()) is not None
     runs, why = pendulum.simulate_many(build(), 0.3, trials)

@@ -233,10 +233,13 @@ def test_control_claims_of_a_model_are_the_chapters_claims():
     from rolnn.systems.pendulum.config import QUICK_SCALE, pendulum_params
     from rolnn.systems.pendulum.data import generate_dataset
     from rolnn.systems.pendulum.experiments import control_claims
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.setup import PendulumSetup
 
     model = load_pretrained("pendulum", "final")
     train = generate_dataset(QUICK_SCALE.train_set, pendulum_params("paper"), progress=False)
-    out = control_claims(model, "paper", train.q, n_trials=1, seed=0, scale=QUICK_SCALE)
+    setup = PendulumSetup.of(AugmentedPendulum(pendulum_params("paper")), model, QUICK_SCALE, train=train)
+    out = control_claims(setup, n_trials=1, seed=0)
     chapters = [c["claim"] for name in ("regulation", "tracking")
                 for c in json.loads((project_root() / "results" / f"{name}.json").read_text())["claims"]]
     assert [c["claim"] for c in out["claims"]] == chapters

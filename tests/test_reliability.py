@@ -225,11 +225,14 @@ def test_broken_controller_raises_and_divergence_is_recorded(pendulum, monkeypat
             return np.zeros(2)
 
     monkeypatch.setattr(experiments, "make_controller", lambda *a, **k: Broken())
-    model = ROLNN.from_config(ModelConfig(), dtype=torch.float64)
+    from rolnn.systems.pendulum.config import QUICK_SCALE
+    from rolnn.systems.pendulum.setup import PendulumSetup
+
+    setup = PendulumSetup.of(pendulum, ROLNN.from_config(ModelConfig(), dtype=torch.float64), QUICK_SCALE)
     with pytest.raises(ValueError, match="controller returned tau of shape"):
-        experiments.run_regulation(n_trials=1, duration=0.01, controllers=("pd",), model=model, progress=False)
+        experiments.run_regulation(setup, n_trials=1, duration=0.01, controllers=("pd",), progress=False)
     monkeypatch.setattr(experiments, "make_controller", lambda *a, **k: (lambda t, q, qd: np.full(15, np.inf)))
-    res = experiments.run_regulation(n_trials=1, duration=0.01, controllers=("pd",), model=model, progress=False)
+    res = experiments.run_regulation(setup, n_trials=1, duration=0.01, controllers=("pd",), progress=False)
     assert res.diverged["pd"] == [0]
 
 
@@ -288,12 +291,16 @@ def test_run_notebooks_rejects_bad_parameters(capsys):
 # --------------------------------------------------------------------------- 9. smaller defects
 def test_durations_and_cli_arguments_are_checked():
     from rolnn.__main__ import main
+    from rolnn.systems.pendulum.config import QUICK_SCALE, pendulum_params
     from rolnn.systems.pendulum.experiments import run_tracking
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.setup import PendulumSetup
 
-    model = ROLNN.from_config(ModelConfig(), dtype=torch.float64)
+    setup = PendulumSetup.of(AugmentedPendulum(pendulum_params("paper")),
+                             ROLNN.from_config(ModelConfig(), dtype=torch.float64), QUICK_SCALE)
     for bad in (0.0, math.nan):
         with pytest.raises(ValueError, match="duration must be a finite number of seconds"):
-            run_tracking(n_trials=1, duration=bad, model=model, progress=False)
+            run_tracking(setup, n_trials=1, duration=bad, progress=False)
     for argv in (["--epochs", "0"], ["--max-minutes", "nan"], ["--max-minutes", "-1"]):
         with pytest.raises(SystemExit):
             main(["train", *argv])

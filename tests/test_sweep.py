@@ -215,7 +215,13 @@ def test_control_headline_files_a_task_without_test_problems(monkeypatch):
     gains = ex.Gains((1.0,) * 3, (1.0,) * 3, (1.0,) * 15, (1.0,) * 15)
     monkeypatch.setattr(ex, "designed_regulation_gains", lambda *a, **k: gains)
     monkeypatch.setattr(ex, "designed_tracking_gains", lambda *a, **k: gains)
-    out = ex.control_headline(object(), "coupled", np.zeros((1, 15)), n_trials=2)
+    from rolnn.systems.pendulum.config import QUICK_SCALE, pendulum_params
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.setup import PendulumSetup
+
+    setup = PendulumSetup.of(AugmentedPendulum(pendulum_params("coupled")), object(), QUICK_SCALE,
+                             train=type("Data", (), {"q": np.zeros((1, 1, 15))})())
+    out = ex.control_headline(setup, n_trials=2)
     assert out["tracking"] == {"measure": "time_average", "error": "RuntimeError: no circle stayed inside the "
                                                                     "model's latent box in 400 draws"}
     assert out["regulation"]["ratio_to_pd"]["paper_gains"] == pytest.approx(0.6)  # the mean over t > 0.5 s

@@ -111,7 +111,7 @@ def _tiny_notebook(path: Path, code: str) -> None:
     nbformat.write(nb, path)
 
 
-def test_notebooks_run_side_by_side_in_dependency_order_and_a_failure_fails_the_run(tmp_path, monkeypatch):
+def test_notebooks_run_side_by_side_in_dependency_order_and_a_failure_fails_the_run(tmp_path, monkeypatch, capsys):
     """tools/run_notebooks.py --workers 2: Dask workers, one thread per library in each kernel, a notebook after
     those it reads (DEPENDS), every notebook run although one fails, and the run exits non-zero naming it."""
     run_nb = _tool("run_notebooks")
@@ -123,12 +123,15 @@ def test_notebooks_run_side_by_side_in_dependency_order_and_a_failure_fails_the_
     _tiny_notebook(tmp_path / "02_learning.ipynb", stamp.replace("{NAME}", "02"))
     _tiny_notebook(tmp_path / "03_regulation.ipynb", "raise ValueError('bad gain')")
     monkeypatch.setattr(run_nb, "hide_injected_parameters", lambda *a, **k: None)
+    # a warm-up part runs once, before the notebooks that need it; one that fails does not skip them
+    monkeypatch.setattr(run_nb, "WARM_UP", {"02_learning": ("no_such_part",)})
     out = tmp_path / "executed"
     with pytest.raises(SystemExit, match="failed: 03_regulation.ipynb"):
         run_nb.main(["--full", "--workers", "2", "--out", str(out),
                      *(str(tmp_path / f) for f in ("01_augmented_pendulum.ipynb", "02_learning.ipynb",
                                                   "03_regulation.ipynb"))])
     assert log.read_text().split("\n")[:2] == ["01 1", "02 1"]  # 02 waited for 01; one thread in each kernel
+    assert "warm-up no_such_part: failed (ValueError: unknown warm-up part" in capsys.readouterr().out
     status = json.loads((out / "status.json").read_text())
     assert status["01_augmented_pendulum"]["passed"] and status["02_learning"]["passed"]
     assert not status["03_regulation"]["passed"] and "bad gain" in status["03_regulation"]["error"]

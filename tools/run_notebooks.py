@@ -219,11 +219,35 @@ DEPENDS = {"02_learning": ("01_augmented_pendulum",), "02b_orthogonality": ("02_
 """Notebooks that read results another writes in the same build: chapter 02 quotes 01's data table
 (augmented_pendulum.json), 02b reads 02's training.json. A parallel run starts them after those."""
 
+WARM_UP = {"00b_identities": ("stagewise_kernels",), "01_augmented_pendulum": ("pendulum_data",),
+           "02_learning": ("fused_kernels", "pendulum_data"), "03_regulation": ("ik_kernels", "pendulum_data"),
+           "04_tracking": ("ik_kernels", "pendulum_data"), "05_iss": ("ik_kernels", "pendulum_data"),
+           "06_puppet": ("stagewise_kernels", "puppet_data"), "07_your_own_system": ("fused_kernels",)}
+"""The parts of :mod:`rolnn.warmup` (compiled kernels, data sets) each notebook uses: a parallel run builds each
+part once, as a task of its own, and starts a notebook after the parts it needs."""
 
-EXPECTED_SECONDS = {"00_pullback_geometry": 28, "00b_identities": 19, "01_augmented_pendulum": 23, "02_learning": 134,
-                    "02b_orthogonality": 10, "03_regulation": 88, "04_tracking": 156, "05_iss": 95, "06_puppet": 211,
-                    "07_your_own_system": 80}
-"""Seconds per notebook at paper scale on a fresh clone (2 cores, two side by side, measured): the order of a run
+WARM_UP_SECONDS = {"fused_kernels": 145, "stagewise_kernels": 60, "ik_kernels": 9, "pendulum_data": 25,
+                   "puppet_data": 25}
+"""Seconds per warm-up part on a fresh clone (one core, measured), for the order of the tasks."""
+
+
+def warm_up(part: str, quick: bool, env: dict[str, str]) -> tuple[float, str, str]:
+    """Build one part of :mod:`rolnn.warmup` in a worker: (seconds, "", the error or ""). The empty second entry is
+    what a notebook waiting for it reads as "did not fail": a failed part is built by the notebooks themselves."""
+    os.environ.update(env)
+    from rolnn import warmup
+
+    t0 = time.perf_counter()
+    try:
+        return warmup.build(part, quick), "", ""
+    except Exception as exc:  # noqa: BLE001 - the notebooks that need it then build it themselves
+        return time.perf_counter() - t0, "", f"{type(exc).__name__}: {exc}"
+
+
+EXPECTED_SECONDS = {"00_pullback_geometry": 28, "00b_identities": 10, "01_augmented_pendulum": 20, "02_learning": 45,
+                    "02b_orthogonality": 12, "03_regulation": 50, "04_tracking": 60, "05_iss": 38, "06_puppet": 135,
+                    "07_your_own_system": 25}
+"""Seconds per notebook at paper scale after the warm-up (2 cores, two side by side, measured): the order of a run
 where ``--out`` holds no record of an earlier one (the longest first)."""
 
 
@@ -231,7 +255,7 @@ def execute(job: Job, env: dict[str, str], *after: object) -> tuple[float, str]:
     """Execute one notebook with papermill (in a Dask worker, or in this process): (seconds, the error or "").
     ``env`` is set for its kernel (one thread per library where notebooks run side by side); ``after``: the
     results of the jobs it waits for (Dask passes them, unused)."""
-    failed = [e for _, e in after if e]
+    failed = [a[1] for a in after if a[1]]  # a notebook it reads failed (a warm-up part never says so)
     if failed:
         return 0.0, f"skipped: a notebook it reads failed ({failed[0].splitlines()[-1][:200]})"
     saved = {k: os.environ.get(k) for k in [*env, "ROLNN_RESULTS"]}
@@ -296,21 +320,33 @@ def run_jobs(jobs: list[Job], workers: int, label: str) -> list[str]:
         own = last.get(stem, {}).get("seconds", EXPECTED_SECONDS.get(stem, 60.0))
         return own + max((weight(d) for d in after), default=0.0)
 
+    quick = all(j.scale == "quick" for j in jobs)
+    parts = sorted({p for j in jobs for p in WARM_UP.get(j.nb.stem, ())}, key=lambda p: -WARM_UP_SECONDS.get(p, 30))
     futures, by_name = {}, {}
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         # imported from its file (not as a script) this module pickles by name: the workers must find it too
         client.run(exec, f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})")
+        # the warm-up parts first (the longest first), each once; a notebook starts after the parts it needs
+        built = {p: client.submit(warm_up, p, quick, SINGLE_THREAD_ENV, key=f"warm-up-{p}", pure=False,
+                                  priority=int(1e6 - WARM_UP_SECONDS.get(p, 30))) for p in parts}
         pending = list(jobs)
         while pending:  # submit each after the notebooks it depends on (present in this run)
             ready = [j for j in pending if all(d in by_name or d not in names for d in DEPENDS.get(j.nb.stem, ()))]
+            # idle workers start what arrives first: submit the longest chains first, not only with a priority
+            ready.sort(key=lambda j: -weight(j.nb.stem))
             for job in ready:
                 deps = [by_name[d] for d in DEPENDS.get(job.nb.stem, ()) if d in by_name]
+                deps += [built[p] for p in WARM_UP.get(job.nb.stem, ())]
                 fut = client.submit(execute, job, SINGLE_THREAD_ENV, *deps, key=f"nb-{job.nb.stem}",
                                     priority=int(weight(job.nb.stem)), pure=False)  # the longest chain first
                 futures[fut], by_name[job.nb.stem] = job, fut
                 pending.remove(job)
                 print(f"[papermill] {job.nb.name} ({label}) queued", flush=True)
+        for part, fut in built.items():
+            seconds, _, error = fut.result()
+            print(f"[papermill] warm-up {part}: " + (f"{seconds:.1f} s" if not error else
+                                                     f"failed ({error[:200]}); the notebooks build it"), flush=True)
         failed = []
         for fut in as_completed(list(futures)):
             job = futures[fut]

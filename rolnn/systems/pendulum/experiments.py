@@ -17,26 +17,14 @@ import numpy as np
 import torch
 
 from rolnn import control
-from rolnn.control import (
-    CONTROLLERS,
-    Controller,
-    Diverged,
-    SineReference,
-    TabulatedReference,
-    design_latent_gains,
-    pullback_gains,
-)
-from rolnn.core.latent import encode_reference
-from rolnn.core.model import ROLNN, load_pretrained
+from rolnn.control import CONTROLLERS, Controller, Diverged, TabulatedReference, design_latent_gains, pullback_gains
+from rolnn.core.model import ROLNN
 from rolnn.core.training import DT
-from rolnn.evaluation import error_statistics, feedforward_error, fmt_value, latent_coverage, lift_floor, verdict
-from rolnn.paths import read_results
-from rolnn.plotting import controller_label
+from rolnn.evaluation import error_statistics, feedforward_error, latent_coverage, lift_floor, settling_time
+from rolnn.evaluation.claims import regulation_claims, tracking_claims
 from rolnn.systems.base import Trajectory
 from rolnn.systems.pendulum.config import (
     CIRCLES,
-    PAPER_SCALE,
-    PENDULUM_RUNS,
     REG_LATENT_KD,
     REG_LATENT_KP,
     REG_PD_KD,
@@ -45,15 +33,16 @@ from rolnn.systems.pendulum.config import (
     TRACK_LATENT_KP,
     TRACK_PD_KD,
     TRACK_PD_KP,
-    TRAIN_SET,
-    CircleRanges,
-    PendulumScale,
-    SamplingRanges,
-    pendulum_params,
 )
-from rolnn.systems.pendulum.data import generate_dataset
 from rolnn.systems.pendulum.mechanics import AugmentedPendulum
-from rolnn.systems.pendulum.tasks import circle, ik_posture, observed_from_aug, sine_block, task_space_to_joints
+from rolnn.systems.pendulum.problems import (
+    project_reference,
+    reference_sampling_summary,
+    regulation_problems,
+    tracking_problems,
+)
+from rolnn.systems.pendulum.report import value_formatter
+from rolnn.systems.pendulum.setup import PendulumSetup
 
 REGULATION_CONTROLLERS = ("rolnn", "linear_intrusive", "pd")
 
@@ -170,51 +159,27 @@ def _run(problems: list[tuple[np.ndarray, np.ndarray, TabulatedReference]], cont
     return res
 
 
-def regulation_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum
-                        ) -> list[tuple[np.ndarray, np.ndarray, TabulatedReference]]:
-    """Sec. experiments:pendulum: q0 ~ U(-pi/2, pi/2), q_d ~ U(-pi, pi) on the pendulum, q0 ~ U(-0.01, 0.01),
-    q_d ~ U(-0.015, 0.015) on the mesh (augmented coordinates), at rest."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n_trials):
-        a0 = np.concatenate([rng.uniform(-np.pi / 2, np.pi / 2, 3), rng.uniform(-0.01, 0.01, 12)])
-        a_d = np.concatenate([rng.uniform(-np.pi, np.pi, 3), rng.uniform(-0.015, 0.015, 12)])
-        q_d = np.broadcast_to(system.h(a_d), (n_steps, 15))
-        zero = np.zeros((n_steps, 15))
-        out.append((system.h(a0), np.zeros(15), TabulatedReference(DT, q_d, zero, zero)))
-    return out
-
-
-def pendulum_and_model(variant: str = "paper", model: ROLNN | None = None) -> tuple[AugmentedPendulum, object]:
-    """The augmented pendulum of a named variant (PENDULUM_VARIANTS) and, unless given, the committed
-    RO-LNN trained on it (its best available snapshot)."""
-    system = AugmentedPendulum(pendulum_params(variant))
-    if model is None:
-        model = load_pretrained(PENDULUM_RUNS[variant], "best-available")
-    return system, model
-
-
-def run_regulation(n_trials: int = 10, seed: int = 0, duration: float | None = None,
-                   controllers: tuple[str, ...] = REGULATION_CONTROLLERS, scale: PendulumScale = PAPER_SCALE,
-                   model: ROLNN | None = None, gains: Gains = REGULATION_GAINS,
-                   progress: bool = True, variant: str = "paper", system: AugmentedPendulum | None = None
-                   ) -> ExperimentResult:
-    """Regulation to random set points (paper Fig. bd_pend:regulation_errors_median_over_time) on the pendulum
-    ``variant``, with the model trained on it unless ``model`` is given; ``system`` (with ``model``) replaces the
-    named variant, e.g. a pendulum of the coupling sweep."""
+def run_regulation(setup: PendulumSetup, n_trials: int = 10, seed: int = 0, duration: float | None = None,
+                   controllers: tuple[str, ...] = REGULATION_CONTROLLERS, gains: Gains = REGULATION_GAINS,
+                   progress: bool = True) -> ExperimentResult:
+    """Regulation to random set points (paper Fig. bd_pend:regulation_errors_median_over_time) on the set-up's
+    pendulum with its model (:class:`~rolnn.systems.pendulum.setup.PendulumSetup`; a pendulum of the coupling sweep:
+    ``PendulumSetup.of``); ``duration`` by default the scale's."""
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
-    duration = duration if duration is not None else scale.control_duration
+    duration = _duration(duration, setup)
+    system, model = setup.system, setup.model
+    problems = regulation_problems(n_trials, seed, int(round(duration / DT)), system)
+    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": setup.scale.quick,
+                "gains": gains.__dict__, "variant": system.variant}
+    return _run(problems, controllers, gains, model, system, duration, progress, settings)
+
+
+def _duration(duration: float | None, setup: PendulumSetup) -> float:
+    duration = duration if duration is not None else setup.scale.control_duration
     if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * DT):
         raise ValueError(f"duration must be a finite number of seconds >= {2 * DT}, got {duration}")
-    if system is None:
-        system, model = pendulum_and_model(variant, model)
-    elif model is None:
-        raise ValueError("run_regulation(system=...) needs the model trained on that system")
-    problems = regulation_problems(n_trials, seed, int(round(duration / DT)), system)
-    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": scale.quick, "gains": gains.__dict__,
-                "variant": system.variant}
-    return _run(problems, controllers, gains, model, system, duration, progress, settings)
+    return duration
 
 
 def _designed_gains(model: ROLNN, q_train: np.ndarray, n_samples: int, paper: Gains) -> Gains:
@@ -238,29 +203,27 @@ def designed_tracking_gains(model: ROLNN, q_train: np.ndarray, n_samples: int = 
     return _designed_gains(model, q_train, n_samples, TRACKING_GAINS)
 
 
-def control_headline(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,
-                     scale: PendulumScale = PAPER_SCALE) -> dict:
-    """The headline control numbers of chapters 03 and 04 for one model of the pendulum ``variant`` (issue 15:
-    their spread over training seeds): RO-LNN / PD median final regulation error and median time-averaged
-    tracking error, each with the paper's and the designed latent gains, on the chapters' test problems
-    (``seed``); a ratio is inf where the RO-LNN median run diverged; for tracking also the lifted feedforward
-    error of the model on the circles (:func:`rolnn.evaluation.feedforward_error`, medians over the circles).
-    Where no test problem can be drawn for the model (e.g. no circle inside its latent box: a RuntimeError of the
-    sampler), that task holds ``"error"`` instead of numbers. ``q_train``: the training states (gain design)."""
-    out: dict = {"variant": variant, "n_trials": n_trials, "seed": seed, "quick": scale.quick}
+def control_headline(setup: PendulumSetup, n_trials: int = 10, seed: int = 0) -> dict:
+    """The headline control numbers of chapters 03 and 04 for the set-up's model (issue 15: their spread over
+    training seeds): RO-LNN / PD median final regulation error and median time-averaged tracking error, each with
+    the paper's and the designed latent gains (from the set-up's training data), on the chapters' test problems
+    (``seed``); a ratio is inf where the RO-LNN median run diverged; for tracking also the lifted feedforward error
+    of the model on the circles (:func:`rolnn.evaluation.feedforward_error`, medians over the circles). Where no
+    test problem can be drawn for the model (e.g. no circle inside its latent box: a RuntimeError of the sampler),
+    that task holds ``"error"`` instead of numbers."""
+    model, scale = setup.model, setup.scale
+    out: dict = {"variant": setup.variant, "n_trials": n_trials, "seed": seed, "quick": scale.quick}
     runs = {
-        "regulation": (run_regulation, REGULATION_GAINS, designed_regulation_gains(model, q_train), "final"),
-        "tracking": (run_tracking, TRACKING_GAINS, designed_tracking_gains(model, q_train), "time_average"),
+        "regulation": (run_regulation, REGULATION_GAINS, designed_regulation_gains(model, setup.q_train), "final"),
+        "tracking": (run_tracking, TRACKING_GAINS, designed_tracking_gains(model, setup.q_train), "time_average"),
     }
     for task, (run, paper_gains, designed, measure) in runs.items():
         try:
-            res = run(n_trials, seed, scale=scale, controllers=("rolnn", "pd"), model=model, gains=paper_gains,
-                      progress=False, variant=variant)
+            res = run(setup, n_trials, seed, controllers=("rolnn", "pd"), gains=paper_gains, progress=False)
         except RuntimeError as exc:  # no test problem fits the model (e.g. no circle inside its latent box)
             out[task] = {"measure": measure, "error": f"{type(exc).__name__}: {exc}"}
             continue
-        res_d = run(n_trials, seed, scale=scale, controllers=("rolnn",), model=model, gains=designed,
-                    progress=False, variant=variant)
+        res_d = run(setup, n_trials, seed, controllers=("rolnn",), gains=designed, progress=False)
         med = {name: error_statistics(e, res.t)[measure]["median"] for name, e in res.errors.items()}
         med["rolnn_designed"] = error_statistics(res_d.errors["rolnn"], res.t)[measure]["median"]
         out[task] = {"measure": measure, "median": med,
@@ -272,21 +235,19 @@ def control_headline(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: 
         if task == "tracking":
             out[task]["reference_sampling"] = res.extra["reference_sampling"]
             # check (c) of rolnn.evaluation: the lifted feedforward on these circles against the exact one
-            system = pendulum_and_model(variant, model)[0]
-            ff = [feedforward_error(model, system, ref, res.t[::50]) for ref in res.references]
+            ff = [feedforward_error(model, setup.system, ref, res.t[::50]) for ref in res.references]
             out[task]["feedforward_error"] = {k: float(np.median([f[k] for f in ff])) for k in
                                               ("median_relative", "nominal_median_relative", "floor_median_relative")}
     return out
 
 
-def regulation_consequence(model: ROLNN, system: AugmentedPendulum, q_train: np.ndarray, n_trials: int = 10,
-                           seed: int = 0, duration: float = 5.0) -> dict:
-    """What a projection means for control (DESIGN section 9): RO-LNN (designed gains) and PD regulation on
-    ``n_trials`` set points, their median final errors and ratio, and the lift floor of the holding force at the
-    set points (the part of g(q_d) outside the range of d rho^T; median over set points)."""
-    gains = designed_regulation_gains(model, q_train)
-    res = run_regulation(n_trials, seed, duration, controllers=("rolnn", "pd"), model=model, gains=gains,
-                         progress=False, system=system)
+def regulation_consequence(setup: PendulumSetup, n_trials: int = 10, seed: int = 0, duration: float = 5.0) -> dict:
+    """What a projection means for control (DESIGN section 9): RO-LNN (designed gains, from the set-up's training
+    data) and PD regulation on ``n_trials`` set points, their median final errors and ratio, and the lift floor of
+    the holding force at the set points (the part of g(q_d) outside the range of d rho^T; median over set points)."""
+    model, system = setup.model, setup.system
+    gains = designed_regulation_gains(model, setup.q_train)
+    res = run_regulation(setup, n_trials, seed, duration, controllers=("rolnn", "pd"), gains=gains, progress=False)
     stats = {name: error_statistics(e, res.t) for name, e in res.errors.items()}
     floor = [feedforward_error(model, system, ref, np.array([0.0]))["floor_median_relative"]
              for ref in res.references]
@@ -298,196 +259,50 @@ def regulation_consequence(model: ROLNN, system: AugmentedPendulum, q_train: np.
             "n_trials": n_trials, "seed": seed, "duration": duration}
 
 
-def sample_circle(rng: np.random.Generator, reach: float, ranges: CircleRanges = CIRCLES
-                  ) -> tuple[np.ndarray, float, float]:
-    """A circle in the paper's ranges (``CIRCLES``: centre x in [0.5, 1] m, z in [-1, 1] m, radius
-    [0.25, 0.8] m, 0.5-3 Hz), redrawn until it lies inside the workspace (|centre| + r <= margin * reach and
-    |centre| - r >= 0.2 m; the paper's ranges reach beyond our arm). Returns centre (2,), radius, frequency."""
-    for _ in range(10_000):
-        centre = np.array([rng.uniform(*ranges.centre_x), rng.uniform(*ranges.centre_z)])
-        radius = rng.uniform(*ranges.radius)
-        freq = rng.uniform(*ranges.frequency)
-        if np.linalg.norm(centre) + radius <= ranges.reach_margin * reach and np.linalg.norm(centre) - radius >= 0.2:
-            return centre, radius, freq
-    raise RuntimeError("could not sample a reachable circle")
-
-
-@dataclass(frozen=True)
-class JointBox:
-    """Per-joint range of the pendulum's positions [rad] and speeds [rad/s] (augmented coordinates) in a data
-    set: where a learned model has seen the pendulum. Arrays (3,)."""
-
-    q_lo: np.ndarray
-    q_hi: np.ndarray
-    qd_lo: np.ndarray
-    qd_hi: np.ndarray
-
-    @classmethod
-    def of(cls, q_pend: np.ndarray, qd_pend: np.ndarray) -> JointBox:
-        """The box of samples q_pend, qd_pend (..., 3)."""
-        q, qd = np.asarray(q_pend).reshape(-1, 3), np.asarray(qd_pend).reshape(-1, 3)
-        return cls(q.min(0), q.max(0), qd.min(0), qd.max(0))
-
-    def inside(self, q_pend: np.ndarray, qd_pend: np.ndarray) -> np.ndarray:
-        """Per sample, whether every joint position and speed lies in the box: (T, 3) x 2 -> (T,) bool."""
-        return np.all((q_pend >= self.q_lo) & (q_pend <= self.q_hi) & (qd_pend >= self.qd_lo) & (qd_pend <= self.qd_hi),
-                      axis=-1)
-
-
-def training_joint_box(variant: str = "paper") -> JointBox:
-    """The JointBox of the paper-scale training set of the pendulum ``variant`` (the data of its committed
-    model; generated once and cached, about 17 s)."""
-    ds = generate_dataset(TRAIN_SET, pendulum_params(variant), progress=False)
-    return JointBox.of(ds.q_aug[..., :3], ds.qd_aug[..., :3])
-
-
-@dataclass(frozen=True)
-class LatentBox:
-    """The per-axis [0.5, 99.5] percentile box of a model's training latents z = rho(q) and the 99.5th
-    percentile of their speeds |d rho qd| (rolnn.evaluation.latent_coverage): where the learned terms were fitted."""
-
-    model: ROLNN
-    q_train: np.ndarray
-    qd_train: np.ndarray
-
-    @classmethod
-    def of(cls, model: ROLNN, variant: str = "paper", n_per_run: int = 500) -> LatentBox:
-        """The box of ``model`` over the paper-scale training set of ``variant`` (``n_per_run`` samples per run)."""
-        ds = generate_dataset(TRAIN_SET, pendulum_params(variant), progress=False)
-        step = max(1, ds.q.shape[1] // n_per_run)
-        return cls(model, ds.q[:, ::step].reshape(-1, ds.q.shape[-1]), ds.qd[:, ::step].reshape(-1, ds.q.shape[-1]))
-
-    def fraction_outside(self, q: np.ndarray, qd: np.ndarray, every: int = 10) -> float:
-        """The fraction of the states q, qd (T, n) (every ``every``-th) outside the latent box or faster than it."""
-        cov = latent_coverage(self.model, self.q_train, self.qd_train, q[::every], qd[::every])
-        return 1.0 if cov["max_speed_over_train"] > 1.0 else cov["fraction_outside"]
-
-
-def draw_tracking_circle(rng: np.random.Generator, system: AugmentedPendulum, t: np.ndarray, box: JointBox,
-                         ranges: CircleRanges = CIRCLES) -> dict:
-    """A tracking circle of the paper's ranges whose joint-space reference stays inside the training data:
-    circles (sample_circle) are mapped to joint space (IK from the posture nearest the hanging one, with the
-    null-space posture term of ``ranges``) and redrawn while any reference state leaves ``box``.
-    Returns centre, radius, frequency, the task path x (T, 2), the joint reference p, pd, pdd (T, 3) each and
-    ``rejected``, the number of circles redrawn before this one."""
-    reach = float(np.sum(system.link_lengths))
-    for rejected in range(ranges.max_draws):
-        centre, radius, freq = sample_circle(rng, reach, ranges)
-        x, xd, xdd = circle(t, centre, radius, freq)
-        p, pd, pdd = task_space_to_joints(system, x, xd, xdd, q_init=ik_posture(system, x[0]),
-                                          posture_gain=ranges.posture_gain)
-        if bool(np.all(np.isfinite(p)) and box.inside(p, pd).all()):
-            return {"centre": centre.tolist(), "radius": radius, "frequency": freq, "task_path": x,
-                    "joints": (p, pd, pdd), "rejected": rejected}
-    raise RuntimeError(f"no circle of {ranges} stayed inside the training data in {ranges.max_draws} draws: widen "
-                       "the data (rolnn.systems.pendulum.config.TRAIN_SET) or raise CircleRanges.max_draws")
-
-
-def tracking_problems(n_trials: int, seed: int, n_steps: int, system: AugmentedPendulum, box: JointBox | None = None,
-                      ranges: CircleRanges = CIRCLES, latent_box: LatentBox | None = None
-                      ) -> tuple[list[tuple[np.ndarray, np.ndarray, TabulatedReference]], list[dict]]:
-    """Task-space circles for the pendulum tip (draw_tracking_circle: inside ``box``, by default the training
-    data of the system's variant) and random sines on the mesh, in augmented coordinates, mapped to observed
-    ones; each run starts on its reference. With ``latent_box`` a reference is also drawn again while more than
-    ``ranges.max_latent_outside`` of its states leave the tracked model's latent box. The circle records keep
-    their counts: ``rejected`` (joint range) and ``rejected_latent`` (latent box)."""
-    rng = np.random.default_rng(seed)
-    r = SamplingRanges()
-    t = np.arange(n_steps) * DT
-    box = box if box is not None else training_joint_box(system.variant)
-    out, circles = [], []
-    for _ in range(n_trials):
-        rejected, rejected_latent = 0, 0
-        while True:
-            c = draw_tracking_circle(rng, system, t, box, ranges)
-            rejected += c["rejected"]
-            p, pd, pdd = c.pop("joints")
-            amp = rng.uniform(*r.sine_amp_ms, 12)
-            f = rng.uniform(*r.sine_freq_ms, 12)
-            q0_ms = rng.uniform(-r.q_ms0, r.q_ms0, 12)
-            phase = SineReference.through(q0_ms, amp, f).phase
-            m, md, mdd = sine_block(t, amp, f, phase)
-            a, ad, add = np.hstack([p, m]), np.hstack([pd, md]), np.hstack([pdd, mdd])
-            q, qd, qdd = observed_from_aug(system, a, ad, add)
-            outside = latent_box.fraction_outside(q, qd) if latent_box is not None else 0.0
-            if outside <= ranges.max_latent_outside:
-                break
-            rejected_latent += 1
-            if rejected + rejected_latent >= ranges.max_draws:
-                raise RuntimeError(f"no circle stayed inside the model's latent box in {ranges.max_draws} draws "
-                                   "(raise CircleRanges.max_draws or max_latent_outside)")
-        ref = TabulatedReference(DT, q, qd, qdd)
-        out.append((q[0].copy(), qd[0].copy(), ref))
-        circles.append({**c, "rejected": rejected, "rejected_latent": rejected_latent, "latent_outside": outside})
-    return out, circles
-
-
-def reference_sampling_summary(circles: list[dict]) -> dict[str, float | int]:
-    """How many circles were drawn to get the accepted ones: accepted, rejected for the joint range, for the
-    latent box, and the rejection rate."""
-    joint = int(sum(c["rejected"] for c in circles))
-    latent = int(sum(c.get("rejected_latent", 0) for c in circles))
-    drawn = joint + latent + len(circles)
-    return {"accepted": len(circles), "rejected": joint + latent, "rejected_joint_range": joint,
-            "rejected_latent_box": latent, "rejection_rate": (joint + latent) / drawn if circles else float("nan")}
-
-
 _TRACKING_PROBLEMS: dict[tuple, tuple[object, tuple[list, list[dict]]]] = {}
 """The last tracking problems drawn (keyed by their arguments and the model's identity; the model is kept with
 them so that its id cannot be reused by another object while the entry lives)."""
 
 
-def run_tracking(n_trials: int = 10, seed: int = 0, duration: float | None = None,
+def run_tracking(setup: PendulumSetup, n_trials: int = 10, seed: int = 0, duration: float | None = None,
                  controllers: tuple[str, ...] = TRACKING_CONTROLLERS, projected: bool = False,
-                 scale: PendulumScale = PAPER_SCALE,
-                 model: ROLNN | None = None, gains: Gains = TRACKING_GAINS, progress: bool = True,
-                 variant: str = "paper") -> ExperimentResult:
+                 gains: Gains = TRACKING_GAINS, progress: bool = True) -> ExperimentResult:
     """Tracking of task-space circles (paper Figs. bd_pend:tracking_errors_median_over_time and following) on the
-    pendulum ``variant``, with the model trained on it unless ``model`` is given.
+    set-up's pendulum with its model, the circles drawn inside the paper-scale training data (its joint box and the
+    model's latent box, :func:`~rolnn.systems.pendulum.problems.tracking_problems`).
 
     ``projected=True`` tracks the reference projected onto the learned submanifold, phi(rho(q_d))."""
     if n_trials < 1:
         raise ValueError(f"n_trials must be >= 1, got {n_trials}")
-    duration = duration if duration is not None else scale.control_duration
-    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= 2 * DT):
-        raise ValueError(f"duration must be a finite number of seconds >= {2 * DT}, got {duration}")
-    system, model = pendulum_and_model(variant, model)
+    duration = _duration(duration, setup)
+    system, model = setup.system, setup.model
     n_steps = int(round(duration / DT))
     key = (n_trials, seed, n_steps, system.variant, id(model), CIRCLES)
-    if key not in _TRACKING_PROBLEMS:  # drawing them takes ~10 s per circle at paper scale; the chapter asks 3 times
-        latent_box = LatentBox.of(model, system.variant) if CIRCLES.max_latent_outside < 1.0 else None
+    if key not in _TRACKING_PROBLEMS:  # drawing them takes ~1 s per circle at paper scale; the chapter asks 3 times
+        latent_box = setup.latent_box if CIRCLES.max_latent_outside < 1.0 else None
         _TRACKING_PROBLEMS.clear()
-        _TRACKING_PROBLEMS[key] = (model, tracking_problems(n_trials, seed, n_steps, system, latent_box=latent_box))
+        _TRACKING_PROBLEMS[key] = (model, tracking_problems(n_trials, seed, n_steps, system, setup.joint_box,
+                                                            latent_box=latent_box))
     problems, circles = _TRACKING_PROBLEMS[key][1]
     circles = [dict(c) for c in circles]
     if projected:
         problems = [(q0, qd0, project_reference(model, ref)) for q0, qd0, ref in problems]
-    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": scale.quick, "projected": projected,
-                "gains": gains.__dict__, "variant": system.variant, "circles": CIRCLES.__dict__}
+    settings = {"n_trials": n_trials, "seed": seed, "duration": duration, "quick": setup.scale.quick,
+                "projected": projected, "gains": gains.__dict__, "variant": system.variant,
+                "circles": CIRCLES.__dict__}
     res = _run(problems, controllers, gains, model, system, duration, progress, settings)
     res.extra["circles"] = circles
     res.extra["reference_sampling"] = reference_sampling_summary(circles)
     return res
 
 
-def project_reference(model: ROLNN, ref: TabulatedReference) -> TabulatedReference:
-    """The reference projected onto the learned submanifold:
-    (phi(rho(q_d)), d phi zd_d, d phi zdd_d + d2phi[zd_d, zd_d])."""
-    z, zd, zdd = encode_reference(model, ref.q, ref.qd, ref.qdd)
-    with torch.no_grad():
-        zt, zdt, zddt = (torch.as_tensor(x, dtype=torch.float64) for x in (z, zd, zdd))
-        q, dphi, qd, d2 = model.ae.decode_jet(zt, zdt)
-        qdd = (dphi @ zddt[..., None])[..., 0] + d2
-    return TabulatedReference(ref.dt, q.numpy(), qd.numpy(), qdd.numpy())
-
-
-def consecutive_regulation(model: ROLNN, controllers: tuple[str, ...] = REGULATION_CONTROLLERS, n_refs: int = 3,
-                           segment: float = 3.0, seed: int = 1, gains: Gains = REGULATION_GAINS,
-                           variant: str = "paper") -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+def consecutive_regulation(setup: PendulumSetup, controllers: tuple[str, ...] = REGULATION_CONTROLLERS,
+                           n_refs: int = 3, segment: float = 3.0, seed: int = 1, gains: Gains = REGULATION_GAINS
+                           ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Paper Fig. bd_pend:regulation_pend_dofs: one run through ``n_refs`` consecutive set points held for
-    ``segment`` s each. Returns t (T,), the pendulum reference (T, 3) and each controller's pendulum DoFs
-    (augmented, rad) up to its end (shorter if it diverged)."""
-    system = AugmentedPendulum(pendulum_params(variant))
+    ``segment`` s each, on the set-up's pendulum with its model. Returns t (T,), the pendulum reference (T, 3) and
+    each controller's pendulum DoFs (augmented, rad) up to its end (shorter if it diverged)."""
+    system, model = setup.system, setup.model
     rng = np.random.default_rng(seed)
     n_seg = int(round(segment / DT))
     a_refs = [np.concatenate([rng.uniform(-np.pi / 2, np.pi / 2, 3), rng.uniform(-0.015, 0.015, 12)])
@@ -506,31 +321,6 @@ def consecutive_regulation(model: ROLNN, controllers: tuple[str, ...] = REGULATI
     return np.arange(a_d.shape[0]) * DT, a_d[:, :3], runs
 
 
-def stress_test_claims(chapter: str) -> str:
-    """A markdown table of a chapter's claims measured on the ``coupled`` stress-test variant, from its committed
-    paper-scale results (``results/coupled/<chapter>.json``, written by ``make coupled``). Refused where the
-    committed coupled model is not the one they were computed from: by the sha256 of every model the run loaded
-    (``rolnn.paths.check_provenance``) where the file records them, else by the best snapshot and its epoch."""
-    from rolnn.core.checkpoints import best_snapshot
-    from rolnn.paths import check_provenance
-
-    r = read_results(chapter, variant="coupled")
-    if r.get("variant") != "coupled" or r.get("quick"):
-        raise ValueError(f"results/coupled/{chapter}.json is not a paper-scale run of the coupled variant: "
-                         "rerun `make coupled`")
-    if "provenance" in r and (problems := check_provenance(r, f"results/coupled/{chapter}.json")):
-        raise ValueError("; ".join(problems) + " (`make coupled`)")
-    snap, epoch = best_snapshot(PENDULUM_RUNS["coupled"])
-    if (r.get("model"), r.get("model_epoch")) != (snap, epoch):
-        raise ValueError(f"results/coupled/{chapter}.json quotes the coupled model {r.get('model')}.pt (epoch "
-                         f"{r.get('model_epoch')}), but the committed one is {snap}.pt (epoch {epoch}): rerun "
-                         "`make coupled` before the book quotes it")
-    rows = "\n".join(f"| {c['claim']} | {verdict(c['reproduced'])} | {c['numbers']} |" for c in r["claims"])
-    return (f"Coupled variant, model `{r['model']}.pt` (epoch {r['model_epoch']}), {r['n_trials']} trials "
-            f"(`results/coupled/{chapter}.json`):\n\n| claim | status | numbers |\n|---|---|---|\n{rows}")
-
-
-# ----------------------------------------------------------------------------- the chapters' analyses (03, 04)
 PAPER_EPOCHS = 2000
 """The paper's training budget: a chapter's claims carry a note when its model has trained fewer epochs."""
 
@@ -559,37 +349,6 @@ def setpoint_split(errors: dict[str, np.ndarray], references: list[TabulatedRefe
         out["median_final"][group] = {name: (float(np.median(e[mask, -1])) if mask.any() else None)
                                       for name, e in errors.items()}
     return out
-
-
-def setpoint_split_table(split: dict, fmt: object) -> str:
-    """Markdown: :func:`setpoint_split`; ``fmt(name, x)`` formats a controller's median (value_formatter)."""
-    names = list(split["median_final"]["inside"])
-    head = "| set points | count | " + " | ".join(controller_label(n) for n in names) + " |\n"
-    head += "|---|---|" + "---|" * len(names) + "\n"
-    rows = []
-    for group in ("inside", "outside"):
-        med = split["median_final"][group]
-        rows.append(f"| {group} the training range | {split[f'n_{group}']} | "
-                    + " | ".join("none" if med[n] is None else fmt(n, med[n]) for n in names) + " |")
-    return head + "\n".join(rows)
-
-
-def value_formatter(diverged: dict[str, list[int]], n_trials: int):  # noqa: ANN201 - returns fmt(name, x, unit="")
-    """``fmt(name, x, unit="")``: a controller's median for a reader, "diverged (k of n)" instead of inf."""
-
-    def fmt(name: str, x: float, unit: str = "") -> str:
-        return fmt_value(x, len(diverged.get(name, ())), n_trials, unit)
-
-    return fmt
-
-
-def gains_table(paper: tuple[tuple[float, ...], tuple[float, ...]], designed: Gains, digits: int = 2) -> str:
-    """Markdown: the paper's and the designed latent Kp, Kd."""
-    kp, kd = designed.latent_kp, designed.latent_kd
-    return ("| gains | latent Kp | latent Kd |\n|---|---|---|\n"
-            f"| paper | {paper[0]} | {paper[1]} |\n"
-            f"| designed (App. gains) | {tuple(round(x, digits) for x in kp)} | "
-            f"{tuple(round(x, digits) for x in kd)} |")
 
 
 def pullback_gain_diagonals(model: ROLNN, q_train: np.ndarray, kd_full: tuple[float, ...], n_samples: int = 2000
@@ -667,12 +426,11 @@ def tracking_animation(system: AugmentedPendulum, res: ExperimentResult, i: int 
     return {"t": res.t, "runs": runs, "reference": a_ref, "tip_reference": system.end_effector(a_ref)}
 
 
-def tracking_coverage(model: ROLNN, system: AugmentedPendulum, res: ExperimentResult, res_d: ExperimentResult,
-                      variant: str) -> list[dict]:
+def tracking_coverage(setup: PendulumSetup, res: ExperimentResult, res_d: ExperimentResult) -> list[dict]:
     """Chapter 04's diagnosis, per circle: the reference against the training data's latent box
     (:func:`rolnn.evaluation.latent_coverage`, every 10th state), the lifted feedforward error (every 50th), and
     which controllers diverged on it."""
-    box = LatentBox.of(model, variant)  # the paper-scale training data, as the reference sampler uses
+    model, system, box = setup.model, setup.system, setup.latent_box  # the paper-scale data, as the sampler uses
     out = []
     for i, (ref, c) in enumerate(zip(res.references, res.extra["circles"], strict=True)):
         n = res.t.size
@@ -684,68 +442,30 @@ def tracking_coverage(model: ROLNN, system: AugmentedPendulum, res: ExperimentRe
     return out
 
 
-def coverage_table(coverage: list[dict]) -> str:
-    """Markdown: :func:`tracking_coverage` per circle."""
-    def ok(c: dict, name: str) -> str:
-        return "diverged" if c["diverged"][name] else "ok"
-
-    rows = "\n".join(
-        f"| {i + 1} | {c['frequency']:.2f} | {c['radius']:.2f} | {100 * c['fraction_outside']:.0f} % | "
-        f"{c['max_speed_over_train']:.1f} | {100 * c['feedforward_error']['median_relative']:.0f} % | "
-        f"{100 * c['feedforward_error']['nominal_median_relative']:.0f} % | "
-        f"{100 * c['feedforward_error']['floor_median_relative']:.0f} % | {ok(c, 'rolnn')} | "
-        f"{ok(c, 'rolnn_designed')} | {ok(c, 'hybrid')} |" for i, c in enumerate(coverage))
-    return ("| circle | f [Hz] | r [m] | outside the training box | max latent speed / training p99.5 | feedforward "
-            "error | nominal | floor | RO-LNN (paper gains) | RO-LNN (designed) | hybrid |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|\n" + rows)
-
-
-def sampling_text(sampling: dict, max_latent_outside: float) -> str:
-    """One sentence: how many circles were drawn and why some were drawn again."""
-    return (f"Circles drawn: {sampling['accepted'] + sampling['rejected']}; drawn again: "
-            f"{sampling['rejected_joint_range']} whose joint reference left the training data's range, "
-            f"{sampling['rejected_latent_box']} with more than {100 * max_latent_outside:.0f} % of their states "
-            f"outside the model's latent box (rejection rate {100 * sampling['rejection_rate']:.0f} %).")
-
-
-def diverged_text(diverged: dict[str, list[int]], n_trials: int, item: str = "run") -> str:
-    """One sentence: the diverged runs of each controller (0-based indices in ``diverged``), numbered from 1 as the
-    chapters' tables number their set points and circles (``item``: "set point", "circle")."""
-    from rolnn.plotting import controller_label
-
-    def one(name: str, v: list[int]) -> str:
-        where = f" ({item}s {', '.join(str(i + 1) for i in v)})" if len(v) > 1 else f" ({item} {v[0] + 1})" if v else ""
-        return f"{controller_label(name)} {len(v)}{where}"
-
-    return f"Diverged runs (of {n_trials}): " + ", ".join(one(k, v) for k, v in diverged.items()) + "."
-
-
-def control_claims(model: ROLNN, variant: str, q_train: np.ndarray, n_trials: int = 10, seed: int = 0,
-                   scale: PendulumScale = PAPER_SCALE) -> dict:
-    """The control claims of chapters 03 and 04 for one model (issue 30: each claim per training seed), computed as
-    those chapters compute them, on their test problems (``seed``) with their controllers, the paper's and the
-    designed gains (App. gains from ``q_train``): regulation (``regulation_claims``: RO-LNN below PD with either
-    gains, linear-intrusive below PD and fastest) and tracking (``tracking_claims``: RO-LNN below PD, the hybrid
-    lowest, original vs projected reference). Returns the claims (``Claim.to_dict``) and the medians."""
-    from rolnn.evaluation import settling_time
-    from rolnn.evaluation.claims import regulation_claims, tracking_claims
-
-    run = dict(n_trials=n_trials, seed=seed, scale=scale, model=model, variant=variant, progress=False)
-    reg = run_regulation(**run)
-    reg_d = run_regulation(**run, controllers=("rolnn",), gains=designed_regulation_gains(model, q_train))
+def control_claims(setup: PendulumSetup, n_trials: int = 10, seed: int = 0) -> dict:
+    """The control claims of chapters 03 and 04 for the set-up's model (issue 30: each claim per training seed),
+    computed as those chapters compute them, on their test problems (``seed``) with their controllers, the paper's
+    and the designed gains (App. gains from the set-up's training data): regulation (``regulation_claims``: RO-LNN
+    below PD with either gains, linear-intrusive below PD and fastest) and tracking (``tracking_claims``: RO-LNN
+    below PD, the hybrid lowest, original vs projected reference). Returns the claims (``Claim.to_dict``) and the
+    medians."""
+    model, q_train = setup.model, setup.q_train
+    run = dict(n_trials=n_trials, seed=seed, progress=False)
+    reg = run_regulation(setup, **run)
+    reg_d = run_regulation(setup, **run, controllers=("rolnn",), gains=designed_regulation_gains(model, q_train))
     errors, diverged = with_designed(reg, reg_d)
     med = {k: error_statistics(e, reg.t)["final"]["median"] for k, e in errors.items()}
     settle = {k: float(np.median(settling_time(e, reg.t))) for k, e in errors.items()}
     claims = regulation_claims(med, settle, value_formatter(diverged, n_trials))
-    trk = run_tracking(**run)
-    trk_p = run_tracking(**run, projected=True, controllers=("rolnn",))
-    trk_d = run_tracking(**run, controllers=("rolnn",), gains=designed_tracking_gains(model, q_train))
+    trk = run_tracking(setup, **run)
+    trk_p = run_tracking(setup, **run, projected=True, controllers=("rolnn",))
+    trk_d = run_tracking(setup, **run, controllers=("rolnn",), gains=designed_tracking_gains(model, q_train))
     t_errors, t_diverged = with_designed(trk, trk_d)
     avg = {k: error_statistics(e, trk.t)["time_average"]["median"] for k, e in t_errors.items()}
     projected = error_statistics(trk_p.errors["rolnn"], trk.t)["time_average"]["median"]
     claims += tracking_claims(avg, projected, len(trk_p.diverged["rolnn"]), n_trials,
                               value_formatter(t_diverged, n_trials))
-    return {"n_trials": n_trials, "seed": seed, "quick": scale.quick, "claims": [c.to_dict() for c in claims],
+    return {"n_trials": n_trials, "seed": seed, "quick": setup.scale.quick, "claims": [c.to_dict() for c in claims],
             "regulation_final_median": med, "tracking_time_average_median": avg,
             "tracking_projected_median": projected,
             "diverged": {"regulation": diverged, "tracking": t_diverged}}

@@ -17,6 +17,7 @@ from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.core.training import DT, TrainSettings, make_windows, train
 from rolnn.evaluation import (
     dynamics_summary,
+    feedforward_error,
     prediction_check,
     reconstruction_rmse,
     riemannian_angles,
@@ -25,6 +26,8 @@ from rolnn.evaluation import (
 from rolnn.systems.pendulum.config import PendulumParams, PendulumScale
 from rolnn.systems.pendulum.data import Dataset, generate_dataset
 from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+from rolnn.systems.pendulum.problems import tracking_problems
+from rolnn.systems.pendulum.setup import PendulumSetup
 
 
 def settings_table(settings: TrainSettings) -> str:
@@ -124,19 +127,17 @@ FEEDFORWARD_CIRCLES = 3
 """How many of chapter 04's tracking circles (its first ones: same seed, same draw) check (c) uses per snapshot."""
 
 
-def feedforward_by_epoch(run: str, best: str, reached: int, system: AugmentedPendulum, duration: float,
+def feedforward_by_epoch(setup: PendulumSetup, run: str, reached: int, duration: float,
                          n_circles: int = FEEDFORWARD_CIRCLES, seed: int = 0) -> dict[int, dict[str, float]]:
-    """Check (c) for every snapshot of ``run`` up to epoch ``reached`` and the model ``best``: the lifted
-    feedforward error (:func:`rolnn.evaluation.feedforward_error`, every 50th state of ``duration`` s) on the
-    first ``n_circles`` of chapter 04's tracking circles (seed ``seed``, drawn once, inside the latent box of
-    ``best`` as chapter 04 draws them), the same circles for every snapshot. Per epoch the median over circles of
-    the learned error and of the nominal one (the true system pulled back through that snapshot's embedding)."""
-    from rolnn.evaluation import feedforward_error
-    from rolnn.systems.pendulum.experiments import LatentBox, tracking_problems
-
+    """Check (c) for every snapshot of ``run`` up to epoch ``reached`` and the set-up's model (its best snapshot):
+    the lifted feedforward error (:func:`rolnn.evaluation.feedforward_error`, every 50th state of ``duration`` s) on
+    the first ``n_circles`` of chapter 04's tracking circles (seed ``seed``, drawn once, inside the latent box of
+    the set-up's model as chapter 04 draws them), the same circles for every snapshot. Per epoch the median over
+    circles of the learned error and of the nominal one (the true system pulled back through that snapshot's
+    embedding)."""
     n_steps = int(round(duration / DT))
-    final = load_pretrained(run, best)
-    problems, _ = tracking_problems(n_circles, seed, n_steps, system, latent_box=LatentBox.of(final, system.variant))
+    system, final, best = setup.system, setup.model, setup.snapshot
+    problems, _ = tracking_problems(n_circles, seed, n_steps, system, setup.joint_box, latent_box=setup.latent_box)
     times = np.arange(n_steps)[::50] * DT
     out = {}
     for epoch, name in snapshots_upto(run, best, reached):

@@ -499,6 +499,8 @@ def score_run_at(change: str, seed: int, epoch: int = LONG_EPOCH, n_trials: int 
     from rolnn.systems.pendulum.config import VALIDATION_CONTROL_SEED, PendulumParams, pendulum_scale
     from rolnn.systems.pendulum.data import generate_dataset
     from rolnn.systems.pendulum.experiments import control_headline
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.setup import PendulumSetup
     from rolnn.systems.pendulum.sweep import score_models
 
     run = long_run(change, seed)
@@ -522,7 +524,8 @@ def score_run_at(change: str, seed: int, epoch: int = LONG_EPOCH, n_trials: int 
     scores = score_models(snap, snapshots, manifest, params, scale.validation_set, 500, seed)
     model = ROLNN.load(snap, manifest=manifest, dtype=torch.float64)
     ds = generate_dataset(scale.train_set, params, progress=False, workers=1)
-    control = control_headline(model, "paper", ds.q, n_trials=n_trials, seed=VALIDATION_CONTROL_SEED, scale=scale)
+    control = control_headline(PendulumSetup.of(AugmentedPendulum(params), model, scale, train=ds), n_trials=n_trials,
+                               seed=VALIDATION_CONTROL_SEED)
     return {"task": {"name": f"{change}_s{seed}", "seed": seed, "settings": STUDY[change][0]}, "run": run,
             "epochs": epoch, "model_sha256": sha256_file(snap), "n_trials": n_trials, "split": "validation",
             "training_seconds": float(sum(float(e["seconds"]) for e in log)),
@@ -657,13 +660,16 @@ def seed_claims_task(task: SweepTask, root: str) -> dict:
     from rolnn.systems.pendulum.config import pendulum_params, pendulum_scale
     from rolnn.systems.pendulum.data import generate_dataset
     from rolnn.systems.pendulum.experiments import control_claims
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.setup import PendulumSetup
 
     torch.set_num_threads(1)
     best, epoch = best_snapshot(task.name)
     scale = pendulum_scale(task.quick_data)
     train = generate_dataset(scale.train_set, pendulum_params("paper"), progress=False, workers=1)
-    out = control_claims(load_pretrained(task.name, best), "paper", train.q, n_trials=task.n_control_trials,
-                         seed=0, scale=scale)
+    setup = PendulumSetup.of(AugmentedPendulum(pendulum_params("paper")), load_pretrained(task.name, best), scale,
+                             snapshot=best, epoch=epoch, train=train)
+    out = control_claims(setup, n_trials=task.n_control_trials, seed=0)
     try:  # a failure here keeps the control claims above
         verdict = validation_verdict(task.name, n_states=50 if task.quick_data else 200)
     except (ValueError, FloatingPointError) as exc:

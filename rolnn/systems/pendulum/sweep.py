@@ -211,6 +211,7 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
     from rolnn.systems.pendulum.config import pendulum_scale
     from rolnn.systems.pendulum.experiments import regulation_consequence
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.setup import PendulumSetup
 
     out = Path(root) / task.name
     if log[-1]["epoch"] < s.epochs:
@@ -229,10 +230,10 @@ def _evaluate(task: SweepTask, root: str | Path, params: object, ds: object, s: 
               "training_seconds": float(sum(e["seconds"] for e in log)),
               "trained_with": max(int(e.get("ensemble", 1)) for e in log)}
     if task.n_control_trials > 0:
-        system = AugmentedPendulum(params)
         model64 = ROLNN.load(out / "final.pt", manifest=out / "MANIFEST.json", dtype=torch.float64)
-        result["regulation"] = regulation_consequence(model64, system, ds.q, n_trials=task.n_control_trials,
-                                                      seed=task.seed, duration=1.0 if task.quick_data else 5.0)
+        setup = PendulumSetup.of(AugmentedPendulum(params), model64, pendulum_scale(task.quick_data), train=ds)
+        result["regulation"] = regulation_consequence(setup, n_trials=task.n_control_trials, seed=task.seed,
+                                                      duration=1.0 if task.quick_data else 5.0)
     result_path = out / "result.json"
     tmp = result_path.with_name("result.json.tmp")
     tmp.write_text(json.dumps(result, indent=2))
@@ -337,6 +338,8 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
     from rolnn.systems.pendulum.config import PendulumParams, pendulum_scale
     from rolnn.systems.pendulum.data import generate_dataset
     from rolnn.systems.pendulum.experiments import control_headline
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.setup import PendulumSetup
 
     torch.set_num_threads(1)
     out = Path(root) / task.name
@@ -362,8 +365,8 @@ def run_control(task: SweepTask, root: str | Path, n_trials: int = 10, seed: int
     model = ROLNN.load(final, manifest=out / "MANIFEST.json", dtype=torch.float64)
     ds = generate_dataset(pendulum_scale(task.quick_data).train_set, params, progress=False, workers=1)
     res = {"control_key": key, "task": task.name, "epochs": json.loads(final.with_suffix(".json").read_text())["epoch"],
-           **control_headline(model, params.variant, ds.q, n_trials=n_trials, seed=seed,
-                              scale=pendulum_scale(task.quick_data))}
+           **control_headline(PendulumSetup.of(AugmentedPendulum(params), model, pendulum_scale(task.quick_data),
+                                               train=ds), n_trials=n_trials, seed=seed)}
     res["seconds"] = time.perf_counter() - t0
     tmp = path.with_name("control.json.tmp")
     tmp.write_text(json.dumps(res, indent=2))

@@ -1,0 +1,96 @@
+"""What a fresh clone builds once before the chapters run: the compiled (numba) kernels and the data sets the
+chapters read. Each part is one task of ``tools/run_notebooks.py`` (the chapters that need it wait for it), so
+that two chapters running side by side neither compile the same kernels twice nor wait, holding a worker, for
+data another one is generating (measured on a fresh clone, 2 cores: chapters 02 and 07 compiled the fused
+kernels at the same time, 88 s and 160 s of their run).
+
+A part that is already built (the kernels in numba's cache next to their modules, the data in
+``data/generated/``) costs a second or two.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+PARTS = ("fused_kernels", "stagewise_kernels", "ik_kernels", "pendulum_data", "puppet_data")
+
+
+def _tiny_windows(n: int, m: int | None, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(0)
+    q = 0.3 * torch.randn(3, 4, n, generator=g, dtype=dtype)
+    qd = torch.randn(3, 4, n, generator=g, dtype=dtype)
+    tau = torch.randn(3, 3, m or n, generator=g, dtype=dtype)
+    return q, qd, tau
+
+
+def _losses(fused: bool) -> None:
+    """One loss and backward of a tiny model per dtype (and, stage-wise, with a learned actuation and both ways of
+    holding the force): every compiled specialization the training and evaluation paths call."""
+    from rolnn.core.model import ROLNN, ModelConfig
+
+    for dtype in (torch.float32, torch.float64):
+        for m in ((None,) if fused else (None, 3)):
+            model = ROLNN.from_config(ModelConfig(dims=(15, 8, 3), n_inputs=m), dtype=dtype)
+            q, qd, tau = _tiny_windows(15, m, dtype)
+            for hold in ("force", "latent"):
+                model.zero_grad()
+                terms = model.loss(q, qd, tau, 1e-3, 1e-5, hold=hold, fused=fused if m is None else None)
+                terms.total.backward()
+                with torch.no_grad():
+                    model.rollout(q[:, 0, :3], qd[:, 0, :3], tau, 1e-3, hold=hold, fused=fused and m is None)
+
+
+def _ik() -> None:
+    from rolnn.systems.pendulum.mechanics import AugmentedPendulum
+    from rolnn.systems.pendulum.tasks import circle, ik_posture, task_space_to_joints
+
+    system = AugmentedPendulum()
+    x, xd, xdd = circle(np.arange(5) * 1e-3, np.array([0.6, -0.4]), 0.3, 1.0)
+    task_space_to_joints(system, x, xd, xdd, ik_posture(system, x[0], n_starts=2), posture_gain=1.0)
+
+
+def _pendulum_data(quick: bool) -> None:
+    from rolnn.systems.pendulum.config import PENDULUM_VARIANTS, TRAIN_SET, pendulum_params, pendulum_scale
+    from rolnn.systems.pendulum.data import generate_dataset
+
+    scale = pendulum_scale(quick)
+    params = pendulum_params("paper")
+    for settings in (TRAIN_SET, scale.train_set, scale.test_set):  # the cache makes a repeated one free
+        generate_dataset(settings, params, progress=False)
+    if "coupled" in PENDULUM_VARIANTS:  # chapter 02's stress-test histogram reads the coupled test set
+        generate_dataset(scale.test_set, pendulum_params("coupled"), progress=False)
+
+
+def _puppet_data(quick: bool) -> None:
+    from rolnn.paths import read_results
+    from rolnn.systems.puppet import ablations
+    from rolnn.systems.puppet.data import generate_puppet_dataset
+
+    generate_puppet_dataset(progress=False)
+    try:  # the adopted ablation's data, which chapter 06 regulates with (its own recording)
+        adopted = read_results("puppet_ablations").get("adopted")
+    except (OSError, ValueError):
+        adopted = None
+    if adopted in ablations.ABLATIONS and adopted != "baseline":
+        ablations.data_for(ablations.ABLATIONS[adopted])
+
+
+def build(part: str, quick: bool = False) -> float:
+    """Build one of :data:`PARTS` (``quick``: the data sets of the quick build); returns the seconds it took."""
+    t0 = time.perf_counter()
+    if part == "fused_kernels":
+        _losses(fused=True)
+    elif part == "stagewise_kernels":
+        _losses(fused=False)
+    elif part == "ik_kernels":
+        _ik()
+    elif part == "pendulum_data":
+        _pendulum_data(quick)
+    elif part == "puppet_data":
+        _puppet_data(quick)
+    else:
+        raise ValueError(f"unknown warm-up part {part!r}; choose from {', '.join(PARTS)}")
+    return time.perf_counter() - t0

@@ -190,16 +190,21 @@ def plot_rollout(t: np.ndarray, q_true: np.ndarray, q_pred: np.ndarray, title: s
 
 CONTROLLER_STYLE = {
     "rolnn": ("RO-LNN", "#1f77b4"),
-    "linear_intrusive": ("linear-intrusive", "#ff7f0e"),
     "pd": ("model-free PD", "#2ca02c"),
     "hybrid": ("hybrid RO-LNN", "#e377c2"),
     "rolnn_designed": ("RO-LNN, designed gains", "#17becf"),
     "rolnn_paper_gains": ("RO-LNN, paper gains", "#17becf"),
-    "zero": ("u = 0", "#7f7f7f"),
-    "replay": ("open-loop replay (exact)", "#2ca02c"),
-    "replay_miscalibrated": ("open-loop replay (miscalibrated wrist)", "#ff7f0e"),
 }
-"""The one table of controller names -> (label, colour), for every system's figures and tables."""
+"""The one table of controller names -> (label, colour), for every system's figures and tables: the package's
+controllers here, a system's own registered from its folder (:func:`register_style`)."""
+
+
+def register_style(name: str, label: str, color: str) -> None:
+    """Add a system's controller to :data:`CONTROLLER_STYLE` (a name taken with another style is an error)."""
+    old = CONTROLLER_STYLE.get(name)
+    if old is not None and old != (label, color):
+        raise ValueError(f"controller style {name!r} is taken: {old}")
+    CONTROLLER_STYLE[name] = (label, color)
 
 
 def controller_label(name: str, overrides: dict[str, str] | None = None) -> str:

@@ -15,7 +15,7 @@ import time
 import numpy as np
 import torch
 
-PARTS = ("fused_kernels", "stagewise_kernels", "ik_kernels", "pendulum_data", "puppet_data")
+PARTS = ("fused_kernels", "stagewise_kernels", "pendulum", "puppet_data")
 
 
 def _tiny_windows(n: int, m: int | None, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
@@ -85,9 +85,8 @@ def build(part: str, quick: bool = False) -> float:
         _losses(fused=True)
     elif part == "stagewise_kernels":
         _losses(fused=False)
-    elif part == "ik_kernels":
+    elif part == "pendulum":  # the tracking circles' IK kernels and the data sets
         _ik()
-    elif part == "pendulum_data":
         _pendulum_data(quick)
     elif part == "puppet_data":
         _puppet_data(quick)

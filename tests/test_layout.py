@@ -23,7 +23,10 @@ from rolnn.systems.pendulum.config import PAPER_SCALE, QUICK_SCALE, QUICK_TRAIN_
 from rolnn.systems.pendulum.controllers import LinearIntrusive
 from rolnn.systems.pendulum.experiments import REGULATION_GAINS, TRACKING_CONTROLLERS
 from rolnn.systems.pendulum.experiments import make_controller as pendulum_controller
+from rolnn.systems.puppet import checks as pc
+from rolnn.systems.puppet import choices as ps
 from rolnn.systems.puppet import experiments as ex
+from rolnn.systems.puppet import report as pr
 from rolnn.systems.puppet.config import PUPPET_KD_FULL, QUICK_PUPPET_REGULATION, puppet_scale
 from rolnn.systems.puppet.scene import Puppet
 
@@ -184,14 +187,14 @@ def test_gain_scale_is_chosen_on_validation_references(puppet, puppet_model):
     finite = {kk: v["median_final_mm"] for kk, v in sweep.items() if v["median_final_mm"] is not None}
     assert k == min(finite, key=finite.get) and ex.chosen_on_validation(k, sweep)
     assert all(len(v["final_mm"]) == TINY.n_references for v in sweep.values())
-    assert "| 0.3 |" in ex.gain_sweep_table(sweep)
-    assert "edge of the grid" not in ex.gain_sweep_table(sweep, k) and ex.at_grid_edge(k, sweep)  # 2 scales: both edges
-    assert "edge: the best k may lie" in ex.gain_sweep_table(sweep, k)
+    assert "| 0.3 |" in pr.gain_sweep_table(sweep)
+    assert "edge of the grid" not in pr.gain_sweep_table(sweep, k) and ex.at_grid_edge(k, sweep)  # 2 scales: both edges
+    assert "edge: the best k may lie" in pr.gain_sweep_table(sweep, k)
     three = {0.1: {"final_mm": [1.0]}, 1.0: {"final_mm": [2.0]}, 3.0: {"final_mm": [3.0]}}
-    assert "lower edge: the best k may lie below it" in ex.gain_sweep_table(three, 0.1)
-    assert "only point" in ex.gain_sweep_table({1.0: {"final_mm": [2.0]}}, 1.0)
-    assert "upper edge: the best k may lie beyond it" in ex.gain_sweep_table(three, 3.0)
-    assert "inside the grid" in ex.gain_sweep_table(three, 1.0)
+    assert "lower edge: the best k may lie below it" in pr.gain_sweep_table(three, 0.1)
+    assert "only point" in pr.gain_sweep_table({1.0: {"final_mm": [2.0]}}, 1.0)
+    assert "upper edge: the best k may lie beyond it" in pr.gain_sweep_table(three, 3.0)
+    assert "inside the grid" in pr.gain_sweep_table(three, 1.0)
     assert not ex.at_grid_edge(1.0, {0.3: {}, 1.0: {}, 3.0: {}}) and ex.at_grid_edge(3.0, {0.3: {}, 1.0: {}, 3.0: {}})
     k0, sweep0 = ex.choose_gain_scale(puppet, puppet_model, q_train, TINY, ())
     assert k0 == PUPPET_KD_FULL and sweep0 == {} and not ex.chosen_on_validation(k0, sweep0)
@@ -201,19 +204,19 @@ def test_model_checks_and_snapshot_scan(puppet, puppet_model):
     from rolnn.core.checkpoints import available_snapshots, best_snapshot, snapshot_epoch
 
     targets = ex.reachable_references(puppet, TINY)
-    record, act, pred = ex.model_checks(puppet, puppet_model, targets, TINY)
+    record, act, pred = pc.model_checks(puppet, puppet_model, targets, TINY)
     a = record["actuation"]
     assert np.shape(a["cos"]) == (1 + len(targets), 6) and a["start_labels"][0] == "initial pose"
     assert act["runs"]["q"].shape[:2] == (1 + len(targets), 7)  # u = 0 and the 6 step commands, per start
     assert record["prediction"]["seconds"] == TINY.settle and pred["error_mm"].shape[0] == len(targets)
-    assert "Step responses" in ex.model_checks_text(record)
+    assert "Step responses" in pr.model_checks_text(record)
     snap, epoch = best_snapshot("puppet")
     early = sorted(available_snapshots("puppet"), key=lambda s: snapshot_epoch("puppet", s))[:2]
     data = SimpleNamespace(q_rec=act["runs"]["q"][:, 0], qd_rec=act["runs"]["qd"][:, 0])  # the u = 0 runs as data
-    rows = ex.snapshot_scan("puppet", snap, epoch, puppet_model, act["runs"], data, snapshots=early)
+    rows = pc.snapshot_scan("puppet", snap, epoch, puppet_model, act["runs"], data, snapshots=early)
     assert [r["epoch"] for r in rows] == sorted(snapshot_epoch("puppet", s) for s in early)
     assert all("median_cos" in r or "diverged" in r for r in rows)
-    assert "| snapshot |" in ex.snapshot_table(rows)
+    assert "| snapshot |" in pr.snapshot_table(rows)
 
 
 def test_pendulum_training_entry_runs_and_resumes_at_a_tiny_scale(tmp_path):
@@ -236,9 +239,66 @@ def test_the_stored_gain_scale_is_the_recomputed_one(puppet, puppet_model, monke
     (here at tiny settings; `make revalidate` recomputes the paper-scale ones)."""
     monkeypatch.setenv("ROLNN_CHOICES", str(tmp_path))
     q_train = np.asarray(puppet.observe_state(*puppet.initial_state())[0])[None]
-    stored = ex.stored_gain_scale(puppet, puppet_model, q_train, TINY, (0.3, 1.0))
+    stored = ps.stored_gain_scale(puppet, puppet_model, q_train, TINY, (0.3, 1.0))
     assert (tmp_path / "puppet_gain_scale.json").is_file()
-    again = ex.stored_gain_scale(puppet, puppet_model, q_train, TINY, (0.3, 1.0))  # read back, not recomputed
+    again = ps.stored_gain_scale(puppet, puppet_model, q_train, TINY, (0.3, 1.0))  # read back, not recomputed
     assert stored == again == ex.choose_gain_scale(puppet, puppet_model, q_train, TINY, (0.3, 1.0))
-    assert ex.stored_gain_scale(puppet, puppet_model, q_train, TINY, ()) == (PUPPET_KD_FULL, {})  # nothing stored
+    assert ps.stored_gain_scale(puppet, puppet_model, q_train, TINY, ()) == (PUPPET_KD_FULL, {})  # nothing stored
     assert len(json.loads((tmp_path / "puppet_gain_scale.json").read_text())) == 1
+
+
+def test_a_chapter_set_up_resolves_its_variant_once_and_loads_each_data_set_once(monkeypatch):
+    """Issue 32.2: a chapter's set-up holds its system, model and scale, and reads each data set once however often
+    the experiments ask (the tracking circles' joint and latent boxes share the paper-scale training set)."""
+    from rolnn.systems.pendulum import setup as st
+    from rolnn.systems.pendulum.config import QUICK_SCALE, TRAIN_SET
+
+    asked = []
+    real = st.generate_dataset
+    monkeypatch.setattr(st, "generate_dataset", lambda s, p, progress: asked.append(s) or real(s, p, progress=progress))
+    setup = st.PendulumSetup.load("paper", quick=True)
+    assert setup.system.variant == "paper" and setup.scale is QUICK_SCALE and setup.epoch > 0
+    assert setup.train is setup.train and setup.q_train.shape[-1] == 15
+    assert setup.joint_box is setup.joint_box and setup.latent_box is setup.latent_box
+    assert asked == [QUICK_SCALE.train_set, TRAIN_SET]
+    given = st.PendulumSetup.of(setup.system, setup.model, QUICK_SCALE, train=setup.train)
+    assert given.train is setup.train and given.variant == "paper"
+    with pytest.raises(ValueError, match="variant"):
+        st.PendulumSetup.load("nosuch")
+
+
+def test_the_puppet_set_up_loads_the_committed_model_and_its_log_once():
+    from rolnn.systems.puppet.setup import PuppetSetup
+
+    setup = PuppetSetup.load(quick=True)
+    assert setup.scale.quick and setup.puppet.n == 351 and setup.model.n == 351
+    assert setup.log[-1]["epoch"] == setup.epoch and setup.train_settings["epochs"] >= setup.epoch
+    assert setup.data is setup.data and setup.data.q_rec.shape[0] == len(range(0, 18, setup.scale.combos_every))
+
+
+def test_chapters_register_their_results_checks_and_needs_from_their_folders():
+    """Issue 32.6: the registry finds each system's chapters (no central list), refuses a chapter without a check
+    for one of its results and a second, different registration of a notebook; the notebook runner and the claims
+    page read it."""
+    import importlib.util
+
+    from rolnn.chapters import Chapter, all_chapters, register
+
+    chapters = all_chapters()
+    assert list(chapters) == sorted(chapters) and "06_puppet" in chapters and "07_your_own_system" in chapters
+    assert chapters["06_puppet"].results == ("puppet", "puppet_ablations")
+    with pytest.raises(ValueError, match="no check"):
+        Chapter("99_x", ("x",), {})
+    with pytest.raises(ValueError, match="twice"):
+        register(Chapter("03_regulation", ("regulation",), {"regulation": lambda r: None}))
+    from rolnn.paths import project_root
+
+    spec = importlib.util.spec_from_file_location("make_claims", project_root() / "tools" / "make_claims.py")
+    make_claims = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make_claims)
+    assert make_claims.CHAPTERS == tuple(n for ch in chapters.values() for n in ch.results)
+    from rolnn import warmup
+
+    assert {p for ch in chapters.values() for p in ch.warm_up} <= set(warmup.PARTS)
+    with pytest.raises(ValueError, match="unknown warm-up part"):
+        warmup.build("nosuch")

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from rolnn.systems.puppet import ablations as ab
+from rolnn.systems.puppet import adopted
 from rolnn.systems.puppet.config import QUICK_PUPPET_REGULATION
 from rolnn.systems.puppet.scene import Puppet
 
@@ -101,11 +102,11 @@ def test_an_adopted_ablation_continues_into_its_own_run_as_one_uninterrupted_tra
     tiny = ab.Ablation("tiny", horizon=3, epochs=2, n_windows=8)
     ab.train_task(tiny, tmp_path / "abl")
     with pytest.raises(ValueError, match="continue to more"):
-        ab.continue_adopted(tiny, 2, tmp_path / "abl", tmp_path / "ck")
+        adopted.continue_adopted(tiny, 2, tmp_path / "abl", tmp_path / "ck")
     with pytest.raises(ValueError, match="train the ablation to its budget first"):
-        ab.continue_adopted(ab.Ablation("other", horizon=3, epochs=2, n_windows=8), 4, tmp_path / "abl",
+        adopted.continue_adopted(ab.Ablation("other", horizon=3, epochs=2, n_windows=8), 4, tmp_path / "abl",
                             tmp_path / "ck")
-    cont, log = ab.continue_adopted(tiny, 4, tmp_path / "abl", tmp_path / "ck")
+    cont, log = adopted.continue_adopted(tiny, 4, tmp_path / "abl", tmp_path / "ck")
     assert [e["epoch"] for e in log] == list(range(5)) and (tmp_path / "ck" / "puppet_tiny" / "final.pt").is_file()
     meta = json.loads((tmp_path / "ck" / "puppet_tiny" / "log.json").read_text())["meta"]
     assert meta["system"]["continued_from"] == "abl/tiny epoch 2"
@@ -113,17 +114,17 @@ def test_an_adopted_ablation_continues_into_its_own_run_as_one_uninterrupted_tra
     for (k, a), b in zip(cont.state_dict().items(), whole.state_dict().values(), strict=True):
         assert torch.equal(a, b), k
     # the chapter's view of the adopted model: its log (budget epochs included) and the cosine along the training
-    log, planned = ab.adopted_log(tiny, 3, tmp_path / "abl", tmp_path / "ck")
+    log, planned = adopted.adopted_log(tiny, 3, tmp_path / "abl", tmp_path / "ck")
     assert [e["epoch"] for e in log] == [0, 1, 2, 3] and planned == 4
-    log, planned = ab.adopted_log(tiny, 9, tmp_path / "abl", tmp_path / "nowhere")  # no long run: the budget's
+    log, planned = adopted.adopted_log(tiny, 9, tmp_path / "abl", tmp_path / "nowhere")  # no long run: the budget's
     assert [e["epoch"] for e in log] == [0, 1, 2] and planned == 2
-    further, _ = ab.continue_adopted(tiny, 6, tmp_path / "abl", tmp_path / "ck")  # on past its epoch-4 snapshot
+    further, _ = adopted.continue_adopted(tiny, 6, tmp_path / "abl", tmp_path / "ck")  # on past its epoch-4 snapshot
     puppet = Puppet()
-    from rolnn.systems.puppet.experiments import step_response_runs
+    from rolnn.systems.puppet.checks import step_response_runs
 
     runs = step_response_runs(puppet, [puppet.initial_state()], 0.5, 0.2)
     data = ab.data_for(tiny)
-    scan = ab.adopted_snapshot_scan(tiny, further.double(), 6, runs, data, tmp_path / "abl", tmp_path / "ck")
+    scan = adopted.adopted_snapshot_scan(tiny, further.double(), 6, runs, data, tmp_path / "abl", tmp_path / "ck")
     assert [(r["snapshot"], r["epoch"]) for r in scan] == [
         ("budget/epoch_0000", 0), ("budget/epoch_0001", 1), ("budget/epoch_0002", 2), ("long/epoch_0004", 4),
         ("adopted", 6)]

@@ -12,20 +12,17 @@ from rolnn.control import ConstantReference, UnderactuatedLatentPDPlus, numpy_ml
 from rolnn.core.lagrangian import ActuationNet
 from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 from rolnn.evaluation import displacement_agreement, latent_term_scales, open_loop_prediction
+from rolnn.systems.puppet.checks import STEP_LABELS, actuation_check, prediction_check, step_commands
 from rolnn.systems.puppet.config import PUPPET_KP_OVER_KD, QUICK_PUPPET_REGULATION
 from rolnn.systems.puppet.experiments import (
     CONTROLLERS,
-    STEP_LABELS,
     Pulse,
-    actuation_check,
     latent_gains,
     make_puppet_controller,
     mean_keypoint_distance,
-    prediction_check,
     reachable_references,
     regulation_summary,
     run_puppet_regulation,
-    step_commands,
     time_to_fraction,
 )
 from rolnn.systems.puppet.render import render_states

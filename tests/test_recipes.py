@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rolnn.paths import project_root
-from rolnn.systems.pendulum import recipes
+from rolnn.systems.pendulum import recipes, recipes_report
 from rolnn.systems.pendulum.sweep import SweepTask, run_sweep
 
 
@@ -121,7 +121,7 @@ def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dyna
                          _fake_result("lnn_lr_x10", 0, 0.2, 11.5), _fake_result("lnn_lr_x10", 1, 0.3, 11.8),
                          _fake_result("w0", 0, 0.1, 30.0),  # best dynamics, but its fibres are far worse
                          _fake_result("two_stage", 0, 0.5, 11.0, seconds=180.0)])
-    rows = recipes.study_rows(study)
+    rows = recipes_report.study_rows(study)
     assert list(rows) == ["recipe", "w0", "lnn_lr_x10", "two_stage"]  # STUDY order, finished changes only
     g = rows["recipe"]["metrics"]["gravity_acceleration_error"]
     assert (g["median"], g["min"], g["max"], g["n"]) == pytest.approx((0.8, 0.7, 0.9, 3))
@@ -135,18 +135,18 @@ def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dyna
     assert rows["recipe"]["metrics"]["minutes"]["median"] == pytest.approx(4 * 1.57 / 60)
     assert recipes.adopted_change(rows) == "lnn_lr_x10"
     # a change that does not beat the recipe on every seed is not adopted: within the seeds' spread
-    overlap = recipes.study_rows(_fake_study([*(_fake_result("recipe", s, e, 10.0) for s, e in enumerate((0.9, 0.5))),
-                                              _fake_result("lnn_lr_x3", 0, 0.4, 10.0),
-                                              _fake_result("lnn_lr_x3", 1, 0.6, 10.0)]))
+    overlap = recipes_report.study_rows(_fake_study([
+        *(_fake_result("recipe", s, e, 10.0) for s, e in enumerate((0.9, 0.5))),
+        _fake_result("lnn_lr_x3", 0, 0.4, 10.0), _fake_result("lnn_lr_x3", 1, 0.6, 10.0)]))
     assert recipes.adopted_change(overlap) == "recipe"
-    assert "adopts **no change**" in recipes.study_text({**study, "budget_minutes": 6, "seeds": [0, 1],
+    assert "adopts **no change**" in recipes_report.study_text({**study, "budget_minutes": 6, "seeds": [0, 1],
                                                          "validation_control_seed": 100}, overlap)
-    table = recipes.study_table(rows)
+    table = recipes_report.study_table(rows)
     lines = table.splitlines()
     assert len(lines) == 2 + 12 and lines[0].split(" | ")[1:] == [*rows][:-1] + [f"{[*rows][-1]} |"]
     assert lines[2].startswith("| seeds | ") and "80 [70, 90] %" in table
     assert all(line.count("|") == len(rows) + 2 for line in lines)
-    curves = recipes.study_curves(study)
+    curves = recipes_report.study_curves(study)
     assert [m for m, _ in curves["recipe"][0]] == pytest.approx([0.0, 4 * 1.57 / 60])
     assert curves["two_stage"][0][0][0] == pytest.approx(114 * 1.57 / 60)  # after its first stage
     assert curves["recipe"][0][-1][1]["angle_deg"] == 10.0
@@ -157,7 +157,7 @@ def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dyna
 def test_the_committed_study_has_every_change_and_seed_with_finite_scores():
     path = project_root() / "results" / "recipes.json"
     study = json.loads(path.read_text())
-    rows = recipes.study_rows(study)
+    rows = recipes_report.study_rows(study)
     assert set(rows) == set(recipes.STUDY) and all(r["seeds"] == [0, 1, 2] for r in rows.values())
     assert not study["failures"]
     for change, r in rows.items():
@@ -283,7 +283,7 @@ def test_converge_trains_on_while_the_rule_asks_records_each_verdict_and_resumes
 
 
 def test_the_learning_chapter_table_of_the_recipe_over_seeds():
-    from rolnn.systems.pendulum.recipes import seed_table, seed_text
+    from rolnn.systems.pendulum.recipes_report import seed_table, seed_text
 
     def run(seed: int, ok: bool, train_on: bool, tracking: float) -> dict:
         return {"run": "pendulum" if seed == 0 else f"pendulum_recipe_s{seed}", "model": "final", "epoch": 3000,
@@ -334,7 +334,7 @@ def test_a_snapshot_scored_in_the_study_format_reads_as_a_study_task():
     assert len(res["loss_by_epoch"]) == 251
     study = {"seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in recipes.SECONDS_PER_EPOCH.items()},
              "first_stage_epoch": 0, "changes": {"recipe": {}}, "results": {"recipe_s0": res}}
-    m = recipes.task_metrics(res, study)
+    m = recipes_report.task_metrics(res, study)
     assert m["minutes"] == pytest.approx(250 * recipes.SECONDS_PER_EPOCH[(128, 10)] / 60)
     assert m["epochs"] == 250 and np.isfinite(m["angle_deg"]) and np.isfinite(m["gravity_acceleration_error"])
     assert res["control"]["seed"] != 0  # the validation control problems
@@ -342,7 +342,7 @@ def test_a_snapshot_scored_in_the_study_format_reads_as_a_study_task():
 
 def test_the_committed_longer_comparison_is_complete_at_one_epoch_on_validation():
     study = json.loads((project_root() / "results" / "recipes_long.json").read_text())
-    rows = recipes.study_rows(study)
+    rows = recipes_report.study_rows(study)
     assert set(rows) == set(recipes.LONG_CHANGES) and rows["recipe"]["seeds"] == [0, 1, 2]
     for change, r in rows.items():  # every seed of the comparison scored, or its failure (a divergence) recorded
         failed = {int(n.rsplit("_s", 1)[1]) for n in study["failures"] if n.rsplit("_s", 1)[0] == change}

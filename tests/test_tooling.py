@@ -351,12 +351,11 @@ def test_the_book_refuses_to_quote_results_of_another_scale_or_model(tmp_path, m
                                                              "provenance": {"scale": "quick", "models": {}}}))
     assert make_claims.load("iss")[1] == "quick build, paper variant"  # read where the chapters wrote it
 
-    import rolnn.core.checkpoints as ck
-    from rolnn.systems.pendulum import experiments as ex
+    from rolnn.systems.pendulum import report
 
-    monkeypatch.setattr(ck, "best_snapshot", lambda run: ("final", 4000))  # the coupled model trained on since
+    monkeypatch.setattr(report, "best_snapshot", lambda run: ("final", 4000))  # the coupled model trained on since
     with pytest.raises(ValueError, match=r"quotes the coupled model final.pt \(epoch 2000\).*epoch 4000.*make coupled"):
-        ex.stress_test_claims("regulation")
+        report.stress_test_claims("regulation")
 
 
 def test_results_record_their_models_and_the_book_refuses_them_once_a_model_changed(tmp_path, monkeypatch):

@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from rolnn.chapters import all_chapters
 from rolnn.evaluation import Claim
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,9 +94,9 @@ def sources_section() -> list[str]:
             "| results file | scale | models (sha256) |", "|---|---|---|", *rows]
 
 
-CHAPTERS = ("augmented_pendulum", "training", "orthogonality_claims", "regulation", "tracking", "identities",
-            "pullback_geometry", "puppet", "puppet_ablations", "iss", "own_system")
-"""The results whose Claim records the claims page lists, in this order (each chapter writes its own)."""
+CHAPTERS = tuple(name for ch in all_chapters().values() for name in ch.results)
+"""The results whose Claim records the claims page lists, in book order (:mod:`rolnn.chapters`: each chapter
+registers the files it writes)."""
 
 
 def rolnn_results() -> Path:
@@ -192,7 +193,7 @@ def main() -> int:
 def seed_section(data: dict, src: str) -> list[str]:
     """The claims page's section of each control claim per training seed (``results/seed_claims.json``, written by
     ``python -m rolnn.systems.pendulum.recipes claims``): "holds on k of n" and each seed's numbers."""
-    from rolnn.systems.pendulum.recipes import seed_claims_rows
+    from rolnn.systems.pendulum.recipes_report import seed_claims_rows
 
     rows = seed_claims_rows(data)
     if not rows:

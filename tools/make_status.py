@@ -39,8 +39,11 @@ def status_page(status: dict, run: dict | None = None) -> str:
 def _wall(run: dict | None) -> str:
     if not run or run.get("workers", 1) <= 1:
         return ""
+    warm = run.get("warm_up_seconds") or {}
+    built = (f", after building once what the chapters share ({', '.join(f'{k} {v:.0f} s' for k, v in warm.items())}"
+             "; a part already built takes a second)") if warm else ""
     return (f"; the last run executed {len(run['notebooks'])} notebooks on {run['workers']} workers side by side "
-            f"(Dask, one thread each) in {run['wall_seconds']:.0f} s")
+            f"(Dask, one thread each) in {run['wall_seconds']:.0f} s{built}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,7 @@ from pathlib import Path
 import nbformat
 import papermill as pm
 
+from rolnn.chapters import all_chapters
 from rolnn.paths import ensure_folder
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,11 +193,12 @@ def main(argv: list[str] | None = None) -> int:
         jobs.append(Job(nb, args.out / nb.name, mine, scale, banner, None if results is None else str(results)))
     workers = max(1, min(args.workers, len(jobs)))
     label = "full" if args.full else "quick"
-    failed = run_jobs(jobs, workers, label) if workers > 1 else run_in_process(jobs, label)
+    failed, warm = run_jobs(jobs, workers, label) if workers > 1 else (run_in_process(jobs, label), {})
     wall = time.perf_counter() - total
     print(f"[papermill] {len(notebooks)} notebooks in {wall:.1f} s on {workers} worker{'s' * (workers > 1)}")
     (args.out / RUN).write_text(json.dumps({"wall_seconds": round(wall, 1), "workers": workers,
-                                            "notebooks": [nb.stem for nb in notebooks]}, indent=2) + "\n")
+                                            "notebooks": [nb.stem for nb in notebooks],
+                                            "warm_up_seconds": warm}, indent=2) + "\n")
     if failed:
         raise SystemExit(f"[papermill] failed: {', '.join(failed)} (see book/executed/{STATUS})")
     return 0
@@ -215,20 +217,24 @@ class Job:
     results: str | None
 
 
-DEPENDS = {"02_learning": ("01_augmented_pendulum",), "02b_orthogonality": ("02_learning",)}
-"""Notebooks that read results another writes in the same build: chapter 02 quotes 01's data table
-(augmented_pendulum.json), 02b reads 02's training.json. A parallel run starts them after those."""
+CHAPTERS = all_chapters()
+"""The book's chapters (:mod:`rolnn.chapters`, registered from each system's folder): what each reads, needs and
+takes."""
 
-WARM_UP = {"00b_identities": ("stagewise_kernels",), "01_augmented_pendulum": ("pendulum_data",),
-           "02_learning": ("fused_kernels", "pendulum_data"), "03_regulation": ("ik_kernels", "pendulum_data"),
-           "04_tracking": ("ik_kernels", "pendulum_data"), "05_iss": ("ik_kernels", "pendulum_data"),
-           "06_puppet": ("stagewise_kernels", "puppet_data"), "07_your_own_system": ("fused_kernels",)}
+DEPENDS = {stem: ch.depends for stem, ch in CHAPTERS.items() if ch.depends}
+"""Notebooks that read results another writes in the same build (chapter 02 quotes 01's data table, 02b reads 02's
+training.json): a parallel run starts them after those."""
+
+WARM_UP = {stem: ch.warm_up for stem, ch in CHAPTERS.items() if ch.warm_up}
 """The parts of :mod:`rolnn.warmup` (compiled kernels, data sets) each notebook uses: a parallel run builds each
 part once, as a task of its own, and starts a notebook after the parts it needs."""
 
-WARM_UP_SECONDS = {"fused_kernels": 145, "stagewise_kernels": 60, "ik_kernels": 9, "pendulum_data": 25,
-                   "puppet_data": 25}
+WARM_UP_SECONDS = {"fused_kernels": 144, "stagewise_kernels": 74, "pendulum": 35, "puppet_data": 29}
 """Seconds per warm-up part on a fresh clone (one core, measured), for the order of the tasks."""
+
+EXPECTED_SECONDS = {stem: ch.seconds for stem, ch in CHAPTERS.items()}
+"""Seconds per notebook at paper scale after the warm-up (2 cores, two side by side, measured): the order of a run
+where ``--out`` holds no record of an earlier one (the longest first)."""
 
 
 def warm_up(part: str, quick: bool, env: dict[str, str]) -> tuple[float, str, str]:
@@ -300,11 +306,12 @@ def run_in_process(jobs: list[Job], label: str) -> list[str]:
     return []
 
 
-def run_jobs(jobs: list[Job], workers: int, label: str) -> list[str]:
+def run_jobs(jobs: list[Job], workers: int, label: str) -> tuple[list[str], dict[str, float]]:
     """The notebooks as Dask tasks on a LocalCluster of ``workers`` single-threaded processes (each kernel gets
     one thread per library, :data:`rolnn.runner.SINGLE_THREAD_ENV`), the longest first by the last
     run's record (``execution_status.json``), each after the notebooks it reads (:data:`DEPENDS`). Every notebook
-    runs (one failing does not stop the others, except those that wait for it); returns the names that failed."""
+    runs (one failing does not stop the others, except those that wait for it); returns the names that failed and
+    the seconds of each warm-up part that was built."""
     from dask.distributed import Client, LocalCluster, as_completed
 
     from rolnn.runner import SINGLE_THREAD_ENV
@@ -343,12 +350,16 @@ def run_jobs(jobs: list[Job], workers: int, label: str) -> list[str]:
                 futures[fut], by_name[job.nb.stem] = job, fut
                 pending.remove(job)
                 print(f"[papermill] {job.nb.name} ({label}) queued", flush=True)
-        for part, fut in built.items():
-            seconds, _, error = fut.result()
-            print(f"[papermill] warm-up {part}: " + (f"{seconds:.1f} s" if not error else
-                                                     f"failed ({error[:200]}); the notebooks build it"), flush=True)
-        failed = []
-        for fut in as_completed(list(futures)):
+        parts_of = {fut: part for part, fut in built.items()}
+        failed, warm = [], {}
+        for fut in as_completed([*built.values(), *futures]):
+            if fut in parts_of:
+                seconds, _, error = fut.result()
+                if not error:
+                    warm[parts_of[fut]] = round(seconds, 1)
+                print(f"[papermill] warm-up {parts_of[fut]}: " + (f"{seconds:.1f} s" if not error else
+                      f"failed ({error[:200]}); the notebooks build it"), flush=True)
+                continue
             job = futures[fut]
             try:
                 seconds, error = fut.result()
@@ -356,7 +367,7 @@ def run_jobs(jobs: list[Job], workers: int, label: str) -> list[str]:
                 seconds, error = 0.0, f"{type(exc).__name__}: {exc}"
             if not finish(job, seconds, error, label):
                 failed.append(job.nb.name)
-    return failed
+    return failed, warm
 
 
 if __name__ == "__main__":

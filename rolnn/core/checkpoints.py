@@ -4,11 +4,15 @@ and every load verifies, and the committed snapshots of a run (names, epochs, th
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import os
+import shutil
+import time
 from pathlib import Path
 
-from rolnn.paths import project_root
+from rolnn.paths import project_root, root_hint
 
 
 def sha256_file(path: Path) -> str:
@@ -55,8 +59,6 @@ def read_manifest(mpath: Path) -> dict[str, str]:
 def _edit_manifest(mpath: Path, edit: object) -> None:
     """Read, change (``edit(entries)`` in place) and atomically rewrite a manifest, under its file lock (runs may
     share a manifest)."""
-    import fcntl
-    import os
 
     mpath.parent.mkdir(parents=True, exist_ok=True)
     with open(mpath.with_name(mpath.name + ".lock"), "w") as lock:
@@ -117,8 +119,6 @@ def best_snapshot(name: str = "pendulum") -> tuple[str, int]:
     """("final", epochs) when the run has finished, else ("latest", the epoch it reached)."""
     snaps = available_snapshots(name)
     if not snaps:
-        from rolnn.paths import root_hint
-
         runs = sorted(p.name for p in checkpoint_dir().glob("*") if p.is_dir() and any(p.glob("*.pt")))
         raise FileNotFoundError(f"no run {name!r} with snapshots in {checkpoint_dir()}: the committed runs are "
                                 f"{runs or 'none'}; train it (python -m rolnn train) or restore data/checkpoints "
@@ -140,7 +140,6 @@ recorded in the manifest, so a kill at any point leaves either the previous comm
 
 def _kill_point(name: str) -> None:
     """A deterministic crash for the tests (``ROLNN_TEST_KILL_AT=<name>``): the process dies here as a kill -9."""
-    import os
 
     if os.environ.get("ROLNN_TEST_KILL_AT") == name:
         os._exit(137)
@@ -150,7 +149,6 @@ def commit_files(staged: dict[Path, Path], manifest: Path | None) -> None:
     """Move the staged files into place as one commit (final path -> complete staged file): journal, renames, manifest
     records, then the journal goes. A process killed anywhere in between leaves a state :func:`recover_commit`
     completes."""
-    import os
 
     folder = next(iter(staged)).parent
     journal = folder / JOURNAL
@@ -175,7 +173,6 @@ def recover_commit(folder: Path, manifest: Path | None) -> bool:
     files still waiting, record every file of the commit in the manifest, drop the journal. Staged files without a
     journal (a kill before the commit began) are removed: the previous commit is intact. Returns whether a commit
     was completed."""
-    import os
 
     folder = Path(folder)
     journal = folder / JOURNAL
@@ -210,8 +207,6 @@ class FolderLock:
         self.handle = None
 
     def __enter__(self) -> FolderLock:
-        import fcntl
-        import os
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         handle = open(self.path, "a+")  # noqa: SIM115 - held until __exit__
@@ -254,8 +249,6 @@ def move_run_aside(folder: Path, manifest: Path | None) -> Path | None:
     """Before a fresh run in ``folder``: move what an earlier run left there to ``<folder>.replaced-<time>/`` and drop
     its manifest entries, so that nothing of it (snapshots, final model, log) can be read as the new run's. Returns
     where it went (None if the folder held no run)."""
-    import shutil
-    import time
 
     folder = Path(folder)
     keep = {".writer.lock"} | ({Path(manifest).name, Path(manifest).name + ".lock"} if manifest is not None and

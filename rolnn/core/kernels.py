@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -483,6 +484,4 @@ def latent_acceleration_backward(idx, jm, zd, lam, u, lam_d, u_d, acc_out, a_bar
 
 def set_threads(n: int) -> None:
     """Use ``n`` numba threads (at most the number numba started with) for the kernels."""
-    import numba
-
     numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))

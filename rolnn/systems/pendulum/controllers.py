@@ -18,6 +18,7 @@ from rolnn.control import (
     validate_gain,
 )
 from rolnn.control.base import StackedReference, batch_mv, stacked_gains
+from rolnn.plotting import register_style
 
 if TYPE_CHECKING:
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
@@ -155,4 +156,5 @@ class LinearIntrusive(SystemController):
 
 
 register("linear_intrusive", LinearIntrusive)
+register_style("linear_intrusive", "linear-intrusive", "#ff7f0e")
 register("augmented_pd_plus", AugmentedPDPlus)

@@ -320,7 +320,7 @@ def plot_dynamics_by_epoch(dyn: dict[int, dict[str, float]], residual_deg: dict[
 
 def plot_recipe_study(curves: dict[str, dict[int, list[tuple[float, dict]]]],
                       title: str = "the recipe study on validation states") -> Figure:
-    """The recipe study of issue 30 (``recipes.study_curves``): per change, over training minutes, the median
+    """The recipe study of issue 30 (``recipes_report.study_curves``): per change, over training minutes, the median
     gravity-acceleration error M^-1 g [%], the latent gravity's cosine to the true one pulled back, and the median
     residual angle [deg], on validation states; one thin line per seed, the median over seeds bold (at the
     snapshots every seed has: runs continued from a study task have its snapshots and then every 250 epochs)."""

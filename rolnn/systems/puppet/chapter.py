@@ -22,8 +22,12 @@ from rolnn.evaluation.claims import (
 )
 from rolnn.plotting import plot_loss_curves, plot_parameter_norms
 from rolnn.systems.puppet import ablations as abl
+from rolnn.systems.puppet import adopted as adp
+from rolnn.systems.puppet import checks as pc
+from rolnn.systems.puppet import choices as ps
 from rolnn.systems.puppet import experiments as ex
 from rolnn.systems.puppet import plots as pp
+from rolnn.systems.puppet import report as pr
 from rolnn.systems.puppet.config import PUPPET_PAPER_KD, PUPPET_PAPER_KP, PUPPET_STEP_SECONDS
 
 if TYPE_CHECKING:
@@ -33,7 +37,7 @@ if TYPE_CHECKING:
 @dataclass
 class AdoptedSection:
     """What the adopted ablation's section shows: its name, model (epoch, source, planned epochs), regulation run
-    (:func:`rolnn.systems.puppet.ablations.regulate_adopted`), model summary and checks, the figures by the name
+    (:func:`rolnn.systems.puppet.adopted.regulate_adopted`), model summary and checks, the figures by the name
     they are saved under, its closed-loop animation (GIF bytes, None without OpenGL) and the Markdown to display."""
 
     name: str | None
@@ -61,10 +65,10 @@ def adopted_section(record: dict, results: dict, settings: object, scale: object
         return AdoptedSection(None, markdown=["No ablation was adopted over the baseline." if adopted == "baseline"
                                               else "No ablation has been scored yet."])
     ad = abl.ABLATIONS[adopted]
-    model, epoch, source = abl.adopted_model(ad)
+    model, epoch, source = adp.adopted_model(ad)
     budget = epoch == ad.n_epochs and scale.gain_grid == tuple(results[adopted]["grid"])
-    run = abl.regulate_adopted(ad, model, settings, scale.gain_grid, baseline_summary,
-                               abl.budget_choice(results[adopted]) if budget else None)
+    run = adp.regulate_adopted(ad, model, settings, scale.gain_grid, baseline_summary,
+                               adp.budget_choice(results[adopted]) if budget else None)
     out = AdoptedSection(adopted, epoch, source, run=run)
     edge = " (at the grid's edge)" if run["at_grid_edge"] else ""
     out.markdown.append(f"Adopted: `{adopted}`, `{source}` (epoch {epoch}); gain scale k = {run['kd_full']}{edge}.")
@@ -77,20 +81,20 @@ def adopted_section(record: dict, results: dict, settings: object, scale: object
     out.figures["puppet_adopted_controls"] = pp.plot_puppet_controls(t_run, [r.traj.tau for r in runs], ref_labels)
     closest = int(np.argmin([r.distance_mm[-1] / r.distance_mm[0] for r in runs]))
     out.animation, _ = pp.animate_puppet(run["puppet"], runs[closest], run["targets"][closest], settings.record_every)
-    out.markdown.append(ex.regulation_table(run["summary"]))
+    out.markdown.append(pr.regulation_table(run["summary"]))
     # its training (loss terms, parameter norms: no weight-decay collapse) and the checks of its learned input
-    log, out.planned = abl.adopted_log(ad, epoch)
+    log, out.planned = adp.adopted_log(ad, epoch)
     out.figures["puppet_adopted_loss"] = plot_loss_curves(log)
     out.figures["puppet_adopted_parameter_norms"] = plot_parameter_norms(log)
     data = abl.data_for(ad)
-    out.summary = ex.model_summary(model, data, log)
-    out.markdown.append(ex.model_summary_text(out.summary, source.rsplit("/", 1)[-1][:-3], epoch, out.planned))
-    checks, act, _ = ex.model_checks(run["puppet"], model, run["targets"], settings)
-    checks["by_snapshot"] = (abl.stored_adopted_scan(ad, model, epoch, act["runs"], data, run["puppet"], settings)
+    out.summary = pc.model_summary(model, data, log)
+    out.markdown.append(pr.model_summary_text(out.summary, source.rsplit("/", 1)[-1][:-3], epoch, out.planned))
+    checks, act, _ = pc.model_checks(run["puppet"], model, run["targets"], settings)
+    checks["by_snapshot"] = (adp.stored_adopted_scan(ad, model, epoch, act["runs"], data, run["puppet"], settings)
                              if scale.snapshot_scan else [])
     if checks["by_snapshot"]:
-        out.markdown.append(ex.snapshot_table(checks["by_snapshot"]))
-    out.markdown.append(ex.model_checks_text(checks))
+        out.markdown.append(pr.snapshot_table(checks["by_snapshot"]))
+    out.markdown.append(pr.model_checks_text(checks))
     out.checks = checks
     return out
 
@@ -141,11 +145,11 @@ def gains_text(kp: np.ndarray, kd: np.ndarray, kd_full: float) -> str:
 
 def model_checks_section(puppet: Puppet, model: object, targets: list, settings: object, run: str, snapshot: str,
                          epoch: int, data: object, scale: object) -> tuple[Section, dict]:
-    """The checks of the learned input (:func:`rolnn.systems.puppet.experiments.model_checks`: step responses of
+    """The checks of the learned input (:func:`rolnn.systems.puppet.checks.model_checks`: step responses of
     the wrist, open-loop prediction of the references' pulses) with their figures, and the same step-response check
     along the training run (each committed snapshot up to the model, stored with it) where ``scale.snapshot_scan``.
     Returns the section (its record: the checks) and the step responses (``act``)."""
-    checks, act, pred = ex.model_checks(puppet, model, targets, settings)
+    checks, act, pred = pc.model_checks(puppet, model, targets, settings)
     a = checks["actuation"]
     out = Section(checks)
     out.figures["puppet_actuation_check"] = pp.plot_actuation_check(act["cos"], act["ratio"], a["start_labels"],
@@ -153,11 +157,11 @@ def model_checks_section(puppet: Puppet, model: object, targets: list, settings:
     out.figures["puppet_prediction_check"] = pp.plot_prediction_check(
         pred["t"], pred["error_curve_mm"], pred["motion_curve_mm"],
         [f"pulse of reference {i + 1}" for i in range(len(targets))])
-    checks["by_snapshot"] = (ex.stored_run_scan(run, snapshot, epoch, model, act["runs"], data, puppet, settings)
+    checks["by_snapshot"] = (ps.stored_run_scan(run, snapshot, epoch, model, act["runs"], data, puppet, settings)
                              if scale.snapshot_scan else [])
     if checks["by_snapshot"]:
-        out.markdown.append(ex.snapshot_table(checks["by_snapshot"]))
-    out.markdown.append(ex.model_checks_text(checks))
+        out.markdown.append(pr.snapshot_table(checks["by_snapshot"]))
+    out.markdown.append(pr.model_checks_text(checks))
     return out, act
 
 

@@ -35,7 +35,7 @@ PUPPET_U_MAX: float = 1.5
 """Velocity limit of the robot's wrist [rad/s]: twice the command amplitude of the training data."""
 
 
-# Checks of the learned input model (rolnn.systems.puppet.experiments.actuation_check / prediction_check): constant
+# Checks of the learned input model (rolnn.systems.puppet.checks.actuation_check / prediction_check): constant
 # step commands +-a e_i held for PUPPET_STEP_SECONDS from rest, and open-loop predictions of the reference
 # pulses, scored at these horizons [s].
 PUPPET_STEP_AMPLITUDE: float = 0.5

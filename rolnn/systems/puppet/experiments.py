@@ -11,35 +11,25 @@ deterministic) and the same replay through a miscalibrated wrist (commands scale
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm.auto import tqdm
 
 from rolnn import control
 from rolnn.control import ConstantReference, Diverged, design_latent_gains
-from rolnn.core.checkpoints import available_snapshots, snapshot_epoch
-from rolnn.core.model import ROLNN, load_pretrained
-from rolnn.evaluation import displacement_agreement, latent_term_scales, open_loop_prediction
-from rolnn.plotting import controller_label
+from rolnn.core.model import ROLNN
+from rolnn.plotting import register_style
 from rolnn.systems.base import Trajectory
 from rolnn.systems.puppet.config import (
     PUPPET_KD_FULL,
     PUPPET_KP_OVER_KD,
     PUPPET_PAPER_KD,
     PUPPET_PAPER_KP,
-    PUPPET_PREDICTION_HORIZONS,
-    PUPPET_STEP_AMPLITUDE,
-    PUPPET_STEP_SECONDS,
     PUPPET_U_MAX,
     PuppetRegulationSettings,
 )
-from rolnn.systems.puppet.data import PuppetDataset
 from rolnn.systems.puppet.scene import Puppet
 
 LABELS = {"rolnn": "RO-LNN, designed gains"}
@@ -112,6 +102,9 @@ PUPPET_CONTROLLERS = {"rolnn": ControllerSpec("underactuated", "designed"),
                       "replay_miscalibrated": ControllerSpec("replay", miscalibrated=True)}
 """The chapter's controllers, by the name its tables and figures use: data the regulation runs are built from."""
 CONTROLLERS = tuple(PUPPET_CONTROLLERS)
+register_style("zero", "u = 0", "#7f7f7f")
+register_style("replay", "open-loop replay (exact)", "#2ca02c")
+register_style("replay_miscalibrated", "open-loop replay (miscalibrated wrist)", "#ff7f0e")
 
 
 @dataclass
@@ -274,168 +267,6 @@ def regulation_summary(result: PuppetRegulation, final_window: float = 1.0) -> l
 
 
 # ----------------------------------------------------------------------------- checks of the learned input model
-STEP_LABELS = ("+x", "-x", "+y", "-y", "+z", "-z")
-
-
-def step_commands(amplitude: float = PUPPET_STEP_AMPLITUDE) -> np.ndarray:
-    """The 6 constant step commands +-a e_i (bar frame) [rad/s], (6, 3), in the order of STEP_LABELS."""
-    if not (np.isfinite(amplitude) and amplitude > 0):
-        raise ValueError(f"amplitude must be > 0 rad/s, got {amplitude}")
-    return np.stack([s * amplitude * e for e in np.eye(3) for s in (1.0, -1.0)])
-
-
-def step_response_runs(puppet: Puppet, starts: list[tuple[np.ndarray, np.ndarray]],
-                       amplitude: float = PUPPET_STEP_AMPLITUDE, seconds: float = PUPPET_STEP_SECONDS
-                       ) -> dict[str, np.ndarray]:
-    """Simulate, from each start (qpos, qvel), u = 0 and each of the 6 step commands (:func:`step_commands`)
-    held for ``seconds``, sampled every physics step up to t = ``seconds`` included. Returns q, qd (S, 7, K, n),
-    u (S, 7, K, 3) (index 0: u = 0, then the commands in the order of STEP_LABELS) and the commands (6, 3)."""
-    if not starts:
-        raise ValueError("give at least one start state (qpos, qvel)")
-    if not (np.isfinite(seconds) and seconds > 0):
-        raise ValueError(f"seconds must be > 0, got {seconds}")
-    cmds = step_commands(amplitude)
-    dt = puppet.params.timestep
-    out: dict[str, list] = {"q": [], "qd": [], "u": []}
-    for start in starts:
-        runs = [puppet.simulate(lambda t, q, qd, c=c: c, seconds + dt, record_every=1, initial=start)
-                for c in np.vstack([np.zeros(3), cmds])]
-        for key, attr in (("q", "q"), ("qd", "qd"), ("u", "tau")):
-            out[key].append(np.stack([getattr(r, attr) for r in runs]))
-    q = np.stack(out["q"])
-    return {"q": q, "qd": np.stack(out["qd"]), "u": np.stack(out["u"]), "commands": cmds,
-            "dt": dt, "seconds": seconds, "n_body": _n_body(puppet, q.shape[-1])}
-
-
-def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01
-                        ) -> dict[str, np.ndarray]:
-    """The RO-LNN's response to each step command against the simulation (runs from :func:`step_response_runs`):
-    the *input effect* at the end, the run under the command minus the run under u = 0 from the same start (which
-    removes the drift of either, e.g. a rest state that is no equilibrium of the learned model), compared with
-    :func:`rolnn.evaluation.displacement_agreement` in keypoint space (phi of the latent rollout against q; scale
-    free) and in the latent space (the rollout against rho(q)). Returns cos, ratio, latent_cos, latent_ratio
-    (starts, 6), the true input effect [mm] (starts, 6) and the model's drift under u = 0 against the true one
-    [mm] (starts,). Where the true effect is below ``min_effect_mm`` (a command that does not move the puppet,
-    e.g. a yaw of the bar while only the string on its axis is taut) the direction is undefined: NaN. Everything
-    is scored on the puppet's body (the first ``runs["n_body"]`` coordinates; the bar points, where observed, are
-    left out: they move with the command whatever the model knows of the strings)."""
-    s, c, k, n = runs["q"].shape
-    nb = int(runs.get("n_body", n))
-    pred = open_loop_prediction(model, runs["q"].reshape(s * c, k, n), runs["qd"].reshape(s * c, k, n),
-                                runs["u"].reshape(s * c, k, -1), runs["dt"])
-    q_pred = pred["q_pred"][:, -1].reshape(s, c, n)[..., :nb]
-    z_pred, z_true = pred["z_pred"][:, -1].reshape(s, c, -1), pred["z_true"][:, -1].reshape(s, c, -1)
-    q_true = runs["q"][:, :, -1, :nb]
-    flat = lambda x: x.reshape(s * (c - 1), -1)  # noqa: E731
-    kp = displacement_agreement(flat(q_true[:, 1:] - q_true[:, :1]), flat(q_pred[:, 1:] - q_pred[:, :1]))
-    lat = displacement_agreement(flat(z_true[:, 1:] - z_true[:, :1]), flat(z_pred[:, 1:] - z_pred[:, :1]))
-    shape = (s, c - 1)
-    effect = mean_keypoint_distance(q_true[:, 1:], q_true[:, :1])
-    moved = (effect >= min_effect_mm).ravel()
-    for d in (kp, lat):
-        for key in d:
-            d[key] = np.where(moved, d[key], np.nan)
-    q0_pred = pred["q_pred"][:, 0].reshape(s, c, n)[:, 0, :nb]
-    return {"cos": kp["cos"].reshape(shape), "ratio": kp["ratio"].reshape(shape),
-            "latent_cos": lat["cos"].reshape(shape), "latent_ratio": lat["ratio"].reshape(shape),
-            "effect_mm": effect,
-            "model_drift_mm": mean_keypoint_distance(q_pred[:, 0], q0_pred),
-            "true_drift_mm": mean_keypoint_distance(q_true[:, 0], runs["q"][:, 0, 0, :nb])}
-
-
-def actuation_check(puppet: Puppet, model: ROLNN, starts: list[tuple[np.ndarray, np.ndarray]],
-                    amplitude: float = PUPPET_STEP_AMPLITUDE, seconds: float = PUPPET_STEP_SECONDS
-                    ) -> dict[str, np.ndarray]:
-    """Does the learned model know what the wrist does? :func:`step_response_runs` then
-    :func:`actuation_agreement`. The underactuated lift relies on this input-to-state map: a cosine near 0 or
-    below means the model expects a command to move the puppet in an unrelated or the opposite direction. The
-    simulated step runs are returned under ``runs`` (to score other models on the same runs)."""
-    runs = step_response_runs(puppet, starts, amplitude, seconds)
-    return {**actuation_agreement(model, runs), "commands": runs["commands"], "runs": runs}
-
-
-def actuation_summary(check: dict[str, np.ndarray]) -> dict[str, float | int]:
-    """Summary of :func:`actuation_agreement` over the commands that move the puppet (the scored cells): their
-    number, the median keypoint and latent cosines, the fraction of keypoint cosines above 0.5 and the median
-    length ratio."""
-    ok = ~np.isnan(check["cos"])
-    if not ok.any():
-        raise ValueError("no step command moved the puppet: nothing to score")
-    return {"n_scored": int(ok.sum()), "median_cos": float(np.median(check["cos"][ok])),
-            "fraction_cos_above_0.5": float(np.mean(check["cos"][ok] > 0.5)),
-            "median_latent_cos": float(np.nanmedian(check["latent_cos"][ok])),
-            "median_ratio": float(np.median(check["ratio"][ok]))}
-
-
-def prediction_check(puppet: Puppet, model: ROLNN, commands: list[object], duration: float,
-                     horizons: tuple[float, ...] = PUPPET_PREDICTION_HORIZONS) -> dict[str, np.ndarray]:
-    """Open-loop prediction of new commands (e.g. the pulses that made the references) from the initial pose:
-    the mean keypoint distance [mm] between the decoded RO-LNN rollout and the simulation, and how far the
-    simulated puppet has moved from its start, at each horizon <= ``duration`` (commands (C,), arrays (C, H)),
-    and both as curves every 10 ms (``t`` (T,), ``*_curve_mm`` (C, T)). An error below the motion means the
-    model predicts part of the response."""
-    dt = puppet.params.timestep
-    horizons = tuple(h for h in horizons if h <= duration + 1e-12)
-    if not commands or not horizons:
-        raise ValueError("give at least one command and one horizon <= duration")
-    runs = [puppet.simulate(c, duration + dt, record_every=1) for c in commands]  # samples up to t = duration
-    q, qd, u = (np.stack([getattr(r, k) for r in runs]) for k in ("q", "qd", "tau"))
-    pred = open_loop_prediction(model, q, qd, u, dt)
-    idx = [min(q.shape[1] - 1, int(round(h / dt))) for h in horizons]
-    nb = _n_body(puppet)
-    err = mean_keypoint_distance(pred["q_pred"][..., :nb], q[..., :nb])
-    motion = mean_keypoint_distance(q[..., :nb], q[:, :1, :nb])
-    every = max(1, int(round(0.01 / dt)))
-    return {"horizons_s": np.asarray(horizons), "error_mm": err[:, idx], "motion_mm": motion[:, idx],
-            "initial_error_mm": err[:, 0], "t": runs[0].t[::every], "error_curve_mm": err[:, ::every],
-            "motion_curve_mm": motion[:, ::every]}
-
-
-# ----------------------------------------------------------------------------- the chapter's procedure (06_puppet)
-def data_summary(puppet: Puppet, data: PuppetDataset) -> dict:
-    """The command runs of the data chapter: the largest mean keypoint distance from the start [mm] (and the run
-    and sample where it occurs), the PCA components for 99 % of the motion's variance, and the error [mm] of the
-    4 Hz recording interpolated to the training rate against the 100 Hz simulation (mean, 99th percentile, max)."""
-    q_native = data.q_native.astype(float)
-    n_runs, k = q_native.shape[:2]
-    dist = mean_keypoint_distance(q_native, q_native[:1, :1])  # (runs, T) from the common settled start
-    r_far, k_far = np.unravel_index(np.argmax(dist), dist.shape)
-    t_fine = data.t_native[data.t_native <= data.t_rec[-1]]
-    q_int, _, _ = data.interpolate(t_fine)
-    diff = (q_int - q_native[:, : t_fine.size]).reshape(n_runs, t_fine.size, -1, 3)
-    interp_err = 1e3 * np.linalg.norm(diff, axis=3)
-    flat = q_native.reshape(-1, puppet.n)
-    sv = np.linalg.svd(flat - flat.mean(axis=0), compute_uv=False)
-    explained = np.cumsum(sv**2) / np.sum(sv**2)
-    return {"n_runs": int(n_runs), "simulation_seconds": data.meta["simulation_seconds"],
-            "max_mean_keypoint_distance_mm": float(dist.max()),
-            "pca_components_99": int(np.searchsorted(explained, 0.99) + 1),
-            "interpolation_error_mm": {"mean": float(interp_err.mean()), "p99": float(np.percentile(interp_err, 99)),
-                                       "max": float(interp_err.max())},
-            "nq": int(puppet.mj_model.nq), "nv": int(puppet.mj_model.nv), "n_observed": puppet.n,
-            "farthest": {"run": int(r_far), "sample": int(k_far), "combo": [int(x) for x in data.combos[r_far]]}}
-
-
-def model_summary(model: ROLNN, data: PuppetDataset, log: list[dict]) -> dict:
-    """The trained model over the data: training hours (the log up to the model's epoch), its final loss terms,
-    the median learned latent forces over the recorded data (every 4th sample), and the reconstruction [mm] of the
-    100 Hz simulation (every 10th sample; mean and 95th percentile) against the motion from the initial pose."""
-    q_native = data.q_native.astype(float)
-    n = q_native.shape[-1]
-    scales = latent_term_scales(model, data.q_rec[:, ::4], data.qd_rec[:, ::4])
-    qs = torch.tensor(q_native[:, ::10].reshape(-1, n))
-    qds = torch.tensor(data.qd_native[:, ::10].reshape(-1, n).astype(float))
-    with torch.no_grad():
-        q_rec, _ = model.project(qs, qds)
-    rec_mm = mean_keypoint_distance(q_rec.numpy(), qs.numpy())
-    motion_mm = mean_keypoint_distance(q_native[:, ::10], q_native[:, :1]).ravel()
-    final = log[-1]
-    return {"training_hours": sum(e["seconds"] for e in log) / 3600,
-            "final_loss": {k: final[k] for k in ("total", "ae", "lnn_latent", "lnn_full", "weight_decay")},
-            "reconstruction_mm": {"mean": float(rec_mm.mean()), "p95": float(np.percentile(rec_mm, 95))},
-            "motion_mm_mean": float(motion_mm.mean()), "latent_term_scales": scales}
-
-
 def choose_gain_scale(puppet: Puppet, model: ROLNN, q_train: np.ndarray, settings: PuppetRegulationSettings,
                       grid: tuple[float, ...], progress: bool = False, targets: list | None = None
                       ) -> tuple[float, dict]:
@@ -479,216 +310,8 @@ def frame_states(run: PuppetRun, times: list[float], timestep: float, record_eve
     return qpos[idx], run.traj.q[[min(len(run.traj.q) - 1, i) for i in idx]]
 
 
-def _nan_to_none(a: np.ndarray) -> list[list[float | None]]:
-    return [[None if np.isnan(v) else float(v) for v in row] for row in np.asarray(a)]
-
-
-def model_checks(puppet: Puppet, model: ROLNN, targets: list[PuppetTarget], settings: PuppetRegulationSettings
-                 ) -> tuple[dict, dict, dict]:
-    """The checks of the learned input model from the initial pose and each reference's rest state: the step
-    responses (:func:`actuation_check`) and the open-loop prediction of the references' pulses
-    (:func:`prediction_check`, up to the longest horizon within ``settle``). Returns the JSON record, the
-    actuation check (with its simulated ``runs``, for :func:`snapshot_scan`) and the prediction check."""
-    starts = [puppet.initial_state()] + [(x.qpos, x.qvel) for x in targets]
-    start_labels = ["initial pose"] + [f"reference {i + 1}" for i in range(len(targets))]
-    act = actuation_check(puppet, model, starts)
-    seconds = min(settings.settle, max(PUPPET_PREDICTION_HORIZONS))
-    pred = prediction_check(puppet, model, [x.command for x in targets], seconds)
-    record = {
-        "actuation": {"amplitude": PUPPET_STEP_AMPLITUDE, "seconds": PUPPET_STEP_SECONDS,
-                      "start_labels": start_labels, "command_labels": list(STEP_LABELS),
-                      "cos": _nan_to_none(act["cos"]), "ratio": _nan_to_none(act["ratio"]),
-                      "latent_cos": _nan_to_none(act["latent_cos"]), "effect_mm": act["effect_mm"].tolist(),
-                      "model_drift_mm": act["model_drift_mm"].tolist(), "true_drift_mm": act["true_drift_mm"].tolist(),
-                      **actuation_summary(act)},
-        "prediction": {"seconds": seconds, "horizons_s": pred["horizons_s"].tolist(),
-                       "error_mm": pred["error_mm"].tolist(), "motion_mm": pred["motion_mm"].tolist(),
-                       "initial_error_mm": pred["initial_error_mm"].tolist()},
-    }
-    return record, act, pred
-
-
-def snapshot_scan(run: str, snapshot: str, epoch: int, model: ROLNN, step_runs: dict, data: PuppetDataset,
-                  snapshots: list[str] | None = None) -> list[dict]:
-    """The step-response check along a training run: for each committed snapshot of ``run`` up to the chosen
-    ``snapshot`` (at ``epoch``; ``snapshots``: a subset, default all), the median learned potential force over the
-    data and :func:`actuation_summary` on the same simulated ``step_runs`` (a snapshot whose rollout blows up is
-    recorded as diverged). Sorted by epoch."""
-    out = []
-    for s in snapshots if snapshots is not None else available_snapshots(run):
-        e_s = snapshot_epoch(run, s)
-        if e_s > epoch or (s != snapshot and e_s == epoch):
-            continue
-        out.append(snapshot_row(s, e_s, model if s == snapshot else load_pretrained(run, s), step_runs, data))
-    return sorted(out, key=lambda e: e["epoch"])
-
-
-def snapshot_row(label: str, epoch: int, model: ROLNN, step_runs: dict, data: PuppetDataset) -> dict:
-    """One row of :func:`snapshot_scan`: the median learned potential force over the data and
-    :func:`actuation_summary` on the simulated ``step_runs`` (``{"diverged": message}`` where the rollout blows
-    up)."""
-    g = latent_term_scales(model, data.q_rec[:, ::4], data.qd_rec[:, ::4])["potential"]
-    try:
-        row = {"median_potential_force": g, **actuation_summary(actuation_agreement(model, step_runs))}
-    except FloatingPointError as exc:
-        row = {"median_potential_force": g, "diverged": str(exc)}
-    return {"snapshot": label, "epoch": epoch, **row}
-
-
-# ----------------------------------------------------------------------------- the chapter's tables (markdown)
-def regulation_table_note(settings: PuppetRegulationSettings) -> str:
-    """What the columns of :func:`regulation_table` mean."""
-    return (f"Final: the mean over the last 1 s of the {settings.duration:.0f} s run; first time at 20 %: the first "
-            f"time the distance falls to 20 % of its initial value; saturated: the steps at the velocity limit "
-            f"({PUPPET_U_MAX} rad/s); the miscalibrated replay scales the commands by {settings.miscalibration}.")
-
-
-def gain_sweep_table(sweep: dict, chosen: float | None = None) -> str:
-    """Markdown: final distance per validation reference for each gain scale k of :func:`choose_gain_scale`; with
-    the ``chosen`` k, a sentence saying so, and whether it lies at an edge of the grid (the best k may then lie
-    beyond it; below the lower edge the feedback vanishes and only the learned potential compensation remains)."""
-    n = len(next(iter(sweep.values()))["final_mm"]) if sweep else 0
-    rows = "\n".join(f"| {k} | {', '.join('diverged' if f is None else f'{f:.1f}' for f in v['final_mm'])} |"
-                     for k, v in sweep.items())
-    out = f"| k | final distance on the {n} validation references [mm] |\n|---|---|\n{rows}"
-    if chosen is not None and sweep:
-        if len(sweep) == 1:
-            where = ", the grid's only point."
-        elif chosen == min(sweep):
-            where = (", the grid's lower edge: the best k may lie below it, towards k -> 0, where the feedback "
-                     "vanishes and only the learned potential compensation remains.")
-        elif chosen == max(sweep):
-            where = ", the grid's upper edge: the best k may lie beyond it."
-        else:
-            where = ", inside the grid."
-        out += f"\n\nChosen on these validation references: k = {chosen}{where}"
-    return out
-
-
 def at_grid_edge(k: float, sweep: dict) -> bool:
     """Whether ``k`` is the smallest or the largest scale of the validation sweep."""
     return bool(sweep) and k in (min(sweep), max(sweep))
 
 
-def regulation_table(summary: list[dict]) -> str:
-    """Markdown: per reference and controller the initial and final distance, the time to 20 %, the final |u|
-    and the saturated fraction (:func:`regulation_summary`)."""
-    rows = []
-    for i, e in enumerate(summary):
-        for name, c in e["controllers"].items():
-            fin = "diverged" if c["diverged"] else f"{c['final_mm']:.1f}"
-            t20 = "-" if c["time_to_20pct_s"] is None else f"{c['time_to_20pct_s']:.2f}"
-            u = "-" if c["final_abs_u"] is None else f"{c['final_abs_u']:.3f}"
-            sat = "-" if c["saturated_fraction"] is None else f"{100 * c['saturated_fraction']:.0f} %"
-            label = controller_label(name, LABELS)
-            rows.append(f"| {i + 1} | {label} | {c['initial_mm']:.1f} | {fin} | {t20} | {u} | {sat} |")
-    head = "| ref | controller | initial [mm] | final [mm] | first time at 20 % [s] | final ‖u‖ [rad/s] | saturated |"
-    return head + "\n|---|---|---|---|---|---|---|\n" + "\n".join(rows)
-
-
-def snapshot_table(rows: list[dict]) -> str:
-    """Markdown: the step-response check per snapshot (:func:`snapshot_scan`)."""
-    body = "\n".join(
-        f"| {e['snapshot']} | {e['epoch']} | diverged | | | {e['median_potential_force']:.1e} |" if "diverged" in e else
-        f"| {e['snapshot']} | {e['epoch']} | {e['median_cos']:.2f} | {100 * e['fraction_cos_above_0.5']:.0f} % | "
-        f"{e['median_latent_cos']:.2f} | {e['median_potential_force']:.1e} |" for e in rows)
-    return ("| snapshot | epoch | median cosine (keypoints) | cosines > 0.5 | median cosine (latent) | "
-            "median potential force $\\lVert g \\rVert$ |\n|---|---|---|---|---|---|\n" + body)
-
-
-def model_checks_text(checks: dict) -> str:
-    """Markdown: one paragraph with the numbers of :func:`model_checks`."""
-    a, p = checks["actuation"], checks["prediction"]
-    last = p["horizons_s"][-1]
-    return (
-        f"Step responses ({a['n_scored']} commands that move the puppet): median cosine {a['median_cos']:.2f} on the "
-        f"keypoints ({a['median_latent_cos']:.2f} in the latent space), {100 * a['fraction_cos_above_0.5']:.0f} % of "
-        f"the cosines above 0.5, median length ratio {a['median_ratio']:.2f}; under u = 0 over the same "
-        f"{a['seconds']:g} s the model drifts by {', '.join(f'{d:.1f}' for d in a['model_drift_mm'])} mm from its "
-        f"start (the simulation: {', '.join(f'{d:.2f}' for d in a['true_drift_mm'])} mm). "
-        f"Open-loop prediction after {last:g} s: error "
-        f"{', '.join(f'{row[-1]:.0f}' for row in p['error_mm'])} mm against a motion of "
-        f"{', '.join(f'{row[-1]:.0f}' for row in p['motion_mm'])} mm (per reference pulse; at the start the error "
-        f"is the reconstruction of the initial pose, {p['initial_error_mm'][0]:.1f} mm).")
-
-
-def data_summary_text(s: dict) -> str:
-    """Markdown, two bullets with the numbers of :func:`data_summary`."""
-    e = s["interpolation_error_mm"]
-    return (f"- {s['n_runs']} runs of 10 s simulated in {s['simulation_seconds']} s; largest mean keypoint distance "
-            f"from the start {s['max_mean_keypoint_distance_mm']:.0f} mm; PCA of the motion: {s['pca_components_99']} "
-            f"components for 99 % of the variance.\n- The 4 Hz recording interpolated to the training rate against the "
-            f"simulation: mean keypoint error {e['mean']:.2f} mm, 99th percentile {e['p99']:.1f} mm, max "
-            f"{e['max']:.1f} mm.")
-
-
-def model_summary_text(s: dict, snapshot: str, epoch: int, epochs: int) -> str:
-    """Markdown, three bullets with the numbers of :func:`model_summary`."""
-    f, r = s["final_loss"], s["reconstruction_mm"]
-    forces = ", ".join(f"{k} {v:.2e}" for k, v in s["latent_term_scales"].items())
-    return (f"- Model `{snapshot}.pt`: epoch {epoch} of {epochs}, {s['training_hours']:.2f} h of training on a 2-core "
-            f"CPU; loss {f['total']:.4f} (AE {f['ae']:.4f}, LNN,d {f['lnn_latent']:.2e}, LNN,n {f['lnn_full']:.4f}).\n"
-            f"- Median learned latent forces over the data: {forces} (input: per rad/s of command, the largest "
-            f"singular value of $d\\varphi^\\intercal B_\\theta$).\n- Reconstruction of the simulated keypoints: mean "
-            f"{r['mean']:.2f} mm, 95th percentile {r['p95']:.2f} mm (the motion itself: mean "
-            f"{s['motion_mm_mean']:.1f} mm from the initial pose).")
-
-
-# ----------------------------------------------------------------------------- choices stored with the model
-def _choice_key(puppet: Puppet, model: ROLNN, settings: PuppetRegulationSettings, **extra: object) -> dict:
-    """What a stored choice of this chapter depends on: the model's weights, the puppet (its MJCF and what it
-    observes), the regulation settings and the code that simulates and controls it."""
-    import dataclasses
-
-    import rolnn.control.gains as gains_code
-    import rolnn.control.latent as latent_code
-    from rolnn.core.choices import code_fingerprint, model_fingerprint
-    from rolnn.systems.puppet import scene as scene_code
-
-    return {"model": model_fingerprint(model), "mjcf": hashlib.sha256(puppet.mjcf().encode()).hexdigest()[:16],
-            "observe_bar": puppet.observe_bar, "settings": dataclasses.asdict(settings),
-            "code": code_fingerprint(scene_code, latent_code, gains_code, reachable_references, latent_gains,
-                                     run_puppet_regulation, regulation_summary, step_response_runs, actuation_check,
-                                     actuation_summary, snapshot_row, choose_gain_scale),
-            **extra}
-
-
-def stored_gain_scale(puppet: Puppet, model: ROLNN, q_train: np.ndarray, settings: PuppetRegulationSettings,
-                      grid: tuple[float, ...]) -> tuple[float, dict]:
-    """:func:`choose_gain_scale`, run once per model, puppet, settings, grid, training data and code and stored with
-    the model (``data/choices/puppet_gain_scale.json``, :func:`rolnn.core.choices.stored_choice`; ``make
-    revalidate`` recomputes). An empty grid (the quick build) needs no sweep and is not stored."""
-    from rolnn.core.choices import array_fingerprint, stored_choice
-
-    if not grid:
-        return choose_gain_scale(puppet, model, q_train, settings, grid)
-    key = _choice_key(puppet, model, settings, grid=[float(k) for k in grid], data=array_fingerprint(q_train))
-    return stored_choice("puppet_gain_scale", key,
-                         lambda: choose_gain_scale(puppet, model, q_train, settings, grid),
-                         encode=lambda v: {"k": v[0], "sweep": {repr(float(k)): s for k, s in v[1].items()}},
-                         decode=lambda d: (float(d["k"]), {float(k): s for k, s in d["sweep"].items()}))
-
-
-def stored_snapshot_scan(name: str, compute: Callable[[], list[dict]], puppet: Puppet, model: ROLNN,
-                         settings: PuppetRegulationSettings, data: PuppetDataset, snapshots: list[Path]
-                         ) -> list[dict]:
-    """A snapshot scan (:func:`snapshot_scan`, or ``ablations.adopted_snapshot_scan``: ``compute``) stored with the
-    model it ends at (``data/choices/<name>.json``), keyed also by the data and the sha256 of every snapshot file
-    it reads (``snapshots``): a new snapshot or another model rescans."""
-    from rolnn.core.checkpoints import sha256_file
-    from rolnn.core.choices import array_fingerprint, stored_choice
-
-    files = sorted(sha256_file(p)[:16] for p in snapshots)
-    key = _choice_key(puppet, model, settings, snapshots=files, data=array_fingerprint(data.q_rec[:, ::4]))
-    return stored_choice(name, key, compute)
-
-
-def stored_run_scan(run: str, snapshot: str, epoch: int, model: ROLNN, step_runs: dict, data: PuppetDataset,
-                    puppet: Puppet, settings: PuppetRegulationSettings) -> list[dict]:
-    """:func:`snapshot_scan` of the committed ``run``, stored with its model (:func:`stored_snapshot_scan`)."""
-    from rolnn.core.checkpoints import checkpoint_dir
-
-    files = [checkpoint_dir() / run / f"{s}.pt" for s in available_snapshots(run) if snapshot_epoch(run, s) <= epoch]
-    return stored_snapshot_scan(f"{run}_snapshot_scan",
-                                lambda: snapshot_scan(run, snapshot, epoch, model, step_runs, data),
-                                puppet, model, settings, data, files)

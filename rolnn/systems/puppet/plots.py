@@ -155,7 +155,7 @@ def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]],
 
 def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[str], command_labels: list[str],
                          seconds: float) -> Figure:
-    """The learned input model against the simulation (rolnn.systems.puppet.experiments.actuation_check): per start
+    """The learned input model against the simulation (rolnn.systems.puppet.checks.actuation_check): per start
     (rows) and step command (columns) the cosine between the predicted and the true input effect on the
     keypoints after ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true
     (log scale); NaN cells (commands that do not move the puppet) are marked "n/a" (short: a cell holds a few
@@ -182,7 +182,7 @@ def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[
 
 
 def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.ndarray, labels: list[str]) -> Figure:
-    """Open-loop prediction of new commands (rolnn.systems.puppet.experiments.prediction_check): the model's error and
+    """Open-loop prediction of new commands (rolnn.systems.puppet.checks.prediction_check): the model's error and
     the puppet's own motion from its start [mm] over time ``t`` (T,), one panel per command (arrays (C, T))."""
     t = np.asarray(t, dtype=float)
     error_mm, motion_mm = np.asarray(error_mm, dtype=float), np.asarray(motion_mm, dtype=float)

@@ -24,6 +24,15 @@ if TYPE_CHECKING:
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
 
 
+def augmented_state(system: AugmentedPendulum, q: np.ndarray, qd: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The augmented state of observed states q, qd (R, n): a = h^-1(q), the Jacobian j = dh(a) (R, n, n) and
+    ad = j^-1 qd, what the pendulum's own controllers act in."""
+    a = system.h_inv(q)
+    j = system.dh(a)
+    return a, j, np.linalg.solve(j, qd[..., None])[..., 0]
+
+
 class AugmentedPDPlus(SystemController):
     """PD+ (eq. pd_ff_controllaw) written in the simulator's augmented coordinates, returned as a
     q-coordinate force tau = dh^-T tau_aug. Needs the full model and h: the data-generating oracle.
@@ -67,9 +76,7 @@ class AugmentedPDPlus(SystemController):
 
         def law(t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray) -> np.ndarray:
             a_d, ad_d, add_d = ref(t, rows)
-            a = s.h_inv(q)
-            j = s.dh(a)
-            ad = np.linalg.solve(j, qd[:, :, None])[:, :, 0]
+            a, j, ad = augmented_state(s, q, qd)
             tau_aug = (batch_mv(s.mass_matrix_aug(a), add_d) + batch_mv(s.coriolis_aug(a, ad) + s.damping_aug(a), ad_d)
                        + s.gravity_aug(a) - batch_mv(kp[rows], a - a_d) - batch_mv(kd[rows], ad - ad_d))
             return np.linalg.solve(np.swapaxes(j, -1, -2), tau_aug[:, :, None])[:, :, 0]
@@ -140,9 +147,7 @@ class LinearIntrusive(SystemController):
 
         def law(t: float, q: np.ndarray, qd: np.ndarray, rows: np.ndarray) -> np.ndarray:
             z_d, zd_d, zdd_d = ref(t, rows)
-            a = s.h_inv(q)
-            j = s.dh(a)
-            ad = np.linalg.solve(j, qd[:, :, None])[:, :, 0]
+            a, j, ad = augmented_state(s, q, qd)
             m = s.mass_matrix_aug(a)[:, :3, :3]
             c = s.coriolis_aug(a, ad)[:, :3, :3]
             d = s.damping_aug(a)[:, :3, :3]

@@ -15,7 +15,9 @@ import time
 import numpy as np
 import torch
 
-PARTS = ("fused_kernels", "stagewise_kernels", "pendulum", "puppet_data")
+PARTS = {"fused_kernels": 144, "stagewise_kernels": 74, "pendulum": 35, "puppet_data": 29}
+"""The parts and their seconds on a fresh clone (one core, measured; the notebook runner starts the longest
+first)."""
 
 
 def _tiny_windows(n: int, m: int | None, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:

@@ -22,7 +22,9 @@ from pathlib import Path
 
 import nbformat
 import papermill as pm
+import torch
 
+from rolnn import warmup
 from rolnn.chapters import all_chapters
 from rolnn.paths import ensure_folder
 
@@ -229,8 +231,6 @@ WARM_UP = {stem: ch.warm_up for stem, ch in CHAPTERS.items() if ch.warm_up}
 """The parts of :mod:`rolnn.warmup` (compiled kernels, data sets) each notebook uses: a parallel run builds each
 part once, as a task of its own, and starts a notebook after the parts it needs."""
 
-WARM_UP_SECONDS = {"fused_kernels": 144, "stagewise_kernels": 74, "pendulum": 35, "puppet_data": 29}
-"""Seconds per warm-up part on a fresh clone (one core, measured), for the order of the tasks."""
 
 EXPECTED_SECONDS = {stem: ch.seconds for stem, ch in CHAPTERS.items()}
 """Seconds per notebook at paper scale after the warm-up (2 cores, two side by side, measured): the order of a run
@@ -241,20 +241,12 @@ def warm_up(part: str, quick: bool, env: dict[str, str]) -> tuple[float, str, st
     """Build one part of :mod:`rolnn.warmup` in a worker: (seconds, "", the error or ""). The empty second entry is
     what a notebook waiting for it reads as "did not fail": a failed part is built by the notebooks themselves."""
     os.environ.update(env)
-    from rolnn import warmup
-
+    torch.set_num_threads(1)  # torch came with this module (the chapter registry): its threads as the kernels'
     t0 = time.perf_counter()
     try:
         return warmup.build(part, quick), "", ""
     except Exception as exc:  # noqa: BLE001 - the notebooks that need it then build it themselves
         return time.perf_counter() - t0, "", f"{type(exc).__name__}: {exc}"
-
-
-EXPECTED_SECONDS = {"00_pullback_geometry": 28, "00b_identities": 10, "01_augmented_pendulum": 20, "02_learning": 45,
-                    "02b_orthogonality": 12, "03_regulation": 50, "04_tracking": 60, "05_iss": 38, "06_puppet": 135,
-                    "07_your_own_system": 25}
-"""Seconds per notebook at paper scale after the warm-up (2 cores, two side by side, measured): the order of a run
-where ``--out`` holds no record of an earlier one (the longest first)."""
 
 
 def execute(job: Job, env: dict[str, str], *after: object) -> tuple[float, str]:
@@ -328,7 +320,7 @@ def run_jobs(jobs: list[Job], workers: int, label: str) -> tuple[list[str], dict
         return own + max((weight(d) for d in after), default=0.0)
 
     quick = all(j.scale == "quick" for j in jobs)
-    parts = sorted({p for j in jobs for p in WARM_UP.get(j.nb.stem, ())}, key=lambda p: -WARM_UP_SECONDS.get(p, 30))
+    parts = sorted({p for j in jobs for p in WARM_UP.get(j.nb.stem, ())}, key=lambda p: -warmup.PARTS.get(p, 30))
     futures, by_name = {}, {}
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
@@ -336,7 +328,7 @@ def run_jobs(jobs: list[Job], workers: int, label: str) -> tuple[list[str], dict
         client.run(exec, f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})")
         # the warm-up parts first (the longest first), each once; a notebook starts after the parts it needs
         built = {p: client.submit(warm_up, p, quick, SINGLE_THREAD_ENV, key=f"warm-up-{p}", pure=False,
-                                  priority=int(1e6 - WARM_UP_SECONDS.get(p, 30))) for p in parts}
+                                  priority=int(1e6 - warmup.PARTS.get(p, 30))) for p in parts}
         pending = list(jobs)
         while pending:  # submit each after the notebooks it depends on (present in this run)
             ready = [j for j in pending if all(d in by_name or d not in names for d in DEPENDS.get(j.nb.stem, ()))]

@@ -62,11 +62,6 @@ def _target(x_target: np.ndarray) -> np.ndarray:
     return x
 
 
-def wrap_angle(q: np.ndarray) -> np.ndarray:
-    """Angles wrapped to [-pi, pi), same shape."""
-    return (np.asarray(q, dtype=float) + np.pi) % (2 * np.pi) - np.pi
-
-
 def ik_posture(system: AugmentedPendulum, x_target: np.ndarray, n_starts: int = 64, seed: int = 0, tol: float = 1e-9
                ) -> np.ndarray:
     """The IK solution of the pendulum tip closest to the hanging posture q = 0: damped least squares from

@@ -22,7 +22,7 @@ def test_ablations_share_the_budget_and_differ_in_one_property():
         assert s.epochs * s.horizon == ab.BUDGET and s.n_windows == base.n_windows
         assert 0 in s.snapshots and s.epochs in s.snapshots
         assert {k for k, v in dataclasses.asdict(a).items() if v != dataclasses.asdict(base)[k]} <= {
-            "name", "record_hz", "horizon", "observe_bar", "exciting"}
+            "name", "record_hz", "horizon", "observe_bar", "exciting", "effect_weight"}
     assert ab.ABLATIONS["bar_observed"].model_config().dims[0] == 360
     assert len({a.key() for a in ab.ABLATIONS.values()}) == len(ab.ABLATIONS)
     with pytest.raises(ValueError, match="identifier"):
@@ -138,7 +138,8 @@ def test_exciting_commands_stay_in_range_and_the_older_tasks_keep_their_keys(tmp
     from rolnn.systems.puppet.commands import EXCITING_MAX_SPEED, exciting_command
     from rolnn.systems.puppet.data import exciting_combos, generate_puppet_dataset, run_command
 
-    assert {k: a.key() for k, a in ab.ABLATIONS.items() if k != "exciting"} == {
+    old = ("baseline", "bar_observed", "horizon_100", "horizon_250", "native_100hz")
+    assert {k: ab.ABLATIONS[k].key() for k in old} == {
         "baseline": "53f92017374d9a86", "bar_observed": "b923e5c26d8d81e0", "horizon_100": "b3876576d0fbe49d",
         "horizon_250": "7480400228e75f00", "native_100hz": "2ecf6fd6c9718138"}  # the keys before the field existed
     t = np.arange(0.0, 10.0, 0.01)
@@ -162,3 +163,7 @@ def test_exciting_commands_stay_in_range_and_the_older_tasks_keep_their_keys(tmp
     plain = generate_puppet_dataset(duration=0.5, combos=[(0, 1)], directory=tmp_path, progress=False)
     assert plain.meta["hash"] != ds.meta["hash"] and plain.q_rec.shape[0] == 1
     assert ab.ABLATIONS["exciting"].exciting == 9 and ab.ABLATIONS["exciting"].settings().epochs == 1000
+    assert ab.ABLATIONS["exciting"].key() == "9394c93425c91134"  # trained by the code before the input-effect field
+    effect = ab.ABLATIONS["effect"]
+    assert effect.settings().effect_weight == ab.EFFECT_WEIGHTS[1] and effect.settings().epochs == 1000
+    assert ab.ABLATIONS["effect_low"].effect_weight == ab.EFFECT_WEIGHTS[0] and ab.ABLATIONS["effect_exciting"].exciting

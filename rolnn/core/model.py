@@ -61,6 +61,8 @@ class LossTerms:
     extra: dict = field(default_factory=dict)
     acceleration: torch.Tensor | None = None
     """The acceleration term of a training change (TrainSettings.accel_weight), not part of ``total``."""
+    effect: torch.Tensor | None = None
+    """The input-effect term (TrainSettings.effect_weight, :mod:`rolnn.core.effect`), not part of ``total``."""
 
     @property
     def total(self) -> torch.Tensor:

@@ -33,6 +33,7 @@ from rolnn.core.checkpoints import (
     verify_checkpoint,
 )
 from rolnn.core.choices import array_fingerprint, key_hash
+from rolnn.core.effect import EffectPairs, input_effect_loss
 from rolnn.core.model import ROLNN, ModelConfig
 from rolnn.paths import cache_dir
 
@@ -109,9 +110,11 @@ class TrainSettings:
     lnn_weight: float = 1.0  # ours (a training change of DESIGN section 9): weight of the two LNN terms against l_AE
     accel_weight: float = 0.0  # ours (a training change of DESIGN section 9): weight of ROLNN.acceleration_loss
     freeze_ae: bool = False  # ours (two-stage recipe, issue 30): AE lr 0 (moved only by re-projection round-off)
+    effect_weight: float = 0.0  # ours (the puppet's input map): weight of rolnn.core.effect.input_effect_loss
+    effect_batch: int = 64  # ours: counterfactual pairs per optimiser step for that term
 
     def __post_init__(self) -> None:
-        for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every"):
+        for name in ("n_windows", "horizon", "epochs", "batch_size", "checkpoint_every", "effect_batch"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"TrainSettings.{name} must be a positive int, got {v!r}")
@@ -119,7 +122,7 @@ class TrainSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"TrainSettings.{name} must be > 0, got {v}")
-        for name in ("weight_decay", "accel_weight"):
+        for name in ("weight_decay", "accel_weight", "effect_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrainSettings.{name} must be >= 0, got {v}")
@@ -127,19 +130,26 @@ class TrainSettings:
             raise ValueError(f"TrainSettings.hold must be 'force' or 'latent', got {self.hold!r}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The settings as a dict; the input-effect fields (added later) only where the term is on, so that the
+        runs and caches keyed by settings before it keep their keys."""
+        d = asdict(self)
+        if self.effect_weight == 0.0 and self.effect_batch == 64:
+            del d["effect_weight"], d["effect_batch"]
+        return d
 
 
 @dataclass
 class Windows:
-    """Training windows: q, qd (W, H + 1, n), tau (W, H, n), where they come from, and the measured accelerations
-    qdd (W, H + 1, n) where the data have them (for TrainSettings.accel_weight)."""
+    """Training windows: q, qd (W, H + 1, n), tau (W, H, n), where they come from, the measured accelerations
+    qdd (W, H + 1, n) where the data have them (for TrainSettings.accel_weight), and counterfactual pairs where
+    the input-effect term is on (TrainSettings.effect_weight, :mod:`rolnn.core.effect`)."""
 
     q: torch.Tensor
     qd: torch.Tensor
     tau: torch.Tensor
     source: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=int))
     qdd: torch.Tensor | None = None
+    effect: EffectPairs | None = None
 
     def __len__(self) -> int:
         return int(self.q.shape[0])
@@ -191,7 +201,7 @@ def parameter_norms(model: ROLNN) -> dict[str, float]:
 
 
 def evaluate(model: ROLNN, w: Windows, s: TrainSettings, batch: int = 1000) -> dict[str, float]:
-    """Mean loss terms over all windows (no gradient)."""
+    """Mean loss terms over all windows (no gradient); with the input-effect term on, that term over all pairs."""
     sums: dict[str, float] = {}
     with torch.no_grad():
         for i in range(0, len(w), batch):
@@ -201,6 +211,8 @@ def evaluate(model: ROLNN, w: Windows, s: TrainSettings, batch: int = 1000) -> d
             frac = min(batch, len(w) - i) / len(w)
             for k, v in {**terms.as_floats(), **terms.extra}.items():
                 sums[k] = sums.get(k, 0.0) + frac * float(v)
+        if s.effect_weight > 0.0 and w.effect is not None:
+            sums["input_effect"] = float(input_effect_loss(model, w.effect, hold=s.hold))
     return sums
 
 
@@ -217,14 +229,34 @@ def _add_acceleration(terms: object, model: ROLNN, w: Windows, idx: object, s: T
     terms.extra["acceleration"] = float(acc.detach())
 
 
+def _add_effect(terms: object, model: ROLNN, w: Windows, s: TrainSettings, seed: list[int]) -> None:
+    """With ``s.effect_weight`` > 0: :func:`rolnn.core.effect.input_effect_loss` on ``s.effect_batch`` pairs of
+    ``w.effect`` drawn by ``seed``, kept in ``terms.effect`` for :func:`training_objective` and logged as
+    ``input_effect`` (unweighted)."""
+    if s.effect_weight == 0.0:
+        return
+    if w.effect is None:
+        raise ValueError("TrainSettings.effect_weight > 0 needs counterfactual pairs in Windows.effect "
+                         "(rolnn.core.effect.EffectPairs; for the puppet rolnn.systems.puppet.effects.effect_pairs)")
+    if w.effect.u.shape[-1] != w.tau.shape[-1] or w.effect.q0.shape[-1] != w.q.shape[-1]:
+        raise ValueError(f"the effect pairs (n = {w.effect.q0.shape[-1]}, inputs {w.effect.u.shape[-1]}) do not "
+                         f"match the windows (n = {w.q.shape[-1]}, inputs {w.tau.shape[-1]})")
+    eff = input_effect_loss(model, w.effect, w.effect.batch(s.effect_batch, seed), hold=s.hold)
+    terms.effect = eff
+    terms.extra["input_effect"] = float(eff.detach())
+
+
 def training_objective(terms: object, s: TrainSettings) -> torch.Tensor:
     """What the optimiser minimises: eq. loss_RO_LNN (``terms.total``); with ``s.lnn_weight`` != 1 the two LNN
     terms weighted against l_AE, with ``s.accel_weight`` > 0 plus that weight times the acceleration term
-    (training changes of DESIGN section 9; the log keeps the unweighted terms)."""
+    (training changes of DESIGN section 9), with ``s.effect_weight`` > 0 plus that weight times the input-effect
+    term (ours; the log keeps the unweighted terms)."""
     obj = terms.total if s.lnn_weight == 1.0 else (
         terms.ae + s.lnn_weight * (terms.lnn_latent + terms.lnn_full) + terms.weight_decay)
     if s.accel_weight > 0.0:
         obj = obj + s.accel_weight * terms.acceleration
+    if s.effect_weight > 0.0:
+        obj = obj + s.effect_weight * terms.effect
     return obj
 
 
@@ -233,11 +265,14 @@ RESUMABLE_CHANGES = ("epochs", "checkpoint_every", "snapshots")
 
 
 def windows_sha256(windows: Windows) -> str:
-    """sha256 of the training windows (q, qd, tau, as stored): what a resumed run must train on."""
+    """sha256 of the training windows (q, qd, tau, as stored, and the effect pairs where present): what a
+    resumed run must train on."""
     h = hashlib.sha256()
     for x in (windows.q, windows.qd, windows.tau):
         h.update(str(tuple(x.shape)).encode())
         h.update(x.detach().contiguous().numpy().tobytes())
+    if windows.effect is not None:
+        h.update(windows.effect.sha256().encode())
     return h.hexdigest()
 
 
@@ -528,7 +563,7 @@ def _check_ensemble(runs: list[_Run]) -> None:
                              f"{tuple(r.windows.q.shape)}, {first.out_dir} {tuple(first.windows.q.shape)}")
 
 
-def _batch_losses(runs: list[_Run], idxs: list[torch.Tensor]) -> list:
+def _batch_losses(runs: list[_Run], idxs: list[torch.Tensor], step: int = 0) -> list:
     """The loss terms of every run on its batch: one fused pass for all where the path covers the architecture
     (:func:`rolnn.core.fused.fused_losses`), else each model's own ``ROLNN.loss``."""
     from rolnn.core.fused import fused_losses, fused_supported
@@ -544,6 +579,7 @@ def _batch_losses(runs: list[_Run], idxs: list[torch.Tensor]) -> list:
                  for r, i in zip(runs, idxs, strict=True)]
     for t, r, i in zip(terms, runs, idxs, strict=True):
         _add_acceleration(t, r.model, r.windows, i, r.s)
+        _add_effect(t, r.model, r.windows, r.s, [r.s.seed, r.epoch, step])
     return terms
 
 
@@ -575,12 +611,12 @@ def _train_runs(runs: list[_Run], max_seconds: float | None, progress: bool, rai
             idxs = [torch.as_tensor(perms[j][i:i + s0.batch_size]) for j in live]
             bad: dict[int, str] = {}
             try:
-                terms = _batch_losses([active[j] for j in live], idxs)
+                terms = _batch_losses([active[j] for j in live], idxs, i)
             except FloatingPointError:  # raised inside the dynamics (e.g. expm of NaN): find the run(s), alone
                 terms = []
                 for j, idx in zip(live, idxs, strict=True):
                     try:
-                        terms += _batch_losses([active[j]], [idx])
+                        terms += _batch_losses([active[j]], [idx], i)
                     except FloatingPointError as exc:
                         bad[j] = str(exc)
                         terms.append(None)

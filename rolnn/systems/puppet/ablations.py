@@ -11,6 +11,11 @@ set-up each, scored with the checks of the learned input (issue: the puppet abla
 - ``exciting`` (is the input map unidentifiable from the paper's data?, ours): the paper's 18 smooth profiles plus 9
   random-step and 9 multisine wrist commands along random directions within the paper's speed range
   (:mod:`rolnn.systems.puppet.commands`), recorded the same way.
+- ``effect``, ``effect_low`` (is the input map unlearnable from eq. loss_RO_LNN?, ours): the paper's data plus a
+  term on the input's effect (:mod:`rolnn.core.effect`: the decoded difference of two latent rollouts from one state,
+  under the recorded command and under u = 0, against the simulation's; pairs from
+  :mod:`rolnn.systems.puppet.effects`), weights :data:`EFFECT_WEIGHTS`; ``effect_exciting`` with the exciting
+  commands too.
 
 Each task trains resumably into ``data/ablations/puppet/<name>/`` (through Dask, as the sweep does) and is scored
 by :func:`score`: the step-response cosines (:func:`~rolnn.systems.puppet.checks.actuation_check`) from the
@@ -42,6 +47,7 @@ from rolnn.systems.puppet.config import (
     PuppetRegulationSettings,
 )
 from rolnn.systems.puppet.data import generate_puppet_dataset
+from rolnn.systems.puppet.effects import EffectSettings, effect_pairs
 from rolnn.systems.puppet.experiments import (
     at_grid_edge,
     choose_gain_scale,
@@ -70,12 +76,15 @@ class Ablation:
     epochs: int | None = None
     n_windows: int = PUPPET_SETTINGS.n_windows
     exciting: int = 0
+    effect_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
             raise ValueError(f"an ablation's name must be a plain identifier, got {self.name!r}")
         if not (self.record_hz > 0 and self.horizon >= 1 and self.n_windows >= 1):
             raise ValueError(f"ablation {self.name}: record_hz, horizon and n_windows must be positive")
+        if not self.effect_weight >= 0:
+            raise ValueError(f"ablation {self.name}: effect_weight must be >= 0, got {self.effect_weight}")
 
     @property
     def n_epochs(self) -> int:
@@ -86,7 +95,8 @@ class Ablation:
         at 0, 1/10, 1/2 and the end."""
         e = self.n_epochs
         return dataclasses.replace(PUPPET_SETTINGS, horizon=self.horizon, epochs=e, seed=self.seed,
-                                   n_windows=self.n_windows, snapshots=tuple(sorted({0, max(1, e // 10), e // 2, e})))
+                                   n_windows=self.n_windows, snapshots=tuple(sorted({0, max(1, e // 10), e // 2, e})),
+                                   effect_weight=self.effect_weight)
 
     def model_config(self) -> ModelConfig:
         n = Puppet(observe_bar=self.observe_bar).n
@@ -96,10 +106,21 @@ class Ablation:
         """sha256 (16 hex digits) of everything that defines the task (a field added later counts only where it
         differs from its default, so that the tasks scored before keep their keys)."""
         d = dataclasses.asdict(self)
-        if d["exciting"] == 0:
-            d.pop("exciting")
+        for name, default in LATER_FIELDS.items():
+            if d[name] == default:
+                d.pop(name)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
+
+LATER_FIELDS = {"exciting": 0, "effect_weight": 0.0}
+"""The fields added after the first ablations were scored, and their defaults (where a field is at its default,
+:meth:`Ablation.key` leaves it out)."""
+
+EFFECT_WEIGHTS = (0.1, 1.0)
+"""The validation grid of the input-effect weight (ours, :mod:`rolnn.core.effect`): the term is 1 for a model
+that predicts no effect, against eq. loss_RO_LNN's ~0.3 at the budget; ``effect`` and ``effect_low`` train with
+each, and the weight of the larger validation cosine is the one ``effect_exciting`` trains with (it holds 1.0 until
+then: the rule, fixed before either is scored)."""
 
 ABLATIONS: dict[str, Ablation] = {a.name: a for a in (
     Ablation("baseline"),
@@ -108,6 +129,9 @@ ABLATIONS: dict[str, Ablation] = {a.name: a for a in (
     Ablation("horizon_250", horizon=250),
     Ablation("native_100hz", record_hz=100.0),
     Ablation("exciting", exciting=9),
+    Ablation("effect", effect_weight=EFFECT_WEIGHTS[1]),
+    Ablation("effect_low", effect_weight=EFFECT_WEIGHTS[0]),
+    Ablation("effect_exciting", exciting=9, effect_weight=EFFECT_WEIGHTS[1]),
 )}
 """The ablations of the issue; ``baseline`` is the committed run's training (its snapshot at the budget)."""
 
@@ -136,6 +160,8 @@ def _train(ab: Ablation, s: TrainSettings, out: Path, manifest: Path, **kw: obje
     """Train (or resume) ``ab``'s model on its windows with settings ``s`` into ``out``; ``kw["system"]`` entries
     add to the run's record."""
     windows = make_puppet_windows(data_for(ab), s.n_windows, s.horizon, s.dt, s.seed)
+    if ab.effect_weight > 0:
+        windows.effect = effect_pairs(EffectSettings(seed=s.seed), exciting=ab.exciting, observe_bar=ab.observe_bar)
     system = {"name": "puppet", "ablation": dataclasses.asdict(ab), **kw.pop("system", {})}
     return train(windows, out, s, ab.model_config(), manifest=manifest, system=system, **kw)
 

@@ -23,7 +23,7 @@ def train_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     ap.add_argument("--recipe", default=None,
-                    help="pendulum: a change of the recipe study (rolnn.systems.pendulum.recipes.STUDY), trained "
+                    help="pendulum: a change of the recipe study (rolnn.systems.pendulum.recipes_study.STUDY), trained "
                          "on from the study's task into data/checkpoints/pendulum_<recipe>_s<seed>")
     ap.add_argument("--seed", type=int, default=None, help="with --recipe: the seed (windows and initialisation)")
     ap.add_argument("--adopt-unrecorded", action="store_true",

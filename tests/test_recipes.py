@@ -11,28 +11,29 @@ import numpy as np
 import pytest
 
 from rolnn.paths import project_root
-from rolnn.systems.pendulum import recipes, recipes_report
-from rolnn.systems.pendulum.sweep import SweepTask, run_sweep
+from rolnn.systems.pendulum import recipes_long, recipes_report, recipes_study
+from rolnn.systems.pendulum.sweep import run_sweep
+from rolnn.systems.pendulum.sweep_tasks import SweepTask
 
 
 def test_study_tasks_have_equal_time_validation_scoring_and_the_two_stage_dependency(tmp_path):
-    tasks, after = recipes.study_tasks(tmp_path, seeds=(0, 1), minutes=6.0)
+    tasks, after = recipes_study.study_tasks(tmp_path, seeds=(0, 1), minutes=6.0)
     names = {t.name for t in tasks}
-    assert names == {f"{c}_s{s}" for c in recipes.STUDY for s in (0, 1)}
+    assert names == {f"{c}_s{s}" for c in recipes_study.STUDY for s in (0, 1)}
     assert all(t.split == "validation" and t.coupling == 0.0 and t.n_control_trials == 0 for t in tasks)
     by = {t.name: t for t in tasks}
-    spe = recipes.SECONDS_PER_EPOCH
+    spe = recipes_study.SECONDS_PER_EPOCH
     for change in ("recipe", "w0", "lnn_lr_x3", "lnn_lr_x10", "batch_32", "ae_lr_5e-2"):
         s = by[f"{change}_s0"].settings
         seconds = s["epochs"] * spe[(s["batch_size"], 10)]
         assert seconds == pytest.approx(360.0, rel=0.03)  # equal training time, whatever the batch
         assert s["snapshots"][0] == 0 and s["snapshots"][-1] == s["epochs"]
         assert by[f"{change}_s1"].seed == 1 and by[f"{change}_s1"].settings == s
-    assert by["recipe_s0"].settings == {**recipes.RECIPE, "epochs": 228, "snapshots": (0, 57, 114, 171, 228)}
+    assert by["recipe_s0"].settings == {**recipes_study.RECIPE, "epochs": 228, "snapshots": (0, 57, 114, 171, 228)}
     assert by["lnn_lr_x10_s0"].settings["lr_lnn"] == pytest.approx(10 * 7e-4)
     assert by["batch_32_s0"].settings["batch_size"] == 32 and "lr_ae" not in by["batch_32_s0"].settings
     # two stages: the recipe's snapshot at half the time, then H = 50 with the AE frozen for the other half
-    half = recipes.first_stage_epoch(6.0)
+    half = recipes_study.first_stage_epoch(6.0)
     assert half in by["recipe_s0"].settings["snapshots"]
     two = by["two_stage_s1"]
     assert Path(two.init).name == f"epoch_{half:04d}.pt" and Path(two.init).parent.name == "recipe_s1"
@@ -41,16 +42,17 @@ def test_study_tasks_have_equal_time_validation_scoring_and_the_two_stage_depend
     assert stage_two + half * spe[(128, 10)] == pytest.approx(360.0, rel=0.03)
     assert after == {"two_stage_s0": "recipe_s0", "two_stage_s1": "recipe_s1"}
     # the two-stage change alone brings its first stage
-    alone, _ = recipes.study_tasks(tmp_path, changes=("two_stage",), seeds=(0,))
+    alone, _ = recipes_study.study_tasks(tmp_path, changes=("two_stage",), seeds=(0,))
     assert [t.name for t in alone] == ["recipe_s0", "two_stage_s0"]
     with pytest.raises(ValueError, match="unknown change"):
-        recipes.study_epochs("nope")
+        recipes_study.study_epochs("nope")
     with pytest.raises(ValueError, match="minutes"):
-        recipes.study_epochs("recipe", 0.0)
+        recipes_study.study_epochs("recipe", 0.0)
 
 
 def test_a_task_init_inside_the_project_is_recorded_relative_to_it():
-    tasks, _ = recipes.study_tasks(project_root() / "data" / "sweeps" / "recipes", changes=("two_stage",), seeds=(0,))
+    tasks, _ = recipes_study.study_tasks(project_root() / "data" / "sweeps" / "recipes", changes=("two_stage",),
+                                         seeds=(0,))
     assert tasks[1].init.startswith("data/sweeps/recipes/recipe_s0/")  # the task key holds no machine path
 
 
@@ -97,12 +99,12 @@ def _fake_result(change: str, seed: int, gravity_error: float, angle: float, sec
     dyn = {"gravity_norm_ratio": 0.5, "gravity_cosine": 0.4, "gravity_acceleration_error": gravity_error,
            "acceleration_error": 0.6, "acceleration_error_p90": 2.0}
     return {"task": {"name": f"{change}_s{seed}", "seed": seed,
-                     "settings": {**recipes.RECIPE, **recipes.STUDY[change][0], "epochs": 4}},
+                     "settings": {**recipes_study.RECIPE, **recipes_study.STUDY[change][0], "epochs": 4}},
             "epochs": 4, "training_seconds": seconds, "learned_residual_deg": {"median": angle},
             "learned_residual_deg_by_epoch": {"0": {"median": 40.0}, "4": {"median": angle}},
             "dynamics_by_epoch": {"0": {**dyn, "gravity_acceleration_error": 1.0}, "4": dyn},
             "final_prediction_joint_angles_rad": {h: {"error": 0.1 * float(h), "motion": 0.3}
-                                                  for h in recipes.PREDICTION_HORIZONS},
+                                                  for h in recipes_study.PREDICTION_HORIZONS},
             "control": {"regulation": {"ratio_to_pd": {"paper_gains": 0.8, "designed_gains": 0.9}},
                         "tracking": {"ratio_to_pd": {"paper_gains": 1.1, "designed_gains": 1.2},
                                      "feedforward_error": {"median_relative": 0.7, "nominal_median_relative": 0.2,
@@ -110,8 +112,8 @@ def _fake_result(change: str, seed: int, gravity_error: float, angle: float, sec
 
 
 def _fake_study(results: list[dict]) -> dict:
-    return {"changes": {k: {} for k in recipes.STUDY}, "first_stage_epoch": 114,
-            "seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in recipes.SECONDS_PER_EPOCH.items()},
+    return {"changes": {k: {} for k in recipes_study.STUDY}, "first_stage_epoch": 114,
+            "seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in recipes_study.SECONDS_PER_EPOCH.items()},
             "results": {r["task"]["name"]: r for r in results}}
 
 
@@ -133,12 +135,12 @@ def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dyna
     assert rows["two_stage"]["metrics"]["wall_minutes"]["median"] == pytest.approx(3.0 + 114 * 1.57 / 60)
     assert rows["two_stage"]["metrics"]["minutes"]["median"] == pytest.approx((4 * 5.91 + 114 * 1.57) / 60)
     assert rows["recipe"]["metrics"]["minutes"]["median"] == pytest.approx(4 * 1.57 / 60)
-    assert recipes.adopted_change(rows) == "lnn_lr_x10"
+    assert recipes_study.adopted_change(rows) == "lnn_lr_x10"
     # a change that does not beat the recipe on every seed is not adopted: within the seeds' spread
     overlap = recipes_report.study_rows(_fake_study([
         *(_fake_result("recipe", s, e, 10.0) for s, e in enumerate((0.9, 0.5))),
         _fake_result("lnn_lr_x3", 0, 0.4, 10.0), _fake_result("lnn_lr_x3", 1, 0.6, 10.0)]))
-    assert recipes.adopted_change(overlap) == "recipe"
+    assert recipes_study.adopted_change(overlap) == "recipe"
     assert "adopts **no change**" in recipes_report.study_text({**study, "budget_minutes": 6, "seeds": [0, 1],
                                                          "validation_control_seed": 100}, overlap)
     table = recipes_report.study_table(rows)
@@ -151,14 +153,14 @@ def test_study_rows_take_the_median_over_seeds_and_the_rule_adopts_the_best_dyna
     assert curves["two_stage"][0][0][0] == pytest.approx(114 * 1.57 / 60)  # after its first stage
     assert curves["recipe"][0][-1][1]["angle_deg"] == 10.0
     with pytest.raises(ValueError, match="no finished recipe"):
-        recipes.adopted_change({k: v for k, v in rows.items() if k != "recipe"})
+        recipes_study.adopted_change({k: v for k, v in rows.items() if k != "recipe"})
 
 
 def test_the_committed_study_has_every_change_and_seed_with_finite_scores():
     path = project_root() / "results" / "recipes.json"
     study = json.loads(path.read_text())
     rows = recipes_report.study_rows(study)
-    assert set(rows) == set(recipes.STUDY) and all(r["seeds"] == [0, 1, 2] for r in rows.values())
+    assert set(rows) == set(recipes_study.STUDY) and all(r["seeds"] == [0, 1, 2] for r in rows.values())
     assert not study["failures"]
     for change, r in rows.items():
         m = r["metrics"]
@@ -170,15 +172,15 @@ def test_the_committed_study_has_every_change_and_seed_with_finite_scores():
         assert -1.0 <= m["gravity_cosine"]["min"] <= m["gravity_cosine"]["max"] <= 1.0
     for r in study["results"].values():
         assert r["split"] == "validation" and r["control"]["seed"] == study["validation_control_seed"]
-    assert recipes.adopted_change(rows) in recipes.STUDY
+    assert recipes_study.adopted_change(rows) in recipes_study.STUDY
 
 
 def test_a_recipe_run_has_the_settings_of_its_study_task_except_what_a_resume_may_change(tmp_path):
     from rolnn.core.training import RESUMABLE_CHANGES
-    from rolnn.systems.pendulum.sweep import _settings_of
+    from rolnn.systems.pendulum.sweep_tasks import settings_of
     from rolnn.systems.pendulum.training import recipe_run, recipe_settings
 
-    tasks, _ = recipes.study_tasks(tmp_path, seeds=(2,))
+    tasks, _ = recipes_study.study_tasks(tmp_path, seeds=(2,))
     for task in tasks:
         change = task.name.rsplit("_s", 1)[0]
         if change == "two_stage":
@@ -186,7 +188,7 @@ def test_a_recipe_run_has_the_settings_of_its_study_task_except_what_a_resume_ma
                 recipe_settings(change, 2)
             continue
         run = recipe_settings(change, 2, epochs=3000).to_dict()
-        study = _settings_of(task).to_dict()
+        study = settings_of(task).to_dict()
         assert {k: v for k, v in run.items() if k not in RESUMABLE_CHANGES} == \
                {k: v for k, v in study.items() if k not in RESUMABLE_CHANGES}, change
         assert run["epochs"] == 3000 and {0, 10, 100, 250, 2750, 3000} <= set(run["snapshots"])
@@ -268,17 +270,17 @@ def test_converge_trains_on_while_the_rule_asks_records_each_verdict_and_resumes
 
     asks = iter([True, True, False])
     monkeypatch.setattr(tr, "train_pendulum", fake_train)
-    monkeypatch.setattr(recipes, "validation_verdict",
+    monkeypatch.setattr(recipes_long, "validation_verdict",
                         lambda run, seed=0: {"epoch": trained[-1], "continue": next(asks)})
-    out = recipes.converge("lnn_lr_x10", 1, max_minutes=10.0, start=1000, step=500, limit=6000)
+    out = recipes_long.converge("lnn_lr_x10", 1, max_minutes=10.0, start=1000, step=500, limit=6000)
     assert trained == [1000, 1500, 2000] and out["finished"] and out["epoch"] == 2000
     history = json.loads((tmp_path / "pendulum_lnn_lr_x10_s1" / "convergence.json").read_text())
     assert [(h["epoch"], h["continue"]) for h in history] == [(1000, True), (1500, True), (2000, False)]
-    assert recipes.converge("lnn_lr_x10", 1, max_minutes=10.0)["finished"] and trained == [1000, 1500, 2000]
+    assert recipes_long.converge("lnn_lr_x10", 1, max_minutes=10.0)["finished"] and trained == [1000, 1500, 2000]
     # out of time: the run stops short of its target; the next call resumes at it
     monkeypatch.setattr(tr, "train_pendulum", lambda out, s, max_seconds=None, progress=False:
                         (out.mkdir(parents=True, exist_ok=True), [{"epoch": s.epochs - 7}]))
-    short = recipes.converge("w0", 2, max_minutes=1.0, start=1000)
+    short = recipes_long.converge("w0", 2, max_minutes=1.0, start=1000)
     assert not short["finished"] and short["stopped"] == "time" and short["epoch_target"] == 1000
 
 
@@ -303,7 +305,7 @@ def test_the_learning_chapter_table_of_the_recipe_over_seeds():
 
 
 def test_a_rerun_of_one_seed_keeps_the_others():
-    from rolnn.systems.pendulum.recipes import claims_summary, merge_claims
+    from rolnn.systems.pendulum.recipes_long import claims_summary, merge_claims
 
     def run(seed: int, ok: bool) -> dict:
         return {"seed": seed, "claims": [{"claim": "c", "reproduced": ok, "numbers": ""}]}
@@ -316,26 +318,26 @@ def test_a_rerun_of_one_seed_keeps_the_others():
 
 
 def test_the_longer_comparison_reads_the_recipe_seed_0_from_the_committed_run():
-    assert recipes.long_run("recipe", 0) == "pendulum"
-    assert recipes.long_run("recipe", 2) == "pendulum_recipe_s2"
-    assert recipes.long_run("lnn_lr_x10", 0) == "pendulum_lnn_lr_x10_s0"
+    assert recipes_study.long_run("recipe", 0) == "pendulum"
+    assert recipes_study.long_run("recipe", 2) == "pendulum_recipe_s2"
+    assert recipes_study.long_run("lnn_lr_x10", 0) == "pendulum_lnn_lr_x10_s0"
     with pytest.raises(ValueError, match="unknown set-up"):
-        recipes.long_run("two_stage", 0)
+        recipes_study.long_run("two_stage", 0)
     with pytest.raises(FileNotFoundError, match="converge --change w0 --seeds 0 --limit 1000"):
-        recipes.score_run_at("w0", 0, epoch=1000)
+        recipes_long.score_run_at("w0", 0, epoch=1000)
 
 
 def test_a_snapshot_scored_in_the_study_format_reads_as_a_study_task():
     """score_run_at on the committed run's snapshot at epoch 250 (quick validation data, one control problem):
     the study's reader takes it, its snapshots stop at the epoch, and the time is the log's up to it."""
-    res = recipes.score_run_at("recipe", 0, epoch=250, n_trials=1, quick=True)
+    res = recipes_long.score_run_at("recipe", 0, epoch=250, n_trials=1, quick=True)
     assert res["epochs"] == 250 and res["split"] == "validation" and res["run"] == "pendulum"
     assert sorted(int(e) for e in res["dynamics_by_epoch"]) == [0, 10, 100, 250]
     assert len(res["loss_by_epoch"]) == 251
-    study = {"seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in recipes.SECONDS_PER_EPOCH.items()},
+    study = {"seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in recipes_study.SECONDS_PER_EPOCH.items()},
              "first_stage_epoch": 0, "changes": {"recipe": {}}, "results": {"recipe_s0": res}}
     m = recipes_report.task_metrics(res, study)
-    assert m["minutes"] == pytest.approx(250 * recipes.SECONDS_PER_EPOCH[(128, 10)] / 60)
+    assert m["minutes"] == pytest.approx(250 * recipes_study.SECONDS_PER_EPOCH[(128, 10)] / 60)
     assert m["epochs"] == 250 and np.isfinite(m["angle_deg"]) and np.isfinite(m["gravity_acceleration_error"])
     assert res["control"]["seed"] != 0  # the validation control problems
 
@@ -343,14 +345,14 @@ def test_a_snapshot_scored_in_the_study_format_reads_as_a_study_task():
 def test_the_committed_longer_comparison_is_complete_at_one_epoch_on_validation():
     study = json.loads((project_root() / "results" / "recipes_long.json").read_text())
     rows = recipes_report.study_rows(study)
-    assert set(rows) == set(recipes.LONG_CHANGES) and rows["recipe"]["seeds"] == [0, 1, 2]
+    assert set(rows) == set(recipes_study.LONG_CHANGES) and rows["recipe"]["seeds"] == [0, 1, 2]
     for change, r in rows.items():  # every seed of the comparison scored, or its failure (a divergence) recorded
         failed = {int(n.rsplit("_s", 1)[1]) for n in study["failures"] if n.rsplit("_s", 1)[0] == change}
         assert len(r["seeds"]) >= 1 and not failed & set(r["seeds"]), change
     assert set(study["diverged"]) <= set(study["failures"])
     assert all("diverged:" in e for e in study["failures"].values())  # no other failure left unexplained
     for name, r in study["results"].items():
-        assert r["epochs"] == study["epoch"] == recipes.LONG_EPOCH and r["split"] == "validation", name
+        assert r["epochs"] == study["epoch"] == recipes_study.LONG_EPOCH and r["split"] == "validation", name
         assert r["control"]["seed"] == study["validation_control_seed"], name
         assert max(int(e) for e in r["dynamics_by_epoch"]) == study["epoch"], name
     for change, r in rows.items():
@@ -358,5 +360,5 @@ def test_the_committed_longer_comparison_is_complete_at_one_epoch_on_validation(
         assert m["minutes"]["min"] == pytest.approx(study["budget_minutes"]), change  # equal epochs, equal time
         for key in ("angle_deg", "gravity_acceleration_error", "acceleration_error"):
             assert np.isfinite(m[key]["max"]) and m[key]["min"] >= 0, (change, key)
-    adopted = recipes.long_adopted(study, rows)
-    assert adopted in recipes.LONG_CHANGES and not any(n.startswith(adopted) for n in study["diverged"])
+    adopted = recipes_study.long_adopted(study, rows)
+    assert adopted in recipes_study.LONG_CHANGES and not any(n.startswith(adopted) for n in study["diverged"])

@@ -7,7 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from rolnn.systems.pendulum.sweep import SweepTask, exact_angles, run_sweep
+from rolnn.systems.pendulum.sweep import run_sweep
+from rolnn.systems.pendulum.sweep_scores import exact_angles
+from rolnn.systems.pendulum.sweep_tasks import SweepTask
 
 
 def test_exact_residual_angle_is_zero_at_coupling_0_and_grows_with_it():
@@ -67,7 +69,7 @@ def test_toy_sweep_gathers_every_task_reports_failures_and_resumes(tmp_path):
 def test_sweep_groups_the_tasks_that_can_share_a_step():
     """Seeds, couplings, learning rates and loss weights share an ensemble; another batch or horizon does not, nor
     the acceleration term (evaluated per run); groups are balanced and at most the ensemble size."""
-    from rolnn.systems.pendulum.sweep import ensemble_key, group_tasks, sweep_tasks
+    from rolnn.systems.pendulum.sweep_tasks import ensemble_key, group_tasks, sweep_tasks
 
     recipe = sweep_tasks((0.0, 0.4), (0, 1, 2), 250, 50)
     x10 = sweep_tasks((0.0,), (0,), 250, 50, "lnn_x10")
@@ -99,7 +101,7 @@ def test_lnn_weight_scales_only_the_lnn_terms():
 
 
 def test_sweep_tasks_of_a_change_share_the_recipe_and_equal_compute():
-    from rolnn.systems.pendulum.sweep import CHANGES, RECIPE, sweep_tasks
+    from rolnn.systems.pendulum.sweep_tasks import CHANGES, RECIPE, sweep_tasks
 
     base = sweep_tasks((0.0, 0.4), (0, 1), 250, 50)
     assert [t.name for t in base] == ["c0_s0", "c0_s1", "c0.4_s0", "c0.4_s1"]
@@ -171,7 +173,7 @@ def test_gather_attaches_the_control_headline(tmp_path):
 
 
 def test_run_control_refuses_unnamed_couplings_and_untrained_tasks(tmp_path):
-    from rolnn.systems.pendulum.sweep import run_control
+    from rolnn.systems.pendulum.sweep_scores import run_control
 
     with pytest.raises(ValueError, match="not a named pendulum variant"):
         run_control(SweepTask("c0.2_s0", coupling=0.2), tmp_path)

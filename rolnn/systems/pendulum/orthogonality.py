@@ -11,7 +11,8 @@ import numpy as np
 
 from rolnn.evaluation import Claim
 from rolnn.evaluation.claims import EUCLIDEAN_SHARE, MOVE_DEG, RESIDUAL_TARGET_DEG
-from rolnn.systems.pendulum.sweep import CHANGES, RECIPE, task_rows
+from rolnn.systems.pendulum.sweep import task_rows
+from rolnn.systems.pendulum.sweep_tasks import CHANGES, RECIPE
 
 SEEDS = (0, 1, 2, 3, 4)
 """The training seeds the chapter reads."""

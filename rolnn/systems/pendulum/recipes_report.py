@@ -7,7 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from rolnn.systems.pendulum.recipes import ADOPTION_RULE, PREDICTION_HORIZONS, RECIPE, adopted_change, long_adopted
+from rolnn.systems.pendulum.recipes_study import (
+    ADOPTION_RULE,
+    PREDICTION_HORIZONS,
+    RECIPE,
+    adopted_change,
+    long_adopted,
+)
 
 
 def _seed_stats(values: list[float]) -> dict[str, float]:
@@ -17,7 +23,8 @@ def _seed_stats(values: list[float]) -> dict[str, float]:
 
 def _nominal_clock(result: dict, study: dict) -> tuple[float, float]:
     """A task's nominal clock [min]: where it starts (``two_stage``: after its first stage, the recipe's epochs to
-    :func:`first_stage_epoch`) and its minutes per epoch, both at the calibrated :data:`SECONDS_PER_EPOCH`."""
+    :func:`~rolnn.systems.pendulum.recipes_study.first_stage_epoch`) and its minutes per epoch, both at the calibrated
+    :data:`~rolnn.systems.pendulum.recipes_study.SECONDS_PER_EPOCH`."""
     spe = study["seconds_per_epoch"]
     s = {**RECIPE, **result["task"]["settings"]}
     start = study["first_stage_epoch"] * spe["128x10"] / 60 if result["task"]["name"].startswith("two_stage_") else 0.0
@@ -26,9 +33,10 @@ def _nominal_clock(result: dict, study: dict) -> tuple[float, float]:
 
 def task_metrics(result: dict, study: dict) -> dict[str, float]:
     """The scores of one finished task of the study (validation data): training minutes, nominal (its epochs at the
-    calibrated :data:`SECONDS_PER_EPOCH`: the equal budget) and as its log measured them (``wall_minutes``: other
-    work on the machine slows a task), ``two_stage`` with its first stage (the recipe's epochs to
-    :func:`first_stage_epoch` at the calibrated time), the median residual
+    calibrated :data:`~rolnn.systems.pendulum.recipes_study.SECONDS_PER_EPOCH`: the equal budget) and as its log
+    measured them (``wall_minutes``: other work on the machine slows a task), ``two_stage`` with its first stage (the
+    recipe's epochs to
+    :func:`~rolnn.systems.pendulum.recipes_study.first_stage_epoch` at the calibrated time), the median residual
     angle [deg], the final snapshot's latent dynamics (a, b), the feedforward error on the validation circles (c),
     the open-loop joint-angle error and motion at each horizon (d), and RO-LNN / PD regulation and tracking ratios
     (paper and designed gains)."""
@@ -58,7 +66,8 @@ def task_metrics(result: dict, study: dict) -> dict[str, float]:
 
 
 def study_rows(study: dict) -> dict[str, dict]:
-    """Per change of the study, in :data:`STUDY` order: the seeds finished and, per metric of :func:`task_metrics`,
+    """Per change of the study, in :data:`~rolnn.systems.pendulum.recipes_study.STUDY` order: the seeds finished and,
+    per metric of :func:`task_metrics`,
     the median, min and max over them (``metrics``), with each seed's values (``by_seed``)."""
     rows = {}
     for change in study["changes"]:
@@ -106,8 +115,8 @@ def study_table(rows: dict[str, dict]) -> str:
 
 def study_curves(study: dict) -> dict[str, dict[int, list[tuple[float, dict]]]]:
     """Per change and seed, the snapshots of the task as (training minutes, latent dynamics with the residual angle
-    ``angle_deg``), in order; minutes are nominal (epochs x :data:`SECONDS_PER_EPOCH`), ``two_stage`` offset by its
-    first stage."""
+    ``angle_deg``), in order; minutes are nominal (epochs x
+    :data:`~rolnn.systems.pendulum.recipes_study.SECONDS_PER_EPOCH`), ``two_stage`` offset by its first stage."""
     out: dict[str, dict[int, list]] = {}
     for name, r in study["results"].items():
         change, seed = name.rsplit("_s", 1)
@@ -124,7 +133,8 @@ GRAVITY_GOAL = 0.10
 
 def study_text(study: dict, rows: dict[str, dict]) -> str:
     """The study's verdict for the learning chapter, with its numbers: the budget, how far each change moved the
-    latent dynamics, and the adopted one (:data:`ADOPTION_RULE`), against the recipe and the goal."""
+    latent dynamics, and the adopted one (:data:`~rolnn.systems.pendulum.recipes_study.ADOPTION_RULE`), against the
+    recipe and the goal."""
     base = rows["recipe"]["metrics"]
     adopted = adopted_change(rows)
     best = rows[adopted]["metrics"]
@@ -162,7 +172,8 @@ def study_text(study: dict, rows: dict[str, dict]) -> str:
 
 # ----------------------------------------------------------------------------- the longer comparison
 def long_text(long: dict, rows: dict[str, dict], short_rows: dict[str, dict] | None = None) -> str:
-    """The verdict of the longer comparison (:func:`long_study` read by :func:`study_rows`) for the learning
+    """The verdict of the longer comparison (:func:`~rolnn.systems.pendulum.recipes_long.long_study` read by
+    :func:`study_rows`) for the learning
     chapter: the budget, each set-up's gravity-acceleration error and residual angle over seeds, the seeds that
     diverged, the adoption rule applied at this budget, and (``short_rows``, the 6-min study) how far each moved
     since."""
@@ -209,7 +220,8 @@ def long_text(long: dict, rows: dict[str, dict], short_rows: dict[str, dict] | N
 
 # ----------------------------------------------------------------------------- claims per training seed
 def seed_table(summary: dict) -> str:
-    """Markdown: per training seed of :func:`seed_claims` its run and epoch, the residual angle and the gravity-
+    """Markdown: per training seed of :func:`~rolnn.systems.pendulum.recipes_long.seed_claims` its run and epoch, the
+    residual angle and the gravity-
     acceleration error on the validation set at that epoch, whether the convergence rule asks to train on, and the
     headline control ratios (RO-LNN / PD, paper gains) on the chapters' test problems."""
     from rolnn.plotting import controller_label
@@ -247,7 +259,8 @@ def seed_text(summary: dict) -> str:
 
 
 def seed_claims_rows(summary: dict) -> list[dict]:
-    """Per claim of :func:`seed_claims`: its text, "holds on k of n" and each seed's numbers."""
+    """Per claim of :func:`~rolnn.systems.pendulum.recipes_long.seed_claims`: its text, "holds on k of n" and each
+    seed's numbers."""
     rows = []
     for name, k in summary["holds"].items():
         numbers = {s: next(c for c in r["claims"] if c["claim"] == name)["numbers"]

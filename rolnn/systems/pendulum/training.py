@@ -48,10 +48,10 @@ def train_pendulum(out_dir: str | Path | None = None, settings: TrainSettings | 
 
 def recipe_settings(change: str, seed: int = 0, epochs: int | None = None) -> TrainSettings:
     """The `paper` run's settings (PAPER_PENDULUM_SETTINGS) with a change of the recipe study
-    (``recipes.STUDY``: its settings over the recipe), another ``seed`` (windows and initialisation) and ``epochs``
-    (default the paper run's), with snapshots at 0, 10, 100 and every 250 epochs (the windows of the convergence
-    rule). ``two_stage`` is two runs, not one: refused."""
-    from rolnn.systems.pendulum.recipes import STUDY
+    (``recipes_study.STUDY``: its settings over the recipe), another ``seed`` (windows and initialisation) and
+    ``epochs`` (default the paper run's), with snapshots at 0, 10, 100 and every 250 epochs (the windows of the
+    convergence rule). ``two_stage`` is two runs, not one: refused."""
+    from rolnn.systems.pendulum.recipes_study import STUDY
 
     if change not in STUDY:
         raise ValueError(f"unknown recipe {change!r}; the recipe study has {', '.join(STUDY)}")

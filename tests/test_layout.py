@@ -21,8 +21,9 @@ from rolnn.paths import write_results
 from rolnn.systems.base import Scale, System
 from rolnn.systems.pendulum.config import PAPER_SCALE, QUICK_SCALE, QUICK_TRAIN_SET, TRAIN_SET, pendulum_scale
 from rolnn.systems.pendulum.controllers import LinearIntrusive
-from rolnn.systems.pendulum.experiments import REGULATION_GAINS, TRACKING_CONTROLLERS
+from rolnn.systems.pendulum.experiments import TRACKING_CONTROLLERS
 from rolnn.systems.pendulum.experiments import make_controller as pendulum_controller
+from rolnn.systems.pendulum.gains import REGULATION_GAINS
 from rolnn.systems.puppet import checks as pc
 from rolnn.systems.puppet import choices as ps
 from rolnn.systems.puppet import experiments as ex

@@ -13,7 +13,7 @@ from rolnn.plotting import controller_label
 from rolnn.systems.pendulum.config import PENDULUM_RUNS
 
 if TYPE_CHECKING:
-    from rolnn.systems.pendulum.experiments import Gains
+    from rolnn.systems.pendulum.gains import Gains
 
 def stress_test_claims(chapter: str) -> str:
     """A markdown table of a chapter's claims measured on the ``coupled`` stress-test variant, from its committed

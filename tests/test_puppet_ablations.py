@@ -167,3 +167,28 @@ def test_exciting_commands_stay_in_range_and_the_older_tasks_keep_their_keys(tmp
     effect = ab.ABLATIONS["effect"]
     assert effect.settings().effect_weight == ab.EFFECT_WEIGHTS[1] and effect.settings().epochs == 1000
     assert ab.ABLATIONS["effect_low"].effect_weight == ab.EFFECT_WEIGHTS[0] and ab.ABLATIONS["effect_exciting"].exciting
+
+
+def _scored(cos: float | None, final: float = 10.0) -> dict:
+    act = {"diverged": True} if cos is None else {"median_cos": cos}
+    return {"actuation": act, "regulation": {"final_mm": [final], "initial_mm": [50.0]},
+            "predictive": cos is not None and cos > 0.5}
+
+
+def test_the_exciting_verdict_follows_the_rule_fixed_in_advance():
+    """Issue (the puppet's input map), item 1: above 0.5 on every seed scored -> unidentifiable from the paper's
+    data; on some seeds only -> not shown; below on all -> not (only) unidentifiable; seed 0 is the budget run."""
+    from rolnn.systems.puppet.report import exciting_verdict, seed_rows, seed_table
+
+    base = {"baseline": _scored(0.32)}
+    assert "not scored yet" in exciting_verdict(base, {}, 0.5)
+    rows = seed_rows({"exciting_seed1": _scored(0.61, 5.0)}, {**base, "exciting": _scored(0.7)})
+    assert list(rows["exciting"]) == [0, 1] and rows["exciting"][1]["validation_ratio"] == pytest.approx(0.1)
+    assert "unidentifiable from the paper's 18 smooth commands" in exciting_verdict(
+        {**base, "exciting": _scored(0.7)}, rows, 0.5)
+    some = seed_rows({"exciting_seed1": _scored(0.2)}, {**base, "exciting": _scored(0.7)})
+    assert "seed(s) 0 only: not shown" in exciting_verdict({**base, "exciting": _scored(0.7)}, some, 0.5)
+    none = seed_rows({"exciting_seed1": _scored(None)}, {**base, "exciting": _scored(0.4)})
+    text = exciting_verdict({**base, "exciting": _scored(0.4)}, none, 0.5)
+    assert "Below it on every seed" in text and "seed 1 diverged" in text
+    assert "| exciting | 1 | diverged |" in seed_table(none) and "No seed runs" in seed_table({})

@@ -168,14 +168,19 @@ def model_checks_section(puppet: Puppet, model: object, targets: list, settings:
 def ablations_section(root: object = None) -> tuple[Section, dict]:
     """The ablations' budget runs (:mod:`rolnn.systems.puppet.ablations`) as scored, with the adoption by the rule
     fixed in advance: the record (``results/puppet_ablations.json`` less its scale), the summary figure, the table,
-    the status and the diagnosis claim; and the scored results by ablation."""
-    results = abl.gather(root or abl.default_root())
+    the status and the diagnosis claim, the exciting-commands verdict and the seed runs (``<root>/seeds``, outside
+    the adoption); and the scored results by ablation."""
+    root = root or abl.default_root()
+    results = abl.gather(root)
     record = abl.record(results)
     missing = [n for n in abl.ABLATIONS if n not in results]
     diagnosis = abl.predictive_diagnosis(results)
-    out = Section({**record, "missing": missing, "diagnoses": [diagnosis.to_dict()]})
+    seeds = pr.seed_rows(abl.gather(abl.seed_root(root)), results)
+    out = Section({**record, "missing": missing, "diagnoses": [diagnosis.to_dict()],
+                   "seeds": {name: {str(k): v for k, v in by_seed.items()} for name, by_seed in seeds.items()}})
     if results:
         out.figures["puppet_ablations"] = pp.plot_ablations(record, PUPPET_REACHED_FRACTION, PREDICTIVE_COS)
         out.markdown.append(abl.table(results))
-    out.markdown += [abl.status_text(record, missing), claims_table([diagnosis])]
+    out.markdown += [abl.status_text(record, missing), claims_table([diagnosis]),
+                     pr.exciting_verdict(results, seeds, PREDICTIVE_COS), pr.seed_table(seeds)]
     return out, results

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from rolnn.plotting import controller_label
+from rolnn.systems.puppet.ablations import validation_ratio
 from rolnn.systems.puppet.config import PUPPET_U_MAX, PuppetRegulationSettings
 from rolnn.systems.puppet.experiments import LABELS
 
@@ -102,3 +103,65 @@ def model_summary_text(s: dict, snapshot: str, epoch: int, epochs: int) -> str:
 
 
 # ----------------------------------------------------------------------------- choices stored with the model
+
+
+def seed_rows(seeds: dict[str, dict], results: dict[str, dict]) -> dict[str, dict]:
+    """Per ablation with seed runs (:func:`rolnn.systems.puppet.ablations.seed_variants`, scored into
+    ``<root>/seeds``): the median step-response cosine and validation ratio of seed 0 (its budget run in
+    ``results``, where scored) and of each seed run, by seed."""
+    rows: dict[str, dict] = {}
+    for name, r in seeds.items():
+        base, _, seed = name.rpartition("_seed")
+        row = rows.setdefault(base, {})
+        if base in results and 0 not in row:
+            row[0] = _seed_score(results[base])
+        row[int(seed)] = _seed_score(r)
+    return {k: dict(sorted(v.items())) for k, v in rows.items()}
+
+
+def _seed_score(r: dict) -> dict:
+    cos = r["actuation"].get("median_cos")
+    return {"median_cos": None if cos is None else float(cos), "validation_ratio": float(validation_ratio(r)),
+            "predictive": bool(r["predictive"])}
+
+
+def seed_table(rows: dict[str, dict]) -> str:
+    """Markdown: per ablation and training seed its median step-response cosine and validation ratio."""
+    if not rows:
+        return "No seed runs scored yet (`python -m rolnn.systems.puppet.ablations <name> --seed N`)."
+    lines = ["| ablation | seed | step-response median cosine | validation median final / initial |",
+             "|---|---|---|---|"]
+    for name, by_seed in rows.items():
+        for seed, s in by_seed.items():
+            cos = "diverged" if s["median_cos"] is None else f"{s['median_cos']:.2f}"
+            lines.append(f"| {name} | {seed} | {cos} | {s['validation_ratio']:.2f} |")
+    return "\n".join(lines)
+
+
+def exciting_verdict(results: dict[str, dict], seeds: dict[str, dict], threshold: float) -> str:
+    """The answer of the exciting-commands test (issue: the puppet's input map), by the rule fixed before it ran: if
+    the ``exciting`` set-up's median step-response cosine exceeds ``threshold`` (against the baseline's), the input
+    map was unidentifiable from the paper's 18 smooth commands, not unlearnable by the model; on every seed scored,
+    or on some only (then it is not shown). Markdown; a sentence that it is not scored yet where it is not."""
+    if "exciting" not in results:
+        return "The exciting-commands test (`exciting`) is not scored yet."
+    by_seed = seeds.get("exciting", {0: _seed_score(results["exciting"])})
+    cos = {s: v["median_cos"] for s, v in by_seed.items()}
+    base = results.get("baseline", {}).get("actuation", {}).get("median_cos")
+    above = [s for s, c in cos.items() if c is not None and c > threshold]
+    numbers = ", ".join(f"seed {s} {'diverged' if c is None else f'{c:.2f}'}" for s, c in cos.items())
+    base_text = "" if base is None else f" (baseline {base:.2f})"
+    head = f"**Exciting commands:** median step-response cosine {numbers}{base_text}, threshold {threshold}. "
+    if len(above) == len(cos):
+        return head + ("Above it on every seed scored: with commands that excite it, the model learns the input map "
+                       "from the same loss and budget. **The input map was unidentifiable from the paper's 18 smooth "
+                       "commands, not unlearnable by the model.**")
+    if above:
+        return head + (f"Above it on seed(s) {', '.join(map(str, above))} only: not shown; the data's excitation "
+                       "helps on some seeds, the model does not learn the map reliably.")
+    gain = "" if base is None or any(c is None for c in cos.values()) else (
+        f" (a change of {min(cos.values()) - base:+.2f} to {max(cos.values()) - base:+.2f} over the baseline)")
+    return head + (f"Below it on every seed scored{gain}: exciting the input map does not make the model learn it. "
+                   "The map is not (only) unidentifiable from the paper's data; the next tests are a loss on the "
+                   "input's effect (`effect`, `effect_low`, `effect_exciting`) and the wrist as a velocity input.")
+

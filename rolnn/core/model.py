@@ -39,15 +39,28 @@ class ModelConfig:
     seed: int = 0
     n_inputs: int | None = None  # m: with it, a learned actuation B_theta(q) (n x m) (Sec. method_part2)
     actuation_hidden: tuple[int, ...] = (64, 64)
+    bar_input: bool = False
+    """Ours (the puppet's wrist as a velocity input): the m inputs the model takes are the *integrals* of the
+    commands (the bar's angles, q_bar' = u), the strings' pull d phi^T B_theta(phi(z)) q_bar; a command u enters
+    only through them (:mod:`rolnn.systems.puppet.bar`). Needs ``n_inputs``."""
+
+    def __post_init__(self) -> None:
+        if self.bar_input and self.n_inputs is None:
+            raise ValueError("ModelConfig.bar_input needs n_inputs (the bar's angles enter through B_theta)")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The config as a dict; ``bar_input`` (added later) only where set, so that the runs recorded before it
+        keep their records."""
+        d = asdict(self)
+        if not self.bar_input:
+            del d["bar_input"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
         return cls(dims=tuple(d["dims"]), hidden=tuple(d["hidden"]), activation_t=float(d["activation_t"]),
                    seed=int(d["seed"]), n_inputs=d.get("n_inputs"),
-                   actuation_hidden=tuple(d.get("actuation_hidden", (64, 64))))
+                   actuation_hidden=tuple(d.get("actuation_hidden", (64, 64))), bar_input=bool(d.get("bar_input")))
 
 
 @dataclass

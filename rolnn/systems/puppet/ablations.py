@@ -16,6 +16,9 @@ set-up each, scored with the checks of the learned input (issue: the puppet abla
   under the recorded command and under u = 0, against the simulation's; pairs from
   :mod:`rolnn.systems.puppet.effects`), weights :data:`EFFECT_WEIGHTS`; ``effect_exciting`` with the exciting
   commands too.
+- ``bar_input`` (the wrist as a velocity input, ours, a departure from the paper's model): the model's inputs are
+  the bar's angles, the integral of the commands, and the strings' pull d phi^T B_theta q_bar
+  (:mod:`rolnn.systems.puppet.bar`); its controller drives the bar to the angles the latent PD+ asks for.
 
 Each task trains resumably into ``data/ablations/puppet/<name>/`` (through Dask, as the sweep does) and is scored
 by :func:`score`: the step-response cosines (:func:`~rolnn.systems.puppet.checks.actuation_check`) from the
@@ -34,12 +37,21 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from rolnn.core.model import ROLNN, ModelConfig, load_pretrained
 from rolnn.core.training import TrainSettings, train
 from rolnn.evaluation.claims import PREDICTIVE_COS, Claim
 from rolnn.paths import project_root
 from rolnn.runner import run_each
-from rolnn.systems.puppet.checks import actuation_check, actuation_summary, prediction_check
+from rolnn.systems.puppet.bar import reference_bar_angles, uses_bar_input
+from rolnn.systems.puppet.checks import (
+    actuation_agreement,
+    actuation_check,
+    actuation_summary,
+    prediction_check,
+    step_response_runs,
+)
 from rolnn.systems.puppet.config import (
     PUPPET_KD_FULL_GRID,
     PUPPET_PREDICTION_HORIZONS,
@@ -77,6 +89,7 @@ class Ablation:
     n_windows: int = PUPPET_SETTINGS.n_windows
     exciting: int = 0
     effect_weight: float = 0.0
+    bar_input: bool = False
 
     def __post_init__(self) -> None:
         if not self.name.isidentifier():
@@ -100,7 +113,8 @@ class Ablation:
 
     def model_config(self) -> ModelConfig:
         n = Puppet(observe_bar=self.observe_bar).n
-        return dataclasses.replace(PUPPET_MODEL, dims=(n, *PUPPET_MODEL.dims[1:]), seed=self.seed)
+        return dataclasses.replace(PUPPET_MODEL, dims=(n, *PUPPET_MODEL.dims[1:]), seed=self.seed,
+                                   bar_input=self.bar_input)
 
     def key(self) -> str:
         """sha256 (16 hex digits) of everything that defines the task (a field added later counts only where it
@@ -112,7 +126,7 @@ class Ablation:
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
-LATER_FIELDS = {"exciting": 0, "effect_weight": 0.0}
+LATER_FIELDS = {"exciting": 0, "effect_weight": 0.0, "bar_input": False}
 """The fields added after the first ablations were scored, and their defaults (where a field is at its default,
 :meth:`Ablation.key` leaves it out)."""
 
@@ -132,6 +146,7 @@ ABLATIONS: dict[str, Ablation] = {a.name: a for a in (
     Ablation("effect", effect_weight=EFFECT_WEIGHTS[1]),
     Ablation("effect_low", effect_weight=EFFECT_WEIGHTS[0]),
     Ablation("effect_exciting", exciting=9, effect_weight=EFFECT_WEIGHTS[1]),
+    Ablation("bar_input", bar_input=True),
 )}
 """The ablations of the issue; ``baseline`` is the committed run's training (its snapshot at the budget)."""
 
@@ -159,7 +174,7 @@ def train_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
 def _train(ab: Ablation, s: TrainSettings, out: Path, manifest: Path, **kw: object) -> tuple[ROLNN, list[dict]]:
     """Train (or resume) ``ab``'s model on its windows with settings ``s`` into ``out``; ``kw["system"]`` entries
     add to the run's record."""
-    windows = make_puppet_windows(data_for(ab), s.n_windows, s.horizon, s.dt, s.seed)
+    windows = make_puppet_windows(data_for(ab), s.n_windows, s.horizon, s.dt, s.seed, bar_input=ab.bar_input)
     if ab.effect_weight > 0:
         windows.effect = effect_pairs(EffectSettings(seed=s.seed), exciting=ab.exciting, observe_bar=ab.observe_bar)
     system = {"name": "puppet", "ablation": dataclasses.asdict(ab), **kw.pop("system", {})}
@@ -184,7 +199,12 @@ def score(model: ROLNN, ab: Ablation, settings: PuppetRegulationSettings = PUPPE
     starts = [puppet.initial_state()] + [(x.qpos, x.qvel) for x in targets]
     out: dict = {"grid": list(grid)}
     try:
-        out["actuation"] = actuation_summary(actuation_check(puppet, model, starts))
+        if uses_bar_input(model):  # the bar's angles at each start: 0 at the settled pose, the pulse's integral
+            theta0 = np.stack([np.zeros(3)] + [reference_bar_angles(x, settings) for x in targets])
+            check = actuation_agreement(model, step_response_runs(puppet, starts), theta0=theta0)
+        else:
+            check = actuation_check(puppet, model, starts)
+        out["actuation"] = actuation_summary(check)
     except FloatingPointError as exc:
         out["actuation"] = {"diverged": str(exc)}
     try:

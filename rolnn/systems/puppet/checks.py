@@ -11,6 +11,7 @@ import torch
 from rolnn.core.checkpoints import available_snapshots, snapshot_epoch
 from rolnn.core.model import ROLNN, load_pretrained
 from rolnn.evaluation import displacement_agreement, latent_term_scales, open_loop_prediction
+from rolnn.systems.puppet.bar import bar_inputs, uses_bar_input
 from rolnn.systems.puppet.config import (
     PUPPET_PREDICTION_HORIZONS,
     PUPPET_STEP_AMPLITUDE,
@@ -54,8 +55,8 @@ def step_response_runs(puppet: Puppet, starts: list[tuple[np.ndarray, np.ndarray
             "dt": dt, "seconds": seconds, "n_body": _n_body(puppet, q.shape[-1])}
 
 
-def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01
-                        ) -> dict[str, np.ndarray]:
+def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm: float = 0.01,
+                        theta0: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """The RO-LNN's response to each step command against the simulation (runs from :func:`step_response_runs`):
     the *input effect* at the end, the run under the command minus the run under u = 0 from the same start (which
     removes the drift of either, e.g. a rest state that is no equilibrium of the learned model), compared with
@@ -65,11 +66,16 @@ def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm
     [mm] (starts,). Where the true effect is below ``min_effect_mm`` (a command that does not move the puppet,
     e.g. a yaw of the bar while only the string on its axis is taut) the direction is undefined: NaN. Everything
     is scored on the puppet's body (the first ``runs["n_body"]`` coordinates; the bar points, where observed, are
-    left out: they move with the command whatever the model knows of the strings)."""
+    left out: they move with the command whatever the model knows of the strings). A bar-angle model
+    (:mod:`rolnn.systems.puppet.bar`) takes the integrals of the commands from the bar angles ``theta0`` (starts, 3)
+    at each start (default 0)."""
     s, c, k, n = runs["q"].shape
     nb = int(runs.get("n_body", n))
+    u = runs["u"]
+    if uses_bar_input(model):
+        u = bar_inputs(u, runs["dt"], None if theta0 is None else np.asarray(theta0, dtype=float)[:, None, :])
     pred = open_loop_prediction(model, runs["q"].reshape(s * c, k, n), runs["qd"].reshape(s * c, k, n),
-                                runs["u"].reshape(s * c, k, -1), runs["dt"])
+                                u.reshape(s * c, k, -1), runs["dt"])
     q_pred = pred["q_pred"][:, -1].reshape(s, c, n)[..., :nb]
     z_pred, z_true = pred["z_pred"][:, -1].reshape(s, c, -1), pred["z_true"][:, -1].reshape(s, c, -1)
     q_true = runs["q"][:, :, -1, :nb]
@@ -127,7 +133,7 @@ def prediction_check(puppet: Puppet, model: ROLNN, commands: list[object], durat
         raise ValueError("give at least one command and one horizon <= duration")
     runs = [puppet.simulate(c, duration + dt, record_every=1) for c in commands]  # samples up to t = duration
     q, qd, u = (np.stack([getattr(r, k) for r in runs]) for k in ("q", "qd", "tau"))
-    pred = open_loop_prediction(model, q, qd, u, dt)
+    pred = open_loop_prediction(model, q, qd, bar_inputs(u, dt) if uses_bar_input(model) else u, dt)
     idx = [min(q.shape[1] - 1, int(round(h / dt))) for h in horizons]
     nb = _n_body(puppet)
     err = mean_keypoint_distance(pred["q_pred"][..., :nb], q[..., :nb])

@@ -22,6 +22,7 @@ from rolnn.control import ConstantReference, Diverged, design_latent_gains
 from rolnn.core.model import ROLNN
 from rolnn.plotting import register_style
 from rolnn.systems.base import Trajectory
+from rolnn.systems.puppet.bar import uses_bar_input
 from rolnn.systems.puppet.config import (
     PUPPET_KD_FULL,
     PUPPET_KP_OVER_KD,
@@ -172,7 +173,8 @@ def latent_gains(model: ROLNN, q_data: np.ndarray, kd_full: float = PUPPET_KD_FU
 def make_puppet_controller(name: str, model: ROLNN, target: PuppetTarget, gains: tuple[np.ndarray, np.ndarray],
                            settings: PuppetRegulationSettings, u_max: float | None = PUPPET_U_MAX) -> object:
     """The chapter's controller ``name`` (:data:`PUPPET_CONTROLLERS`: which registered controller, which gains,
-    which options) for ``target``, built by the registry (:func:`rolnn.control.make_controller`)."""
+    which options) for ``target``, built by the registry (:func:`rolnn.control.make_controller`); for a bar-angle
+    model the underactuated lift is :class:`~rolnn.systems.puppet.bar.BarAngleLatentPDPlus`."""
     if name not in PUPPET_CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; choose from {CONTROLLERS}")
     spec = PUPPET_CONTROLLERS[name]
@@ -182,7 +184,8 @@ def make_puppet_controller(name: str, model: ROLNN, target: PuppetTarget, gains:
     options: dict = {"u_max": u_max} if spec.kind == "underactuated" else {}
     if spec.kind == "replay":
         options = {"command": target.command, "scale": settings.miscalibration if spec.miscalibrated else 1.0}
-    return control.make_controller(spec.kind, ConstantReference(target.q), kp, kd, model=model, **options)
+    kind = "underactuated_bar" if spec.kind == "underactuated" and uses_bar_input(model) else spec.kind
+    return control.make_controller(kind, ConstantReference(target.q), kp, kd, model=model, **options)
 
 
 @dataclass

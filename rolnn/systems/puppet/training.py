@@ -12,7 +12,8 @@ import torch
 from rolnn.core.checkpoints import checkpoint_dir
 from rolnn.core.model import ROLNN, ModelConfig
 from rolnn.core.training import DT, TrainSettings, Windows, train
-from rolnn.systems.puppet.data import generate_puppet_dataset
+from rolnn.systems.puppet.bar import command_integral
+from rolnn.systems.puppet.data import generate_puppet_dataset, run_command
 
 PUPPET_RUN = "puppet"
 
@@ -43,9 +44,11 @@ def train_puppet(out_dir: str | Path | None = None, settings: TrainSettings | No
 
 
 def make_puppet_windows(ds: object, n_windows: int = 2000, horizon: int = 10, dt: float = DT, seed: int = 0,
-                        dtype: torch.dtype = torch.float32) -> Windows:
+                        dtype: torch.dtype = torch.float32, bar_input: bool = False) -> Windows:
     """Windows of the puppet data on the training grid (the 4 Hz recording interpolated to ``dt``,
-    App. datasets-models): q, qd (W, H + 1, 351) and the inputs u (W, H, 3) in the ``tau`` slot."""
+    App. datasets-models): q, qd (W, H + 1, 351) and the inputs u (W, H, 3) in the ``tau`` slot; with
+    ``bar_input`` the bar's angles there instead (ours: q_bar = int u dt of each run's command at each step's
+    start, :func:`rolnn.systems.puppet.bar.command_integral`; the same windows otherwise)."""
     rng = np.random.default_rng(seed)
     n_runs = ds.q_rec.shape[0]
     t_max = ds.t_rec[-1] - (horizon + 1) * dt
@@ -55,6 +58,7 @@ def make_puppet_windows(ds: object, n_windows: int = 2000, horizon: int = 10, dt
     qd = np.empty_like(q)
     u = np.empty((n_windows, horizon, 3))
     offsets = np.arange(horizon + 1) * dt
+    bars = _bar_angles(ds) if bar_input else None
     for r in range(n_runs):
         sel = np.flatnonzero(runs == r)
         if sel.size == 0:
@@ -64,8 +68,19 @@ def make_puppet_windows(ds: object, n_windows: int = 2000, horizon: int = 10, dt
         q[sel] = qi[0].reshape(sel.size, horizon + 1, -1)
         qd[sel] = qdi[0].reshape(sel.size, horizon + 1, -1)
         u[sel] = ui[0].reshape(sel.size, horizon + 1, 3)[:, :horizon]
+        if bars is not None:
+            t_grid, theta = bars[r]
+            at = np.stack([np.interp(times, t_grid, theta[:, i]) for i in range(3)], axis=-1)
+            u[sel] = at.reshape(sel.size, horizon + 1, 3)[:, :horizon]
     return Windows(q=torch.tensor(q, dtype=dtype), qd=torch.tensor(qd, dtype=dtype), tau=torch.tensor(u, dtype=dtype),
                    source=np.stack([runs, np.round(starts / dt).astype(int)], axis=1))
+
+
+def _bar_angles(ds: object) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per run of ``ds``: the physics grid and q_bar on it (:func:`rolnn.systems.puppet.bar.command_integral` of
+    the run's command)."""
+    duration, h = float(ds.meta["duration"]), float(ds.meta["params"]["timestep"])
+    return [command_integral(run_command(tuple(c), duration), duration, h) for c in ds.combos]
 
 
 def train_cli(args: object) -> tuple[int, list[dict]]:

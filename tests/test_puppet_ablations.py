@@ -22,7 +22,7 @@ def test_ablations_share_the_budget_and_differ_in_one_property():
         assert s.epochs * s.horizon == ab.BUDGET and s.n_windows == base.n_windows
         assert 0 in s.snapshots and s.epochs in s.snapshots
         assert {k for k, v in dataclasses.asdict(a).items() if v != dataclasses.asdict(base)[k]} <= {
-            "name", "record_hz", "horizon", "observe_bar", "exciting", "effect_weight"}
+            "name", "record_hz", "horizon", "observe_bar", "exciting", "effect_weight", "bar_input"}
     assert ab.ABLATIONS["bar_observed"].model_config().dims[0] == 360
     assert len({a.key() for a in ab.ABLATIONS.values()}) == len(ab.ABLATIONS)
     with pytest.raises(ValueError, match="identifier"):

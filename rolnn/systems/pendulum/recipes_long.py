@@ -8,21 +8,12 @@ from __future__ import annotations
 import json
 import os
 
-from rolnn.systems.pendulum.recipes_study import (
-    CONTROL_TRIALS,
-    LONG_CHANGES,
-    LONG_EPOCH,
-    RECIPE,
-    SECONDS_PER_EPOCH,
-    SEEDS,
-    STUDY,
-    long_run,
-)
+from rolnn.systems.pendulum import recipes_study as rs
 from rolnn.systems.pendulum.sweep import run_sweep
 from rolnn.systems.pendulum.sweep_tasks import SweepTask
 
 
-def score_run_at(change: str, seed: int, epoch: int = LONG_EPOCH, n_trials: int = CONTROL_TRIALS,
+def score_run_at(change: str, seed: int, epoch: int = rs.LONG_EPOCH, n_trials: int = rs.CONTROL_TRIALS,
                  quick: bool = False) -> dict:
     """The study's scores (validation only, as :func:`~rolnn.systems.pendulum.recipes.run_study_group` computes them:
     ``sweep_scores.score_models`` and
@@ -42,7 +33,7 @@ def score_run_at(change: str, seed: int, epoch: int = LONG_EPOCH, n_trials: int 
     from rolnn.systems.pendulum.setup import PendulumSetup
     from rolnn.systems.pendulum.sweep_scores import score_models
 
-    run = long_run(change, seed)
+    run = rs.long_run(change, seed)
     folder = checkpoint_dir() / run
     snap = folder / f"epoch_{epoch:04d}.pt"
     diverged = folder / "diverged.json"
@@ -65,15 +56,15 @@ def score_run_at(change: str, seed: int, epoch: int = LONG_EPOCH, n_trials: int 
     ds = generate_dataset(scale.train_set, params, progress=False, workers=1)
     control = control_headline(PendulumSetup.of(AugmentedPendulum(params), model, scale, train=ds), n_trials=n_trials,
                                seed=VALIDATION_CONTROL_SEED)
-    return {"task": {"name": f"{change}_s{seed}", "seed": seed, "settings": STUDY[change][0]}, "run": run,
+    return {"task": {"name": f"{change}_s{seed}", "seed": seed, "settings": rs.STUDY[change][0]}, "run": run,
             "epochs": epoch, "model_sha256": sha256_file(snap), "n_trials": n_trials, "split": "validation",
             "training_seconds": float(sum(float(e["seconds"]) for e in log)),
             "loss_by_epoch": [float(e["total"]) for e in log], **scores, "control": control}
 
 
-def long_study(changes: tuple[str, ...] = LONG_CHANGES, seeds: tuple[int, ...] = SEEDS, epoch: int = LONG_EPOCH,
-               n_trials: int = CONTROL_TRIALS, old: dict | None = None, address: str | None = None,
-               n_workers: int | None = None) -> dict:
+def long_study(changes: tuple[str, ...] = rs.LONG_CHANGES, seeds: tuple[int, ...] = rs.SEEDS,
+               epoch: int = rs.LONG_EPOCH, n_trials: int = rs.CONTROL_TRIALS, old: dict | None = None,
+               address: str | None = None, n_workers: int | None = None) -> dict:
     """The longer comparison at ``epoch`` (``results/recipes_long.json``): :func:`score_run_at` of every set-up and
     seed, one Dask task each (a result of ``old`` is reused while its snapshot's sha256, epoch and trials match),
     in the format of :func:`~rolnn.systems.pendulum.recipes.gather` with the budget of ``epoch`` epochs, and the
@@ -81,14 +72,14 @@ def long_study(changes: tuple[str, ...] = LONG_CHANGES, seeds: tuple[int, ...] =
     from rolnn.core.checkpoints import checkpoint_dir, sha256_file
     from rolnn.systems.pendulum.config import VALIDATION_CONTROL_SEED, VALIDATION_SET
 
-    minutes = epoch * SECONDS_PER_EPOCH[(128, 10)] / 60
+    minutes = epoch * rs.SECONDS_PER_EPOCH[(128, 10)] / 60
     results = {}
     todo = []
     for change in changes:
         for seed in seeds:
             name = f"{change}_s{seed}"
             prev = (old or {}).get("results", {}).get(name)
-            snap = checkpoint_dir() / long_run(change, seed) / f"epoch_{epoch:04d}.pt"
+            snap = checkpoint_dir() / rs.long_run(change, seed) / f"epoch_{epoch:04d}.pt"
             if (prev and prev.get("epochs") == epoch and prev.get("n_trials") == n_trials and snap.is_file()
                     and prev.get("model_sha256") == sha256_file(snap)):
                 results[name] = prev
@@ -109,11 +100,11 @@ def long_study(changes: tuple[str, ...] = LONG_CHANGES, seeds: tuple[int, ...] =
     order = [f"{c}_s{s}" for c in changes for s in seeds]
     diverged = {n: e for n, e in failures.items() if "diverged:" in e}
     return {"budget_minutes": minutes, "epoch": epoch, "diverged": diverged,
-            "seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in SECONDS_PER_EPOCH.items()},
+            "seconds_per_epoch": {f"{b}x{h}": v for (b, h), v in rs.SECONDS_PER_EPOCH.items()},
             "epochs": {c: epoch for c in changes}, "first_stage_epoch": 0, "seeds": list(seeds),
             "control_trials": n_trials, "validation_control_seed": VALIDATION_CONTROL_SEED,
-            "validation_set": VALIDATION_SET.to_dict(), "recipe": RECIPE,
-            "changes": {k: {"settings": STUDY[k][0], "what": STUDY[k][1]} for k in changes},
+            "validation_set": VALIDATION_SET.to_dict(), "recipe": rs.RECIPE,
+            "changes": {k: {"settings": rs.STUDY[k][0], "what": rs.STUDY[k][1]} for k in changes},
             "runs": {n: results[n]["run"] for n in order if n in results},
             "results": {n: results[n] for n in order if n in results}, "failures": failures}
 
@@ -125,13 +116,13 @@ def merge_long(old: dict | None, new: dict) -> dict:
     if not old or old.get("epoch") != new["epoch"] or old.get("control_trials") != new["control_trials"]:
         return new
     results = {**{n: r for n, r in old["results"].items() if n not in new["results"]}, **new["results"]}
-    changes = [c for c in STUDY if c in old["changes"] or c in new["changes"]]
+    changes = [c for c in rs.STUDY if c in old["changes"] or c in new["changes"]]
     seeds = sorted({*old["seeds"], *new["seeds"]})
     order = [f"{c}_s{s}" for c in changes for s in seeds if f"{c}_s{s}" in results]
     failures = {**{n: e for n, e in old.get("failures", {}).items() if n not in results}, **new["failures"]}
     diverged = {n: e for n, e in failures.items() if "diverged:" in e}
     return {**new, "diverged": diverged, "seeds": seeds, "epochs": {c: new["epoch"] for c in changes},
-            "changes": {c: {"settings": STUDY[c][0], "what": STUDY[c][1]} for c in changes},
+            "changes": {c: {"settings": rs.STUDY[c][0], "what": rs.STUDY[c][1]} for c in changes},
             "runs": {n: results[n]["run"] for n in order}, "results": {n: results[n] for n in order},
             "failures": failures}
 

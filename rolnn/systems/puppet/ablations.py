@@ -248,9 +248,11 @@ def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
             return {"stopped": int(log[-1]["epoch"]), "of": ab.n_epochs}
         model = ROLNN.load(Path(root) / ab.name / "final.pt", manifest=Path(root) / "MANIFEST.json")  # float64
         log_seconds = sum(e["seconds"] for e in log)
+    t_score = time.perf_counter()
     result = {"ablation": dataclasses.asdict(ab), "key": ab.key(), "epochs": ab.n_epochs,
               "training_seconds": log_seconds, **score(model, ab, settings, grid)}
-    result["scoring_seconds"] = time.perf_counter() - t0
+    result["scoring_seconds"] = time.perf_counter() - t_score  # the scoring alone (before: from the call's start)
+    result["call_seconds"] = time.perf_counter() - t0
     out = Path(root) / ab.name
     out.mkdir(parents=True, exist_ok=True)
     (out / "result.json").write_text(json.dumps(result, indent=2, default=float) + "\n")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rolnn.systems.puppet import ablations as ab
-from rolnn.systems.puppet import adopted
+from rolnn.systems.puppet import adopted, report
 from rolnn.systems.puppet.config import QUICK_PUPPET_REGULATION
 from rolnn.systems.puppet.scene import Puppet
 
@@ -54,7 +54,7 @@ def test_a_tiny_ablation_trains_resumes_and_is_scored(tmp_path):
     assert -1 <= r["actuation"]["median_cos"] <= 1 and r["regulation"]["kd_full"] == 1.0
     assert json.loads((tmp_path / "tiny" / "result.json").read_text())["epochs"] == 2
     assert r["grid"] == [1.0] and r["regulation"]["at_grid_edge"]  # a one-point grid: its only k is an edge
-    assert set(ab.gather(tmp_path)) == {"tiny"} and "| tiny | 2 |" in ab.table(ab.gather(tmp_path))
+    assert set(ab.gather(tmp_path)) == {"tiny"} and "| tiny | 2 |" in report.table(ab.gather(tmp_path))
     assert ab.run_task(tiny, tmp_path, settings=settings, grid=(1.0,)) == r  # scored once: the stored result
     assert ab.ABLATIONS["baseline"] == ab.Ablation("baseline") != ab.Ablation("baseline", seed=1)
 
@@ -76,7 +76,7 @@ def test_adoption_is_by_validation_regulation_then_cosine_and_the_record_says_wh
     assert ab.adopt(results) == "d"  # b and d tie on the median ratio 0.2; d's input is the more predictive
     rec = ab.record(results)
     assert rec["adopted"] == "d" and rec["ablations"]["c"]["validation_ratio"] == float("inf")
-    text = ab.status_text(rec, ["horizon_250"])
+    text = report.status_text(rec, ["horizon_250"])
     assert "not yet scored: horizon_250 (python -m rolnn.systems.puppet.ablations horizon_250)" in text
     assert "adopted on the validation references: d (median final / initial distance 0.20)" in text
     diag = ab.predictive_diagnosis(results)

@@ -180,7 +180,7 @@ def ablations_section(root: object = None) -> tuple[Section, dict]:
                    "seeds": {name: {str(k): v for k, v in by_seed.items()} for name, by_seed in seeds.items()}})
     if results:
         out.figures["puppet_ablations"] = pp.plot_ablations(record, PUPPET_REACHED_FRACTION, PREDICTIVE_COS)
-        out.markdown.append(abl.table(results))
-    out.markdown += [abl.status_text(record, missing), claims_table([diagnosis]),
+        out.markdown.append(pr.table(results))
+    out.markdown += [pr.status_text(record, missing), claims_table([diagnosis]),
                      pr.exciting_verdict(results, seeds, PREDICTIVE_COS), pr.seed_table(seeds)]
     return out, results

@@ -165,3 +165,42 @@ def exciting_verdict(results: dict[str, dict], seeds: dict[str, dict], threshold
                    "The map is not (only) unidentifiable from the paper's data; the next tests are a loss on the "
                    "input's effect (`effect`, `effect_low`, `effect_exciting`) and the wrist as a velocity input.")
 
+
+def table(results: dict[str, dict]) -> str:
+    """Markdown: per ablation the median step-response cosine, the prediction error after the longest horizon
+    against the motion, and the validation regulation."""
+    rows = []
+    horizon = None
+    for name, r in results.items():
+        a, p, g = r["actuation"], r["prediction"], r["regulation"]
+        fin = ", ".join("diverged" if f is None else f"{f:.1f}" for f in g["final_mm"])
+        initial = ", ".join(f"{i:.0f}" for i in g["initial_mm"])
+        cos = ("diverged" if "diverged" in a else
+               f"{a['median_cos']:.2f} ({100 * a['fraction_cos_above_0.5']:.0f} % > 0.5)")
+        if "diverged" in p:
+            pred = "diverged"
+        else:
+            horizon = p["horizons_s"][-1]
+            pred = (", ".join(f"{e[-1]:.0f}" for e in p["error_mm"]) + " vs "
+                    + ", ".join(f"{m[-1]:.0f}" for m in p["motion_mm"]))
+        edge = " (grid edge)" if g.get("at_grid_edge") else ""
+        rows.append(f"| {name} | {r['epochs']} | {cos} | {pred} | k = {g['kd_full']}{edge}: {initial} -> {fin} "
+                    f"(median ratio {validation_ratio(r):.2f}) |")
+    after = f"after {horizon:g} s " if horizon is not None else ""
+    return (f"| ablation | epochs | step-response median cosine | prediction error vs motion {after}[mm] | "
+            "validation regulation [mm] |\n|---|---|---|---|---|\n" + "\n".join(rows))
+
+
+def status_text(rec: dict, missing: list[str]) -> str:
+    """One paragraph: which ablations are scored, which are missing (with the command that runs them) and the
+    adopted one with its validation ratio."""
+    done = list(rec["ablations"])
+    text = f"scored: {', '.join(done) or 'none'}"
+    if missing:
+        text += (f"; not yet scored: {', '.join(missing)} (python -m rolnn.systems.puppet.ablations "
+                 f"{' '.join(missing)})")
+    if rec.get("adopted"):
+        r = rec["ablations"][rec["adopted"]]
+        text += (f"; adopted on the validation references: {rec['adopted']} (median final / initial distance "
+                 f"{r['validation_ratio']:.2f})")
+    return text

@@ -30,6 +30,7 @@ import numpy as np
 
 from rolnn.control import register
 from rolnn.control.latent import UnderactuatedLatentPDPlus
+from rolnn.systems.puppet.scene import PuppetParams
 
 PUPPET_BAR_GAIN: float = 5.0
 """k_bar [1/s] of :class:`BarAngleLatentPDPlus`: the wrist reaches the asked bar angles with a time constant of
@@ -64,10 +65,11 @@ def bar_inputs(u: np.ndarray, dt: float, theta0: np.ndarray | None = None) -> np
     return start[..., None, :] + dt * before
 
 
-def reference_bar_angles(target: object, settings: object, h: float = 0.002) -> np.ndarray:
+def reference_bar_angles(target: object, settings: object, h: float | None = None) -> np.ndarray:
     """q_bar (3,) at a regulation reference's rest state: the integral of the pulse that made it
-    (``target.command`` over ``settings.settle`` s, :func:`command_integral` on the physics grid ``h``)."""
-    return command_integral(target.command, settings.settle, h)[1][-1]
+    (``target.command`` over ``settings.settle`` s, :func:`command_integral` on the physics grid ``h``, default the
+    scene's time step)."""
+    return command_integral(target.command, settings.settle, PuppetParams().timestep if h is None else h)[1][-1]
 
 
 def uses_bar_input(model: object) -> bool:

@@ -21,6 +21,10 @@ $(STAMP): pyproject.toml
 	# torch first, pinned: the CPU wheel of this version lies on the machine (a bare 'torch' pulls CUDA)
 	$(BIN)/python -m pip install -q "torch==2.13.0"
 	$(BIN)/python -m pip install -q -e ".[dev,lab]"
+	# rfc3987-syntax (an optional extra of jsonschema, pulled in by jupyter-events) builds its Lark grammars at
+	# import: 4 s in every process that imports nbformat (each notebook kernel, papermill, jupyter-book), ~50 s of
+	# a book build; jsonschema only skips the 'iri' format check without it (python-jsonschema/jsonschema#1392)
+	$(BIN)/python -m pip uninstall -q -y rfc3987-syntax
 	@touch $(STAMP)
 
 venv: $(STAMP) ## create .venv and install rolnn with its extras (idempotent)

@@ -6,6 +6,13 @@ kernels at the same time, 88 s and 160 s of their run).
 
 A part that is already built (the kernels in numba's cache next to their modules, the data in
 ``data/generated/``) costs a second or two.
+
+The kernels compiled are the ones the build calls: at paper scale the chapters only evaluate committed models
+(float64 rollouts and accelerations without gradients: chapters 02-07); chapter 07's training is published with
+the code (``data/checkpoints/runs/``), so no paper-scale chapter trains and the training kernels (the adjoints,
+float32) are left to whoever trains. A quick build trains (chapter 02's demo, chapter 07, the puppet's tiny
+model) and compiles those too. On a fresh clone, the paper-scale book then compiles nothing the warm-up did not
+(checked: numba's cache index before and after the chapters holds the same signatures).
 """
 
 from __future__ import annotations
@@ -45,6 +52,20 @@ def _losses(fused: bool) -> None:
                     model.rollout(q[:, 0, :3], qd[:, 0, :3], tau, 1e-3, hold=hold, fused=fused and m is None)
 
 
+def _rollouts(fused: bool) -> None:
+    """The evaluation paths of the paper-scale chapters: float64 rollouts without gradients of a tiny model, by the
+    fused kernels (no learned actuation: the pendulum, the toy) or stage-wise (with one: the puppet; chapter
+    00b's accelerations), both ways of holding the force."""
+    from rolnn.core.model import ROLNN, ModelConfig
+
+    m = None if fused else 3
+    model = ROLNN.from_config(ModelConfig(dims=(15, 8, 3), n_inputs=m), dtype=torch.float64)
+    q, qd, tau = _tiny_windows(15, m, torch.float64)
+    with torch.no_grad():
+        for hold in ("force", "latent"):
+            model.rollout(q[:, 0, :3], qd[:, 0, :3], tau, 1e-3, hold=hold, fused=fused)
+
+
 def _ik() -> None:
     from rolnn.systems.pendulum.mechanics import AugmentedPendulum
     from rolnn.systems.pendulum.tasks import circle, ik_posture, task_space_to_joints
@@ -81,12 +102,12 @@ def _puppet_data(quick: bool) -> None:
 
 
 def build(part: str, quick: bool = False) -> float:
-    """Build one of :data:`PARTS` (``quick``: the data sets of the quick build); returns the seconds it took."""
+    """Build one of :data:`PARTS` (``quick``: the data sets and the training kernels of the quick build); returns
+    the seconds it took."""
     t0 = time.perf_counter()
-    if part == "fused_kernels":
-        _losses(fused=True)
-    elif part == "stagewise_kernels":
-        _losses(fused=False)
+    if part in ("fused_kernels", "stagewise_kernels"):
+        fused = part == "fused_kernels"
+        _losses(fused) if quick else _rollouts(fused)
     elif part == "pendulum":  # the tracking circles' IK kernels and the data sets
         _ik()
         _pendulum_data(quick)

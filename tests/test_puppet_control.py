@@ -157,6 +157,8 @@ def test_initial_state_is_validated(puppet):
 
 
 def test_rendering_gives_frames_or_a_reason(puppet):
+    from rolnn.systems.puppet import render
+
     qpos, _ = puppet.initial_state()
     frames, why = render_states(np.stack([qpos, qpos]), width=64, height=48)
     if frames is None:  # a machine without EGL and OSMesa: the reason names the backends tried
@@ -165,7 +167,16 @@ def test_rendering_gives_frames_or_a_reason(puppet):
         assert frames.images.shape == (2, 48, 64, 3) and frames.images.dtype == np.uint8
         assert frames.images.max() > 0  # something is drawn
         np.testing.assert_array_equal(frames.images[0], frames.images[1])  # same state, same frame
+        # the child that drew them stays up for the next call (a fresh one costs ~4 s): the same frame, another
+        # size, another camera, from the same process
+        child = render._CHILDREN[frames.backend]
+        again, _ = render_states(qpos[None], width=64, height=48)
+        other, _ = render_states(qpos[None], width=32, height=24, camera={"azimuth": 0.0})
+        assert render._CHILDREN[frames.backend] is child and child.proc.poll() is None
+        np.testing.assert_array_equal(again.images[0], frames.images[0])
+        assert other.images.shape == (1, 24, 32, 3)
     none, why = render_states(qpos[None], backends=("not-a-backend",))
+    assert "not-a-backend" not in render._CHILDREN  # a failed backend's child is not kept
     assert none is None and "not-a-backend" in why
     with pytest.raises(ValueError, match="qpos"):
         render_states(qpos)

@@ -11,6 +11,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import torch
 
 import rolnn.__main__
 from rolnn import systems
@@ -223,3 +224,39 @@ def test_your_own_arrays_become_runs_and_a_cached_training(dataset: ToyDataset, 
     assert out_again == out and out.parent == tmp_path / "runs" and len(again) == len(log) == 3
     _, _, other = train_cached(windows, toy_settings(SCALE, epochs=3, checkpoint_every=3), TOY_MODEL, name="mine")
     assert other != out
+
+
+def test_a_published_run_seeds_a_fresh_cache_and_a_corrupted_one_fails(dataset: ToyDataset, tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """publish_run copies a finished cached run (no lock files; every file's sha256 in PUBLISHED.json); a fresh
+    cache (a fresh clone's) then reads it through train_cached instead of training: the same log, to the epochs'
+    recorded seconds (a retraining would time its epochs anew), and the same weights; a published file that does not
+    match fails with a message and copies nothing; an unfinished run is not published."""
+    from rolnn.core import checkpoints as ck
+    from rolnn.core.training import runs_from_arrays, train_cached
+
+    monkeypatch.setattr(ck, "published_runs_dir", lambda: tmp_path / "published")
+    monkeypatch.setenv("ROLNN_CACHE", str(tmp_path / "first"))
+    s = toy_settings(SCALE, epochs=2, checkpoint_every=2)
+    windows = make_windows(runs_from_arrays(dataset.q, dataset.qd, dataset.tau, 1e-3), s.n_windows, s.horizon)
+    model, log, out = train_cached(windows, s, TOY_MODEL, name="mine")
+    (tmp_path / "unfinished").mkdir()
+    with pytest.raises(ValueError, match="no finished run"):
+        ck.publish_run(tmp_path / "unfinished")
+    pub = ck.publish_run(out)
+    assert pub == tmp_path / "published" / out.name and not list(pub.glob("*.lock"))
+    assert {"final.pt", "checkpoint.pt", "log.json", "PUBLISHED.json"} <= {p.name for p in pub.iterdir()}
+
+    monkeypatch.setenv("ROLNN_CACHE", str(tmp_path / "fresh"))
+    seeded, again, out_again = train_cached(windows, s, TOY_MODEL, name="mine")
+    assert out_again == tmp_path / "fresh" / "runs" / out.name and again == log
+    for a, b in zip(model.state_dict().values(), seeded.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+    raw = bytearray((pub / "final.pt").read_bytes())
+    raw[-10] ^= 0xFF
+    (pub / "final.pt").write_bytes(bytes(raw))
+    monkeypatch.setenv("ROLNN_CACHE", str(tmp_path / "other"))
+    with pytest.raises(ValueError, match="incomplete or corrupted.*final.pt"):
+        train_cached(windows, s, TOY_MODEL, name="mine")
+    assert not (tmp_path / "other" / "runs" / out.name).exists()

@@ -263,3 +263,62 @@ def move_run_aside(folder: Path, manifest: Path | None) -> Path | None:
     for p in files:
         shutil.move(str(p), dest / p.name)
     return dest
+
+
+# ----------------------------------------------------------------------------- committed copies of cached runs
+PUBLISHED = "PUBLISHED.json"
+"""The list of a published run's files with their sha256 (written by :func:`publish_run`, checked by
+:func:`seed_run` before a single file is copied)."""
+
+
+def published_runs_dir() -> Path:
+    """Committed copies of cached trainings (``data/checkpoints/runs/<name>-<key>``, made by :func:`publish_run`)."""
+    return checkpoint_dir() / "runs"
+
+
+def publish_run(run_dir: str | Path, root: str | Path | None = None) -> Path:
+    """Copy a finished run of :func:`rolnn.core.training.train_cached` (its folder ``<cache>/runs/<name>-<key>``)
+    to ``root`` (default :func:`published_runs_dir`) under the same name, with ``PUBLISHED.json`` listing every
+    file's sha256 (lock files left out). Committed with the code, it is what a fresh clone's ``train_cached`` of the
+    same definition (the same key: data, settings and model) reads instead of training again. Returns the copy."""
+    src = Path(run_dir)
+    if not (src / "final.pt").is_file():
+        raise ValueError(f"{src} holds no finished run (no final.pt): finish the training before publishing it")
+    dst = Path(root) if root is not None else published_runs_dir()
+    dst = dst / src.name
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    files = sorted(p for p in src.iterdir() if p.is_file() and not p.name.endswith(".lock"))
+    for p in files:
+        shutil.copy2(p, tmp / p.name)
+    (tmp / PUBLISHED).write_text(json.dumps({p.name: sha256_file(tmp / p.name) for p in files}, indent=2) + "\n")
+    if dst.exists():
+        shutil.rmtree(dst)
+    os.replace(tmp, dst)
+    return dst
+
+
+def seed_run(run_dir: str | Path, root: str | Path | None = None) -> bool:
+    """Where ``run_dir`` (a cached run's folder) does not exist and ``root`` (default :func:`published_runs_dir`)
+    holds a published run of its name, check every file of it against its ``PUBLISHED.json`` and copy them into
+    ``run_dir`` (via a temporary folder, renamed: a kill leaves no half copy). Returns whether it copied. A file
+    that does not match fails with a message: nothing is copied from a corrupted publication."""
+    target = Path(run_dir)
+    src = (Path(root) if root is not None else published_runs_dir()) / target.name
+    if target.exists() or not (src / PUBLISHED).is_file():
+        return False
+    entries = read_manifest(src / PUBLISHED)
+    for name, digest in entries.items():
+        path = src / name
+        if not path.is_file() or sha256_file(path) != digest:
+            raise ValueError(f"the published run {src} is incomplete or corrupted ({name} is missing or does not "
+                             f"match {PUBLISHED}): restore it with `git checkout -- {src}`, or delete the folder "
+                             "to train the run anew")
+    tmp = target.with_name(target.name + ".seed.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name in entries:
+        shutil.copy2(src / name, tmp / name)
+    os.replace(tmp, target)
+    return True

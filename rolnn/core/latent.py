@@ -102,13 +102,17 @@ class FastLatent:
         a, c, alpha, _, _ = self._act
         two_a, inv_a, c_a, alpha_a = 2 * a, 1 / a, c / a, alpha / a
         k1, k0 = self._k1, self._k0
-        x, jac = q, None
-        for amat, c0, psi_t in self._fast_layers:
+        x, dys = q, []
+        for amat, c0, _ in self._fast_layers:
             w = amat @ x + c0
             r = np.sqrt(w * w + two_a)
             x = k1 * w + k0 - inv_a * r
-            dy = c_a - alpha_a * w / r
-            jac = dy[:, None] * (psi_t if jac is None else psi_t @ jac)
+            dys.append(c_a - alpha_a * w / r)
+        # d rho = diag(dy_L) Psi_L^T ... diag(dy_1) Psi_1^T, multiplied from the latent side: d rows carried
+        # through the layers instead of n columns (the puppet's 351: ~10x fewer operations than forward mode)
+        jac = None
+        for (_, _, psi_t), dy in zip(reversed(self._fast_layers), reversed(dys), strict=True):
+            jac = dy[:, None] * psi_t if jac is None else (jac * dy) @ psi_t
         return x, jac
 
     def _nets(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

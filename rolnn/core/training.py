@@ -30,6 +30,7 @@ from rolnn.core.checkpoints import (
     move_run_aside,
     read_manifest,
     recover_commit,
+    seed_run,
     verify_checkpoint,
 )
 from rolnn.core.choices import array_fingerprint, key_hash
@@ -740,11 +741,13 @@ def train_cached(windows: Windows, settings: TrainSettings, model_config: ModelC
                  progress: bool = False, system: dict | None = None) -> tuple[ROLNN, list[dict], Path]:
     """:func:`train` into a folder of the data cache keyed by the content of the windows, the settings and the
     model (``<cache>/runs/<name>-<key>``): the same training asked for again resumes its finished run at once
-    instead of training again, and a changed one gets a folder of its own. Returns the model (float32, as
-    trained), its log and the folder."""
+    instead of training again, and a changed one gets a folder of its own. A run published with the code
+    (:func:`rolnn.core.checkpoints.publish_run`, ``data/checkpoints/runs/``) seeds the cache on a fresh clone. Returns
+    the model (float32, as trained), its log and the folder."""
     key = key_hash({"windows": [array_fingerprint(t.numpy()) for t in (windows.q, windows.qd, windows.qdd,
                                                                          windows.tau)],
                     "settings": settings.to_dict(), "model": model_config.to_dict()})
     out = cache_dir() / "runs" / f"{name}-{key}"
+    seed_run(out)  # a published (committed) run of the same definition: read, not trained again
     model, log = train(windows, out, settings, model_config, progress=progress, system=system)
     return model, log, out

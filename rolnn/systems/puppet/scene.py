@@ -210,7 +210,11 @@ class Puppet:
         bodies = self._site_bodies
         cvel = data.cvel[bodies]
         dif = q - data.subtree_com[self._site_roots]
-        qd = cvel[:, 3:] - np.cross(dif, cvel[:, :3])
+        w = cvel[:, :3]
+        qd = cvel[:, 3:].copy()  # minus (p_site - c) x omega, written out: np.cross's axis handling cost 5x more
+        qd[:, 0] -= dif[:, 1] * w[:, 2] - dif[:, 2] * w[:, 1]
+        qd[:, 1] -= dif[:, 2] * w[:, 0] - dif[:, 0] * w[:, 2]
+        qd[:, 2] -= dif[:, 0] * w[:, 1] - dif[:, 1] * w[:, 0]
         return q.reshape(-1).copy(), qd.reshape(-1)
 
     def observe_state(self, qpos: np.ndarray, qvel: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

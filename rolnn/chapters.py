@@ -92,7 +92,7 @@ def check_identities(r: dict) -> None:
 
 
 register(
-    Chapter("00_pullback_geometry", ("pullback_geometry",), {"pullback_geometry": check_geometry}, seconds=28),
+    Chapter("00_pullback_geometry", ("pullback_geometry",), {"pullback_geometry": check_geometry}, seconds=26),
     Chapter("00b_identities", ("identities",), {"identities": check_identities}, warm_up=("stagewise_kernels",),
-            seconds=10),
+            seconds=6),
 )

@@ -9,10 +9,10 @@ A part that is already built (the kernels in numba's cache next to their modules
 
 The kernels compiled are the ones the build calls: at paper scale the chapters only evaluate committed models
 (float64 rollouts and accelerations without gradients: chapters 02-07); chapter 07's training is published with
-the code (``data/checkpoints/runs/``), so no paper-scale chapter trains and the training kernels (the adjoints,
-float32) are left to whoever trains. A quick build trains (chapter 02's demo, chapter 07, the puppet's tiny
-model) and compiles those too. On a fresh clone, the paper-scale book then compiles nothing the warm-up did not
-(checked: numba's cache index before and after the chapters holds the same signatures).
+the code (``data/checkpoints/runs/``), so no paper-scale chapter trains and the training kernels (the adjoints
+and the float32 stage-wise path) are left to whoever trains. A quick build trains (chapter 02's demo, chapter 07,
+the puppet's tiny model) and compiles those too. On a fresh clone, the paper-scale book then compiles nothing the
+warm-up did not (checked: numba's cache index before and after the chapters holds the same signatures).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import time
 import numpy as np
 import torch
 
-PARTS = {"fused_kernels": 144, "stagewise_kernels": 74, "pendulum": 35, "puppet_data": 29}
-"""The parts and their seconds on a fresh clone (one core, measured; the notebook runner starts the longest
-first)."""
+PARTS = {"fused_kernels": 72, "pendulum": 62, "puppet_data": 25, "stagewise_kernels": 12}
+"""The parts and their seconds at paper scale on a fresh clone (one core, measured; a quick build's kernel parts
+also compile the training kernels: ~150 s and ~75 s). The notebook runner starts the longest first."""
 
 
 def _tiny_windows(n: int, m: int | None, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
@@ -107,7 +107,10 @@ def build(part: str, quick: bool = False) -> float:
     t0 = time.perf_counter()
     if part in ("fused_kernels", "stagewise_kernels"):
         fused = part == "fused_kernels"
-        _losses(fused) if quick else _rollouts(fused)
+        if quick:  # a quick build trains: the losses, their adjoints, both dtypes
+            _losses(fused)
+        else:
+            _rollouts(fused)
     elif part == "pendulum":  # the tracking circles' IK kernels and the data sets
         _ik()
         _pendulum_data(quick)

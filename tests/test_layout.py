@@ -303,3 +303,17 @@ def test_chapters_register_their_results_checks_and_needs_from_their_folders():
     assert {p for ch in chapters.values() for p in ch.warm_up} <= set(warmup.PARTS)
     with pytest.raises(ValueError, match="unknown warm-up part"):
         warmup.build("nosuch")
+
+
+def test_the_paper_scale_warm_up_compiles_the_evaluation_paths_and_a_quick_one_the_training_too(monkeypatch):
+    """At paper scale no chapter trains (chapter 07's run is published): the kernel parts compile the float64
+    rollouts without gradients; a quick build, which trains, compiles the losses and their adjoints as well."""
+    from rolnn import warmup
+
+    calls = []
+    monkeypatch.setattr(warmup, "_losses", lambda fused: calls.append(("losses", fused)))
+    monkeypatch.setattr(warmup, "_rollouts", lambda fused: calls.append(("rollouts", fused)))
+    for part in ("fused_kernels", "stagewise_kernels"):
+        warmup.build(part)
+        warmup.build(part, quick=True)
+    assert calls == [("rollouts", True), ("losses", True), ("rollouts", False), ("losses", False)]

@@ -233,7 +233,7 @@ part once, as a task of its own, and starts a notebook after the parts it needs.
 
 
 EXPECTED_SECONDS = {stem: ch.seconds for stem, ch in CHAPTERS.items()}
-"""Seconds per notebook at paper scale after the warm-up (2 cores, two side by side, measured): the order of a run
+"""Seconds per notebook at paper scale after the warm-up (one at a time on a fresh clone, measured): the order of a run
 where ``--out`` holds no record of an earlier one (the longest first)."""
 
 

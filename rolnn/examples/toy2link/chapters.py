@@ -22,4 +22,4 @@ def check_own_system(r: dict) -> None:
 
 
 register(Chapter("07_your_own_system", ("own_system",), {"own_system": check_own_system},
-                 warm_up=("fused_kernels",), seconds=126))
+                 warm_up=("fused_kernels",), seconds=18))

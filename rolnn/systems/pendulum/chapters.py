@@ -94,12 +94,12 @@ def check_iss(r: dict) -> None:
 
 register(
     Chapter("01_augmented_pendulum", ("augmented_pendulum",), {"augmented_pendulum": check_augmented_pendulum},
-            warm_up=("pendulum",), seconds=20),
+            warm_up=("pendulum",), seconds=17),
     Chapter("02_learning", ("training",), {"training": check_training}, depends=("01_augmented_pendulum",),
-            warm_up=("fused_kernels", "pendulum"), seconds=46),
+            warm_up=("fused_kernels", "pendulum"), seconds=35),
     Chapter("02b_orthogonality", ("orthogonality_claims",), {"orthogonality_claims": check_orthogonality},
-            depends=("02_learning",), seconds=12),
-    Chapter("03_regulation", ("regulation",), {"regulation": check_regulation}, warm_up=("pendulum",), seconds=58),
-    Chapter("04_tracking", ("tracking",), {"tracking": check_tracking}, warm_up=("pendulum",), seconds=65),
-    Chapter("05_iss", ("iss",), {"iss": check_iss}, warm_up=("pendulum",), seconds=36),
+            depends=("02_learning",), seconds=10),
+    Chapter("03_regulation", ("regulation",), {"regulation": check_regulation}, warm_up=("pendulum",), seconds=45),
+    Chapter("04_tracking", ("tracking",), {"tracking": check_tracking}, warm_up=("pendulum",), seconds=47),
+    Chapter("05_iss", ("iss",), {"iss": check_iss}, warm_up=("pendulum",), seconds=27),
 )

@@ -101,4 +101,4 @@ def check_puppet_ablations(r: dict) -> None:
 
 register(Chapter("06_puppet", ("puppet", "puppet_ablations"),
                  {"puppet": check_puppet, "puppet_ablations": check_puppet_ablations},
-                 warm_up=("stagewise_kernels", "puppet_data"), seconds=199))
+                 warm_up=("stagewise_kernels", "puppet_data"), seconds=106))

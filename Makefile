@@ -12,7 +12,7 @@ CLAIM_FLAGS := $(if $(QUICK),--quick,)
 
 help: ## show this help
 	@grep -hE '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
-	@echo "  notebooks/book run at paper scale from the committed models (10 min on a fresh clone, ~6 min after);"
+	@echo "  notebooks/book run at paper scale from the committed models (6 min on a fresh clone, 3 min after);"
 	@echo "  QUICK=1: small settings (CI, ~70 s), with a banner on every chapter"
 
 $(STAMP): pyproject.toml

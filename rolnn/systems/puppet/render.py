@@ -130,8 +130,11 @@ def _child(src: str, dst: str, cache: dict | None = None) -> None:
         qpos = f["qpos"]
         spec = json.loads(str(f["spec"]))
     key = json.dumps(spec["params"], sort_keys=True)
-    if key not in cache:
-        cache.clear()  # one scene at a time
+    if key not in cache:  # one scene at a time: the renderers of another are closed
+        for value in cache.values():
+            if isinstance(value, mujoco.Renderer):
+                value.close()
+        cache.clear()
         cache[key] = Puppet(PuppetParams(**spec["params"])).mj_model
     m = cache[key]
     size = (key, spec["height"], spec["width"])

@@ -284,18 +284,10 @@ def publish_run(run_dir: str | Path, root: str | Path | None = None) -> Path:
     src = Path(run_dir)
     if not (src / "final.pt").is_file():
         raise ValueError(f"{src} holds no finished run (no final.pt): finish the training before publishing it")
-    dst = Path(root) if root is not None else published_runs_dir()
-    dst = dst / src.name
-    tmp = dst.with_name(dst.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    files = sorted(p for p in src.iterdir() if p.is_file() and not p.name.endswith(".lock"))
-    for p in files:
-        shutil.copy2(p, tmp / p.name)
-    (tmp / PUBLISHED).write_text(json.dumps({p.name: sha256_file(tmp / p.name) for p in files}, indent=2) + "\n")
-    if dst.exists():
-        shutil.rmtree(dst)
-    os.replace(tmp, dst)
+    dst = (Path(root) if root is not None else published_runs_dir()) / src.name
+    names = sorted(p.name for p in src.iterdir() if p.is_file() and not p.name.endswith(".lock"))
+    digests = {name: sha256_file(src / name) for name in names}
+    _copy_folder(src, names, dst, extra={PUBLISHED: json.dumps(digests, indent=2) + "\n"})
     return dst
 
 
@@ -315,10 +307,20 @@ def seed_run(run_dir: str | Path, root: str | Path | None = None) -> bool:
             raise ValueError(f"the published run {src} is incomplete or corrupted ({name} is missing or does not "
                              f"match {PUBLISHED}): restore it with `git checkout -- {src}`, or delete the folder "
                              "to train the run anew")
-    tmp = target.with_name(target.name + ".seed.tmp")
+    _copy_folder(src, list(entries), target)
+    return True
+
+
+def _copy_folder(src: Path, names: list[str], dst: Path, extra: dict[str, str] | None = None) -> None:
+    """Copy the files ``names`` of ``src`` (and write the texts ``extra``) into a temporary folder renamed to
+    ``dst`` at the end (replacing it): a kill leaves no half copy."""
+    tmp = dst.with_name(dst.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for name in entries:
+    for name in names:
         shutil.copy2(src / name, tmp / name)
-    os.replace(tmp, target)
-    return True
+    for name, text in (extra or {}).items():
+        (tmp / name).write_text(text)
+    if dst.exists():
+        shutil.rmtree(dst)
+    os.replace(tmp, dst)

@@ -130,17 +130,15 @@ def _child(src: str, dst: str, cache: dict | None = None) -> None:
         qpos = f["qpos"]
         spec = json.loads(str(f["spec"]))
     key = json.dumps(spec["params"], sort_keys=True)
-    if key not in cache:  # one scene at a time: the renderers of another are closed
-        for value in cache.values():
-            if isinstance(value, mujoco.Renderer):
-                value.close()
-        cache.clear()
-        cache[key] = Puppet(PuppetParams(**spec["params"])).mj_model
-    m = cache[key]
-    size = (key, spec["height"], spec["width"])
-    if size not in cache:
-        cache[size] = mujoco.Renderer(m, spec["height"], spec["width"])
-    renderer = cache[size]
+    if cache.get("params") != key:  # one scene at a time: the renderers of another are closed
+        for r in cache.get("renderers", {}).values():
+            r.close()
+        cache.update(params=key, model=Puppet(PuppetParams(**spec["params"])).mj_model, renderers={})
+    m = cache["model"]
+    size = (spec["height"], spec["width"])
+    if size not in cache["renderers"]:
+        cache["renderers"][size] = mujoco.Renderer(m, *size)
+    renderer = cache["renderers"][size]
     d = mujoco.MjData(m)
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE

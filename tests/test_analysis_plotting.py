@@ -132,7 +132,11 @@ def test_puppet_plots_return_figures(rng):
         plotting.plot_images([refs[0], refs[1]], ["x", "y"]),
         puppet_plots.plot_actuation_check(rng.uniform(-1, 1, (2, 6)), rng.uniform(0.1, 10, (2, 6)), ["a", "b"],
                                       list("uvwxyz"), 0.25),
+        puppet_plots.plot_actuation_check(np.full((2, 6), -1.0), np.full((2, 6), np.inf), ["a", "b"],
+                                          list("uvwxyz"), 0.25, np.ones((2, 6), dtype=bool)),
         puppet_plots.plot_prediction_check(t, np.ones((2, 11)), 2 * np.ones((2, 11)), ["a", "b"]),
+        puppet_plots.plot_prediction_check(t, np.where(t < 0.5, 1.0, np.inf) * np.ones((2, 1)),
+                                           2 * np.ones((2, 11)), ["a", "b"], np.array([np.nan, 0.5])),
         plotting.plot_parameter_norms([{"epoch": e, "norm_potential": 1.0 / (e + 1), "norm_mass": 2.0}
                                        for e in range(5)]),
     ]

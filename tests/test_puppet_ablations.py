@@ -86,6 +86,30 @@ def test_adoption_is_by_validation_regulation_then_cosine_and_the_record_says_wh
         ab.adopt({})
 
 
+def test_the_adopted_set_up_is_compared_on_validation_and_test_references():
+    val = _result(0.3, [10.0, 25.0, 5.0])  # ratios 0.2, 0.5, 0.1: median 0.2
+    test = [{"controllers": {"rolnn": {"initial_mm": 40.0, "final_mm": f, "diverged": f is None}}}
+            for f in (60.0, None, 8.0)]  # 1.5, diverged (inf), 0.2: median 1.5
+    text = report.validation_vs_test_text("x", val, test)
+    assert "median final / initial distance 0.20 (0.20, 0.50, 0.10 on the validation" in text
+    assert "the same ratio is 1.50 (1.50, diverged, 0.20): higher than its validation score" in text
+    test[0]["controllers"]["rolnn"]["final_mm"] = 4.0
+    assert "ratio is 0.20 (0.10, diverged, 0.20): at most its validation score" in report.validation_vs_test_text(
+        "x", val, test)
+
+
+def test_the_later_tests_answer_by_the_cosine_rule_and_name_what_is_missing():
+    effect = {**_result(0.38, [10.0]), "ablation": {"effect_weight": 1.0}}
+    effect["actuation"]["median_latent_cos"] = 0.62
+    text = report.later_tests_verdict({"effect": effect}, 0.5)
+    assert "`effect` 0.38 (w = 1; latent 0.62), threshold 0.5. Below it on every set-up scored" in text
+    assert "Not scored yet: `effect_low`, `effect_exciting`." in text and "not scored yet (`bar_input`)" in text
+    bar = {**_result(0.7, [10.0]), "ablation": {"effect_weight": 0.0}}
+    bar["actuation"]["median_latent_cos"] = 0.8
+    text = report.later_tests_verdict({"effect": effect, "bar_input": bar}, 0.5)
+    assert "`bar_input` 0.70 (latent 0.80), threshold 0.5. Above it on `bar_input`: with the bar's angles" in text
+
+
 def test_the_ablation_figure_draws_every_ablation():
     from rolnn.systems.puppet.plots import plot_ablations
 

@@ -272,6 +272,51 @@ def test_open_loop_prediction_reports_divergence(tiny_actuated):
         open_loop_prediction(tiny_actuated, q, q, np.full((1, 3, 3), 1e300), 0.01)
 
 
+def test_open_loop_prediction_records_a_diverged_run(tiny_actuated, rng):
+    """diverged="record": a run whose input blows up from step 7 (acting on [t_7, t_8)) is inf from sample 8 on,
+    equal to the undisturbed prediction before it (to round-off: it is rolled out alone); the other runs are
+    bitwise those of the batch without it. The default still raises, with the step."""
+    m = tiny_actuated
+    z0, zd0 = torch.tensor(0.3 * rng.standard_normal((3, 3))), torch.tensor(0.3 * rng.standard_normal((3, 3)))
+    u = rng.standard_normal((3, 20, 3))
+    with torch.no_grad():
+        zs, zds = m.rollout(z0, zd0, torch.tensor(u[:, :19]), 0.01, hold="latent")
+        q, qd = m.lift(zs.reshape(-1, 3), zds.reshape(-1, 3))
+    q, qd = q.numpy().reshape(3, 20, 12), qd.numpy().reshape(3, 20, 12)
+    ref = open_loop_prediction(m, q, qd, u, 0.01, diverged="record")
+    np.testing.assert_array_equal(ref["diverged_step"], [-1, -1, -1])
+    bad = u.copy()
+    bad[1, 7:] = 1e300
+    with pytest.raises(FloatingPointError, match="step 8 of 19"):
+        open_loop_prediction(m, q, qd, bad, 0.01)
+    got = open_loop_prediction(m, q, qd, bad, 0.01, diverged="record")
+    np.testing.assert_array_equal(got["diverged_step"], [-1, 8, -1])
+    for key in ("q_pred", "z_pred", "zd_pred"):
+        assert np.all(np.isinf(got[key][1, 8:])) and np.all(np.isfinite(got[key][1, :8]))
+        np.testing.assert_array_equal(got[key][[0, 2]], ref[key][[0, 2]])
+    np.testing.assert_allclose(got["q_pred"][1, :8], ref["q_pred"][1, :8], atol=1e-12)
+    # the error against the truth is inf from there (the book's rule: a diverged run is infinitely bad)
+    err = np.linalg.norm(got["q_pred"] - q, axis=-1)
+    assert np.all(np.isinf(err[1, 8:])) and np.all(np.isfinite(err[[0, 2]]))
+    with pytest.raises(ValueError, match="diverged must be"):
+        open_loop_prediction(m, q, qd, u, 0.01, diverged="ignore")
+
+
+def test_prediction_record_and_text_of_a_diverged_pulse():
+    from rolnn.evaluation.claims import prediction_text
+    from rolnn.systems.puppet.checks import prediction_record
+    from rolnn.systems.puppet.report import diverged_text
+
+    pred = {"horizons_s": np.array([1.0, 3.0]), "error_mm": np.array([[5.0, 7.0], [6.0, np.inf]]),
+            "motion_mm": np.array([[9.0, 9.5], [8.0, 8.5]]), "diverged_at_s": np.array([np.nan, 1.42])}
+    rec = prediction_record(pred)
+    assert rec["error_mm"] == [[5.0, 7.0], [6.0, None]] and rec["diverged_at_s"] == [None, 1.42]
+    assert prediction_text(rec) == "7, diverged at 1.42 s" and prediction_text(rec, 0, " mm") == "5 mm, 6 mm"
+    assert "reference 2 at t = 1.42 s" in diverged_text(rec) and diverged_text(prediction_record(
+        {**pred, "error_mm": pred["error_mm"][:, :1], "diverged_at_s": np.full(2, np.nan)})) == ""
+    assert prediction_text({"error_mm": [[4.0]], "motion_mm": [[1.0]]}) == "4"  # a record from before the key
+
+
 class _ModelAsPuppet:
     """A stand-in 'simulation' whose truth is the tiny model itself, driven by S u: the actuation check must
     then find cosine 1 for the x commands, -1 for y (S flips them) and a ratio 2 for z (S halves them)."""
@@ -309,6 +354,32 @@ def test_actuation_check_known_answer(tiny_actuated, rng):
     # the model is its own truth under u = 0: no excess drift
     np.testing.assert_allclose(chk["model_drift_mm"], chk["true_drift_mm"], rtol=1e-6)
     assert np.all(chk["effect_mm"] > 0)
+
+
+def test_a_diverged_step_rollout_counts_as_the_worst_cosine(tiny_actuated, rng):
+    """The book's rule for diverged runs in the step-response check: a cell whose rollout diverges (here the model is
+    fed 1e300 from step 5) scores cosine -1 and ratio inf and is marked; a diverged u = 0 run loses its whole start
+    (its effect has no reference); the other cells are those of the undisturbed check."""
+    from rolnn.systems.puppet.checks import actuation_agreement, actuation_summary, step_response_runs
+
+    starts = [(0.2 * rng.standard_normal(3), 0.1 * rng.standard_normal(3)) for _ in range(2)]
+    runs = step_response_runs(_ModelAsPuppet(tiny_actuated), starts, amplitude=0.5, seconds=0.1)
+    ref = actuation_agreement(tiny_actuated, runs)
+    assert not ref["diverged"].any() and actuation_summary(ref)["n_diverged"] == 0
+    runs["u"] = runs["u"].copy()
+    runs["u"][1, 3, 5:] = 1e300  # start 1, the command "-y" (index 0 is u = 0)
+    runs["u"][0, 0, 5:] = 1e300  # start 0, its u = 0 run
+    got = actuation_agreement(tiny_actuated, runs)
+    lost = np.zeros((2, 6), dtype=bool)
+    lost[1, 2], lost[0] = True, True
+    np.testing.assert_array_equal(got["diverged"], lost)
+    assert np.all(got["cos"][lost] == -1) and np.all(got["latent_cos"][lost] == -1) and np.all(
+        np.isinf(got["ratio"][lost]))
+    np.testing.assert_allclose(got["cos"][~lost], ref["cos"][~lost], atol=1e-12)
+    assert np.isinf(got["model_drift_mm"][0]) and got["model_drift_mm"][1] == pytest.approx(ref["model_drift_mm"][1])
+    summary = actuation_summary(got)
+    assert summary["n_diverged"] == 7 and summary["n_scored"] == 12
+    assert summary["median_cos"] <= actuation_summary(ref)["median_cos"]
 
 
 def test_step_commands():

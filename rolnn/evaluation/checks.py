@@ -297,15 +297,57 @@ def feedforward_error(model: ROLNN, system: ExactModel, reference: object, times
             "median_exact_norm": float(np.median(mag))}
 
 
+def _rollout_until_divergence(model: ROLNN, z0: torch.Tensor, zd0: torch.Tensor, u: torch.Tensor, dt: float,
+                              hold: str, chunk: int = 100) -> tuple[torch.Tensor, torch.Tensor]:
+    """One run's latent rollout (z0, zd0 (1, d), u (1, H, w)) up to the step where it stops being finite or the
+    dynamics raise; from that step on z, zd are inf. Chunks of ``chunk`` steps, the failing chunk step by step.
+    Returns z, zd (1, H + 1, d)."""
+    steps = u.shape[1]
+    zs, zds = [z0[:, None]], [zd0[:, None]]
+    z, zd, k = z0, zd0, 0
+
+    def ok(a: torch.Tensor, b: torch.Tensor) -> bool:
+        return bool(torch.isfinite(a).all() and torch.isfinite(b).all())
+
+    while k < steps:
+        c = min(chunk, steps - k)
+        try:
+            a, b = model.rollout(z, zd, u[:, k: k + c], dt, hold=hold)
+            good = ok(a, b)
+        except FloatingPointError:
+            good = False
+        if not good and c > 1:
+            chunk = 1  # find the step: one at a time from here
+            continue
+        if not good:
+            break
+        zs.append(a[:, 1:])
+        zds.append(b[:, 1:])
+        z, zd, k = a[:, -1], b[:, -1], k + c
+    z_out, zd_out = torch.cat(zs, dim=1), torch.cat(zds, dim=1)
+    if k < steps:  # diverged at step k + 1
+        pad = z0.new_full((1, steps - k, z0.shape[-1]), float("inf"))
+        z_out, zd_out = torch.cat([z_out, pad], dim=1), torch.cat([zd_out, pad], dim=1)
+    return z_out, zd_out
+
+
 def open_loop_prediction(model: ROLNN, q: np.ndarray, qd: np.ndarray, u: np.ndarray, dt: float,
-                         hold: str = "latent") -> dict[str, np.ndarray]:
+                         hold: str = "latent", diverged: str = "raise") -> dict[str, np.ndarray]:
     """Open-loop prediction of recorded runs by an RO-LNN: the latent RK4 rollout from the encoded first state
     rho(q[:, 0], qd[:, 0]) under the recorded inputs (u[:, k] acts on [t_k, t_k + dt)), decoded by phi.
 
     q, qd (R, K, n); u (R, K, w) or (R, K - 1, w), w = m for a model with learned actuation, else n (forces).
-    Returns z_pred, zd_pred (R, K, d), q_pred (R, K, n) and the encoded truth z_true (R, K, d); raises
-    FloatingPointError when the rollout diverges."""
+    Returns z_pred, zd_pred (R, K, d), q_pred (R, K, n), the encoded truth z_true (R, K, d) and ``diverged_step``
+    (R,): the first sample of each run whose prediction is not finite (-1: none).
+
+    A rollout that diverges (non-finite, or the dynamics raise FloatingPointError): ``diverged="raise"``
+    (default) raises FloatingPointError with the step; ``diverged="record"`` keeps it as diverged, the rule for
+    diverged runs everywhere in the book (they count as infinitely bad): that run is rolled out alone up to the
+    step where it diverges, and its z_pred, zd_pred, q_pred are inf from there on, so any error against the truth
+    is inf; the other runs are unaffected."""
     q, qd, u = (np.asarray(x, dtype=float) for x in (q, qd, u))
+    if diverged not in ("raise", "record"):
+        raise ValueError(f"diverged must be 'raise' or 'record', got {diverged!r}")
     if q.ndim != 3 or q.shape[-1] != model.n or qd.shape != q.shape:
         raise ValueError(f"q, qd must have shape (runs, samples, {model.n}); got {q.shape}, {qd.shape}")
     r, k, n = q.shape
@@ -320,17 +362,30 @@ def open_loop_prediction(model: ROLNN, q: np.ndarray, qd: np.ndarray, u: np.ndar
         raise ValueError(f"dt must be > 0, got {dt}")
     with torch.no_grad():
         z0, zd0 = model.reduce(_t(q[:, 0]), _t(qd[:, 0]))
+        uu = _t(u[:, : k - 1])
         try:
-            zs, zds = model.rollout(z0, zd0, _t(u[:, : k - 1]), dt, hold=hold)
+            zs, zds = model.rollout(z0, zd0, uu, dt, hold=hold)
+            redo = (~(torch.isfinite(zs).all(dim=-1) & torch.isfinite(zds).all(dim=-1)).all(dim=1)).nonzero()
         except FloatingPointError as exc:
-            raise FloatingPointError(f"the latent rollout diverged ({exc})") from exc
-        bad = ~torch.isfinite(zs).all(dim=-1).all(dim=0) | ~torch.isfinite(zds).all(dim=-1).all(dim=0)
-        if bad.any():
+            if diverged == "raise":
+                raise FloatingPointError(f"the latent rollout diverged ({exc})") from exc
+            zs, zds = z0.new_empty((r, k, model.d)), z0.new_empty((r, k, model.d))
+            redo = torch.arange(r)[:, None]
+        if diverged == "raise" and redo.numel():
+            bad = ~torch.isfinite(zs).all(dim=-1).all(dim=0) | ~torch.isfinite(zds).all(dim=-1).all(dim=0)
             raise FloatingPointError(f"the latent rollout diverged at step {int(bad.nonzero()[0])} of {k - 1}")
-        qp, _ = model.lift(zs.reshape(-1, model.d), zds.reshape(-1, model.d))
+        for i in redo[:, 0].tolist():  # alone, so that a diverging run cannot touch the others
+            zs[i: i + 1], zds[i: i + 1] = _rollout_until_divergence(model, z0[i: i + 1], zd0[i: i + 1],
+                                                                    uu[i: i + 1], dt, hold)
+        finite = torch.isfinite(zs).all(dim=-1) & torch.isfinite(zds).all(dim=-1)  # (R, K)
+        zs, zds = torch.where(finite[..., None], zs, float("inf")), torch.where(finite[..., None], zds, float("inf"))
+        qp = zs.new_full((r, k, n), float("inf"))
+        if finite.any():
+            qp[finite], _ = model.lift(zs[finite], zds[finite])
         zt, _ = model.reduce(_t(q).reshape(-1, n), _t(qd).reshape(-1, n))
-    return {"z_pred": zs.numpy(), "zd_pred": zds.numpy(), "q_pred": qp.numpy().reshape(r, k, n),
-            "z_true": zt.numpy().reshape(r, k, model.d)}
+    first = torch.where(finite.all(dim=1), -1, (~finite).int().argmax(dim=1))
+    return {"z_pred": zs.numpy(), "zd_pred": zds.numpy(), "q_pred": qp.numpy(),
+            "z_true": zt.numpy().reshape(r, k, model.d), "diverged_step": first.numpy()}
 
 
 def displacement_agreement(d_true: np.ndarray, d_pred: np.ndarray) -> dict[str, np.ndarray]:

@@ -226,6 +226,15 @@ SCALE_LABELS = {"input_per_unit": "input per rad/s (largest singular value of dp
 """Readable names of :func:`rolnn.evaluation.latent_term_scales`' keys where the key is a code name."""
 
 
+def prediction_text(p: dict, row: int = -1, unit: str = "") -> str:
+    """The errors [mm] of a prediction record (:func:`rolnn.systems.puppet.checks.prediction_record`) at horizon
+    index ``row``, one per command, each followed by ``unit`` (e.g. " mm"): "diverged at t s" where its rollout
+    diverged before that horizon."""
+    at = p.get("diverged_at_s") or [None] * len(p["error_mm"])
+    return ", ".join(f"{e[row]:.0f}{unit}" if e[row] is not None else f"diverged at {d:.2f} s"
+                     for e, d in zip(p["error_mm"], at, strict=True))
+
+
 def puppet_diagnosis(checks: dict, scales: dict | None, qualifier: str = "") -> Claim:
     """Chapter 06, ours: the learned actuation against the simulated wrist (step responses, open-loop prediction).
     ``qualifier`` (e.g. " [adopted set-up: native_100hz]") ends the claim's sentence."""
@@ -233,7 +242,7 @@ def puppet_diagnosis(checks: dict, scales: dict | None, qualifier: str = "") -> 
     text = (f"step responses ({a['seconds']:g} s, {a['n_scored']} commands from {len(a['start_labels'])} rest "
             f"states): median cosine (predicted, true effect on the keypoints) {a['median_cos']:.2f}, "
             f"{100 * a['fraction_cos_above_0.5']:.0f} % above 0.5; open-loop prediction of the reference pulses "
-            f"after {p['horizons_s'][-1]:g} s: error {', '.join(f'{e[-1]:.0f}' for e in p['error_mm'])} mm vs "
+            f"after {p['horizons_s'][-1]:g} s: error {prediction_text(p, unit=' mm')} vs "
             f"motion {', '.join(f'{m[-1]:.0f}' for m in p['motion_mm'])} mm")
     if scales:
         text += "; median learned latent forces over the data: " + ", ".join(

@@ -50,6 +50,7 @@ from rolnn.systems.puppet.checks import (
     actuation_check,
     actuation_summary,
     prediction_check,
+    prediction_record,
     step_response_runs,
 )
 from rolnn.systems.puppet.config import (
@@ -210,8 +211,7 @@ def score(model: ROLNN, ab: Ablation, settings: PuppetRegulationSettings = PUPPE
     try:
         seconds = min(settings.settle, max(PUPPET_PREDICTION_HORIZONS))
         pred = prediction_check(puppet, model, [x.command for x in targets], seconds)
-        out["prediction"] = {"horizons_s": pred["horizons_s"].tolist(), "error_mm": pred["error_mm"].tolist(),
-                             "motion_mm": pred["motion_mm"].tolist()}
+        out["prediction"] = prediction_record(pred)
     except FloatingPointError as exc:
         out["prediction"] = {"diverged": str(exc)}
     q_train = generate_puppet_dataset(observe_bar=ab.observe_bar, progress=False).q_rec.reshape(-1, puppet.n)

@@ -82,6 +82,7 @@ def adopted_section(record: dict, results: dict, settings: object, scale: object
     closest = int(np.argmin([r.distance_mm[-1] / r.distance_mm[0] for r in runs]))
     out.animation, _ = pp.animate_puppet(run["puppet"], runs[closest], run["targets"][closest], settings.record_every)
     out.markdown.append(pr.regulation_table(run["summary"]))
+    out.markdown.append(pr.validation_vs_test_text(adopted, results[adopted], run["summary"]))
     # its training (loss terms, parameter norms: no weight-decay collapse) and the checks of its learned input
     log, out.planned = adp.adopted_log(ad, epoch)
     out.figures["puppet_adopted_loss"] = plot_loss_curves(log)
@@ -153,10 +154,11 @@ def model_checks_section(puppet: Puppet, model: object, targets: list, settings:
     a = checks["actuation"]
     out = Section(checks)
     out.figures["puppet_actuation_check"] = pp.plot_actuation_check(act["cos"], act["ratio"], a["start_labels"],
-                                                                    a["command_labels"], PUPPET_STEP_SECONDS)
+                                                                    a["command_labels"], PUPPET_STEP_SECONDS,
+                                                                    act["diverged"])
     out.figures["puppet_prediction_check"] = pp.plot_prediction_check(
         pred["t"], pred["error_curve_mm"], pred["motion_curve_mm"],
-        [f"pulse of reference {i + 1}" for i in range(len(targets))])
+        [f"pulse of reference {i + 1}" for i in range(len(targets))], pred["diverged_at_s"])
     checks["by_snapshot"] = (ps.stored_run_scan(run, snapshot, epoch, model, act["runs"], data, puppet, settings)
                              if scale.snapshot_scan else [])
     if checks["by_snapshot"]:
@@ -182,5 +184,6 @@ def ablations_section(root: object = None) -> tuple[Section, dict]:
         out.figures["puppet_ablations"] = pp.plot_ablations(record, PUPPET_REACHED_FRACTION, PREDICTIVE_COS)
         out.markdown.append(pr.table(results))
     out.markdown += [pr.status_text(record, missing), claims_table([diagnosis]),
-                     pr.exciting_verdict(results, seeds, PREDICTIVE_COS), pr.seed_table(seeds)]
+                     pr.exciting_verdict(results, seeds, PREDICTIVE_COS),
+                     pr.later_tests_verdict(results, PREDICTIVE_COS), pr.seed_table(seeds)]
     return out, results

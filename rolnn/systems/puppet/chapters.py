@@ -42,14 +42,12 @@ def check_puppet(r: dict) -> None:
     cos = np.array(act["cos"], dtype=float)  # None (a command that does not move the puppet) -> NaN
     scored = ~np.isnan(cos)
     assert act["n_scored"] == scored.sum() >= 4 * n_starts  # at most the two yaws go unscored per start
-    assert np.all(np.abs(cos[scored]) <= 1) and np.all(np.array(act["ratio"], dtype=float)[scored] > 0)
+    lost = np.array(act.get("diverged", np.zeros(cos.shape, dtype=bool)), dtype=bool)  # scored as cosine -1
+    assert np.all(cos[lost] == -1) and act.get("n_diverged", 0) == int(lost.sum()) and not np.any(lost & ~scored)
+    assert np.all(np.abs(cos[scored]) <= 1) and np.all(np.array(act["ratio"], dtype=float)[scored & ~lost] > 0)
     assert math.isclose(act["median_cos"], float(np.median(cos[scored])), rel_tol=1e-6)
     assert np.all(np.array(act["effect_mm"])[scored] >= 0.01)
-    pred = r["model_checks"]["prediction"]
-    assert np.shape(pred["error_mm"]) == np.shape(pred["motion_mm"]) == (r["settings"]["n_references"],
-                                                                          len(pred["horizons_s"]))
-    assert np.all(np.asarray(pred["error_mm"]) >= 0) and max(pred["horizons_s"]) <= pred["seconds"]
-    assert len(pred["initial_error_mm"]) == r["settings"]["n_references"]
+    _check_prediction(r["model_checks"]["prediction"], r["settings"]["n_references"])
     for e in r["model_checks"]["by_snapshot"]:
         assert -1 <= e["median_cos"] <= 1 and 0 <= e["epoch"] <= r["model_epoch"]
     from rolnn.evaluation.claims import puppet_regulation_claims
@@ -70,6 +68,7 @@ def check_puppet(r: dict) -> None:
         assert set(ad["model"]["latent_term_scales"]) == set(r["latent_term_scales"])
         ad_act = ad["model_checks"]["actuation"]
         assert np.shape(ad_act["cos"]) == (n_starts, 6) and -1 <= ad_act["median_cos"] <= 1
+        _check_prediction(ad["model_checks"]["prediction"], r["settings"]["n_references"])
         epochs = [e["epoch"] for e in ad["model_checks"]["by_snapshot"]]
         assert epochs == sorted(epochs) and all(0 <= e <= ad["epoch"] for e in epochs)
         assert not epochs or (epochs[-1] == ad["epoch"] and epochs[0] == 0)
@@ -79,6 +78,17 @@ def check_puppet(r: dict) -> None:
     else:
         assert len(r["claims"]) == 3 and len(r["diagnoses"]) == 1
     assert f"{r['model_checks']['actuation']['median_cos']:.2f}" in r["diagnoses"][0]["numbers"]
+
+
+def _check_prediction(pred: dict, n_references: int) -> None:
+    """A prediction record: errors and motions per reference and horizon, an error None exactly at the horizons
+    after its rollout diverged (``diverged_at_s``), the others >= 0."""
+    assert np.shape(pred["error_mm"]) == np.shape(pred["motion_mm"]) == (n_references, len(pred["horizons_s"]))
+    err = np.array(pred["error_mm"], dtype=float)  # None (after the rollout diverged) -> NaN
+    at = np.array([np.inf if d is None else d for d in pred.get("diverged_at_s") or [None] * len(err)])
+    assert np.array_equal(np.isnan(err), np.asarray(pred["horizons_s"])[None] >= at[:, None])  # None only after it
+    assert np.all(err[~np.isnan(err)] >= 0) and max(pred["horizons_s"]) <= pred["seconds"]
+    assert len(pred["initial_error_mm"]) == n_references
 
 
 def check_puppet_ablations(r: dict) -> None:

@@ -68,31 +68,43 @@ def actuation_agreement(model: ROLNN, runs: dict[str, np.ndarray], min_effect_mm
     is scored on the puppet's body (the first ``runs["n_body"]`` coordinates; the bar points, where observed, are
     left out: they move with the command whatever the model knows of the strings). A bar-angle model
     (:mod:`rolnn.systems.puppet.bar`) takes the integrals of the commands from the bar angles ``theta0`` (starts, 3)
-    at each start (default 0)."""
+    at each start (default 0).
+
+    A rollout that diverges (the command's or the u = 0 run's from that start) counts as infinitely bad, the book's
+    rule for diverged runs: that cell's cosines are -1 (the worst on the scale: it ranks below every finite
+    prediction in the median and the fraction above 0.5), its ratios inf, and it is marked in ``diverged``
+    (starts, 6); a start whose u = 0 run diverged has an inf model drift."""
     s, c, k, n = runs["q"].shape
     nb = int(runs.get("n_body", n))
     u = runs["u"]
     if uses_bar_input(model):
         u = bar_inputs(u, runs["dt"], None if theta0 is None else np.asarray(theta0, dtype=float)[:, None, :])
     pred = open_loop_prediction(model, runs["q"].reshape(s * c, k, n), runs["qd"].reshape(s * c, k, n),
-                                u.reshape(s * c, k, -1), runs["dt"])
+                                u.reshape(s * c, k, -1), runs["dt"], diverged="record")
+    lost = (pred["diverged_step"] >= 0).reshape(s, c)
+    lost = lost[:, 1:] | lost[:, :1]  # (starts, 6): the command's run or the u = 0 run from its start
     q_pred = pred["q_pred"][:, -1].reshape(s, c, n)[..., :nb]
     z_pred, z_true = pred["z_pred"][:, -1].reshape(s, c, -1), pred["z_true"][:, -1].reshape(s, c, -1)
     q_true = runs["q"][:, :, -1, :nb]
     flat = lambda x: x.reshape(s * (c - 1), -1)  # noqa: E731
-    kp = displacement_agreement(flat(q_true[:, 1:] - q_true[:, :1]), flat(q_pred[:, 1:] - q_pred[:, :1]))
-    lat = displacement_agreement(flat(z_true[:, 1:] - z_true[:, :1]), flat(z_pred[:, 1:] - z_pred[:, :1]))
+    with np.errstate(invalid="ignore"):  # inf - inf in a diverged cell, overwritten below
+        kp = displacement_agreement(flat(q_true[:, 1:] - q_true[:, :1]), flat(q_pred[:, 1:] - q_pred[:, :1]))
+        lat = displacement_agreement(flat(z_true[:, 1:] - z_true[:, :1]), flat(z_pred[:, 1:] - z_pred[:, :1]))
     shape = (s, c - 1)
     effect = mean_keypoint_distance(q_true[:, 1:], q_true[:, :1])
     moved = (effect >= min_effect_mm).ravel()
     for d in (kp, lat):
+        d["cos"] = np.where(lost.ravel(), -1.0, d["cos"])
+        d["ratio"] = np.where(lost.ravel(), np.inf, d["ratio"])
         for key in d:
             d[key] = np.where(moved, d[key], np.nan)
     q0_pred = pred["q_pred"][:, 0].reshape(s, c, n)[:, 0, :nb]
+    with np.errstate(invalid="ignore"):
+        drift = mean_keypoint_distance(q_pred[:, 0], q0_pred)
     return {"cos": kp["cos"].reshape(shape), "ratio": kp["ratio"].reshape(shape),
             "latent_cos": lat["cos"].reshape(shape), "latent_ratio": lat["ratio"].reshape(shape),
-            "effect_mm": effect,
-            "model_drift_mm": mean_keypoint_distance(q_pred[:, 0], q0_pred),
+            "effect_mm": effect, "diverged": lost & moved.reshape(shape),
+            "model_drift_mm": np.where(lost[:, 0] | ~np.isfinite(drift), np.inf, drift),
             "true_drift_mm": mean_keypoint_distance(q_true[:, 0], runs["q"][:, 0, 0, :nb])}
 
 
@@ -109,12 +121,14 @@ def actuation_check(puppet: Puppet, model: ROLNN, starts: list[tuple[np.ndarray,
 
 def actuation_summary(check: dict[str, np.ndarray]) -> dict[str, float | int]:
     """Summary of :func:`actuation_agreement` over the commands that move the puppet (the scored cells): their
-    number, the median keypoint and latent cosines, the fraction of keypoint cosines above 0.5 and the median
-    length ratio."""
+    number and how many of them diverged (cosine -1), the median keypoint and latent cosines, the fraction of
+    keypoint cosines above 0.5 and the median length ratio."""
     ok = ~np.isnan(check["cos"])
     if not ok.any():
         raise ValueError("no step command moved the puppet: nothing to score")
-    return {"n_scored": int(ok.sum()), "median_cos": float(np.median(check["cos"][ok])),
+    lost = np.asarray(check.get("diverged", np.zeros_like(ok)), dtype=bool)
+    return {"n_scored": int(ok.sum()), "n_diverged": int((lost & ok).sum()),
+            "median_cos": float(np.median(check["cos"][ok])),
             "fraction_cos_above_0.5": float(np.mean(check["cos"][ok] > 0.5)),
             "median_latent_cos": float(np.nanmedian(check["latent_cos"][ok])),
             "median_ratio": float(np.median(check["ratio"][ok]))}
@@ -126,14 +140,17 @@ def prediction_check(puppet: Puppet, model: ROLNN, commands: list[object], durat
     the mean keypoint distance [mm] between the decoded RO-LNN rollout and the simulation, and how far the
     simulated puppet has moved from its start, at each horizon <= ``duration`` (commands (C,), arrays (C, H)),
     and both as curves every 10 ms (``t`` (T,), ``*_curve_mm`` (C, T)). An error below the motion means the
-    model predicts part of the response."""
+    model predicts part of the response. A rollout that diverges is kept as diverged (its error is inf from the
+    step it diverges, ``diverged_at_s`` (C,) the time of that step, NaN where it did not; see
+    :func:`rolnn.evaluation.open_loop_prediction`)."""
     dt = puppet.params.timestep
     horizons = tuple(h for h in horizons if h <= duration + 1e-12)
     if not commands or not horizons:
         raise ValueError("give at least one command and one horizon <= duration")
     runs = [puppet.simulate(c, duration + dt, record_every=1) for c in commands]  # samples up to t = duration
     q, qd, u = (np.stack([getattr(r, k) for r in runs]) for k in ("q", "qd", "tau"))
-    pred = open_loop_prediction(model, q, qd, bar_inputs(u, dt) if uses_bar_input(model) else u, dt)
+    pred = open_loop_prediction(model, q, qd, bar_inputs(u, dt) if uses_bar_input(model) else u, dt,
+                                diverged="record")
     idx = [min(q.shape[1] - 1, int(round(h / dt))) for h in horizons]
     nb = _n_body(puppet)
     err = mean_keypoint_distance(pred["q_pred"][..., :nb], q[..., :nb])
@@ -141,7 +158,8 @@ def prediction_check(puppet: Puppet, model: ROLNN, commands: list[object], durat
     every = max(1, int(round(0.01 / dt)))
     return {"horizons_s": np.asarray(horizons), "error_mm": err[:, idx], "motion_mm": motion[:, idx],
             "initial_error_mm": err[:, 0], "t": runs[0].t[::every], "error_curve_mm": err[:, ::every],
-            "motion_curve_mm": motion[:, ::every]}
+            "motion_curve_mm": motion[:, ::every],
+            "diverged_at_s": np.where(pred["diverged_step"] >= 0, pred["diverged_step"] * dt, np.nan)}
 
 
 # ----------------------------------------------------------------------------- the chapter's procedure (06_puppet)
@@ -190,7 +208,20 @@ def model_summary(model: ROLNN, data: PuppetDataset, log: list[dict]) -> dict:
 
 
 def _nan_to_none(a: np.ndarray) -> list[list[float | None]]:
-    return [[None if np.isnan(v) else float(v) for v in row] for row in np.asarray(a)]
+    """Rows of floats for JSON, None where a value is NaN (not scored) or inf (diverged: see ``diverged``)."""
+    return [[float(v) if np.isfinite(v) else None for v in row] for row in np.asarray(a, dtype=float)]
+
+
+def prediction_record(pred: dict[str, np.ndarray]) -> dict[str, list]:
+    """The JSON record of :func:`prediction_check`: horizons, error and motion [mm] per command and horizon, with
+    None for an error after the command's rollout diverged (as a diverged regulation run's final distance is None),
+    and ``diverged_at_s`` per command (None: did not diverge)."""
+    err = np.asarray(pred["error_mm"], dtype=float)
+    return {"horizons_s": np.asarray(pred["horizons_s"]).tolist(),
+            "error_mm": [[float(v) if np.isfinite(v) else None for v in row] for row in err],
+            "motion_mm": np.asarray(pred["motion_mm"]).tolist(),
+            "diverged_at_s": [None if np.isnan(v) else float(v) for v in pred["diverged_at_s"]]}
+
 
 
 def model_checks(puppet: Puppet, model: ROLNN, targets: list[PuppetTarget], settings: PuppetRegulationSettings
@@ -209,10 +240,11 @@ def model_checks(puppet: Puppet, model: ROLNN, targets: list[PuppetTarget], sett
                       "start_labels": start_labels, "command_labels": list(STEP_LABELS),
                       "cos": _nan_to_none(act["cos"]), "ratio": _nan_to_none(act["ratio"]),
                       "latent_cos": _nan_to_none(act["latent_cos"]), "effect_mm": act["effect_mm"].tolist(),
-                      "model_drift_mm": act["model_drift_mm"].tolist(), "true_drift_mm": act["true_drift_mm"].tolist(),
+                      "diverged": act["diverged"].tolist(),
+                      "model_drift_mm": _nan_to_none(act["model_drift_mm"][None])[0],
+                      "true_drift_mm": act["true_drift_mm"].tolist(),
                       **actuation_summary(act)},
-        "prediction": {"seconds": seconds, "horizons_s": pred["horizons_s"].tolist(),
-                       "error_mm": pred["error_mm"].tolist(), "motion_mm": pred["motion_mm"].tolist(),
+        "prediction": {"seconds": seconds, **prediction_record(pred),
                        "initial_error_mm": pred["initial_error_mm"].tolist()},
     }
     return record, act, pred

@@ -154,16 +154,20 @@ def plot_puppet_distances(t: np.ndarray, distances: dict[str, list[np.ndarray]],
 
 
 def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[str], command_labels: list[str],
-                         seconds: float) -> Figure:
+                         seconds: float, diverged: np.ndarray | None = None) -> Figure:
     """The learned input model against the simulation (rolnn.systems.puppet.checks.actuation_check): per start
     (rows) and step command (columns) the cosine between the predicted and the true input effect on the
     keypoints after ``seconds`` (1: right direction, -1: opposite) and the magnitude ratio predicted / true
-    (log scale); NaN cells (commands that do not move the puppet) are marked "n/a" (short: a cell holds a few
-    characters once the figure is shrunk to the page)."""
+    (log scale); NaN cells (commands that do not move the puppet) are marked "n/a", ``diverged`` cells (bool,
+    same shape; scored as cosine -1) "div" (short: a cell holds a few characters once the figure is shrunk to the
+    page)."""
     cos, ratio = np.asarray(cos, dtype=float), np.asarray(ratio, dtype=float)
     if cos.shape != ratio.shape or cos.shape != (len(start_labels), len(command_labels)):
         raise ValueError(f"cos and ratio must be (starts, commands) = ({len(start_labels)}, {len(command_labels)}); "
                          f"got {cos.shape}, {ratio.shape}")
+    lost = np.zeros(cos.shape, dtype=bool) if diverged is None else np.asarray(diverged, dtype=bool)
+    if lost.shape != cos.shape:
+        raise ValueError(f"diverged must have the shape of cos {cos.shape}, got {lost.shape}")
     fig = Figure(figsize=(9, 0.6 * len(start_labels) + 1.6))
     axes = fig.subplots(1, 2)
     panels = [(cos, "RdBu", -1.0, 1.0, "cosine (predicted, true)", "{:.2f}"),
@@ -171,7 +175,8 @@ def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[
     for a, (val, cmap, lo, hi, title, fmt) in zip(axes, panels, strict=True):
         im = a.imshow(val, cmap=cmap, vmin=lo, vmax=hi, aspect="auto")
         for (i, j), v in np.ndenumerate(val):
-            a.text(j, i, "n/a" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=7)
+            a.text(j, i, "div" if lost[i, j] else "n/a" if np.isnan(v) else fmt.format(v), ha="center",
+                   va="center", fontsize=7)
         a.set_xticks(range(len(command_labels)), command_labels)
         a.set_yticks(range(len(start_labels)), start_labels if a is axes[0] else [""] * len(start_labels))
         a.set_title(title, fontsize=9)
@@ -181,19 +186,29 @@ def plot_actuation_check(cos: np.ndarray, ratio: np.ndarray, start_labels: list[
     return fig
 
 
-def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.ndarray, labels: list[str]) -> Figure:
+def plot_prediction_check(t: np.ndarray, error_mm: np.ndarray, motion_mm: np.ndarray, labels: list[str],
+                          diverged_at_s: np.ndarray | None = None) -> Figure:
     """Open-loop prediction of new commands (rolnn.systems.puppet.checks.prediction_check): the model's error and
-    the puppet's own motion from its start [mm] over time ``t`` (T,), one panel per command (arrays (C, T))."""
+    the puppet's own motion from its start [mm] over time ``t`` (T,), one panel per command (arrays (C, T)). A
+    rollout that diverged (``diverged_at_s`` (C,), NaN: did not; its error is inf from there) ends at a red line
+    and says so in its panel's title."""
     t = np.asarray(t, dtype=float)
     error_mm, motion_mm = np.asarray(error_mm, dtype=float), np.asarray(motion_mm, dtype=float)
     n = len(labels)
     if error_mm.shape != motion_mm.shape or error_mm.shape != (n, t.size):
         raise ValueError(f"error_mm and motion_mm must be (commands, times) = ({n}, {t.size})")
+    at = np.full(n, np.nan) if diverged_at_s is None else np.asarray(diverged_at_s, dtype=float)
+    if at.shape != (n,):
+        raise ValueError(f"diverged_at_s must have one time per command ({n}), got shape {at.shape}")
     fig = Figure(figsize=(9, 2.6))
     axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
-    for a, e, mo, lab in zip(axes, error_mm, motion_mm, labels, strict=True):
-        a.plot(t, e, color="#1f77b4", lw=1.4, label="RO-LNN open-loop prediction error")
+    for a, e, mo, lab, d in zip(axes, error_mm, motion_mm, labels, at, strict=True):
+        a.plot(t, np.where(np.isfinite(e), e, np.nan), color="#1f77b4", lw=1.4,
+               label="RO-LNN open-loop prediction error")
         a.plot(t, mo, "--", color="#7f7f7f", lw=1.2, label="motion of the puppet from its start")
+        if np.isfinite(d):
+            a.axvline(d, color="#d62728", lw=1.0)
+            lab = f"{lab} (diverged at {d:.2f} s)"
         a.set_title(lab, fontsize=9)
         a.set_ylim(bottom=0)
     axes[0].set_ylabel("mean keypoint distance [mm]")

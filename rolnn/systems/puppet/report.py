@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
+from rolnn.evaluation.claims import prediction_text
 from rolnn.plotting import controller_label
-from rolnn.systems.puppet.ablations import validation_ratio
+from rolnn.systems.puppet.ablations import final_ratios, validation_ratio
 from rolnn.systems.puppet.config import PUPPET_U_MAX, PuppetRegulationSettings
 from rolnn.systems.puppet.experiments import LABELS
 
@@ -68,16 +69,30 @@ def model_checks_text(checks: dict) -> str:
     """Markdown: one paragraph with the numbers of :func:`model_checks`."""
     a, p = checks["actuation"], checks["prediction"]
     last = p["horizons_s"][-1]
+    lost = a.get("n_diverged", 0)
+    lost_text = (f" **{lost} of the {a['n_scored']} step rollouts diverged** (each counted as cosine -1, the "
+                 "worst: the book's rule for diverged runs)." if lost else "")
     return (
         f"Step responses ({a['n_scored']} commands that move the puppet): median cosine {a['median_cos']:.2f} on the "
         f"keypoints ({a['median_latent_cos']:.2f} in the latent space), {100 * a['fraction_cos_above_0.5']:.0f} % of "
         f"the cosines above 0.5, median length ratio {a['median_ratio']:.2f}; under u = 0 over the same "
-        f"{a['seconds']:g} s the model drifts by {', '.join(f'{d:.1f}' for d in a['model_drift_mm'])} mm from its "
-        f"start (the simulation: {', '.join(f'{d:.2f}' for d in a['true_drift_mm'])} mm). "
+        f"{a['seconds']:g} s the model drifts by "
+        f"{', '.join('diverged' if d is None else f'{d:.1f}' for d in a['model_drift_mm'])} mm from its "
+        f"start (the simulation: {', '.join(f'{d:.2f}' for d in a['true_drift_mm'])} mm).{lost_text} "
         f"Open-loop prediction after {last:g} s: error "
-        f"{', '.join(f'{row[-1]:.0f}' for row in p['error_mm'])} mm against a motion of "
+        f"{prediction_text(p, unit=' mm')} against a motion of "
         f"{', '.join(f'{row[-1]:.0f}' for row in p['motion_mm'])} mm (per reference pulse; at the start the error "
-        f"is the reconstruction of the initial pose, {p['initial_error_mm'][0]:.1f} mm).")
+        f"is the reconstruction of the initial pose, {p['initial_error_mm'][0]:.1f} mm)." + diverged_text(p))
+
+
+def diverged_text(p: dict) -> str:
+    """A sentence naming the reference pulses whose open-loop prediction diverged, and when ("" where none)."""
+    at = [(i + 1, d) for i, d in enumerate(p.get("diverged_at_s") or []) if d is not None]
+    if not at:
+        return ""
+    return (" **The latent rollout diverged** on the pulse of " + ", ".join(
+        f"reference {i} at t = {d:.2f} s" for i, d in at) + ": from there its prediction is not finite, and it "
+        "counts as infinitely bad (the book's one rule for diverged runs).")
 
 
 def data_summary_text(s: dict) -> str:
@@ -166,6 +181,49 @@ def exciting_verdict(results: dict[str, dict], seeds: dict[str, dict], threshold
                    "input's effect (`effect`, `effect_low`, `effect_exciting`) and the wrist as a velocity input.")
 
 
+EFFECT_SET_UPS = ("effect", "effect_low", "effect_exciting")
+"""The set-ups with a loss on the input's effect (issue: the puppet's input map, item 2)."""
+
+
+def _cos_text(name: str, r: dict) -> str:
+    a = r["actuation"]
+    if "diverged" in a:
+        return f"`{name}` diverged"
+    w = r.get("ablation", {}).get("effect_weight")
+    weight = f"w = {w:g}; " if w else ""
+    return f"`{name}` {a['median_cos']:.2f} ({weight}latent {a['median_latent_cos']:.2f})"
+
+
+def later_tests_verdict(results: dict[str, dict], threshold: float) -> str:
+    """The answers of the loss on the input's effect (:data:`EFFECT_SET_UPS`) and of the wrist as a velocity input
+    (``bar_input``), by the same rule as the exciting commands (median step-response cosine above ``threshold``
+    on the validation rest states), on the set-ups scored so far; the unscored ones are named. Markdown."""
+    def verdict(names: tuple[str, ...], label: str, yes: str, no: str) -> str:
+        done = [n for n in names if n in results]
+        todo = [n for n in names if n not in results]
+        head = f"**{label}:** "
+        if not done:
+            return head + f"not scored yet ({', '.join(f'`{n}`' for n in todo)})."
+        above = [n for n in done if results[n]["actuation"].get("median_cos", float("-inf")) > threshold]
+        text = head + "median step-response cosine " + "; ".join(_cos_text(n, results[n]) for n in done)
+        text += f", threshold {threshold}. " + (f"Above it on {', '.join(f'`{n}`' for n in above)}: {yes}"
+                                                 if above else no)
+        if todo:
+            text += f" Not scored yet: {', '.join(f'`{n}`' for n in todo)}."
+        return text
+
+    return "\n\n".join([
+        verdict(EFFECT_SET_UPS, "A loss on the input's effect",
+                "with a term on the input's effect the model learns the map; the paper's loss was the obstacle.",
+                "Below it on every set-up scored: the term on the input's effect does not make the model learn the "
+                "map at this budget."),
+        verdict(("bar_input",), "The wrist as a velocity input (ours)",
+                "with the bar's angles as a known state the model learns the strings' pull; the paper's force "
+                "model of the input was the obstacle.",
+                "Below it: the bar's angles as a known state do not make the model learn the strings' pull at "
+                "this budget.")])
+
+
 def table(results: dict[str, dict]) -> str:
     """Markdown: per ablation the median step-response cosine, the prediction error after the longest horizon
     against the motion, and the validation regulation."""
@@ -181,7 +239,7 @@ def table(results: dict[str, dict]) -> str:
             pred = "diverged"
         else:
             horizon = p["horizons_s"][-1]
-            pred = (", ".join(f"{e[-1]:.0f}" for e in p["error_mm"]) + " vs "
+            pred = (prediction_text(p) + " vs "
                     + ", ".join(f"{m[-1]:.0f}" for m in p["motion_mm"]))
         edge = " (grid edge)" if g.get("at_grid_edge") else ""
         rows.append(f"| {name} | {r['epochs']} | {cos} | {pred} | k = {g['kd_full']}{edge}: {initial} -> {fin} "
@@ -204,3 +262,23 @@ def status_text(rec: dict, missing: list[str]) -> str:
         text += (f"; adopted on the validation references: {rec['adopted']} (median final / initial distance "
                  f"{r['validation_ratio']:.2f})")
     return text
+
+
+def validation_vs_test_text(name: str, result: dict, summary: list[dict]) -> str:
+    """One sentence: the adopted set-up's median final / initial distance on the validation references (its
+    score, :func:`validation_ratio`) against the same on the test references (``summary``: the test regulation,
+    :func:`rolnn.systems.puppet.experiments.regulation_summary`), each with its per-reference ratios."""
+    ro = [e["controllers"]["rolnn"] for e in summary]
+    test = {"initial_mm": [c["initial_mm"] for c in ro],
+            "final_mm": [None if c["diverged"] else c["final_mm"] for c in ro]}
+    test_ratios = final_ratios(test)
+
+    def fmt(r: list[float]) -> str:
+        return ", ".join("diverged" if x == float("inf") else f"{x:.2f}" for x in r)
+
+    test_median = sorted(test_ratios)[len(test_ratios) // 2]
+    val_median = validation_ratio(result)
+    verdict = "at most" if test_median <= val_median else "higher than"
+    return (f"`{name}` was adopted by its validation score, median final / initial distance {val_median:.2f} "
+            f"({fmt(final_ratios(result['regulation']))} on the validation references); on the test references "
+            f"the same ratio is {test_median:.2f} ({fmt(test_ratios)}): {verdict} its validation score.")

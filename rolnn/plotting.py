@@ -104,13 +104,17 @@ LOSS_TERMS = {"ae": r"$\ell_{AE}$", "lnn_latent": r"$\ell_{LNN,d}$", "lnn_full":
 
 
 def plot_loss_curves(log: list[dict]) -> Figure:
-    """Each term of eq. loss_RO_LNN against the epoch (log scale)."""
+    """Each term of eq. loss_RO_LNN against the epoch (log scale), and the term on the input's effect where the
+    log has one (``input_effect``, ours: :mod:`rolnn.core.effect`; unweighted, dashed)."""
     fig = Figure(figsize=(6.5, 3.8))
     ax = fig.subplots()
     epochs = np.array([e["epoch"] for e in log])
     for key, label in LOSS_TERMS.items():
         vals = np.array([e[key] for e in log])
         ax.plot(epochs, vals, label=label, lw=2 if key == "total" else 1.2, color="k" if key == "total" else None)
+    if log and all(e.get("input_effect") is not None for e in log):
+        ax.plot(epochs, [e["input_effect"] for e in log], "--", lw=1.2, color="#9467bd",
+                label="input-effect term (ours, unweighted)")
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("loss (mean over windows)")

@@ -248,3 +248,13 @@ def test_the_recipe_study_median_uses_only_the_snapshots_every_seed_has():
     assert len(bold) == 1
     np.testing.assert_allclose(bold[0].get_xdata(), [0.0, 6.5, 13.1])
     np.testing.assert_allclose(bold[0].get_ydata(), [70.0, 70.0, 70.0])
+
+
+def test_the_loss_curves_show_the_input_effect_term_where_the_log_has_one():
+    log = [{"epoch": e, "ae": 1.0, "lnn_latent": 0.1, "lnn_full": 0.5, "weight_decay": 0.0, "total": 1.6}
+           for e in range(4)]
+    assert len(plotting.plot_loss_curves(log).axes[0].lines) == 5
+    effect = [{**e, "input_effect": 1.0 / (e["epoch"] + 1)} for e in log]
+    lines = plotting.plot_loss_curves(effect).axes[0].lines
+    assert len(lines) == 6 and "input-effect" in lines[-1].get_label()
+    np.testing.assert_allclose(lines[-1].get_ydata(), [1.0, 0.5, 1 / 3, 0.25])

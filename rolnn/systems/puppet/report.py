@@ -177,8 +177,9 @@ def exciting_verdict(results: dict[str, dict], seeds: dict[str, dict], threshold
     gain = "" if base is None or any(c is None for c in cos.values()) else (
         f" (a change of {min(cos.values()) - base:+.2f} to {max(cos.values()) - base:+.2f} over the baseline)")
     return head + (f"Below it on every seed scored{gain}: exciting the input map does not make the model learn it. "
-                   "The map is not (only) unidentifiable from the paper's data; the next tests are a loss on the "
-                   "input's effect (`effect`, `effect_low`, `effect_exciting`) and the wrist as a velocity input.")
+                   "The map is not (only) unidentifiable from the paper's data; the next tests, a loss on the "
+                   "input's effect (`effect`, `effect_low`, `effect_exciting`) and the wrist as a velocity input "
+                   "(`bar_input`), are answered below.")
 
 
 EFFECT_SET_UPS = ("effect", "effect_low", "effect_exciting")

@@ -110,6 +110,19 @@ def test_the_later_tests_answer_by_the_cosine_rule_and_name_what_is_missing():
     assert "`bar_input` 0.70 (latent 0.80), threshold 0.5. Above it on `bar_input`: with the bar's angles" in text
 
 
+def test_effect_exciting_waits_for_the_weight_its_rule_picks(tmp_path):
+    assert "score effect and effect_low first" in ab.effect_exciting_rule({})
+    assert "score effect_low first" in ab.effect_exciting_rule({"effect": _result(0.38, [10.0])})
+    registered = ab.ABLATIONS["effect_exciting"].effect_weight
+    high, low = (_result(0.38, [10.0]), _result(0.2, [10.0])) if registered == 1.0 else (
+        _result(0.2, [10.0]), _result(0.38, [10.0]))
+    assert ab.effect_exciting_rule({"effect": high, "effect_low": low}) is None  # the registered weight wins
+    why = ab.effect_exciting_rule({"effect": low, "effect_low": high})
+    assert why and "change its weight" in why
+    with pytest.raises(SystemExit):  # named on the command line before the rule can be applied: refused
+        ab.main(["effect_exciting", "--root", str(tmp_path)])
+
+
 def test_the_ablation_figure_draws_every_ablation():
     from rolnn.systems.puppet.plots import plot_ablations
 

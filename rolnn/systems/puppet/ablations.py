@@ -135,7 +135,28 @@ EFFECT_WEIGHTS = (0.1, 1.0)
 """The validation grid of the input-effect weight (ours, :mod:`rolnn.core.effect`): the term is 1 for a model
 that predicts no effect, against eq. loss_RO_LNN's ~0.3 at the budget; ``effect`` and ``effect_low`` train with
 each, and the weight of the larger validation cosine is the one ``effect_exciting`` trains with (it holds 1.0 until
-then: the rule, fixed before either is scored)."""
+then: the rule, fixed before either is scored; the command line refuses to train it before the rule is applied,
+:func:`effect_exciting_rule`)."""
+
+
+def effect_exciting_rule(results: dict[str, dict]) -> str | None:
+    """Why ``effect_exciting`` may not train yet under the rule of :data:`EFFECT_WEIGHTS` (None: it may): both
+    ``effect`` and ``effect_low`` scored, and its registered weight that of the larger validation cosine of the
+    two (a diverged check counts as -inf; ties: the registered 1.0)."""
+    missing = [n for n in ("effect", "effect_low") if n not in results]
+    if missing:
+        return (f"effect_exciting trains with the input-effect weight of the better validation cosine of effect and "
+                f"effect_low; score {' and '.join(missing)} first (python -m rolnn.systems.puppet.ablations "
+                f"{' '.join(missing)})")
+    cos = {n: float(results[n]["actuation"].get("median_cos", float("-inf"))) for n in ("effect", "effect_low")}
+    best = "effect_low" if cos["effect_low"] > cos["effect"] else "effect"
+    want, have = ABLATIONS[best].effect_weight, ABLATIONS["effect_exciting"].effect_weight
+    if want != have:
+        return (f"the rule picks w = {want:g} ({best}'s validation cosine {cos[best]:.2f} against "
+                f"{min(cos.values()):.2f}), but effect_exciting is registered with w = {have:g}: change its "
+                "weight in rolnn.systems.puppet.ablations.ABLATIONS first (its key changes with it)")
+    return None
+
 
 ABLATIONS: dict[str, Ablation] = {a.name: a for a in (
     Ablation("baseline"),
@@ -366,7 +387,14 @@ def main(argv: list[str] | None = None) -> int:
         return run_task(ab, r, max_seconds, adopt_unrecorded=args.adopt_unrecorded)
 
     fn.__name__ = "ablation"
-    tasks = [ABLATIONS[n] for n in args.names]
+    names = list(args.names)
+    why = effect_exciting_rule(gather(root)) if "effect_exciting" in names else None
+    if why and names != list(ABLATIONS):  # named: refuse
+        ap.error(why)
+    if why:  # the default list: the others go on
+        print("skipped:", why)
+        names.remove("effect_exciting")
+    tasks = [ABLATIONS[n] for n in names]
     if args.seed is not None:
         if args.seed < 0 or "baseline" in args.names:
             ap.error("--seed needs a seed >= 0 and ablations other than the baseline (the committed run)")

@@ -229,3 +229,32 @@ def test_the_exciting_verdict_follows_the_rule_fixed_in_advance():
     text = exciting_verdict({**base, "exciting": _scored(0.4)}, none, 0.5)
     assert "Below it on every seed" in text and "seed 1 diverged" in text
     assert "| exciting | 1 | diverged |" in seed_table(none) and "No seed runs" in seed_table({})
+
+
+def test_a_set_up_whose_training_diverged_is_recorded_not_retried_and_shown(tmp_path):
+    tiny = ab.Ablation("tiny", horizon=3, epochs=2, n_windows=8)
+    folder = tmp_path / "tiny"
+    folder.mkdir()
+    (folder / "log.json").write_text(json.dumps({"meta": {"system": {"ablation": dataclasses.asdict(tiny)}},
+                                                 "epochs": []}))
+    record = {"epoch": 2, "last_checkpoint": 1, "losses": "{'total': 0.5, 'input_effect': nan}", "message": "m"}
+    (folder / "diverged.json").write_text(json.dumps(record))
+    # no training and no scoring: a resume of a deterministic run would repeat the divergence
+    assert ab.run_task(tiny, tmp_path, grid=(1.0,)) == {"training_diverged": {k: record[k] for k in (
+        "epoch", "last_checkpoint", "losses")}}
+    assert ab.training_divergence(dataclasses.replace(tiny, seed=3), tmp_path) is None  # another task's folder
+    assert ab.training_failures(tmp_path) == {}  # only registered set-ups (and their seeds) are read
+    seeds = tmp_path / "seeds"
+    run = ab.seed_variants([ab.ABLATIONS["effect"]], 1)[0]
+    (seeds / run.name).mkdir(parents=True)
+    (seeds / run.name / "log.json").write_text(json.dumps({"meta": {"system": {"ablation": dataclasses.asdict(run)}},
+                                                           "epochs": []}))
+    (seeds / run.name / "diverged.json").write_text(json.dumps(record))
+    failures = ab.training_failures(seeds)
+    assert set(failures) == {"effect_seed1"} and failures["effect_seed1"]["epoch"] == 2
+    rows = report.seed_rows({}, {"effect": _result(0.38, [10.0])}, failures)
+    assert rows["effect"][1] == {"median_cos": None, "validation_ratio": None, "predictive": False,
+                                 "training_diverged_epoch": 2} and rows["effect"][0]["median_cos"] == 0.38
+    assert "| effect | 1 | training diverged at epoch 2 (not scored) |" in report.seed_table(rows)
+    text = report.status_text(ab.record({"effect": _result(0.38, [10.0])}), [], {"effect_low": record})
+    assert "diverged in training (not scored): effect_low (non-finite loss at epoch 2)" in text

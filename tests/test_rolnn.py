@@ -399,3 +399,21 @@ def test_freeze_ae_trains_only_the_lnn(gen, tmp_path):
     assert ae and lnn
     assert max(float((before[k] - after[k]).abs().max()) for k in ae) < 1e-6
     assert max(float((before[k] - after[k]).abs().max()) for k in lnn) > 1e-5
+
+
+def test_a_non_finite_extra_term_is_named_in_the_divergence_record(gen, tmp_path, monkeypatch):
+    import rolnn.core.training as training
+
+    w = _tiny_windows(gen)
+    s = TrainSettings(n_windows=64, horizon=5, epochs=1, batch_size=64, snapshots=(), checkpoint_every=1,
+                      effect_weight=1.0)
+
+    def nan_extra(terms, *args):  # eq. loss_RO_LNN finite, the input-effect term NaN (as a rollout that blew up)
+        terms.effect = torch.tensor(float("nan"), dtype=terms.ae.dtype)
+        terms.extra["input_effect"] = float("nan")
+
+    monkeypatch.setattr(training, "_add_effect", nan_extra)
+    with pytest.raises(FloatingPointError, match=r"'input_effect': nan"):
+        train(w, tmp_path, s, resume=False, progress=False, manifest=tmp_path / "MANIFEST.json")
+    losses = json.loads((tmp_path / "diverged.json").read_text())["losses"]
+    assert "'input_effect': nan" in losses and "'total': nan" not in losses

@@ -623,7 +623,7 @@ def _train_runs(runs: list[_Run], max_seconds: float | None, progress: bool, rai
                         terms.append(None)
             objectives = [None if t is None else training_objective(t, active[j].s)
                           for t, j in zip(terms, live, strict=True)]
-            bad.update({j: str(t.as_floats()) for t, o, j in zip(terms, objectives, live, strict=True)
+            bad.update({j: str({**t.as_floats(), **t.extra}) for t, o, j in zip(terms, objectives, live, strict=True)
                         if o is not None and not torch.isfinite(o)})
             for j, why in bad.items():
                 failed[j] = active[j].failure(active[j].epoch, why)

@@ -260,11 +260,20 @@ def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
         old = json.loads(done.read_text())
         if old.get("key") == ab.key() and old.get("grid") == list(grid):
             return old
+    diverged = training_divergence(ab, root)
+    if diverged is not None:  # a resume would repeat it (the run is deterministic): recorded, not retried
+        return {"training_diverged": diverged}
     if ab == ABLATIONS["baseline"]:  # the committed run, which trained with exactly these settings
         model = load_pretrained("puppet", f"epoch_{ab.n_epochs:04d}")
         log_seconds = None
     else:
-        _, log = train_task(ab, root, max_seconds=max_seconds, adopt_unrecorded=adopt_unrecorded)
+        try:
+            _, log = train_task(ab, root, max_seconds=max_seconds, adopt_unrecorded=adopt_unrecorded)
+        except FloatingPointError:
+            diverged = training_divergence(ab, root)
+            if diverged is None:
+                raise
+            return {"training_diverged": diverged}
         if log[-1]["epoch"] < ab.n_epochs:
             return {"stopped": int(log[-1]["epoch"]), "of": ab.n_epochs}
         model = ROLNN.load(Path(root) / ab.name / "final.pt", manifest=Path(root) / "MANIFEST.json")  # float64
@@ -278,6 +287,37 @@ def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
     out.mkdir(parents=True, exist_ok=True)
     (out / "result.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
     return result
+
+
+def training_divergence(ab: Ablation, root: str | Path) -> dict | None:
+    """The record of ``ab``'s training under ``root`` where its loss turned non-finite (``diverged.json`` of
+    :meth:`rolnn.core.training` runs: the epoch, the last good checkpoint, the losses and the message), if the
+    run folder's log is of this very task (its settings); else None. Such a set-up cannot be scored: its
+    checks report it as diverged in training, and the adoption does not see it."""
+    folder = Path(root) / ab.name
+    rec, log = folder / "diverged.json", folder / "log.json"
+    if not rec.is_file() or (folder / "result.json").is_file():
+        return None
+    if not log.is_file() or json.loads(log.read_text())["meta"].get("system", {}).get("ablation") != \
+            dataclasses.asdict(ab):
+        return None
+    out = json.loads(rec.read_text())
+    return {"epoch": int(out["epoch"]), "last_checkpoint": out["last_checkpoint"], "losses": out["losses"]}
+
+
+def training_failures(root: str | Path) -> dict[str, dict]:
+    """Per run under ``root`` whose training diverged (:func:`training_divergence`; registered ablations and their
+    seed variants ``<name>_seed<N>``), its record, by name."""
+    out = {}
+    for rec in sorted(Path(root).glob("*/diverged.json")):
+        name = rec.parent.name
+        base, _, seed = name.rpartition("_seed")
+        ab = (ABLATIONS.get(name) if name in ABLATIONS else
+              seed_variants([ABLATIONS[base]], int(seed))[0] if base in ABLATIONS and seed.isdigit() else None)
+        d = None if ab is None else training_divergence(ab, root)
+        if d is not None:
+            out[name] = d
+    return out
 
 
 def seed_variants(tasks: list[Ablation], seed: int) -> list[Ablation]:
@@ -402,6 +442,11 @@ def main(argv: list[str] | None = None) -> int:
         root = seed_root(root)
     out = run_each(tasks, fn, str(root), n_workers=args.workers)
     for name, r in out["results"].items():
+        if "training_diverged" in r:
+            d = r["training_diverged"]
+            print(name, f"diverged in training at epoch {d['epoch']} ({d['losses']}); not scored, not retried "
+                  f"(a resume from epoch {d['last_checkpoint']} repeats it)")
+            continue
         print(name, f"stopped at epoch {r['stopped']} of {r['of']}" if "stopped" in r else
               f"median cosine {r['actuation']['median_cos']:.2f}")
     for name, err in out["failures"].items():

@@ -175,15 +175,17 @@ def ablations_section(root: object = None) -> tuple[Section, dict]:
     root = root or abl.default_root()
     results = abl.gather(root)
     record = abl.record(results)
-    missing = [n for n in abl.ABLATIONS if n not in results]
+    failures = abl.training_failures(root)
+    missing = [n for n in abl.ABLATIONS if n not in results and n not in failures]
     diagnosis = abl.predictive_diagnosis(results)
-    seeds = pr.seed_rows(abl.gather(abl.seed_root(root)), results)
-    out = Section({**record, "missing": missing, "diagnoses": [diagnosis.to_dict()],
+    seed_dir = abl.seed_root(root)
+    seeds = pr.seed_rows(abl.gather(seed_dir), results, abl.training_failures(seed_dir))
+    out = Section({**record, "missing": missing, "training_diverged": failures, "diagnoses": [diagnosis.to_dict()],
                    "seeds": {name: {str(k): v for k, v in by_seed.items()} for name, by_seed in seeds.items()}})
     if results:
         out.figures["puppet_ablations"] = pp.plot_ablations(record, PUPPET_REACHED_FRACTION, PREDICTIVE_COS)
         out.markdown.append(pr.table(results))
-    out.markdown += [pr.status_text(record, missing), claims_table([diagnosis]),
+    out.markdown += [pr.status_text(record, missing, failures), claims_table([diagnosis]),
                      pr.exciting_verdict(results, seeds, PREDICTIVE_COS),
                      pr.later_tests_verdict(results, PREDICTIVE_COS), pr.seed_table(seeds)]
     return out, results

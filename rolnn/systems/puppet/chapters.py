@@ -94,8 +94,14 @@ def _check_prediction(pred: dict, n_references: int) -> None:
 def check_puppet_ablations(r: dict) -> None:
     from rolnn.systems.puppet.ablations import ABLATIONS, BUDGET
 
-    assert r["budget_epochs_x_horizon"] == BUDGET and set(r["ablations"]) | set(r["missing"]) == set(ABLATIONS)
-    assert not set(r["ablations"]) & set(r["missing"])
+    failed = set(r.get("training_diverged", {}))
+    assert r["budget_epochs_x_horizon"] == BUDGET
+    assert set(r["ablations"]) | set(r["missing"]) | failed == set(ABLATIONS)
+    assert not set(r["ablations"]) & set(r["missing"]) and not failed & (set(r["ablations"]) | set(r["missing"]))
+    assert all(d["epoch"] >= 1 and (d["last_checkpoint"] or 0) < d["epoch"] for d in r.get("training_diverged", {}).values())
+    for by_seed in r.get("seeds", {}).values():
+        for s in by_seed.values():
+            assert ("training_diverged_epoch" in s) == (s["validation_ratio"] is None)
     for name, a in r["ablations"].items():
         assert a["ablation"]["name"] == name and a["epochs"] * a["ablation"]["horizon"] == BUDGET
         cos = a["actuation"].get("median_cos")

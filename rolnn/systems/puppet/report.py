@@ -120,17 +120,22 @@ def model_summary_text(s: dict, snapshot: str, epoch: int, epochs: int) -> str:
 # ----------------------------------------------------------------------------- choices stored with the model
 
 
-def seed_rows(seeds: dict[str, dict], results: dict[str, dict]) -> dict[str, dict]:
+def seed_rows(seeds: dict[str, dict], results: dict[str, dict], failures: dict[str, dict] | None = None
+              ) -> dict[str, dict]:
     """Per ablation with seed runs (:func:`rolnn.systems.puppet.ablations.seed_variants`, scored into
     ``<root>/seeds``): the median step-response cosine and validation ratio of seed 0 (its budget run in
-    ``results``, where scored) and of each seed run, by seed."""
+    ``results``, where scored) and of each seed run, by seed; a seed run whose training diverged
+    (``failures``, :func:`rolnn.systems.puppet.ablations.training_failures`) has no scores and the epoch it
+    diverged at (``training_diverged_epoch``)."""
     rows: dict[str, dict] = {}
-    for name, r in seeds.items():
+    runs = {**{n: ("scored", r) for n, r in seeds.items()}, **{n: ("diverged", d) for n, d in (failures or {}).items()}}
+    for name, (kind, r) in runs.items():
         base, _, seed = name.rpartition("_seed")
         row = rows.setdefault(base, {})
         if base in results and 0 not in row:
             row[0] = _seed_score(results[base])
-        row[int(seed)] = _seed_score(r)
+        row[int(seed)] = _seed_score(r) if kind == "scored" else {
+            "median_cos": None, "validation_ratio": None, "predictive": False, "training_diverged_epoch": r["epoch"]}
     return {k: dict(sorted(v.items())) for k, v in rows.items()}
 
 
@@ -148,6 +153,10 @@ def seed_table(rows: dict[str, dict]) -> str:
              "|---|---|---|---|"]
     for name, by_seed in rows.items():
         for seed, s in by_seed.items():
+            if "training_diverged_epoch" in s:
+                why = f"training diverged at epoch {s['training_diverged_epoch']} (not scored)"
+                lines.append(f"| {name} | {seed} | {why} | {why} |")
+                continue
             cos = "diverged" if s["median_cos"] is None else f"{s['median_cos']:.2f}"
             lines.append(f"| {name} | {seed} | {cos} | {s['validation_ratio']:.2f} |")
     return "\n".join(lines)
@@ -250,11 +259,15 @@ def table(results: dict[str, dict]) -> str:
             "validation regulation [mm] |\n|---|---|---|---|---|\n" + "\n".join(rows))
 
 
-def status_text(rec: dict, missing: list[str]) -> str:
-    """One paragraph: which ablations are scored, which are missing (with the command that runs them) and the
+def status_text(rec: dict, missing: list[str], failures: dict[str, dict] | None = None) -> str:
+    """One paragraph: which ablations are scored, which diverged in training (``failures``, by name: the epoch;
+    they cannot be scored and are not retried), which are missing (with the command that runs them) and the
     adopted one with its validation ratio."""
     done = list(rec["ablations"])
     text = f"scored: {', '.join(done) or 'none'}"
+    if failures:
+        text += "; diverged in training (not scored): " + ", ".join(
+            f"{n} (non-finite loss at epoch {d['epoch']})" for n, d in failures.items())
     if missing:
         text += (f"; not yet scored: {', '.join(missing)} (python -m rolnn.systems.puppet.ablations "
                  f"{' '.join(missing)})")

@@ -98,7 +98,8 @@ def check_puppet_ablations(r: dict) -> None:
     assert r["budget_epochs_x_horizon"] == BUDGET
     assert set(r["ablations"]) | set(r["missing"]) | failed == set(ABLATIONS)
     assert not set(r["ablations"]) & set(r["missing"]) and not failed & (set(r["ablations"]) | set(r["missing"]))
-    assert all(d["epoch"] >= 1 and (d["last_checkpoint"] or 0) < d["epoch"] for d in r.get("training_diverged", {}).values())
+    for d in r.get("training_diverged", {}).values():
+        assert d["epoch"] >= 1 and (d["last_checkpoint"] or 0) < d["epoch"]
     for by_seed in r.get("seeds", {}).values():
         for s in by_seed.values():
             assert ("training_diverged_epoch" in s) == (s["validation_ratio"] is None)

@@ -296,11 +296,12 @@ def training_divergence(ab: Ablation, root: str | Path) -> dict | None:
     checks report it as diverged in training, and the adoption does not see it."""
     folder = Path(root) / ab.name
     rec, log = folder / "diverged.json", folder / "log.json"
-    if not rec.is_file() or (folder / "result.json").is_file():
+    if not rec.is_file() or (folder / "result.json").is_file() or not log.is_file():
         return None
-    if not log.is_file() or json.loads(log.read_text())["meta"].get("system", {}).get("ablation") != \
-            dataclasses.asdict(ab):
-        return None
+    logged = json.loads(log.read_text())["meta"].get("system", {}).get("ablation")
+    fields = {f.name for f in dataclasses.fields(Ablation)}
+    if not isinstance(logged, dict) or not set(logged) <= fields or Ablation(**logged).key() != ab.key():
+        return None  # another task's folder (a field added later, at its default, keeps the key)
     out = json.loads(rec.read_text())
     return {"epoch": int(out["epoch"]), "last_checkpoint": out["last_checkpoint"], "losses": out["losses"]}
 

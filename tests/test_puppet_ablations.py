@@ -108,6 +108,9 @@ def test_the_later_tests_answer_by_the_cosine_rule_and_name_what_is_missing():
     bar["actuation"]["median_latent_cos"] = 0.8
     text = report.later_tests_verdict({"effect": effect, "bar_input": bar}, 0.5)
     assert "`bar_input` 0.70 (latent 0.80), threshold 0.5. Above it on `bar_input`: with the bar's angles" in text
+    text = report.later_tests_verdict({"effect": effect}, 0.5, {"effect_exciting": {"epoch": 255}})
+    assert ("Diverged in training, so not scored: `effect_exciting` (non-finite loss at epoch 255). Not scored yet: "
+            "`effect_low`.") in text
 
 
 def test_effect_exciting_waits_for_the_weight_its_rule_picks(tmp_path):

@@ -187,5 +187,5 @@ def ablations_section(root: object = None) -> tuple[Section, dict]:
         out.markdown.append(pr.table(results))
     out.markdown += [pr.status_text(record, missing, failures), claims_table([diagnosis]),
                      pr.exciting_verdict(results, seeds, PREDICTIVE_COS),
-                     pr.later_tests_verdict(results, PREDICTIVE_COS), pr.seed_table(seeds)]
+                     pr.later_tests_verdict(results, PREDICTIVE_COS, failures), pr.seed_table(seeds)]
     return out, results

@@ -204,20 +204,29 @@ def _cos_text(name: str, r: dict) -> str:
     return f"`{name}` {a['median_cos']:.2f} ({weight}latent {a['median_latent_cos']:.2f})"
 
 
-def later_tests_verdict(results: dict[str, dict], threshold: float) -> str:
+def later_tests_verdict(results: dict[str, dict], threshold: float, failures: dict[str, dict] | None = None) -> str:
     """The answers of the loss on the input's effect (:data:`EFFECT_SET_UPS`) and of the wrist as a velocity input
     (``bar_input``), by the same rule as the exciting commands (median step-response cosine above ``threshold``
-    on the validation rest states), on the set-ups scored so far; the unscored ones are named. Markdown."""
+    on the validation rest states), on the set-ups scored so far; those whose training diverged (``failures``, by
+    name: the epoch) and the unscored ones are named. Markdown."""
+    failures = failures or {}
+
     def verdict(names: tuple[str, ...], label: str, yes: str, no: str) -> str:
         done = [n for n in names if n in results]
-        todo = [n for n in names if n not in results]
+        failed = [n for n in names if n in failures and n not in results]
+        todo = [n for n in names if n not in results and n not in failures]
         head = f"**{label}:** "
+        broke = ("Diverged in training, so not scored: " + ", ".join(
+            f"`{n}` (non-finite loss at epoch {failures[n]['epoch']})" for n in failed) + ".") if failed else ""
         if not done:
-            return head + f"not scored yet ({', '.join(f'`{n}`' for n in todo)})."
+            return " ".join(t for t in (head + (f"not scored yet ({', '.join(f'`{n}`' for n in todo)})." if todo
+                                                else "no set-up scored."), broke) if t)
         above = [n for n in done if results[n]["actuation"].get("median_cos", float("-inf")) > threshold]
         text = head + "median step-response cosine " + "; ".join(_cos_text(n, results[n]) for n in done)
         text += f", threshold {threshold}. " + (f"Above it on {', '.join(f'`{n}`' for n in above)}: {yes}"
                                                  if above else no)
+        if broke:
+            text += " " + broke
         if todo:
             text += f" Not scored yet: {', '.join(f'`{n}`' for n in todo)}."
         return text

@@ -410,6 +410,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--continue-to", type=int, default=None, metavar="EPOCHS",
                     help=f"train one adopted ablation on to EPOCHS (e.g. {CONVERGED_EPOCHS}) into "
                          "data/checkpoints/puppet_<name>/ (resumable), instead of the budget runs")
+    ap.add_argument("--out-root", type=Path, default=None,
+                    help="with --continue-to: where the long run goes (default data/checkpoints; e.g. the main "
+                         "checkout's, when training from a worktree)")
     args = ap.parse_args(argv)
     unknown = [n for n in args.names if n not in ABLATIONS]
     if unknown:
@@ -419,8 +422,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.continue_to is not None:
         if len(args.names) != 1 or args.names[0] == "baseline":
             ap.error("--continue-to trains one ablation (not the baseline, whose long run is data/checkpoints/puppet)")
-        _, log = continue_adopted(ABLATIONS[args.names[0]], args.continue_to, root, max_seconds=max_seconds,
-                                  progress=True)
+        _, log = continue_adopted(ABLATIONS[args.names[0]], args.continue_to, root, out_root=args.out_root,
+                                  max_seconds=max_seconds, progress=True)
         print(args.names[0], f"epoch {log[-1]['epoch']} of {args.continue_to}, loss {log[-1]['total']:.4g}")
         return 0
 

@@ -291,7 +291,7 @@ def run_task(ab: Ablation, root: str | Path, max_seconds: float | None = None,
 
 def training_divergence(ab: Ablation, root: str | Path) -> dict | None:
     """The record of ``ab``'s training under ``root`` where its loss turned non-finite (``diverged.json`` of
-    :meth:`rolnn.core.training` runs: the epoch, the last good checkpoint, the losses and the message), if the
+    :func:`rolnn.core.training.train`: the epoch, the last good checkpoint, the losses and the message), if the
     run folder's log is of this very task (its settings); else None. Such a set-up cannot be scored: its
     checks report it as diverged in training, and the adoption does not see it."""
     folder = Path(root) / ab.name

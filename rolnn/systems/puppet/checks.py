@@ -216,12 +216,9 @@ def prediction_record(pred: dict[str, np.ndarray]) -> dict[str, list]:
     """The JSON record of :func:`prediction_check`: horizons, error and motion [mm] per command and horizon, with
     None for an error after the command's rollout diverged (as a diverged regulation run's final distance is None),
     and ``diverged_at_s`` per command (None: did not diverge)."""
-    err = np.asarray(pred["error_mm"], dtype=float)
-    return {"horizons_s": np.asarray(pred["horizons_s"]).tolist(),
-            "error_mm": [[float(v) if np.isfinite(v) else None for v in row] for row in err],
+    return {"horizons_s": np.asarray(pred["horizons_s"]).tolist(), "error_mm": _nan_to_none(pred["error_mm"]),
             "motion_mm": np.asarray(pred["motion_mm"]).tolist(),
             "diverged_at_s": [None if np.isnan(v) else float(v) for v in pred["diverged_at_s"]]}
-
 
 
 def model_checks(puppet: Puppet, model: ROLNN, targets: list[PuppetTarget], settings: PuppetRegulationSettings

@@ -299,7 +299,7 @@ def validation_vs_test_text(name: str, result: dict, summary: list[dict]) -> str
     def fmt(r: list[float]) -> str:
         return ", ".join("diverged" if x == float("inf") else f"{x:.2f}" for x in r)
 
-    test_median = sorted(test_ratios)[len(test_ratios) // 2]
+    test_median = validation_ratio({"regulation": test})  # the same median, on the test references
     val_median = validation_ratio(result)
     verdict = "at most" if test_median <= val_median else "higher than"
     return (f"`{name}` was adopted by its validation score, median final / initial distance {val_median:.2f} "

@@ -261,3 +261,23 @@ def test_a_set_up_whose_training_diverged_is_recorded_not_retried_and_shown(tmp_
     assert "| effect | 1 | training diverged at epoch 2 (not scored) |" in report.seed_table(rows)
     text = report.status_text(ab.record({"effect": _result(0.38, [10.0])}), [], {"effect_low": record})
     assert "diverged in training (not scored): effect_low (non-finite loss at epoch 2)" in text
+
+
+def test_a_long_run_that_diverged_is_refused_and_its_last_good_checkpoint_is_the_one_reported(tmp_path):
+    """The adopted set-up's long run past its budget (data/checkpoints/puppet_<name>/) diverging in training: a
+    resume is refused (it would repeat it), and the chapter says so beside the model it shows, that checkpoint."""
+    from rolnn.systems.puppet.chapter import long_run_text
+
+    tiny = ab.Ablation("tiny", horizon=3, epochs=2, n_windows=8)
+    ab.train_task(tiny, tmp_path / "abl")
+    adopted.continue_adopted(tiny, 3, tmp_path / "abl", tmp_path / "ck")
+    assert adopted.long_run_divergence(tiny, tmp_path / "ck") is None and long_run_text("tiny", None) == ""
+    record = {"epoch": 5, "last_checkpoint": 3, "losses": "{'total': 1.09, 'ae': 0.99, 'input_effect': nan}",
+              "message": "non-finite loss at epoch 5"}
+    (tmp_path / "ck" / "puppet_tiny" / "diverged.json").write_text(json.dumps(record))
+    d = adopted.long_run_divergence(tiny, tmp_path / "ck")
+    assert d == {k: record[k] for k in ("epoch", "last_checkpoint", "losses")}
+    with pytest.raises(FloatingPointError, match="diverged in training at epoch 5 .*a resume repeats it"):
+        adopted.continue_adopted(tiny, 6, tmp_path / "abl", tmp_path / "ck")
+    text = long_run_text("tiny", d)
+    assert "diverged in training at epoch 5** (non-finite: input_effect)" in text and "epoch 3" in text

@@ -33,6 +33,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -422,8 +423,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.continue_to is not None:
         if len(args.names) != 1 or args.names[0] == "baseline":
             ap.error("--continue-to trains one ablation (not the baseline, whose long run is data/checkpoints/puppet)")
-        _, log = continue_adopted(ABLATIONS[args.names[0]], args.continue_to, root, out_root=args.out_root,
-                                  max_seconds=max_seconds, progress=True)
+        try:
+            _, log = continue_adopted(ABLATIONS[args.names[0]], args.continue_to, root, out_root=args.out_root,
+                                      max_seconds=max_seconds, progress=True)
+        except FloatingPointError as e:  # diverged now or before: recorded in the run's diverged.json
+            print(f"training diverged: {e}", file=sys.stderr)
+            return 1
         print(args.names[0], f"epoch {log[-1]['epoch']} of {args.continue_to}, loss {log[-1]['total']:.4g}")
         return 0
 

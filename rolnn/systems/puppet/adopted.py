@@ -54,6 +54,12 @@ def continue_adopted(ab: Ablation, epochs: int = CONVERGED_EPOCHS, root: str | P
     root = Path(root) if root is not None else default_root()
     out_root = Path(out_root) if out_root is not None else checkpoint_dir()
     src, out = root / ab.name, out_root / run_name(ab)
+    diverged = long_run_divergence(ab, out_root)
+    if diverged is not None:  # the run is deterministic: a resume from the last good checkpoint repeats it
+        raise FloatingPointError(
+            f"the long run of {ab.name} diverged in training at epoch {diverged['epoch']} (last good checkpoint: "
+            f"epoch {diverged['last_checkpoint']}, {out / 'diverged.json'}); a resume repeats it. It is reported as "
+            f"diverged, not retried: training it on with other settings would be another set-up")
     if ab.n_epochs >= epochs:
         raise ValueError(f"ablation {ab.name} already trains {ab.n_epochs} epochs; continue to more than that")
     if not (out / "checkpoint.pt").is_file():
@@ -70,6 +76,19 @@ def continue_adopted(ab: Ablation, epochs: int = CONVERGED_EPOCHS, root: str | P
     s = dataclasses.replace(ab.settings(), epochs=epochs, snapshots=tuple(snapshots))
     return _train(ab, s, out, out_root / "MANIFEST.json", max_seconds=max_seconds, progress=progress,
                   system={"continued_from": f"{root.name}/{ab.name} epoch {ab.n_epochs}"})
+
+
+def long_run_divergence(ab: Ablation, out_root: str | Path | None = None) -> dict | None:
+    """The record of the adopted ablation's long run (``out_root/puppet_<name>/``, default ``data/checkpoints/``)
+    where its loss turned non-finite (``diverged.json`` of :func:`rolnn.core.training.train`): the epoch, the last
+    good checkpoint (the run's ``latest``, so :func:`adopted_model` is the model of that epoch) and the losses;
+    None where it has not diverged."""
+    out_root = Path(out_root) if out_root is not None else checkpoint_dir()
+    rec = out_root / run_name(ab) / "diverged.json"
+    if not rec.is_file():
+        return None
+    out = json.loads(rec.read_text())
+    return {"epoch": int(out["epoch"]), "last_checkpoint": out["last_checkpoint"], "losses": out["losses"]}
 
 
 def adopted_model(ab: Ablation, root: str | Path | None = None) -> tuple[ROLNN, int, str]:

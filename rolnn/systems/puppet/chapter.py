@@ -4,6 +4,7 @@ return (figures are saved under their names; Markdown is displayed in order)."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -50,6 +51,20 @@ class AdoptedSection:
     figures: dict[str, Figure] = field(default_factory=dict)
     animation: bytes | None = None
     markdown: list[str] = field(default_factory=list)
+    diverged: dict | None = None
+
+
+def long_run_text(name: str, diverged: dict | None) -> str:
+    """Markdown: the adopted set-up's long run diverged in training (:func:`~rolnn.systems.puppet.adopted.
+    long_run_divergence`), where, with the non-finite loss terms ("" where it did not)."""
+    if diverged is None:
+        return ""
+    bad = re.findall(r"'(\w+)': (?:nan|-?inf)", str(diverged["losses"]))
+    terms = f" (non-finite: {', '.join(bad)})" if bad else ""
+    return (f"**The long run of `{name}` diverged in training at epoch {diverged['epoch']}**{terms}; a resume from "
+            f"its last good checkpoint repeats it (the run is deterministic), so it is reported, not retried. The "
+            f"adopted model is that checkpoint, epoch {diverged['last_checkpoint']}: it never reached the planned "
+            "epochs.")
 
 
 def adopted_section(record: dict, results: dict, settings: object, scale: object, baseline_summary: list[dict],
@@ -69,9 +84,11 @@ def adopted_section(record: dict, results: dict, settings: object, scale: object
     budget = epoch == ad.n_epochs and scale.gain_grid == tuple(results[adopted]["grid"])
     run = adp.regulate_adopted(ad, model, settings, scale.gain_grid, baseline_summary,
                                adp.budget_choice(results[adopted]) if budget else None)
-    out = AdoptedSection(adopted, epoch, source, run=run)
+    out = AdoptedSection(adopted, epoch, source, run=run, diverged=adp.long_run_divergence(ad))
     edge = " (at the grid's edge)" if run["at_grid_edge"] else ""
     out.markdown.append(f"Adopted: `{adopted}`, `{source}` (epoch {epoch}); gain scale k = {run['kd_full']}{edge}.")
+    if out.diverged is not None:
+        out.markdown.append(long_run_text(adopted, out.diverged))
     runs = [r["rolnn"] for r in run["result"].runs]
     both = {"RO-LNN, baseline": distances["rolnn"], f"RO-LNN, {adopted}": [r.distance_mm for r in runs],
             "replay_miscalibrated": distances["replay_miscalibrated"]}
@@ -110,6 +127,9 @@ def chapter_claims(summary: list[dict], model_checks: dict, model_summary: dict,
     diagnoses = with_note([puppet_diagnosis(model_checks, model_summary["latent_term_scales"])], note)
     if adopted.run is not None:
         ad_note = training_note(adopted.epoch, adopted.planned) or f" (model at epoch {adopted.epoch})"
+        if adopted.diverged is not None:
+            ad_note = (f" (model at epoch {adopted.epoch}, the last good checkpoint of a long run that diverged in "
+                       f"training at epoch {adopted.diverged['epoch']} of {adopted.planned})")
         qualifier = f" [adopted set-up: {adopted.name}]"
         claims += with_note(puppet_regulation_claims(adopted.run["summary"], qualifier=qualifier), ad_note)
         diagnoses += with_note([puppet_diagnosis(adopted.checks, adopted.summary["latent_term_scales"], qualifier)],
@@ -123,7 +143,8 @@ def adopted_record(adopted: AdoptedSection) -> dict | None:
         return None
     run = adopted.run
     return {"ablation": adopted.name, "source": adopted.source, "epoch": adopted.epoch,
-            "epochs_planned": adopted.planned, "references": run["summary"], "model": adopted.summary,
+            "epochs_planned": adopted.planned, "long_run_diverged": adopted.diverged, "references": run["summary"],
+            "model": adopted.summary,
             "model_checks": adopted.checks, "gains": ex.gains_record(run["kd_full"], run["sweep"], *run["gains"])}
 
 

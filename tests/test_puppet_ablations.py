@@ -96,6 +96,12 @@ def test_the_adopted_set_up_is_compared_on_validation_and_test_references():
     test[0]["controllers"]["rolnn"]["final_mm"] = 4.0
     assert "ratio is 0.20 (0.10, diverged, 0.20): at most its validation score" in report.validation_vs_test_text(
         "x", val, test)
+    # a long run's model is compared with its own validation regulation, not the budget run's score
+    shown = {"epoch": 1590, "kd_full": 3.0, "initial_mm": [50.0, 50.0, 50.0], "final_mm": [5.0, 40.0, None]}
+    text = report.validation_vs_test_text("x", {**val, "epochs": 1000}, test, shown)
+    assert "0.20 (0.20, 0.50, 0.10 on the validation references) at its budget, epoch 1000" in text
+    assert "the model shown, epoch 1590, scores 0.80 (0.10, 0.80, diverged) on the same references" in text
+    assert "ratio is 0.20 (0.10, diverged, 0.20): at most that validation score" in text
 
 
 def test_the_later_tests_answer_by_the_cosine_rule_and_name_what_is_missing():

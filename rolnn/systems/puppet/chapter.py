@@ -99,7 +99,16 @@ def adopted_section(record: dict, results: dict, settings: object, scale: object
     closest = int(np.argmin([r.distance_mm[-1] / r.distance_mm[0] for r in runs]))
     out.animation, _ = pp.animate_puppet(run["puppet"], runs[closest], run["targets"][closest], settings.record_every)
     out.markdown.append(pr.regulation_table(run["summary"]))
-    out.markdown.append(pr.validation_vs_test_text(adopted, results[adopted], run["summary"]))
+    shown = None
+    if not budget and run["sweep"]:  # a long run's model: its own validation regulation, at the gain it chose
+        val = results[adopted]["regulation"]
+        chosen = run["sweep"][run["kd_full"]]
+        if len(chosen["final_mm"]) != len(val["initial_mm"]):
+            raise ValueError(f"the validation sweep of {source} has {len(chosen['final_mm'])} references, the "
+                             f"budget run's scoring {len(val['initial_mm'])}: rerun the chapter's stored choices")
+        shown = {"epoch": epoch, "kd_full": run["kd_full"], "initial_mm": val["initial_mm"],
+                 "final_mm": chosen["final_mm"]}
+    out.markdown.append(pr.validation_vs_test_text(adopted, results[adopted], run["summary"], shown))
     # its training (loss terms, parameter norms: no weight-decay collapse) and the checks of its learned input
     log, out.planned = adp.adopted_log(ad, epoch)
     out.figures["puppet_adopted_loss"] = plot_loss_curves(log)

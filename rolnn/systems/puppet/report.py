@@ -287,10 +287,13 @@ def status_text(rec: dict, missing: list[str], failures: dict[str, dict] | None 
     return text
 
 
-def validation_vs_test_text(name: str, result: dict, summary: list[dict]) -> str:
+def validation_vs_test_text(name: str, result: dict, summary: list[dict], shown: dict | None = None) -> str:
     """One sentence: the adopted set-up's median final / initial distance on the validation references (its
     score, :func:`validation_ratio`) against the same on the test references (``summary``: the test regulation,
-    :func:`rolnn.systems.puppet.experiments.regulation_summary`), each with its per-reference ratios."""
+    :func:`rolnn.systems.puppet.experiments.regulation_summary`), each with its per-reference ratios. ``shown``:
+    where the model regulated on the test references is not the budget run that was scored (a long run's epoch),
+    that model's own validation regulation at its chosen gain (``epoch``, ``kd_full``, ``initial_mm``,
+    ``final_mm``), which the test ratio is then compared with."""
     ro = [e["controllers"]["rolnn"] for e in summary]
     test = {"initial_mm": [c["initial_mm"] for c in ro],
             "final_mm": [None if c["diverged"] else c["final_mm"] for c in ro]}
@@ -301,7 +304,15 @@ def validation_vs_test_text(name: str, result: dict, summary: list[dict]) -> str
 
     test_median = validation_ratio({"regulation": test})  # the same median, on the test references
     val_median = validation_ratio(result)
+    adopted = (f"`{name}` was adopted by its validation score, median final / initial distance {val_median:.2f} "
+               f"({fmt(final_ratios(result['regulation']))} on the validation references)")
+    if shown is not None:
+        own = {"initial_mm": shown["initial_mm"], "final_mm": shown["final_mm"]}
+        val_median = validation_ratio({"regulation": own})
+        adopted += (f" at its budget, epoch {result['epochs']}; the model shown, epoch {shown['epoch']}, scores "
+                    f"{val_median:.2f} ({fmt(final_ratios(own))}) on the same references at its own chosen gain "
+                    f"k = {shown['kd_full']}")
     verdict = "at most" if test_median <= val_median else "higher than"
-    return (f"`{name}` was adopted by its validation score, median final / initial distance {val_median:.2f} "
-            f"({fmt(final_ratios(result['regulation']))} on the validation references); on the test references "
-            f"the same ratio is {test_median:.2f} ({fmt(test_ratios)}): {verdict} its validation score.")
+    whose = "that validation score" if shown is not None else "its validation score"
+    return (f"{adopted}; on the test references the same ratio is {test_median:.2f} ({fmt(test_ratios)}): "
+            f"{verdict} {whose}.")

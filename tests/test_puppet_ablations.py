@@ -286,4 +286,6 @@ def test_a_long_run_that_diverged_is_refused_and_its_last_good_checkpoint_is_the
     with pytest.raises(FloatingPointError, match="diverged in training at epoch 5 .*a resume repeats it"):
         adopted.continue_adopted(tiny, 6, tmp_path / "abl", tmp_path / "ck")
     text = long_run_text("tiny", d)
-    assert "diverged in training at epoch 5** (non-finite: input_effect)" in text and "epoch 3" in text
+    assert "diverged in training at epoch 5** (non-finite: input_effect)" in text
+    assert "The adopted model is that checkpoint, epoch 3:" in text and text == long_run_text("tiny", d, 3)
+    assert "its latest snapshot, epoch 2 (the last good checkpoint: epoch 3)" in long_run_text("tiny", d, 2)

@@ -54,17 +54,20 @@ class AdoptedSection:
     diverged: dict | None = None
 
 
-def long_run_text(name: str, diverged: dict | None) -> str:
+def long_run_text(name: str, diverged: dict | None, epoch: int | None = None) -> str:
     """Markdown: the adopted set-up's long run diverged in training (:func:`~rolnn.systems.puppet.adopted.
-    long_run_divergence`), where, with the non-finite loss terms ("" where it did not)."""
+    long_run_divergence`), where, with the non-finite loss terms, and the epoch of the model shown (``epoch``;
+    default its last good checkpoint); "" where it did not diverge."""
     if diverged is None:
         return ""
     bad = re.findall(r"'(\w+)': (?:nan|-?inf)", str(diverged["losses"]))
     terms = f" (non-finite: {', '.join(bad)})" if bad else ""
+    last = diverged["last_checkpoint"]
+    shown = (f"The adopted model is that checkpoint, epoch {last}" if epoch in (None, last) else
+             f"The adopted model is its latest snapshot, epoch {epoch} (the last good checkpoint: epoch {last})")
     return (f"**The long run of `{name}` diverged in training at epoch {diverged['epoch']}**{terms}; a resume from "
-            f"its last good checkpoint repeats it (the run is deterministic), so it is reported, not retried. The "
-            f"adopted model is that checkpoint, epoch {diverged['last_checkpoint']}: it never reached the planned "
-            "epochs.")
+            f"its last good checkpoint repeats it (the run is deterministic), so it is reported, not retried. "
+            f"{shown}: it never reached the planned epochs.")
 
 
 def adopted_section(record: dict, results: dict, settings: object, scale: object, baseline_summary: list[dict],
@@ -88,7 +91,7 @@ def adopted_section(record: dict, results: dict, settings: object, scale: object
     edge = " (at the grid's edge)" if run["at_grid_edge"] else ""
     out.markdown.append(f"Adopted: `{adopted}`, `{source}` (epoch {epoch}); gain scale k = {run['kd_full']}{edge}.")
     if out.diverged is not None:
-        out.markdown.append(long_run_text(adopted, out.diverged))
+        out.markdown.append(long_run_text(adopted, out.diverged, epoch))
     runs = [r["rolnn"] for r in run["result"].runs]
     both = {"RO-LNN, baseline": distances["rolnn"], f"RO-LNN, {adopted}": [r.distance_mm for r in runs],
             "replay_miscalibrated": distances["replay_miscalibrated"]}

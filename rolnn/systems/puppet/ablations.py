@@ -303,6 +303,15 @@ def training_divergence(ab: Ablation, root: str | Path) -> dict | None:
     fields = {f.name for f in dataclasses.fields(Ablation)}
     if not isinstance(logged, dict) or not set(logged) <= fields or Ablation(**logged).key() != ab.key():
         return None  # another task's folder (a field added later, at its default, keeps the key)
+    return divergence_record(folder)
+
+
+def divergence_record(folder: str | Path) -> dict | None:
+    """The epoch, the last good checkpoint and the losses of ``folder/diverged.json`` (written by
+    :func:`rolnn.core.training.train` where a run's loss turned non-finite); None where there is none."""
+    rec = Path(folder) / "diverged.json"
+    if not rec.is_file():
+        return None
     out = json.loads(rec.read_text())
     return {"epoch": int(out["epoch"]), "last_checkpoint": out["last_checkpoint"], "losses": out["losses"]}
 

@@ -19,7 +19,7 @@ from rolnn.core.checkpoints import (
     verify_checkpoint,
 )
 from rolnn.core.model import ROLNN, load_pretrained
-from rolnn.systems.puppet.ablations import ABLATIONS, Ablation, _train, default_root
+from rolnn.systems.puppet.ablations import ABLATIONS, Ablation, _train, default_root, divergence_record
 from rolnn.systems.puppet.checks import snapshot_row
 from rolnn.systems.puppet.choices import stored_gain_scale, stored_snapshot_scan
 from rolnn.systems.puppet.config import PuppetRegulationSettings
@@ -84,11 +84,7 @@ def long_run_divergence(ab: Ablation, out_root: str | Path | None = None) -> dic
     good checkpoint (the run's ``latest``, so :func:`adopted_model` is the model of that epoch) and the losses;
     None where it has not diverged."""
     out_root = Path(out_root) if out_root is not None else checkpoint_dir()
-    rec = out_root / run_name(ab) / "diverged.json"
-    if not rec.is_file():
-        return None
-    out = json.loads(rec.read_text())
-    return {"epoch": int(out["epoch"]), "last_checkpoint": out["last_checkpoint"], "losses": out["losses"]}
+    return divergence_record(out_root / run_name(ab))
 
 
 def adopted_model(ab: Ablation, root: str | Path | None = None) -> tuple[ROLNN, int, str]:

@@ -240,6 +240,32 @@ def test_the_exciting_verdict_follows_the_rule_fixed_in_advance():
     assert "| exciting | 1 | diverged |" in seed_table(none) and "No seed runs" in seed_table({})
 
 
+def test_the_seed_check_ranks_set_ups_by_the_median_over_their_seeds_with_a_diverged_seed_as_inf():
+    """Issue (the puppet's input map), item 5: the adoption (seed 0) is checked on seeds 1 and 2; a seed whose
+    training diverged counts as inf; the set-up lowest over its seeds is named, the rule is not reapplied."""
+    results = {"a": _scored(0.3, 10.0), "b": _scored(0.2, 20.0)}  # seed 0: ratios 0.2 and 0.4
+    seeds = {"a_seed2": _scored(0.35, 35.0), "b_seed1": _scored(0.25, 15.0), "b_seed2": _scored(0.45, 30.0)}
+    failures = {"a_seed1": {"epoch": 7}}
+    rows = report.seed_rows(seeds, results, failures)
+    check = report.seed_check(rows, "a")
+    assert check["by_setup"]["a"]["ratios"] == {"0": pytest.approx(0.2), "1": None, "2": pytest.approx(0.7)}
+    assert check["by_setup"]["a"]["n_training_diverged"] == 1
+    assert check["by_setup"]["a"]["median_ratio_over_seeds"] == pytest.approx(0.7)  # median of 0.2, 0.7, inf
+    assert check["by_setup"]["b"]["median_ratio_over_seeds"] == pytest.approx(0.4)  # of 0.4, 0.3, 0.6
+    assert check["lowest_median_over_seeds"] == "b" and not check["adopted_is_lowest"]
+    assert check["max_median_cos"] == pytest.approx(0.45)
+    text = report.seed_check_text(check, 0.5)
+    assert "does not survive its seed check" in text and "`a` 0.20, diverged in training, 0.70 (median 0.70)" in text
+    assert "at most 0.5 on every seed" in text
+    # the adopted set-up lowest over its seeds: the adoption holds
+    assert "not a lucky seed" in report.seed_check_text(report.seed_check(rows, "b"), 0.5)
+    # only set-ups with the most seeds are compared (a set-up with one lucky seed cannot win)
+    two = report.seed_check(report.seed_rows({"c_seed1": _scored(0.1, 1.0)}, {**results, "c": _scored(0.1, 1.0)},
+                                             failures), "a")
+    assert two["n_seeds_compared"] == 2 and two["lowest_median_over_seeds"] == "c"
+    assert report.seed_check_text(report.seed_check({}, "a"), 0.5) == ""
+
+
 def test_a_set_up_whose_training_diverged_is_recorded_not_retried_and_shown(tmp_path):
     tiny = ab.Ablation("tiny", horizon=3, epochs=2, n_windows=8)
     folder = tmp_path / "tiny"

@@ -213,12 +213,15 @@ def ablations_section(root: object = None) -> tuple[Section, dict]:
     diagnosis = abl.predictive_diagnosis(results)
     seed_dir = abl.seed_root(root)
     seeds = pr.seed_rows(abl.gather(seed_dir), results, abl.training_failures(seed_dir))
+    check = pr.seed_check(seeds, record.get("adopted"))
     out = Section({**record, "missing": missing, "training_diverged": failures, "diagnoses": [diagnosis.to_dict()],
-                   "seeds": {name: {str(k): v for k, v in by_seed.items()} for name, by_seed in seeds.items()}})
+                   "seeds": {name: {str(k): v for k, v in by_seed.items()} for name, by_seed in seeds.items()},
+                   "seed_check": check})
     if results:
         out.figures["puppet_ablations"] = pp.plot_ablations(record, PUPPET_REACHED_FRACTION, PREDICTIVE_COS)
         out.markdown.append(pr.table(results))
     out.markdown += [pr.status_text(record, missing, failures), claims_table([diagnosis]),
                      pr.exciting_verdict(results, seeds, PREDICTIVE_COS),
-                     pr.later_tests_verdict(results, PREDICTIVE_COS, failures), pr.seed_table(seeds)]
+                     pr.later_tests_verdict(results, PREDICTIVE_COS, failures), pr.seed_table(seeds),
+                     pr.seed_check_text(check, PREDICTIVE_COS)]
     return out, results

@@ -103,6 +103,15 @@ def check_puppet_ablations(r: dict) -> None:
     for by_seed in r.get("seeds", {}).values():
         for s in by_seed.values():
             assert ("training_diverged_epoch" in s) == (s["validation_ratio"] is None)
+    check = r.get("seed_check", {"by_setup": {}})
+    assert set(check["by_setup"]) == set(r.get("seeds", {}))
+    for name, c in check["by_setup"].items():
+        assert c["ratios"] == {k: v["validation_ratio"] for k, v in r["seeds"][name].items()}
+        assert c["n_seeds"] == len(c["ratios"]) and c["median_ratio_over_seeds"] >= 0
+    if check["by_setup"]:
+        best = check["lowest_median_over_seeds"]
+        assert check["by_setup"][best]["n_seeds"] == check["n_seeds_compared"]
+        assert check["adopted_is_lowest"] == (best == r["adopted"])
     for name, a in r["ablations"].items():
         assert a["ablation"]["name"] == name and a["epochs"] * a["ablation"]["horizon"] == BUDGET
         cos = a["actuation"].get("median_cos")

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import statistics
+
 from rolnn.evaluation.claims import prediction_text
 from rolnn.plotting import controller_label
 from rolnn.systems.puppet.ablations import final_ratios, validation_ratio
@@ -160,6 +162,66 @@ def seed_table(rows: dict[str, dict]) -> str:
             cos = "diverged" if s["median_cos"] is None else f"{s['median_cos']:.2f}"
             lines.append(f"| {name} | {seed} | {cos} | {s['validation_ratio']:.2f} |")
     return "\n".join(lines)
+
+
+def seed_check(rows: dict[str, dict], adopted: str | None) -> dict:
+    """The seed check of the adoption (issue: the puppet's input map, item 5), from :func:`seed_rows`: per set-up
+    with seed runs its validation ratios by seed, how many seeds diverged in training, and the median of the
+    ratios over its seeds (a seed whose training diverged counts as inf, the book's rule for diverged runs); the
+    set-up with the lowest such median among those with the most seeds, and whether it is ``adopted``, the one the
+    rule fixed in advance (seed 0 only) chose; and the highest median step-response cosine of any seed."""
+    by_setup: dict[str, dict] = {}
+    for name, by_seed in rows.items():
+        ratios = [float("inf") if s["validation_ratio"] is None else float(s["validation_ratio"])
+                  for s in by_seed.values()]
+        by_setup[name] = {"ratios": {str(k): (None if s["validation_ratio"] is None else float(s["validation_ratio"]))
+                                     for k, s in by_seed.items()},
+                          "n_seeds": len(ratios), "n_training_diverged":
+                              sum("training_diverged_epoch" in s for s in by_seed.values()),
+                          "median_ratio_over_seeds": float(statistics.median(ratios))}
+    most = max((v["n_seeds"] for v in by_setup.values()), default=0)
+    full = {n: v for n, v in by_setup.items() if v["n_seeds"] == most}
+    best = min(full, key=lambda n: full[n]["median_ratio_over_seeds"]) if full else None
+    cos = [s["median_cos"] for by_seed in rows.values() for s in by_seed.values() if s["median_cos"] is not None]
+    return {"by_setup": by_setup, "n_seeds_compared": most, "lowest_median_over_seeds": best,
+            "adopted": adopted, "adopted_is_lowest": best is not None and best == adopted,
+            "max_median_cos": max(cos) if cos else None}
+
+
+def seed_check_text(check: dict, threshold: float) -> str:
+    """Markdown: :func:`seed_check` in a paragraph (the ratios by seed, the medians over seeds, whether the
+    set-up the rule adopted on seed 0 is also the lowest over its seeds, and the best cosine against
+    ``threshold``, the bar for a predictive input map)."""
+    if not check["by_setup"]:
+        return ""
+
+    def ratios(v: dict) -> str:
+        return ", ".join(f"{r:.2f}" if r is not None else "diverged in training" for r in v["ratios"].values())
+
+    parts = [f"`{n}` {ratios(v)} (median {_num(v['median_ratio_over_seeds'])})" for n, v in check["by_setup"].items()]
+    text = ("**The seed check of the adoption.** Validation median final / initial by seed: " + "; ".join(parts)
+            + " (a seed whose training diverged counts as infinitely bad). ")
+    adopted, best = check["adopted"], check["lowest_median_over_seeds"]
+    if adopted and best and adopted not in check["by_setup"]:
+        text += f"The adopted `{adopted}` has no seed runs yet, so its adoption is not checked. "
+    elif best and check["adopted_is_lowest"]:
+        text += (f"The adopted `{adopted}` also has the lowest median over its {check['n_seeds_compared']} seeds: "
+                 "the adoption is not a lucky seed. ")
+    elif best:
+        text += (f"Over {check['n_seeds_compared']} seeds the lowest median is `{best}`'s, not the adopted "
+                 f"`{adopted}`'s: **the adoption, made on seed 0 by the rule fixed in advance, does not survive "
+                 "its seed check.** The rule is left as it was fixed (the chapter shows the set-up it adopts); "
+                 "ranking by the median over seeds is a change made after the results, so it is reported here "
+                 "and not applied. ")
+    if check["max_median_cos"] is not None:
+        best_cos = check["max_median_cos"]
+        text += (f"The highest median step-response cosine of any seed run is {best_cos:.2f}"
+                 + (f": at most {threshold} on every seed of every set-up." if best_cos <= threshold else "."))
+    return text.strip()
+
+
+def _num(x: float) -> str:
+    return "inf" if x == float("inf") else f"{x:.2f}"
 
 
 def exciting_verdict(results: dict[str, dict], seeds: dict[str, dict], threshold: float) -> str:

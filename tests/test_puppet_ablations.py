@@ -315,3 +315,15 @@ def test_a_long_run_that_diverged_is_refused_and_its_last_good_checkpoint_is_the
     assert "diverged in training at epoch 5** (non-finite: input_effect)" in text
     assert "The adopted model is that checkpoint, epoch 3:" in text and text == long_run_text("tiny", d, 3)
     assert "its latest snapshot, epoch 2 (the last good checkpoint: epoch 3)" in long_run_text("tiny", d, 2)
+
+
+def test_the_seed_check_choice_is_compared_only_where_the_adoption_fails_its_seed_check():
+    """Where the adopted set-up also ranks first over its seeds (or nothing is checked), no other model is run."""
+    from rolnn.systems.puppet.chapter import AdoptedSection, seed_choice_section
+
+    adopted = AdoptedSection("effect", run={"summary": []})
+    holds = {"seed_check": {"lowest_median_over_seeds": "effect", "adopted_is_lowest": True}}
+    out = seed_choice_section(holds, None, None, [], {}, np.zeros(1), [], adopted)
+    assert out.record["ablation"] is None and "ranks first over its seeds" in out.markdown[0] and not out.figures
+    out = seed_choice_section({}, None, None, [], {}, np.zeros(1), [], adopted)
+    assert out.record["ablation"] is None and "No seed runs" in out.markdown[0]

@@ -129,6 +129,53 @@ def adopted_section(record: dict, results: dict, settings: object, scale: object
     return out
 
 
+def seed_choice_section(record: dict, settings: object, scale: object, baseline_summary: list[dict],
+                        distances: dict[str, list[np.ndarray]], t_run: np.ndarray, ref_labels: list[str],
+                        adopted: AdoptedSection) -> Section:
+    """The set-up that the seed check of the adoption ranks first (``record["seed_check"]``, :func:`rolnn.systems.
+    puppet.report.seed_check`: the lowest median validation ratio over its seeds) where that is not the
+    ``adopted`` one: its model (its long run where one is committed, else its budget run) regulated on the test
+    references like the adopted one (k chosen on the validation references from ``scale.gain_grid``), beside the
+    baseline's and the adopted model's ``distances``. A comparison made after the results, not an adoption: the
+    claims stay the adopted set-up's. Where the adoption holds (or nothing is checked): a sentence, no run."""
+    check = record.get("seed_check") or {}
+    best = check.get("lowest_median_over_seeds")
+    if adopted.run is None or not best or check.get("adopted_is_lowest"):
+        why = ("The adopted set-up also ranks first over its seeds, so there is no other set-up to compare."
+               if best else "No seed runs, so no seed check to compare with.")
+        return Section({"ablation": None, "why": why}, markdown=[why])
+    ad = abl.ABLATIONS[best]
+    model, epoch, source = adp.adopted_model(ad)
+    run = adp.regulate_adopted(ad, model, settings, scale.gain_grid, baseline_summary)
+    runs = [r["rolnn"] for r in run["result"].runs]
+    ratios = [r["controllers"]["rolnn"]["final_mm"] / r["controllers"]["rolnn"]["initial_mm"] for r in run["summary"]]
+    ours = [r["controllers"]["rolnn"]["final_mm"] / r["controllers"]["rolnn"]["initial_mm"]
+            for r in adopted.run["summary"]]
+    rec = {"ablation": best, "source": source, "epoch": epoch, "long_run_diverged": adp.long_run_divergence(ad),
+           "median_ratio_over_seeds": check["by_setup"][best]["median_ratio_over_seeds"],
+           "references": run["summary"], "gains": ex.gains_record(run["kd_full"], run["sweep"], *run["gains"]),
+           "test_ratios": ratios, "median_test_ratio": float(np.median(ratios)),
+           "n_reached": int(sum(r < PUPPET_REACHED_FRACTION for r in ratios)),
+           "adopted_median_test_ratio": float(np.median(ours))}
+    out = Section(rec)
+    both = {"RO-LNN, baseline": distances["rolnn"],
+            f"RO-LNN, {adopted.name}": [r["rolnn"].distance_mm for r in adopted.run["result"].runs],
+            f"RO-LNN, {best}": [r.distance_mm for r in runs], "replay_miscalibrated": distances["replay_miscalibrated"]}
+    out.figures["puppet_seed_choice_distance"] = pp.plot_puppet_distances(t_run, both, ref_labels)
+    edge = " (at the grid's edge)" if run["at_grid_edge"] else ""
+    finals = ", ".join(f"{r['controllers']['rolnn']['initial_mm']:.1f} -> {r['controllers']['rolnn']['final_mm']:.1f}"
+                       for r in run["summary"])
+    out.markdown.append(
+        f"**The seed check's first, `{best}`, on the test references** (a comparison made after the results, not an "
+        f"adoption: the claims below stay `{adopted.name}`'s). Model `{source}` (epoch {epoch}), gain scale "
+        f"k = {run['kd_full']}{edge} chosen on the validation references: {finals} mm, final / initial "
+        f"{', '.join(f'{r:.2f}' for r in ratios)} (median **{rec['median_test_ratio']:.2f}**; "
+        f"{rec['n_reached']} of {len(ratios)} below {PUPPET_REACHED_FRACTION:.0%}), against "
+        f"{rec['adopted_median_test_ratio']:.2f} for the adopted `{adopted.name}` (epoch {adopted.epoch}).")
+    out.markdown.append(pr.regulation_table(run["summary"]))
+    return out
+
+
 def chapter_claims(summary: list[dict], model_checks: dict, model_summary: dict, epoch: int, planned: int,
                    adopted: AdoptedSection) -> tuple[list[Claim], list[Claim]]:
     """The chapter's claims (Sec. experiments:monkey: regulation of 3 unseen references, u -> 0) and diagnoses

@@ -55,6 +55,17 @@ def check_puppet(r: dict) -> None:
     # the stored verdicts are those of today's claim definitions on the stored references
     assert [c["reproduced"] for c in r["claims"][:3]] == [c.reproduced for c in puppet_regulation_claims(
         r["references"])]
+    choice = r.get("seed_check_choice") or {"ablation": None}
+    if choice["ablation"] is not None:  # the seed check's first, compared on the test references (not adopted)
+        assert r["adopted"] is not None and choice["ablation"] != r["adopted"]["ablation"]
+        finals = [(c["controllers"]["rolnn"]["final_mm"], c["controllers"]["rolnn"]["initial_mm"])
+                  for c in choice["references"]]
+        assert len(finals) == len(r["references"]) and np.allclose(choice["test_ratios"], [f / i for f, i in finals])
+        from rolnn.evaluation.claims import PUPPET_REACHED_FRACTION
+
+        reached = sum(x < PUPPET_REACHED_FRACTION for x in choice["test_ratios"])
+        assert choice["n_reached"] == reached and choice["epoch"] > 0
+        assert math.isclose(choice["median_test_ratio"], float(np.median(choice["test_ratios"])))
     ad = r["adopted"]
     if ad is not None:  # the adopted ablation on the same test references; replays shared with the baseline
         assert [c["reproduced"] for c in r["claims"][3:]] == [c.reproduced for c in puppet_regulation_claims(

@@ -287,7 +287,7 @@ def plot_ablations(record: dict, reached_fraction: float, predictive_cos: float)
     ax[1].set_title("validation regulation (RO-LNN lift)", fontsize=9)
     for a in ax:
         a.set_xticks(x, names, rotation=25, ha="right", fontsize=8)
-    fig.tight_layout()
+    fig.tight_layout(w_pad=2.5)
     return fig
 
 

@@ -199,8 +199,8 @@ def seed_check_text(check: dict, threshold: float) -> str:
         return ", ".join(f"{r:.2f}" if r is not None else "diverged in training" for r in v["ratios"].values())
 
     parts = [f"`{n}` {ratios(v)} (median {_num(v['median_ratio_over_seeds'])})" for n, v in check["by_setup"].items()]
-    text = ("**The seed check of the adoption.** Validation median final / initial by seed: " + "; ".join(parts)
-            + " (a seed whose training diverged counts as infinitely bad). ")
+    text = ("**The seed check of the adoption.** Validation median final / initial by seed, and its median over "
+            "the seeds, where a seed whose training diverged counts as infinitely bad: " + "; ".join(parts) + ". ")
     adopted, best = check["adopted"], check["lowest_median_over_seeds"]
     if adopted and best and adopted not in check["by_setup"]:
         text += f"The adopted `{adopted}` has no seed runs yet, so its adoption is not checked. "

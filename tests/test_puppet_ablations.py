@@ -327,3 +327,13 @@ def test_the_seed_check_choice_is_compared_only_where_the_adoption_fails_its_see
     assert out.record["ablation"] is None and "ranks first over its seeds" in out.markdown[0] and not out.figures
     out = seed_choice_section({}, None, None, [], {}, np.zeros(1), [], adopted)
     assert out.record["ablation"] is None and "No seed runs" in out.markdown[0]
+
+
+def test_a_diverged_test_run_counts_as_inf_in_the_seed_check_choice_and_none_in_its_record():
+    from rolnn.systems.puppet.chapter import _finite, _ratio_text, _test_ratios
+
+    summary = [{"controllers": {"rolnn": {"initial_mm": 50.0, "final_mm": f}}} for f in (5.0, None, 40.0)]
+    ratios = _test_ratios(summary)
+    assert ratios[0] == pytest.approx(0.1) and np.isinf(ratios[1]) and ratios[2] == pytest.approx(0.8)
+    assert _finite(ratios) == pytest.approx(0.8) and _finite([np.inf, np.inf, 0.1]) is None
+    assert _ratio_text(ratios[1]) == "diverged"

@@ -60,12 +60,15 @@ def check_puppet(r: dict) -> None:
         assert r["adopted"] is not None and choice["ablation"] != r["adopted"]["ablation"]
         finals = [(c["controllers"]["rolnn"]["final_mm"], c["controllers"]["rolnn"]["initial_mm"])
                   for c in choice["references"]]
-        assert len(finals) == len(r["references"]) and np.allclose(choice["test_ratios"], [f / i for f, i in finals])
+        assert len(finals) == len(r["references"]) == len(choice["test_ratios"])
+        for (f, i), x in zip(finals, choice["test_ratios"], strict=True):  # None: that run diverged
+            assert (f is None and x is None) or math.isclose(x, f / i)
         from rolnn.evaluation.claims import PUPPET_REACHED_FRACTION
 
-        reached = sum(x < PUPPET_REACHED_FRACTION for x in choice["test_ratios"])
+        reached = sum(x is not None and x < PUPPET_REACHED_FRACTION for x in choice["test_ratios"])
         assert choice["n_reached"] == reached and choice["epoch"] > 0
-        assert math.isclose(choice["median_test_ratio"], float(np.median(choice["test_ratios"])))
+        ratios = [np.inf if x is None else x for x in choice["test_ratios"]]
+        assert choice["median_test_ratio"] is None or math.isclose(choice["median_test_ratio"], np.median(ratios))
     ad = r["adopted"]
     if ad is not None:  # the adopted ablation on the same test references; replays shared with the baseline
         assert [c["reproduced"] for c in r["claims"][3:]] == [c.reproduced for c in puppet_regulation_claims(

@@ -330,10 +330,13 @@ def test_the_seed_check_choice_is_compared_only_where_the_adoption_fails_its_see
 
 
 def test_a_diverged_test_run_counts_as_inf_in_the_seed_check_choice_and_none_in_its_record():
-    from rolnn.systems.puppet.chapter import _finite, _ratio_text, _test_ratios
+    from rolnn.systems.puppet.chapter import _median_or_none
 
-    summary = [{"controllers": {"rolnn": {"initial_mm": 50.0, "final_mm": f}}} for f in (5.0, None, 40.0)]
-    ratios = _test_ratios(summary)
+    summary = [{"controllers": {"rolnn": {"initial_mm": 50.0, "final_mm": f, "diverged": f is None}}}
+               for f in (5.0, None, 40.0)]
+    regulation = report.summary_regulation(summary)
+    ratios = ab.final_ratios(regulation)
     assert ratios[0] == pytest.approx(0.1) and np.isinf(ratios[1]) and ratios[2] == pytest.approx(0.8)
-    assert _finite(ratios) == pytest.approx(0.8) and _finite([np.inf, np.inf, 0.1]) is None
-    assert _ratio_text(ratios[1]) == "diverged"
+    assert _median_or_none(regulation) == pytest.approx(0.8)
+    assert _median_or_none({"initial_mm": [50.0] * 3, "final_mm": [None, None, 5.0]}) is None
+    assert report.ratio_text(ratios[1]) == "diverged" and report.ratio_text(None, "inf") == "inf"

@@ -148,50 +148,38 @@ def seed_choice_section(record: dict, settings: object, scale: object, baseline_
     model, epoch, source = adp.adopted_model(ad)
     run = adp.regulate_adopted(ad, model, settings, scale.gain_grid, baseline_summary)
     runs = [r["rolnn"] for r in run["result"].runs]
-    ratios, ours = _test_ratios(run["summary"]), _test_ratios(adopted.run["summary"])
+    test, ours = pr.summary_regulation(run["summary"]), pr.summary_regulation(adopted.run["summary"])
+    ratios = abl.final_ratios(test)
     rec = {"ablation": best, "source": source, "epoch": epoch, "long_run_diverged": adp.long_run_divergence(ad),
            "median_ratio_over_seeds": check["by_setup"][best]["median_ratio_over_seeds"],
            "references": run["summary"], "gains": ex.gains_record(run["kd_full"], run["sweep"], *run["gains"]),
-           "test_ratios": [None if np.isinf(r) else r for r in ratios], "median_test_ratio": _finite(ratios),
+           "test_ratios": [None if np.isinf(r) else r for r in ratios], "median_test_ratio": _median_or_none(test),
            "n_reached": int(sum(r < PUPPET_REACHED_FRACTION for r in ratios)),
-           "adopted_median_test_ratio": _finite(ours)}
+           "adopted_median_test_ratio": _median_or_none(ours)}
     out = Section(rec)
     both = {"RO-LNN, baseline": distances["rolnn"],
             f"RO-LNN, {adopted.name}": [r["rolnn"].distance_mm for r in adopted.run["result"].runs],
             f"RO-LNN, {best}": [r.distance_mm for r in runs], "replay_miscalibrated": distances["replay_miscalibrated"]}
     out.figures["puppet_seed_choice_distance"] = pp.plot_puppet_distances(t_run, both, ref_labels)
     edge = " (at the grid's edge)" if run["at_grid_edge"] else ""
-    finals = ", ".join(f"{c['initial_mm']:.1f} -> " + ("diverged" if c["final_mm"] is None else f"{c['final_mm']:.1f}")
-                       for c in (r["controllers"]["rolnn"] for r in run["summary"]))
+    finals = ", ".join(f"{i:.1f} -> " + ("diverged" if f is None else f"{f:.1f}")
+                       for i, f in zip(test["initial_mm"], test["final_mm"], strict=True))
     out.markdown.append(
         f"**The seed check's first, `{best}`, on the test references** (a comparison made after the results, not an "
         f"adoption: the claims below stay `{adopted.name}`'s). Model `{source}` (epoch {epoch}), gain scale "
         f"k = {run['kd_full']}{edge} chosen on the validation references: {finals} mm, final / initial "
-        f"{', '.join(_ratio_text(r) for r in ratios)} (median **{_ratio_text(float(np.median(ratios)))}**; "
+        f"{', '.join(map(pr.ratio_text, ratios))} (median **{pr.ratio_text(rec['median_test_ratio'])}**; "
         f"{rec['n_reached']} of {len(ratios)} below {PUPPET_REACHED_FRACTION:.0%}), against "
-        f"{_ratio_text(float(np.median(ours)))} for the adopted `{adopted.name}` (epoch {adopted.epoch}).")
+        f"{pr.ratio_text(rec['adopted_median_test_ratio'])} for the adopted `{adopted.name}` (epoch {adopted.epoch}).")
     out.markdown.append(pr.regulation_table(run["summary"]))
     return out
 
 
-def _test_ratios(summary: list[dict]) -> list[float]:
-    """Final / initial distance of the RO-LNN run per reference of a regulation ``summary`` (inf where it diverged:
-    the book's rule for diverged runs)."""
-    out = []
-    for r in summary:
-        c = r["controllers"]["rolnn"]
-        out.append(float("inf") if c["final_mm"] is None else c["final_mm"] / c["initial_mm"])
-    return out
-
-
-def _finite(ratios: list[float]) -> float | None:
-    """The median of ``ratios``, None where it is inf (JSON has no inf)."""
-    m = float(np.median(ratios))
-    return None if np.isinf(m) else m
-
-
-def _ratio_text(r: float) -> str:
-    return "diverged" if np.isinf(r) else f"{r:.2f}"
+def _median_or_none(regulation: dict) -> float | None:
+    """The median final / initial of a ``regulation`` record (:func:`rolnn.systems.puppet.ablations.
+    validation_ratio`), None where it is inf (JSON has no inf)."""
+    m = abl.validation_ratio({"regulation": regulation})
+    return None if m == float("inf") else m
 
 
 def chapter_claims(summary: list[dict], model_checks: dict, model_summary: dict, epoch: int, planned: int,

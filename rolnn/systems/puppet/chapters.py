@@ -121,7 +121,8 @@ def check_puppet_ablations(r: dict) -> None:
     assert set(check["by_setup"]) == set(r.get("seeds", {}))
     for name, c in check["by_setup"].items():
         assert c["ratios"] == {k: v["validation_ratio"] for k, v in r["seeds"][name].items()}
-        assert c["n_seeds"] == len(c["ratios"]) and c["median_ratio_over_seeds"] >= 0
+        assert c["n_seeds"] == len(c["ratios"]) and (c["median_ratio_over_seeds"] is None
+                                                      or c["median_ratio_over_seeds"] >= 0)
     if check["by_setup"]:
         best = check["lowest_median_over_seeds"]
         assert check["by_setup"][best]["n_seeds"] == check["n_seeds_compared"]

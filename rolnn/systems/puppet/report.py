@@ -167,21 +167,21 @@ def seed_table(rows: dict[str, dict]) -> str:
 def seed_check(rows: dict[str, dict], adopted: str | None) -> dict:
     """The seed check of the adoption (issue: the puppet's input map, item 5), from :func:`seed_rows`: per set-up
     with seed runs its validation ratios by seed, how many seeds diverged in training, and the median of the
-    ratios over its seeds (a seed whose training diverged counts as inf, the book's rule for diverged runs); the
+    ratios over its seeds (a seed whose training diverged counts as inf, the book's rule for diverged runs; an inf
+    median is stored as None); the
     set-up with the lowest such median among those with the most seeds, and whether it is ``adopted``, the one the
     rule fixed in advance (seed 0 only) chose; and the highest median step-response cosine of any seed."""
     by_setup: dict[str, dict] = {}
+    medians: dict[str, float] = {}
     for name, by_seed in rows.items():
-        ratios = [float("inf") if s["validation_ratio"] is None else float(s["validation_ratio"])
-                  for s in by_seed.values()]
-        by_setup[name] = {"ratios": {str(k): (None if s["validation_ratio"] is None else float(s["validation_ratio"]))
-                                     for k, s in by_seed.items()},
-                          "n_seeds": len(ratios), "n_training_diverged":
-                              sum("training_diverged_epoch" in s for s in by_seed.values()),
-                          "median_ratio_over_seeds": float(statistics.median(ratios))}
+        ratios = {str(k): s["validation_ratio"] for k, s in by_seed.items()}
+        medians[name] = float(statistics.median(float("inf") if r is None else r for r in ratios.values()))
+        by_setup[name] = {"ratios": ratios, "n_seeds": len(ratios),
+                          "n_training_diverged": sum("training_diverged_epoch" in s for s in by_seed.values()),
+                          "median_ratio_over_seeds": None if medians[name] == float("inf") else medians[name]}
     most = max((v["n_seeds"] for v in by_setup.values()), default=0)
-    full = {n: v for n, v in by_setup.items() if v["n_seeds"] == most}
-    best = min(full, key=lambda n: full[n]["median_ratio_over_seeds"]) if full else None
+    full = [n for n, v in by_setup.items() if v["n_seeds"] == most]
+    best = min(full, key=medians.__getitem__) if full else None
     cos = [s["median_cos"] for by_seed in rows.values() for s in by_seed.values() if s["median_cos"] is not None]
     return {"by_setup": by_setup, "n_seeds_compared": most, "lowest_median_over_seeds": best,
             "adopted": adopted, "adopted_is_lowest": best is not None and best == adopted,
@@ -196,9 +196,10 @@ def seed_check_text(check: dict, threshold: float) -> str:
         return ""
 
     def ratios(v: dict) -> str:
-        return ", ".join(f"{r:.2f}" if r is not None else "diverged in training" for r in v["ratios"].values())
+        return ", ".join(ratio_text(r, "diverged in training") for r in v["ratios"].values())
 
-    parts = [f"`{n}` {ratios(v)} (median {_num(v['median_ratio_over_seeds'])})" for n, v in check["by_setup"].items()]
+    parts = [f"`{n}` {ratios(v)} (median {ratio_text(v['median_ratio_over_seeds'], 'inf')})"
+             for n, v in check["by_setup"].items()]
     text = ("**The seed check of the adoption.** Validation median final / initial by seed, and its median over "
             "the seeds, where a seed whose training diverged counts as infinitely bad: " + "; ".join(parts) + ". ")
     adopted, best = check["adopted"], check["lowest_median_over_seeds"]
@@ -220,8 +221,9 @@ def seed_check_text(check: dict, threshold: float) -> str:
     return text.strip()
 
 
-def _num(x: float) -> str:
-    return "inf" if x == float("inf") else f"{x:.2f}"
+def ratio_text(x: float | None, diverged: str = "diverged") -> str:
+    """A final / initial distance ratio to two decimals; ``diverged`` where it is inf or None (a diverged run)."""
+    return diverged if x is None or x == float("inf") else f"{x:.2f}"
 
 
 def exciting_verdict(results: dict[str, dict], seeds: dict[str, dict], threshold: float) -> str:
@@ -349,6 +351,15 @@ def status_text(rec: dict, missing: list[str], failures: dict[str, dict] | None 
     return text
 
 
+def summary_regulation(summary: list[dict]) -> dict:
+    """The RO-LNN runs of a regulation ``summary`` (:func:`rolnn.systems.puppet.experiments.regulation_summary`) as
+    a ``regulation`` record (``initial_mm``, ``final_mm``: None where a run diverged), the form that
+    :func:`~rolnn.systems.puppet.ablations.final_ratios` and ``validation_ratio`` take."""
+    ro = [e["controllers"]["rolnn"] for e in summary]
+    return {"initial_mm": [c["initial_mm"] for c in ro],
+            "final_mm": [None if c["diverged"] else c["final_mm"] for c in ro]}
+
+
 def validation_vs_test_text(name: str, result: dict, summary: list[dict], shown: dict | None = None) -> str:
     """One sentence: the adopted set-up's median final / initial distance on the validation references (its
     score, :func:`validation_ratio`) against the same on the test references (``summary``: the test regulation,
@@ -356,13 +367,11 @@ def validation_vs_test_text(name: str, result: dict, summary: list[dict], shown:
     where the model regulated on the test references is not the budget run that was scored (a long run's epoch),
     that model's own validation regulation at its chosen gain (``epoch``, ``kd_full``, ``initial_mm``,
     ``final_mm``), which the test ratio is then compared with."""
-    ro = [e["controllers"]["rolnn"] for e in summary]
-    test = {"initial_mm": [c["initial_mm"] for c in ro],
-            "final_mm": [None if c["diverged"] else c["final_mm"] for c in ro]}
+    test = summary_regulation(summary)
     test_ratios = final_ratios(test)
 
     def fmt(r: list[float]) -> str:
-        return ", ".join("diverged" if x == float("inf") else f"{x:.2f}" for x in r)
+        return ", ".join(map(ratio_text, r))
 
     test_median = validation_ratio({"regulation": test})  # the same median, on the test references
     val_median = validation_ratio(result)
